@@ -1,0 +1,32 @@
+# make demo: create .venv if needed, install everything, run the main job on the simulator.
+# make test: same set-up, then the whole test suite.
+PYTHON ?= python3
+VENV ?= .venv
+PY := $(VENV)/bin/python
+STAMP := $(VENV)/.installed-stamp
+# DDS stays on loopback, on a domain of its own (override ROS_DOMAIN_ID to run several at once)
+export ROS_AUTOMATIC_DISCOVERY_RANGE := LOCALHOST
+export ROS_DOMAIN_ID ?= 42
+export MPLBACKEND := Agg
+
+.PHONY: demo test bench install clean
+
+$(STAMP): setup.py setup.cfg package.xml
+	test -x $(PY) || $(PYTHON) -m venv $(VENV)
+	$(PY) -m pip install -q --disable-pip-version-check --upgrade pip 'setuptools<80' wheel
+	$(PY) -m pip install -q --disable-pip-version-check -e '.[ros,logs,test]'
+	touch $(STAMP)
+
+install: $(STAMP)
+
+demo: $(STAMP)
+	$(VENV)/bin/uav-prognosis demo --out out/demo
+
+test: $(STAMP)
+	$(PY) -m pytest -q test
+
+bench: $(STAMP)
+	$(PY) bench/bench_core.py
+
+clean:
+	rm -rf out build install log .pytest_cache

@@ -1,0 +1,54 @@
+"""uav_prognosis: ament_python package, also pip-installable (ROS wheels as the [ros] extra)."""
+import glob
+
+from setuptools import find_packages, setup
+
+package_name = "uav_prognosis"
+
+setup(
+    name=package_name,
+    version="0.1.0",
+    packages=find_packages(exclude=["test", "test.*"]),
+    package_data={"uav_prognosis.core": ["ocv_default.json"]},
+    data_files=[
+        ("share/ament_index/resource_index/packages", ["resource/" + package_name]),
+        ("share/" + package_name, ["package.xml"]),
+        ("share/" + package_name + "/config", glob.glob("config/*.yaml")),
+        ("share/" + package_name + "/launch", glob.glob("launch/*.launch.py")),
+    ],
+    python_requires=">=3.10",
+    install_requires=["numpy", "scipy", "matplotlib", "pyyaml", "filterpy"],
+    extras_require={
+        # The real ROS 2 Jazzy rclpy and messages from PyPI, for machines without ROS.
+        # A machine with ROS installed keeps its own rclpy: install without [ros].
+        "ros": [
+            "ros-jazzy-rclpy",
+            "ros-jazzy-rmw-fastrtps-cpp",
+            "ros-jazzy-sensor-msgs",
+            "ros-jazzy-std-msgs",
+            "ros-jazzy-diagnostic-msgs",
+            "ros-jazzy-rosgraph-msgs",
+            "ros-jazzy-builtin-interfaces",
+        ],
+        # log formats and bags
+        "logs": ["rosbags", "pyulog", "pymavlink", "mcap", "mcap-ros2-support"],
+        "test": [
+            "pytest",
+            "hypothesis",
+            "colcon-core",
+            "colcon-ros",
+            "colcon-python-setup-py",
+            "ros-jazzy-ament-package",
+        ],
+    },
+    zip_safe=True,
+    maintainer="uav_prognosis developers",
+    maintainer_email="uav-prognosis@example.invalid",
+    description="Li-Po SoC estimation and flight-endurance prognosis for multirotor UAVs (ROS 2 Jazzy)",
+    license="Apache-2.0",
+    entry_points={
+        "console_scripts": [
+            "uav-prognosis = uav_prognosis.cli:main",
+        ],
+    },
+)

@@ -1,0 +1,1 @@
+"""Sub-commands of ``uav-prognosis``: every public module here is one (see ``uav_prognosis.cli``)."""

@@ -1,0 +1,118 @@
+"""``uav-prognosis simulate``: the paper's experiment on the built-in hexarotor simulator."""
+from __future__ import annotations
+
+import argparse
+import sys
+
+import numpy as np
+
+from ..core.battery import OCV
+from ..core.experiment import run_experiment
+from ..core.mission import Truth
+from ..core.params import load_config
+from ..core.prognosis import EV_DECISION
+from ..report import dumps, staged_output, write_timeseries
+
+
+def add_common_sim_args(p: argparse.ArgumentParser) -> None:
+    """Flags shared by every command that runs the simulator (simulate, stack, record-sim)."""
+    p.add_argument("--config", metavar="FILE", help="YAML configuration (sections battery, vehicle, mission, "
+                                                    "noise, estimator, prognosis)")
+    p.add_argument("--seed", type=int, default=0, help="noise seed (default 0)")
+    p.add_argument("--true-soh", type=float, default=1.0, metavar="X",
+                   help="truth only: state of health of the simulated pack, in (0, 1] (default 1)")
+    p.add_argument("--true-resistance-scale", type=float, default=1.0, metavar="X",
+                   help="truth only: factor on the pack resistances (default 1)")
+    p.add_argument("--true-initial-soc", type=float, default=1.0, metavar="X",
+                   help="truth only: SoC the simulated pack starts at; the estimator still believes "
+                        "estimator.initial_soc (default 1)")
+    p.add_argument("--noise", dest="noise", action="store_true", default=None,
+                   help="add measurement noise (default: noise.enabled of the config, true)")
+    p.add_argument("--no-noise", dest="noise", action="store_false", help="no measurement noise")
+
+
+def truth_from_args(a) -> Truth:
+    return Truth(soh=a.true_soh, resistance_scale=a.true_resistance_scale, initial_soc=a.true_initial_soc)
+
+
+def register(sub) -> None:
+    p = sub.add_parser("simulate", help="run the paper's mission with both estimators and both orders",
+                       description=__doc__)
+    add_common_sim_args(p)
+    p.add_argument("--out", metavar="DIR", help="write summary.json, timeseries.csv and figures here")
+    p.add_argument("--json", action="store_true", help="print the summary as JSON to stdout")
+    p.add_argument("--no-figures", action="store_true", help="skip the PNG figures")
+    p.set_defaults(func=run)
+
+
+def format_table(summary: dict, estimator: str) -> str:
+    rows = {}
+    for p in summary["predictions"]:
+        if p.get("estimator") != estimator or p["method"] != "wls":
+            continue
+        rows.setdefault(p["t_s"], {})[p["order"]] = p
+    true_fe = summary["true_fe_s"]
+    lines = [f"estimator {estimator}; true FE {true_fe:.1f} s ({true_fe / 60:.2f} min)" if true_fe
+             else f"estimator {estimator}; the truth did not reach the SVT",
+             f"{'t [min]':>8} {'FE1 [s]':>9} {'RMT1 [s]':>9} {'err1':>7} {'FE2 [s]':>9} {'RMT2 [s]':>9} "
+             f"{'err2':>7} {'true FE':>8}"]
+
+    def cell(p):
+        if p is None or p["fe_s"] is None:
+            why = "" if p is None else p.get("reason", "")
+            return f"{why[:9]:>9} {'':>9} {'':>7}"
+        err = f"{100 * (p['fe_s'] - true_fe) / true_fe:+6.1f}%" if true_fe else ""
+        mark = "" if p["accepted"] else "*"
+        return f"{p['fe_s']:>8.1f}{mark or ' '}{p['rmt_s']:>9.1f} {err:>7}"
+
+    for t in sorted(rows):
+        r = rows[t]
+        lines.append(f"{t / 60:>8.1f} {cell(r.get(1))} {cell(r.get(2))} {true_fe or float('nan'):>8.1f}")
+    return "\n".join(lines)
+
+
+def write_report(out, res, figures: bool = True) -> dict:
+    """summary.json, timeseries.csv and figures of an ExperimentResult into ``out`` (staged)."""
+    s = res.summary()
+    m = res.mission
+    ekf, cc = res.runs["ekf"], res.runs["coulomb"]
+    with staged_output(out) as d:
+        (d / "summary.json").write_text(dumps(s) + "\n")
+        write_timeseries(d / "timeseries.csv", {
+            "t_s": m.t_s, "current_a": m.current_a, "voltage_v": m.voltage_v,
+            "voltage_est_v": res.primary.v_est, "soc_true": m.soc_true, "soc_ekf": ekf.soc,
+            "soc_cc": cc.soc, "soc_ekf_std": np.sqrt(ekf.soc_var), "current_true_a": m.current_true_a,
+            "voltage_true_v": m.voltage_true_v, "speed_mps": m.speed_mps, "duty": m.duty,
+        })
+        if figures:
+            from .. import figures as F
+            bp = res.cfg.battery
+            preds = [p.to_dict() | {"_alpha": p.extra.get("_alpha")} for p in res.primary.predictions]
+            dec = next((e["t_s"] for e in s["events"] if e["name"] == EV_DECISION), None)
+            F.write_all(d, ocv=OCV(bp), soc_svt=m.soc_svt, svt_v=res.cfg.prognosis.svt_v_per_cell * bp.cells,
+                        eod_v=bp.v_eod_per_cell * bp.cells, t_s=m.t_s, current_a=m.current_a,
+                        voltage_v=m.voltage_v, voltage_est_v=res.primary.v_est,
+                        soc_curves={"true SoC": m.soc_true, "EKF": ekf.soc, "Coulomb counting": cc.soc},
+                        soc_for_fig8=m.soc_true, predictions=preds, soc_est_primary=res.primary.soc,
+                        true_fe_s=m.true_fe_s, pos_m=m.pos_m, decision_t_s=dec)
+    return s
+
+
+def run(a) -> int:
+    cfg = load_config(a.config)
+    truth = truth_from_args(a)
+    res = run_experiment(cfg, truth, seed=a.seed, noise=a.noise)
+    if a.out:
+        s = write_report(a.out, res, figures=not a.no_figures)
+    else:
+        s = res.summary()
+    if a.json:
+        sys.stdout.write(dumps(s) + "\n")
+    else:
+        print(format_table(s, cfg.estimator.kind))
+        print(f"SoC RMSE: EKF {s['soc_rmse']['ekf']:.4f}, Coulomb counting {s['soc_rmse']['coulomb']:.4f}")
+        for e in s["events"]:
+            print(f"event at {e['t_s']:7.1f} s: {e['name']}")
+        if a.out:
+            print(f"report written to {a.out}")
+    return 0

@@ -1,0 +1,175 @@
+"""SoC estimators: Coulomb counting (eq. 1) and the EKF of eq. 14 / Algorithm 1.
+
+Both take samples ``(t_s, v_batt_v, i_draw_a)``: time in float seconds (from the
+message header stamps), terminal voltage in volts, discharge-positive current in
+amperes.  The sample time comes from the data, so irregular and low-rate input
+works; the state is propagated with the current of the previous sample held over
+the interval (zero-order hold, ``x_k^- = f(x_{k-1}, u_{k-1})`` in Algorithm 1).
+
+The RC pair is discretised exactly (``a = exp(-Ts / (R_d C_d))``); forward Euler
+as in eq. 14 is its first-order expansion and is unstable for Ts > 2 R_d C_d,
+which a 1 Hz log with a gap would hit.
+
+Unusable samples (non-finite or non-positive voltage, non-finite current or time,
+time not increasing) are skipped and counted in :attr:`skipped`, never folded into
+the estimate.
+"""
+from __future__ import annotations
+
+import math
+from collections import Counter
+from dataclasses import dataclass
+
+from .battery import OCV
+from .params import BatteryParams, EstimatorParams
+
+
+@dataclass
+class Estimate:
+    t_s: float
+    soc: float
+    soc_var: float
+    v_d: float
+    v_est_v: float  # model terminal voltage with the posterior state
+
+
+class _Base:
+    """Time handling and skip accounting shared by both estimators."""
+
+    def __init__(self, battery: BatteryParams, est: EstimatorParams):
+        self.battery = battery
+        self.est = est
+        self.capacity_as = 3600.0 * battery.capacity_total_ah
+        self.ocv = OCV(battery)
+        self.skipped: Counter = Counter()
+        self.gaps = 0
+        self.samples = 0
+        self.t_last: float | None = None
+        self.i_last = 0.0
+
+    def _usable(self, t_s: float, v: float, i: float) -> str | None:
+        if not (math.isfinite(t_s)):
+            return "bad_time"
+        if not math.isfinite(v) or v <= 0.0:
+            return "bad_voltage"
+        if not math.isfinite(i):
+            return "bad_current"
+        if self.t_last is not None and t_s <= self.t_last:
+            return "non_increasing_time"
+        return None
+
+    def reset_time(self) -> None:
+        """Forget the last stamp (after a jump back in time the next sample restarts the clock)."""
+        self.t_last = None
+
+
+class CoulombCounter(_Base):
+    """SoC(t) = SoC(t0) - 1/(3600 C_T) * integral I dt   (eq. 1)."""
+
+    def __init__(self, battery: BatteryParams, est: EstimatorParams, initial_soc: float | None = None):
+        super().__init__(battery, est)
+        self.soc = est.initial_soc if initial_soc is None else float(initial_soc)
+
+    def update(self, t_s: float, v: float, i: float) -> Estimate | None:
+        why = self._usable(t_s, v, i)
+        if why:
+            self.skipped[why] += 1
+            return None
+        if self.t_last is not None:
+            dt = t_s - self.t_last
+            if dt > self.est.max_dt_s:
+                self.gaps += 1
+            s = self.soc - self.i_last * dt / self.capacity_as
+            self.soc = 0.0 if s < 0.0 else (1.0 if s > 1.0 else s)
+        self.t_last = t_s
+        self.i_last = i
+        self.samples += 1
+        return Estimate(t_s, self.soc, 0.0, 0.0, self.ocv.voltage(self.soc) - self.battery.r_int_ohm * i)
+
+
+class BatteryEKF(_Base):
+    """Two-state EKF on x = [SoC, V_d] (eq. 14), written out in scalar floats.
+
+    The 2x2 algebra is expanded by hand: the filter runs at up to 100 Hz on small
+    companion computers and over whole logs in replay, and numpy's per-call
+    overhead (~10 us) would dominate a 2-state update.  ``tests/test_ekf.py``
+    checks it against filterpy's ExtendedKalmanFilter step by step.
+
+    Q is given per ``q_ref_dt_s`` (paper: per Ts = 10 ms) and scaled by dt/q_ref_dt_s,
+    i.e. treated as a continuous-time noise density, so 1 Hz input is not
+    under-trusted 100-fold.
+    """
+
+    def __init__(self, battery: BatteryParams, est: EstimatorParams, initial_soc: float | None = None):
+        super().__init__(battery, est)
+        self.soc = est.initial_soc if initial_soc is None else float(initial_soc)
+        self.v_d = 0.0
+        self.p00 = est.initial_soc_std ** 2
+        self.p01 = 0.0
+        self.p11 = est.initial_vd_std_v ** 2
+        q_soc, q_vd, r = est.effective_covariances()
+        self._qs = q_soc / est.q_ref_dt_s
+        self._qv = q_vd / est.q_ref_dt_s
+        self.r = r
+        self.r_int = battery.r_int_ohm
+        self.r_d = battery.r_d_ohm
+        self.tau = battery.r_d_ohm * battery.c_d_f
+        self.last_innovation = 0.0
+
+    def predict(self, dt: float, i: float) -> None:
+        a = math.exp(-dt / self.tau)
+        self.soc -= i * dt / self.capacity_as
+        self.v_d = a * self.v_d + (1.0 - a) * self.r_d * i
+        self.p00 += self._qs * dt
+        self.p01 *= a
+        self.p11 = a * a * self.p11 + self._qv * dt
+
+    def correct(self, v: float, i: float) -> None:
+        s = self.soc
+        c0 = self.ocv.slope(s)  # C = [dOCV/dSoC, -1]
+        h = self.ocv.voltage(s) - self.v_d - self.r_int * i
+        p00, p01, p11 = self.p00, self.p01, self.p11
+        pc0 = p00 * c0 - p01  # P C^T
+        pc1 = p01 * c0 - p11
+        S = c0 * pc0 - pc1 + self.r  # C P C^T + R
+        k0 = pc0 / S
+        k1 = pc1 / S
+        y = v - h
+        self.last_innovation = y
+        s += k0 * y
+        self.v_d += k1 * y
+        # P = P - K S K^T: the symmetric form of (I - K C) P; it keeps P symmetric
+        # by construction (Joseph's form costs 3x more and buys nothing at 2 states).
+        self.p00 = max(p00 - k0 * k0 * S, 1e-14)
+        self.p01 = p01 - k0 * k1 * S
+        self.p11 = max(p11 - k1 * k1 * S, 1e-14)
+        # the SoC is physically bounded; clamping keeps a bad sample from
+        # driving the OCV polynomial outside its fitted range
+        self.soc = 0.0 if s < 0.0 else (1.0 if s > 1.0 else s)
+
+    def update(self, t_s: float, v: float, i: float) -> Estimate | None:
+        why = self._usable(t_s, v, i)
+        if why:
+            self.skipped[why] += 1
+            return None
+        if self.t_last is not None:
+            dt = t_s - self.t_last
+            if dt > self.est.max_dt_s:
+                self.gaps += 1
+            self.predict(dt, self.i_last)
+        self.correct(v, i)
+        self.t_last = t_s
+        self.i_last = i
+        self.samples += 1
+        return Estimate(t_s, self.soc, self.p00, self.v_d,
+                        self.ocv.voltage(self.soc) - self.v_d - self.r_int * i)
+
+
+def make_estimator(battery: BatteryParams, est: EstimatorParams, kind: str | None = None,
+                   initial_soc: float | None = None):
+    kind = kind or est.kind
+    if kind == "ekf":
+        return BatteryEKF(battery, est, initial_soc)
+    if kind == "coulomb":
+        return CoulombCounter(battery, est, initial_soc)
+    raise ValueError(f"estimator.kind = {kind!r}: allowed 'ekf', 'coulomb'")

@@ -1,0 +1,61 @@
+"""The paper's experiment (Sec. 5): the mission with both estimators and both polynomial orders."""
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+
+from .metrics import rmse
+from .mission import MissionResult, Truth, simulate_mission
+from .params import Config
+from .pipeline import OfflineRun, run_offline
+
+ESTIMATORS = ("ekf", "coulomb")
+ORDERS = (1, 2)
+
+
+@dataclass
+class ExperimentResult:
+    cfg: Config
+    mission: MissionResult
+    runs: dict[str, OfflineRun]  # by estimator kind
+    seed: int
+    noise: bool
+
+    @property
+    def primary(self) -> OfflineRun:
+        return self.runs[self.cfg.estimator.kind]
+
+    def summary(self) -> dict:
+        m = self.mission
+        preds = []
+        for kind in ESTIMATORS:
+            preds.extend(p.to_dict() for p in self.runs[kind].predictions)
+        preds.sort(key=lambda p: (p["t_s"], p["estimator"] != self.cfg.estimator.kind, p["order"]))
+        return {
+            "true_fe_s": m.true_fe_s,
+            "true_eod_s": m.true_eod_s,
+            "soc_svt": m.soc_svt,
+            "soc_eod": m.soc_eod,
+            "duration_s": float(m.t_s[-1]) if len(m) else 0.0,
+            "samples": len(m),
+            "soc_rmse": {"ekf": rmse(self.runs["ekf"].soc, m.soc_true),
+                         "coulomb": rmse(self.runs["coulomb"].soc, m.soc_true)},
+            "estimator": self.cfg.estimator.kind,
+            "predictions": preds,
+            "events": [e.to_dict() for e in self.primary.events],
+            "events_by_estimator": {k: [e.to_dict() for e in r.events] for k, r in self.runs.items()},
+            "saturated_samples": m.saturated_samples,
+            "parameters": {**self.cfg.to_dict(),
+                           "truth": {"soh": m.truth.soh, "resistance_scale": m.truth.resistance_scale,
+                                     "initial_soc": m.truth.initial_soc},
+                           "seed": self.seed, "noise": self.noise},
+        }
+
+
+def run_experiment(cfg: Config, truth: Truth | None = None, seed: int = 0, noise: bool | None = None,
+                   estimators=ESTIMATORS, orders=ORDERS) -> ExperimentResult:
+    noise_on = cfg.noise.enabled if noise is None else noise
+    m = simulate_mission(cfg, truth, seed=seed, noise=noise_on)
+    runs = {k: run_offline(cfg, m.t_s, m.voltage_v, m.current_a, k, orders) for k in estimators}
+    return ExperimentResult(cfg, m, runs, seed, noise_on)

@@ -1,0 +1,183 @@
+"""The paper's hexarotor mission (Sec. 5, Fig. 12-13): take-off to 20 m, then a circle.
+
+The vehicle climbs vertically to ``altitude_m``, then flies a circle of radius
+``radius_m`` (785,400 m^2 for 500 m) with the cruise speed stepping through
+``speed_profile_mps`` every ``segment_s`` (ramped at ``accel_mps2``): these speed
+changes are what make the current vary in the paper's Fig. 13a.  It flies until
+the true SoC reaches the SoC of the SVT (or the EoD), plus ``extra_time_s``.
+
+Truth-only options model a reality the estimator does not know: ``true_soh``,
+``true_resistance_scale`` and ``true_initial_soc``.  Measurement noise is seeded.
+"""
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+
+import numpy as np
+
+from .battery import LiPoBattery
+from .params import Config
+from .prognosis import eod_soc, svt_soc
+from .propulsion import Hexarotor
+
+
+@dataclass
+class Truth:
+    """What only the simulator knows."""
+    soh: float = 1.0
+    resistance_scale: float = 1.0
+    initial_soc: float = 1.0
+
+    def __post_init__(self):
+        from .params import ParameterError
+        if not (0.0 < self.soh <= 1.0) or not math.isfinite(self.soh):
+            raise ParameterError(f"true_soh = {self.soh!r} is out of range: allowed (0, 1]")
+        if not (0.0 < self.resistance_scale <= 10.0):
+            raise ParameterError(f"true_resistance_scale = {self.resistance_scale!r} is out of range: allowed (0, 10]")
+        if not (0.0 < self.initial_soc <= 1.0):
+            raise ParameterError(f"true_initial_soc = {self.initial_soc!r} is out of range: allowed (0, 1]")
+
+
+@dataclass
+class MissionResult:
+    t_s: np.ndarray
+    current_a: np.ndarray  # measured, discharge-positive
+    voltage_v: np.ndarray  # measured
+    current_true_a: np.ndarray
+    voltage_true_v: np.ndarray
+    soc_true: np.ndarray
+    pos_m: np.ndarray  # (n, 3)
+    speed_mps: np.ndarray
+    omega_rad_s: np.ndarray
+    duty: np.ndarray
+    true_fe_s: float | None  # truth reaches the SVT
+    true_eod_s: float | None
+    soc_svt: float
+    soc_eod: float
+    saturated_samples: int
+    truth: Truth
+
+    def __len__(self):
+        return len(self.t_s)
+
+
+class Trajectory:
+    """Kinematics of the mission: position, velocity and acceleration at time t."""
+
+    def __init__(self, cfg: Config):
+        m = cfg.mission
+        self.m = m
+        self.climb_s = m.altitude_m / m.climb_rate_mps
+        self.hover_s = 5.0
+        self.t_cruise = self.climb_s + self.hover_s
+        self.speed = 0.0
+        self.theta = 0.0
+        self.t_prev = 0.0
+
+    def target_speed(self, t: float) -> float:
+        if t < self.t_cruise:
+            return 0.0
+        k = int((t - self.t_cruise) // self.m.segment_s)
+        return self.m.speed_profile_mps[k % len(self.m.speed_profile_mps)]
+
+    def step(self, t: float, dt: float):
+        """Returns (pos, vel, acc, speed) at t, advancing the internal speed state by dt."""
+        m = self.m
+        r = m.radius_m
+        # vertical: trapezoid-free smooth climb (cosine velocity profile)
+        if t < self.climb_s:
+            vz = m.climb_rate_mps * math.sin(math.pi * t / self.climb_s) ** 2 * 2.0
+            az = m.climb_rate_mps * 2.0 * math.pi / self.climb_s * math.sin(2 * math.pi * t / self.climb_s)
+            z = m.altitude_m * (t / self.climb_s - math.sin(2 * math.pi * t / self.climb_s) / (2 * math.pi))
+        else:
+            vz = az = 0.0
+            z = m.altitude_m
+        # tangential speed ramps toward the segment's target
+        vt = self.target_speed(t)
+        at = 0.0
+        if dt > 0:
+            dv = vt - self.speed
+            step = m.accel_mps2 * dt
+            if abs(dv) <= step:
+                at = dv / dt
+                self.speed = vt
+            else:
+                at = math.copysign(m.accel_mps2, dv)
+                self.speed += math.copysign(step, dv)
+            self.theta += self.speed * dt / r
+        s = self.speed
+        c, sn = math.cos(self.theta), math.sin(self.theta)
+        pos = (r * c, r * sn, z)
+        vel = (-s * sn, s * c, vz)
+        ac = s * s / r  # centripetal, toward the centre
+        acc = (-at * sn - ac * c, at * c - ac * sn, az)
+        return pos, vel, acc, s
+
+
+def simulate_mission(cfg: Config, truth: Truth | None = None, seed: int = 0,
+                     noise: bool | None = None) -> MissionResult:
+    truth = truth or Truth()
+    bp = cfg.battery.replace(soh=truth.soh)
+    battery = LiPoBattery(bp, soc0=truth.initial_soc, r_scale=truth.resistance_scale)
+    vehicle = Hexarotor(cfg.vehicle)
+    traj = Trajectory(cfg)
+    m = cfg.mission
+    dt = 1.0 / m.sample_rate_hz
+    soc_svt = svt_soc(cfg.battery, cfg.prognosis)
+    soc_eod = eod_soc(cfg.battery)
+    stop_soc = soc_svt if m.stop == "svt" else soc_eod
+    nmax = int(m.max_time_s * m.sample_rate_hz) + 1
+    cap = min(nmax, int(3600 * m.sample_rate_hz))
+    cols = {k: np.empty(cap) for k in ("t", "i", "v", "soc", "speed", "omega", "duty")}
+    pos = np.empty((cap, 3))
+    n = 0
+    t = 0.0
+    true_fe = true_eod = None
+    t_end = None
+    saturated = 0
+    while n < nmax:
+        if n >= cap:
+            cap = min(nmax, cap * 2)
+            for k in cols:
+                cols[k] = np.resize(cols[k], cap)
+            pos = np.resize(pos, (cap, 3))
+        p, vel, acc, speed = traj.step(t, dt if n else 0.0)
+        thrust = vehicle.thrust_needed(*acc, *vel)
+        st = vehicle.solve(battery, thrust, dt, vehicle.parasite_power(*vel))
+        saturated += st.saturated
+        cols["t"][n] = t
+        cols["i"][n] = st.battery_current_a
+        cols["v"][n] = st.battery_voltage_v
+        cols["soc"][n] = battery.soc
+        cols["speed"][n] = speed
+        cols["omega"][n] = st.omega_rad_s
+        cols["duty"][n] = st.duty
+        pos[n] = p
+        n += 1
+        if true_fe is None and battery.soc <= soc_svt:
+            true_fe = t
+        if true_eod is None and battery.soc <= soc_eod:
+            true_eod = t
+        if t_end is None and battery.soc <= stop_soc:
+            t_end = t + m.extra_time_s
+        if t_end is not None and t >= t_end:
+            break
+        if battery.soc <= 0.0:
+            break
+        battery.step(st.battery_current_a, dt)
+        t = n * dt
+    for k in cols:
+        cols[k] = cols[k][:n]
+    pos = pos[:n]
+    noise_on = cfg.noise.enabled if noise is None else noise
+    rng = np.random.default_rng(seed)
+    if noise_on:
+        v_meas = cols["v"] + rng.normal(0.0, cfg.noise.voltage_std_v, n)
+        i_meas = cols["i"] + cfg.noise.current_bias_a + rng.normal(0.0, cfg.noise.current_std_a, n)
+    else:
+        v_meas = cols["v"].copy()
+        i_meas = cols["i"] + cfg.noise.current_bias_a
+    return MissionResult(cols["t"], i_meas, v_meas, cols["i"], cols["v"], cols["soc"], pos,
+                         cols["speed"], cols["omega"], cols["duty"], true_fe, true_eod,
+                         soc_svt, soc_eod, saturated, truth)

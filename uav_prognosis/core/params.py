@@ -1,0 +1,336 @@
+"""Parameters of the models, estimators and prognosis, with units, sources and validation.
+
+Every parameter is a dataclass field whose metadata gives its unit, allowed range
+and source.  Construction validates every field and raises :class:`ParameterError`
+naming the parameter and the allowed range, so nonsense (a capacity <= 0, an SoH
+outside (0, 1], a negative resistance, ...) never reaches the models.
+
+A configuration file (YAML) has one section per dataclass::
+
+    battery:    {capacity_ah: 8.0, cells: 4, ...}
+    vehicle:    {...}
+    mission:    {...}
+    noise:      {...}
+    estimator:  {...}
+    prognosis:  {...}
+
+Unknown sections or keys are refused too, so a typo is not silently ignored.
+"""
+from __future__ import annotations
+
+import dataclasses
+import json
+import math
+import pathlib
+from dataclasses import dataclass, field
+from typing import Any, Mapping
+
+_OCV_DEFAULT = json.loads((pathlib.Path(__file__).with_name("ocv_default.json")).read_text())
+
+
+class ParameterError(ValueError):
+    """A parameter or configuration value is invalid; the message names it."""
+
+
+def _p(default, unit: str, lo=None, hi=None, *, lo_open=False, hi_open=False, doc: str = "",
+       choices=None, factory=None):
+    md = {"unit": unit, "lo": lo, "hi": hi, "lo_open": lo_open, "hi_open": hi_open,
+          "doc": doc, "choices": choices}
+    if factory is not None:
+        return field(default_factory=factory, metadata=md)
+    return field(default=default, metadata=md)
+
+
+def describe_range(md: Mapping[str, Any]) -> str:
+    if md.get("choices"):
+        return "one of " + ", ".join(repr(c) for c in md["choices"])
+    lo, hi = md.get("lo"), md.get("hi")
+    left = "(" if md.get("lo_open") else "["
+    right = ")" if md.get("hi_open") else "]"
+    return f"{left}{'-inf' if lo is None else lo}, {'inf' if hi is None else hi}{right}"
+
+
+def _check_number(name: str, value, md) -> float:
+    if isinstance(value, bool) or not isinstance(value, (int, float)):
+        raise ParameterError(f"{name}: expected a number in {describe_range(md)}, got {value!r}")
+    v = float(value)
+    lo, hi = md.get("lo"), md.get("hi")
+    bad = not math.isfinite(v)
+    if lo is not None and (v < lo or (md.get("lo_open") and v == lo)):
+        bad = True
+    if hi is not None and (v > hi or (md.get("hi_open") and v == hi)):
+        bad = True
+    if bad:
+        unit = f" {md['unit']}" if md.get("unit") and md["unit"] != "1" else ""
+        raise ParameterError(f"{name} = {value!r}{unit} is out of range: allowed {describe_range(md)}")
+    return v
+
+
+class _Validated:
+    """Mixin: validate every field from its metadata after construction."""
+
+    _section = ""
+
+    def __post_init__(self):
+        for f in dataclasses.fields(self):
+            md = f.metadata
+            name = f"{self._section}.{f.name}" if self._section else f.name
+            value = getattr(self, f.name)
+            if md.get("choices"):
+                if value not in md["choices"]:
+                    raise ParameterError(f"{name} = {value!r} is not allowed: {describe_range(md)}")
+            elif isinstance(f.default, int) and not isinstance(f.default, bool) and f.type in ("int", int):
+                if isinstance(value, bool) or not isinstance(value, int) and not (
+                        isinstance(value, float) and value.is_integer()):
+                    raise ParameterError(f"{name}: expected an integer in {describe_range(md)}, got {value!r}")
+                _check_number(name, value, md)
+                object.__setattr__(self, f.name, int(value))
+            elif isinstance(f.default, bool):
+                if not isinstance(value, bool):
+                    raise ParameterError(f"{name}: expected true or false, got {value!r}")
+            elif isinstance(f.default, (int, float)) and (md.get("lo") is not None or md.get("hi") is not None
+                                                          or md.get("unit")):
+                object.__setattr__(self, f.name, _check_number(name, value, md))
+        self._check()
+
+    def _check(self):  # cross-field checks in subclasses
+        pass
+
+    def replace(self, **changes):
+        return dataclasses.replace(self, **changes)
+
+    def to_dict(self) -> dict:
+        return {f.name: (list(v) if isinstance(v := getattr(self, f.name), tuple) else v)
+                for f in dataclasses.fields(self)}
+
+    @classmethod
+    def doc_table(cls) -> list[tuple[str, str, str, Any, str]]:
+        """(name, unit, range, default, doc) for every field, for documentation."""
+        rows = []
+        for f in dataclasses.fields(cls):
+            d = f.default if f.default is not dataclasses.MISSING else f.default_factory()
+            rows.append((f.name, f.metadata.get("unit", ""), describe_range(f.metadata), d,
+                         f.metadata.get("doc", "")))
+        return rows
+
+
+@dataclass(frozen=True)
+class BatteryParams(_Validated):
+    """Li-Po pack of ``cells`` identical cells in series (eqs. 1-4).
+
+    Defaults: OCV polynomial fitted per cell to the Enertech 0.1C curve by
+    ``scripts/fit_ocv.py``; resistances from the Enertech 0.1C vs 2C effective
+    resistance (~70 mOhm at 2.28 Ah, i.e. ~0.16 Ohm.Ah per cell) scaled to a
+    11 Ah hobby pack cell (~14 mOhm), split into ohmic (8) and RC (5) parts; RC time
+    constant 30 s, typical of Li-Po relaxation after a pulse (paper Fig. 5).
+    """
+    _section = "battery"
+    cells: int = _p(4, "1", 1, 24, doc="cells in series (paper: 4S)")
+    capacity_ah: float = _p(11.0, "Ah", 0, 1000, lo_open=True, doc="C_0, capacity of the new pack")
+    soh: float = _p(1.0, "1", 0, 1, lo_open=True, doc="state of health, C_T = C_0 * SoH (eq. 4)")
+    r_int_ohm: float = _p(0.032, "ohm", 0, 10, doc="pack ohmic resistance R_int (4 x 8 mOhm)")
+    r_d_ohm: float = _p(0.020, "ohm", 0, 10, lo_open=True, doc="pack RC-pair resistance R_d (4 x 5 mOhm)")
+    c_d_f: float = _p(1500.0, "F", 0, 1e7, lo_open=True, doc="pack RC-pair capacitance C_d (tau = R_d C_d = 30 s)")
+    ocv_lambdas: tuple = _p(None, "V", doc="per-cell OCV polynomial lambda_0..lambda_n (eq. 3)",
+                            factory=lambda: tuple(_OCV_DEFAULT["lambdas"]))
+    ocv_lambda_ln: float = _p(_OCV_DEFAULT["lambda_ln"], "V", -1e3, 1e3,
+                              doc="per-cell coefficient of SoC*ln(SoC) (eq. 3 has 1.0)")
+    v_full_per_cell: float = _p(4.2, "V", 2.0, 5.0, doc="full-charge voltage per cell (Li-Po 4.20 V)")
+    v_eod_per_cell: float = _p(3.0, "V", 1.5, 4.5, doc="end of discharge per cell (paper: 12 V for 4S)")
+
+    def _check(self):
+        lam = self.ocv_lambdas
+        if not isinstance(lam, (list, tuple)) or len(lam) < 2 or not all(
+                isinstance(x, (int, float)) and not isinstance(x, bool) and math.isfinite(x) for x in lam):
+            raise ParameterError(f"battery.ocv_lambdas: expected a list of at least 2 finite numbers, got {lam!r}")
+        object.__setattr__(self, "ocv_lambdas", tuple(float(x) for x in lam))
+        if self.v_eod_per_cell >= self.v_full_per_cell:
+            raise ParameterError("battery.v_eod_per_cell must be below battery.v_full_per_cell")
+
+    @property
+    def capacity_total_ah(self) -> float:
+        """C_T = C_0 * SoH (eq. 4)."""
+        return self.capacity_ah * self.soh
+
+
+@dataclass(frozen=True)
+class VehicleParams(_Validated):
+    """Hexarotor airframe, rotors, BLDC motors (eq. 5) and ESCs (eq. 6).
+
+    Reference vehicle: a 3.0 kg hexarotor of the F550/S550 class with 12x4.5"
+    propellers (thrust/drag coefficients from published static-thrust data of
+    such props: k_T ~ 1.2e-5 N s^2, k_Q ~ 1.8e-7 N m s^2) and 700 KV motors
+    (K_E = 60 / (2 pi KV)), chosen so that the nominal mission on the default
+    11 Ah 4S pack reaches the SVT a little after 20 min, as in the paper.
+    """
+    _section = "vehicle"
+    mass_kg: float = _p(3.0, "kg", 0, 100, lo_open=True, doc="take-off mass incl. battery and payload")
+    payload_kg: float = _p(0.0, "kg", 0, 100, doc="extra payload added to mass_kg")
+    rotors: int = _p(6, "1", 1, 16, doc="number of rotors (hexarotor: 6)")
+    k_thrust: float = _p(1.2e-5, "N s^2/rad^2", 0, 1, lo_open=True, doc="rotor thrust T = k_thrust w^2")
+    k_drag_torque: float = _p(1.8e-7, "N m s^2/rad^2", 0, 1, lo_open=True,
+                              doc="rotor drag torque d w^2 (the paper's d)")
+    motor_kv_rpm_per_v: float = _p(700.0, "rpm/V", 0, 1e5, lo_open=True, doc="motor velocity constant")
+    motor_r_ohm: float = _p(0.12, "ohm", 0, 10, doc="equivalent winding resistance R (eq. 5)")
+    motor_j_kgm2: float = _p(6.0e-5, "kg m^2", 0, 1, lo_open=True, doc="rotor + propeller inertia J_TP")
+    motor_damping_nms: float = _p(2.0e-6, "N m s/rad", 0, 1, doc="viscous damping D_f")
+    motor_friction_nm: float = _p(0.004, "N m", 0, 10, doc="friction torque T_fric")
+    esc_efficiency: float = _p(0.95, "1", 0, 1, lo_open=True, doc="ESC power efficiency")
+    drag_area_m2: float = _p(0.05, "m^2", 0, 100, doc="C_d * frontal area of the airframe")
+    air_density_kgm3: float = _p(1.225, "kg/m^3", 0.5, 1.5, doc="air density")
+    avionics_w: float = _p(10.0, "W", 0, 5000, doc="constant avionics/payload electrical power")
+
+    @property
+    def motor_ke(self) -> float:
+        return 60.0 / (2.0 * math.pi * self.motor_kv_rpm_per_v)
+
+
+@dataclass(frozen=True)
+class MissionParams(_Validated):
+    """The paper's mission (Fig. 12): take-off to 20 m, then a circle of 785,400 m^2."""
+    _section = "mission"
+    altitude_m: float = _p(20.0, "m", 0, 1000, lo_open=True, doc="cruise altitude")
+    climb_rate_mps: float = _p(2.0, "m/s", 0, 20, lo_open=True, doc="take-off climb rate")
+    radius_m: float = _p(500.0, "m", 1, 10000, doc="circle radius (pi r^2 = 785,400 m^2)")
+    speed_profile_mps: tuple = _p(None, "m/s", doc="cyclic cruise speeds, one per segment",
+                                  factory=lambda: (8.0, 11.0, 6.0, 10.0, 12.0, 7.0))
+    segment_s: float = _p(60.0, "s", 1, 3600, doc="duration of each speed segment")
+    accel_mps2: float = _p(0.8, "m/s^2", 0, 10, lo_open=True, doc="tangential acceleration between speeds")
+    sample_rate_hz: float = _p(100.0, "Hz", 0, 1000, lo_open=True, doc="sensor rate (paper: Ts = 10 ms)")
+    stop: str = _p("svt", "", choices=("svt", "eod"), doc="end the flight when the truth reaches the SVT or EoD")
+    extra_time_s: float = _p(20.0, "s", 0, 3600, doc="flight continues this long past the stop condition")
+    max_time_s: float = _p(7200.0, "s", 10, 86400, doc="hard limit on the flight duration")
+
+    def _check(self):
+        sp = self.speed_profile_mps
+        if not isinstance(sp, (list, tuple)) or not sp or not all(
+                isinstance(x, (int, float)) and 0 <= x <= 60 for x in sp):
+            raise ParameterError(f"mission.speed_profile_mps: expected speeds in [0, 60] m/s, got {sp!r}")
+        object.__setattr__(self, "speed_profile_mps", tuple(float(x) for x in sp))
+
+
+@dataclass(frozen=True)
+class NoiseParams(_Validated):
+    """Measurement noise of the simulated sensors (seeded)."""
+    _section = "noise"
+    enabled: bool = _p(True, "", doc="add noise to the measured voltage and current")
+    voltage_std_v: float = _p(0.05, "V", 0, 10, doc="pack voltage noise (white, Gaussian)")
+    current_std_a: float = _p(0.3, "A", 0, 100, doc="current noise (white, Gaussian)")
+    current_bias_a: float = _p(0.0, "A", -100, 100, doc="constant current-sensor bias")
+
+
+@dataclass(frozen=True)
+class EstimatorParams(_Validated):
+    """SoC estimator (Coulomb counting, eq. 1; EKF, eq. 14 / Algorithm 1).
+
+    Profiles: ``paper`` uses Q = diag(1e-2, 1e-2), R = 0.1 per Ts = 10 ms step (eq. 15);
+    ``default`` uses noise densities that match the simulated sensors (see README).
+    Process noise is given per ``q_ref_dt_s`` and scaled with the actual sample time,
+    so irregular and low-rate input sees the same continuous-time noise.
+    """
+    _section = "estimator"
+    kind: str = _p("ekf", "", choices=("ekf", "coulomb"), doc="estimator used downstream")
+    profile: str = _p("default", "", choices=("default", "paper", "custom"),
+                      doc="covariance profile; custom uses the q_/r_ values below")
+    initial_soc: float = _p(1.0, "1", 0, 1, doc="SoC the estimator believes at the first sample")
+    initial_soc_std: float = _p(0.3, "1", 0, 1, lo_open=True, doc="EKF initial SoC standard deviation")
+    initial_vd_std_v: float = _p(0.05, "V", 0, 10, lo_open=True, doc="EKF initial V_d standard deviation")
+    q_soc: float = _p(1e-9, "1^2 per q_ref_dt_s", 0, 1, doc="process noise variance of SoC")
+    q_vd: float = _p(1e-6, "V^2 per q_ref_dt_s", 0, 1, doc="process noise variance of V_d")
+    r_v2: float = _p(0.01, "V^2", 0, 100, lo_open=True, doc="measurement noise variance of V_batt")
+    q_ref_dt_s: float = _p(0.01, "s", 0, 10, lo_open=True, doc="sample time Q is specified for")
+    max_dt_s: float = _p(5.0, "s", 0, 3600, lo_open=True,
+                         doc="a gap longer than this is integrated but flagged (counted)")
+
+    PROFILES = {
+        "paper": {"q_soc": 1e-2, "q_vd": 1e-2, "r_v2": 0.1},
+        "default": {"q_soc": 1e-9, "q_vd": 1e-6, "r_v2": 0.01},
+    }
+
+    def effective_covariances(self) -> tuple[float, float, float]:
+        if self.profile == "custom":
+            return self.q_soc, self.q_vd, self.r_v2
+        p = self.PROFILES[self.profile]
+        return p["q_soc"], p["q_vd"], p["r_v2"]
+
+
+@dataclass(frozen=True)
+class PrognosisParams(_Validated):
+    """WLS polynomial prognosis (eqs. 12-13, Algorithm 2) and thresholds."""
+    _section = "prognosis"
+    polynomial_order: int = _p(2, "1", 1, 4, doc="order m of the prediction polynomial (eq. 12)")
+    initial_delay_s: float = _p(30.0, "s", 0, 3600, doc="t_p: samples before it are not fitted")
+    update_period_s: float = _p(60.0, "s", 0.1, 3600, doc="time between predictions (paper: 60 s)")
+    r2_min: float = _p(0.9, "1", 0, 1, doc="lower end of the R^2 gate [r2_min, 1]")
+    svt_v_per_cell: float = _p(3.65, "V", 1.5, 4.5, doc="safety voltage threshold per cell (OCV)")
+    decision_threshold_soc: float = _p(0.6, "1", 0, 1, doc="estimated SoC at which predictions become actionable")
+    horizon_s: float = _p(7200.0, "s", 1, 86400, doc="no crossing within this horizon: no FE")
+    weighting: str = _p("uniform", "", choices=("uniform", "variance"),
+                        doc="WLS weights R^-1: uniform, or 1/Var(SoC) from the EKF")
+
+
+SECTIONS = {
+    "battery": BatteryParams,
+    "vehicle": VehicleParams,
+    "mission": MissionParams,
+    "noise": NoiseParams,
+    "estimator": EstimatorParams,
+    "prognosis": PrognosisParams,
+}
+
+
+@dataclass(frozen=True)
+class Config:
+    battery: BatteryParams = field(default_factory=BatteryParams)
+    vehicle: VehicleParams = field(default_factory=VehicleParams)
+    mission: MissionParams = field(default_factory=MissionParams)
+    noise: NoiseParams = field(default_factory=NoiseParams)
+    estimator: EstimatorParams = field(default_factory=EstimatorParams)
+    prognosis: PrognosisParams = field(default_factory=PrognosisParams)
+
+    def to_dict(self) -> dict:
+        return {k: getattr(self, k).to_dict() for k in SECTIONS}
+
+    def with_overrides(self, overrides: Mapping[str, Mapping[str, Any]]) -> "Config":
+        return config_from_dict(overrides, base=self)
+
+
+def _section_from_dict(name: str, cls, values: Mapping[str, Any], base=None):
+    if not isinstance(values, Mapping):
+        raise ParameterError(f"{name}: expected a mapping of keys, got {type(values).__name__}")
+    known = {f.name for f in dataclasses.fields(cls)}
+    for k in values:
+        if k not in known:
+            raise ParameterError(f"{name}.{k}: unknown key (known: {', '.join(sorted(known))})")
+    base = base if base is not None else cls()
+    return dataclasses.replace(base, **dict(values))
+
+
+def config_from_dict(data: Mapping[str, Any] | None, base: Config | None = None) -> Config:
+    base = base or Config()
+    if data is None:
+        return base
+    if not isinstance(data, Mapping):
+        raise ParameterError("configuration: expected a mapping with sections " + ", ".join(SECTIONS))
+    for k in data:
+        if k not in SECTIONS:
+            raise ParameterError(f"{k}: unknown section (known: {', '.join(SECTIONS)})")
+    parts = {k: _section_from_dict(k, SECTIONS[k], data[k] or {}, getattr(base, k)) for k in data}
+    return dataclasses.replace(base, **parts)
+
+
+def load_config(path: str | pathlib.Path | None, base: Config | None = None) -> Config:
+    """Load a YAML (or JSON) configuration file; raises ParameterError with a clear message."""
+    if path is None:
+        return base or Config()
+    p = pathlib.Path(path)
+    try:
+        text = p.read_text()
+    except OSError as e:
+        raise ParameterError(f"config file {p}: {e.strerror or e}") from None
+    try:
+        import yaml
+        data = yaml.safe_load(text)
+    except Exception as e:  # yaml.YAMLError and friends
+        raise ParameterError(f"config file {p}: not valid YAML: {str(e).splitlines()[0]}") from None
+    return config_from_dict(data if data is not None else {}, base)

@@ -1,0 +1,99 @@
+"""Estimator + prognosis over a stream of samples: the one loop simulate, replay and the nodes share.
+
+``OnlinePipeline.step(t_s, v, i)`` takes one measured sample (time in float seconds
+from the message stamp, pack voltage [V], discharge-positive current [A]) and
+returns the estimate plus any predictions and events made at that sample.  Times
+inside are seconds since the first usable sample.
+
+``run_offline`` runs it over whole arrays (a simulated mission or a log).
+"""
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from .estimators import Estimate, make_estimator
+from .params import Config
+from .prognosis import Event, Prediction, PrognosisEngine
+
+
+@dataclass
+class StepOutput:
+    estimate: Estimate
+    t_rel_s: float
+    predictions: list[Prediction]
+    events: list[Event]
+
+
+class OnlinePipeline:
+    def __init__(self, cfg: Config, estimator_kind: str | None = None, orders=None,
+                 initial_soc: float | None = None, predictors=None):
+        self.cfg = cfg
+        self.kind = estimator_kind or cfg.estimator.kind
+        self.estimator = make_estimator(cfg.battery, cfg.estimator, self.kind, initial_soc)
+        self.engine = PrognosisEngine(cfg.battery, cfg.prognosis, orders, predictors)
+        self.t0: float | None = None
+
+    @property
+    def skipped(self):
+        return self.estimator.skipped
+
+    def step(self, t_s: float, v: float, i: float) -> StepOutput | None:
+        if self.t0 is None:
+            if not math.isfinite(t_s):
+                self.estimator.skipped["bad_time"] += 1
+                return None
+            t_first = t_s
+        else:
+            t_first = self.t0
+        est = self.estimator.update(t_s - t_first, v, i)
+        if est is None:
+            return None
+        if self.t0 is None:
+            self.t0 = t_first
+        preds, events = self.engine.add(est.t_s, est.soc, est.soc_var)
+        for p in preds:
+            p.extra["estimator"] = self.kind
+        return StepOutput(est, est.t_s, preds, events)
+
+
+@dataclass
+class OfflineRun:
+    kind: str
+    t_s: np.ndarray
+    soc: np.ndarray
+    soc_var: np.ndarray
+    v_est: np.ndarray
+    predictions: list[Prediction] = field(default_factory=list)
+    events: list[Event] = field(default_factory=list)
+    skipped: dict = field(default_factory=dict)
+    gaps: int = 0
+
+
+def run_offline(cfg: Config, t_s, v, i, estimator_kind: str | None = None, orders=None,
+                initial_soc: float | None = None, predictors=None, progress=None) -> OfflineRun:
+    """Run the pipeline over arrays; rows of skipped samples hold the last estimate (NaN before)."""
+    pipe = OnlinePipeline(cfg, estimator_kind, orders, initial_soc, predictors)
+    n = len(t_s)
+    soc = np.full(n, np.nan)
+    var = np.full(n, np.nan)
+    vest = np.full(n, np.nan)
+    trel = np.full(n, np.nan)
+    step = pipe.step
+    last = None
+    tl, vl, il = (np.asarray(a, dtype=float).tolist() for a in (t_s, v, i))
+    for k in range(n):
+        out = step(tl[k], vl[k], il[k])
+        if out is not None:
+            last = out.estimate
+            trel[k] = out.t_rel_s
+        if last is not None:
+            soc[k] = last.soc
+            var[k] = last.soc_var
+            vest[k] = last.v_est_v
+        if progress is not None and (k & 0x3FFF) == 0:
+            progress(k, n)
+    return OfflineRun(pipe.kind, trel, soc, var, vest, pipe.engine.predictions, pipe.engine.events,
+                      dict(pipe.skipped), pipe.estimator.gaps)
