@@ -51,6 +51,12 @@ def describe_range(md: Mapping[str, Any]) -> str:
 
 
 def _check_number(name: str, value, md) -> float:
+    if isinstance(value, str):
+        # PyYAML reads exponents without a dot ("1e-9") as strings
+        try:
+            value = float(value)
+        except ValueError:
+            pass
     if isinstance(value, bool) or not isinstance(value, (int, float)):
         raise ParameterError(f"{name}: expected a number in {describe_range(md)}, got {value!r}")
     v = float(value)

@@ -1,0 +1,66 @@
+"""Parameter validation refuses nonsense with a message naming the parameter and range."""
+import pytest
+
+from uav_prognosis.core.params import (BatteryParams, Config, EstimatorParams, MissionParams, ParameterError,
+                                       PrognosisParams, config_from_dict, load_config)
+
+
+@pytest.mark.parametrize("kw, name", [
+    ({"capacity_ah": 0.0}, "battery.capacity_ah"),
+    ({"capacity_ah": -3.0}, "battery.capacity_ah"),
+    ({"soh": 0.0}, "battery.soh"),
+    ({"soh": 1.2}, "battery.soh"),
+    ({"r_int_ohm": -0.01}, "battery.r_int_ohm"),
+    ({"r_d_ohm": -1.0}, "battery.r_d_ohm"),
+    ({"c_d_f": 0.0}, "battery.c_d_f"),
+    ({"cells": 0}, "battery.cells"),
+    ({"cells": 2.5}, "battery.cells"),
+    ({"capacity_ah": float("nan")}, "battery.capacity_ah"),
+    ({"capacity_ah": "ten"}, "battery.capacity_ah"),
+    ({"ocv_lambdas": [1.0]}, "battery.ocv_lambdas"),
+    ({"v_eod_per_cell": 4.3, "v_full_per_cell": 4.2}, "battery.v_eod_per_cell"),
+])
+def test_battery_nonsense_refused(kw, name):
+    with pytest.raises(ParameterError, match=name.replace(".", r"\.")):
+        BatteryParams(**kw)
+
+
+def test_message_gives_allowed_range():
+    with pytest.raises(ParameterError) as e:
+        BatteryParams(soh=1.5)
+    assert "(0, 1]" in str(e.value)
+
+
+def test_other_sections_validate():
+    with pytest.raises(ParameterError, match="estimator.kind"):
+        EstimatorParams(kind="ukf")
+    with pytest.raises(ParameterError, match="prognosis.polynomial_order"):
+        PrognosisParams(polynomial_order=0)
+    with pytest.raises(ParameterError, match="prognosis.update_period_s"):
+        PrognosisParams(update_period_s=0.0)
+    with pytest.raises(ParameterError, match="mission.speed_profile_mps"):
+        MissionParams(speed_profile_mps=[])
+
+
+def test_config_unknown_key_and_section(tmp_path):
+    with pytest.raises(ParameterError, match="battery.capacity: unknown key"):
+        config_from_dict({"battery": {"capacity": 5}})
+    with pytest.raises(ParameterError, match="batery: unknown section"):
+        config_from_dict({"batery": {}})
+    f = tmp_path / "c.yaml"
+    f.write_text("battery:\n  capacity_ah: 5.0\nprognosis:\n  polynomial_order: 1\n")
+    c = load_config(f)
+    assert c.battery.capacity_ah == 5.0 and c.prognosis.polynomial_order == 1
+    assert c.battery.cells == Config().battery.cells  # untouched keys keep defaults
+    f.write_text("battery: [1, 2\n")
+    with pytest.raises(ParameterError, match="not valid YAML"):
+        load_config(f)
+    with pytest.raises(ParameterError, match="config file"):
+        load_config(tmp_path / "missing.yaml")
+
+
+def test_shipped_example_config_loads():
+    import pathlib
+    root = pathlib.Path(__file__).resolve().parents[1]
+    c = load_config(root / "config" / "uav_prognosis.yaml")
+    assert c.to_dict() == Config().to_dict(), "the documented example must state the defaults"
