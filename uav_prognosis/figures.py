@@ -92,16 +92,29 @@ def fig13_current_voltage(path, t_s, current_a, voltage_v, voltage_est_v):
     _save(fig, path)
 
 
-def fig14_soc(path, t_s, curves: dict[str, np.ndarray]):
-    fig, ax = plt.subplots(figsize=(7, 4))
+def fig14_soc(path, t_s, curves: dict[str, np.ndarray], truth_key="true SoC"):
+    """SoC curves; with a truth curve, a second panel shows each estimate's error."""
+    truth = curves.get(truth_key)
+    if truth is None:
+        fig, ax = plt.subplots(figsize=(7, 4))
+        ax2 = None
+    else:
+        fig, (ax, ax2) = plt.subplots(2, 1, figsize=(7, 6), sharex=True, height_ratios=(2, 1))
     for name, y in curves.items():
         t, yy = _dec(np.asarray(t_s) / 60.0, y)
-        ax.plot(t, yy, lw=1.0, label=name)
-    ax.set_xlabel("time [min]")
+        (line,) = ax.plot(t, yy, lw=1.0, label=name)
+        if ax2 is not None and name != truth_key:
+            _, e = _dec(t_s, np.asarray(y) - truth)
+            ax2.plot(t, e, lw=0.8, color=line.get_color(), label=f"{name} - truth")
     ax.set_ylabel("SoC")
     ax.set_title("Fig. 14: SoC, EKF vs Coulomb counting")
     ax.grid(alpha=0.3)
     ax.legend()
+    if ax2 is not None:
+        ax2.set_ylabel("SoC error")
+        ax2.grid(alpha=0.3)
+        ax2.legend()
+    (ax2 or ax).set_xlabel("time [min]")
     _save(fig, path)
 
 
