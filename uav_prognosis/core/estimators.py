@@ -31,6 +31,9 @@ class Estimate:
     soc_var: float
     v_d: float
     v_est_v: float  # model terminal voltage with the posterior state
+    # estimated in flight by the "ekf_health" estimator (core/health.py); None: not estimated
+    capacity_ah: float | None = None  # usable capacity C_T
+    r_int_ohm: float | None = None  # ohmic resistance R_int
 
 
 class _Base:
@@ -172,4 +175,7 @@ def make_estimator(battery: BatteryParams, est: EstimatorParams, kind: str | Non
         return BatteryEKF(battery, est, initial_soc)
     if kind == "coulomb":
         return CoulombCounter(battery, est, initial_soc)
-    raise ValueError(f"estimator.kind = {kind!r}: allowed 'ekf', 'coulomb'")
+    if kind == "ekf_health":
+        from .health import HealthEKF
+        return HealthEKF(battery, est, initial_soc)
+    raise ValueError(f"estimator.kind = {kind!r}: allowed 'ekf', 'coulomb', 'ekf_health'")

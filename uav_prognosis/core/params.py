@@ -235,7 +235,8 @@ class EstimatorParams(_Validated):
     so irregular and low-rate input sees the same continuous-time noise.
     """
     _section = "estimator"
-    kind: str = _p("ekf", "", choices=("ekf", "coulomb"), doc="estimator used downstream")
+    kind: str = _p("ekf", "", choices=("ekf", "coulomb", "ekf_health"),
+                   doc="estimator used downstream (ekf_health: EKF that also estimates R_int and capacity)")
     profile: str = _p("default", "", choices=("default", "paper", "custom"),
                       doc="covariance profile; custom uses the q_/r_ values below")
     initial_soc: float = _p(1.0, "1", 0, 1, doc="SoC the estimator believes at the first sample")

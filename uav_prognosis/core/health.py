@@ -1,0 +1,252 @@
+"""Online battery health: an augmented EKF for SoC, V_d, resistance and capacity.
+
+The pack ages in two ways the prognosis must know about (eq. 4 and the resistances
+of eq. 2): its usable capacity C_T = C_0 * SoH fades, and its resistances grow.
+A pack configured as new but flown aged makes the plain EKF of eq. 14 drift (it
+integrates the current against the wrong capacity and explains the extra sag with
+a wrong SoC), and every prediction built on it is late.
+
+``HealthEKF`` estimates both in flight with the state vector
+
+    x = [SoC, V_d, rho, kappa]
+
+``rho`` [1] scales the configured resistances (R_int = rho R_int0, R_d = rho R_d0:
+aging raises the ohmic and the diffusion resistance together; C_d stays, so the
+RC time constant grows with R_d) and ``kappa`` [1] is
+C_T0 / C_T, the inverse of the capacity relative to the configured one, which
+enters the SoC equation linearly (eq. 1):
+
+    SoC_k+1 = SoC_k - kappa I dt / (3600 C_T0)
+    V_d,k+1 = a V_d,k + (1 - a) rho R_d0 I,          a = exp(-dt / (rho R_d0 C_d))
+    rho, kappa: random walks (slow: they change over cycles, not within a flight)
+    V_batt  = OCV(SoC) - V_d - rho R_int0 I                               (eq. 2)
+
+rho is observable from every change in the current (the instantaneous dV/dI of the
+speed changes); kappa from the SoC drifting away from the one the OCV reads back,
+which takes a few minutes of discharge on the sloped part of the OCV.  Compared to
+the plain EKF the V_d process noise is much lower (``health_q_vd``), otherwise V_d
+would soak up the slow OCV mismatch that makes kappa observable.
+
+The filter runs on block means of voltage and current over ``block_s`` (0.5 s; every
+sample is its own block when the input is slower).  A current sensor's white noise
+has no counterpart in the voltage (the pack responds to the true current), so fed
+sample by sample at 100 Hz -- where the true current hardly moves between samples
+but the noise does -- the filter reads the ohmic term through an errors-in-variables
+regression and rho comes out biased low (about -8 % with 0.3 A noise), dragging the
+SoC and kappa with it.  The block mean keeps the linear V-I relation intact and cuts
+the noise variance by the number of samples; between block updates the reported SoC
+moves on by Coulomb counting with the estimated capacity.  It also makes the filter
+cheap per sample.
+
+Like :class:`BatteryEKF` the 4x4 algebra is expanded by hand on the 10 unique
+elements of the symmetric P (``p01`` = P[0, 1], ...); ``test/test_health.py``
+checks it against a numpy implementation of the same equations.
+"""
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+
+from .estimators import Estimate, _Base
+from .params import BatteryParams, EstimatorParams
+
+#: clamps keeping a bad stretch of data from driving the health states to nonsense
+RHO_RANGE = (0.2, 5.0)
+KAPPA_RANGE = (0.5, 3.0)
+SOC_RANGE = (0.0, 1.2)
+
+
+@dataclass
+class HealthState:
+    """The health part of the state with its covariance (what the model predictor needs)."""
+    soc: float
+    v_d: float
+    rho: float
+    kappa: float
+    cov: tuple  # 3x3 covariance of (soc, rho, kappa), row-major nested tuples
+    capacity_ah: float  # estimated usable capacity C_T
+    capacity_std_ah: float
+    r_int_ohm: float
+    r_int_std_ohm: float
+    r_d_ohm: float
+    soh: float  # C_T / C_0 of the configured new pack
+
+
+class HealthEKF(_Base):
+    """Augmented EKF on x = [SoC, V_d, rho, kappa] (see the module docstring)."""
+
+    kind = "ekf_health"
+
+    def __init__(self, battery: BatteryParams, est: EstimatorParams, initial_soc: float | None = None):
+        super().__init__(battery, est)
+        self.soc = est.initial_soc if initial_soc is None else float(initial_soc)
+        self.v_d = 0.0
+        self.rho = 1.0
+        self.kappa = 1.0
+        h = _health_params(est)
+        self.p00 = est.initial_soc_std ** 2
+        self.p11 = est.initial_vd_std_v ** 2
+        self.p22 = h["initial_r_scale_std"] ** 2
+        self.p33 = h["initial_capacity_std"] ** 2
+        self.p01 = self.p02 = self.p03 = self.p12 = self.p13 = self.p23 = 0.0
+        q_soc, _q_vd, r = est.effective_covariances()
+        self._qs = q_soc / est.q_ref_dt_s
+        self._qv = h["q_vd"] / est.q_ref_dt_s
+        self._qr = h["q_r_scale"]  # per second
+        self._qk = h["q_capacity"]
+        self.r = r
+        self.r_int0 = battery.r_int_ohm
+        self.r_d0 = battery.r_d_ohm
+        self.tau0 = battery.r_d_ohm * battery.c_d_f  # R_d C_d of the configured pack
+        self.last_innovation = 0.0
+        self._v1 = self.ocv.voltage(1.0)
+        self._slope1 = self.ocv.slope(1.0)
+        self.block_s = h["block_s"]
+        self.updates = 0
+        self._sv = self._si = self._q_blk = self._dt_blk = 0.0
+        self._n = 0
+        self._t_blk0 = 0.0
+
+    # -- filter ------------------------------------------------------------------------------
+    def predict(self, dt: float, i: float) -> None:
+        rho = self.rho
+        x = dt / (rho * self.tau0)
+        a = math.exp(-x)
+        g = -i * dt / self.capacity_as  # d SoC' / d kappa
+        vinf = rho * self.r_d0 * i  # V_d settles here
+        hh = (1.0 - a) * self.r_d0 * i + a * x / rho * (self.v_d - vinf)  # d V_d' / d rho
+        self.soc += g * self.kappa
+        self.v_d = a * self.v_d + (1.0 - a) * vinf
+        p00, p01, p02, p03 = self.p00, self.p01, self.p02, self.p03
+        p11, p12, p13, p22, p23, p33 = self.p11, self.p12, self.p13, self.p22, self.p23, self.p33
+        # P' = F P F^T + Q with F = [[1,0,0,g],[0,a,hh,0],[0,0,1,0],[0,0,0,1]]
+        r0_1, r0_2, r0_3 = p01 + g * p13, p02 + g * p23, p03 + g * p33  # row 0 of F P
+        self.p00 = p00 + 2.0 * g * p03 + g * g * p33 + self._qs * dt
+        self.p01 = a * r0_1 + hh * r0_2
+        self.p02 = r0_2
+        self.p03 = r0_3
+        self.p11 = a * a * p11 + 2.0 * a * hh * p12 + hh * hh * p22 + self._qv * dt
+        self.p12 = a * p12 + hh * p22
+        self.p13 = a * p13 + hh * p23
+        self.p22 = p22 + self._qr * dt
+        self.p33 = p33 + self._qk * dt
+
+    def correct(self, v: float, i: float, r: float | None = None) -> None:
+        s = self.soc
+        if s <= 1.0:
+            c0 = self.ocv.slope(s)
+            e = self.ocv.voltage(s)
+        else:  # linear extension above full charge
+            c0 = self._slope1
+            e = self._v1 + c0 * (s - 1.0)
+        c2 = -self.r_int0 * i  # H = [c0, -1, c2, 0]
+        h = e - self.v_d - self.rho * self.r_int0 * i
+        p00, p01, p02, p03 = self.p00, self.p01, self.p02, self.p03
+        p11, p12, p13, p22, p23, p33 = self.p11, self.p12, self.p13, self.p22, self.p23, self.p33
+        u0 = c0 * p00 - p01 + c2 * p02  # P H^T
+        u1 = c0 * p01 - p11 + c2 * p12
+        u2 = c0 * p02 - p12 + c2 * p22
+        u3 = c0 * p03 - p13 + c2 * p23
+        S = c0 * u0 - u1 + c2 * u2 + (self.r if r is None else r)
+        y = v - h
+        self.last_innovation = y
+        f = y / S
+        s += u0 * f
+        v_d = self.v_d + u1 * f
+        rho = self.rho + u2 * f
+        kap = self.kappa + u3 * f
+        # P - K S K^T = P - u u^T / S (symmetric by construction, as in BatteryEKF)
+        iS = 1.0 / S
+        self.p00 = max(p00 - u0 * u0 * iS, 1e-14)
+        self.p01 = p01 - u0 * u1 * iS
+        self.p02 = p02 - u0 * u2 * iS
+        self.p03 = p03 - u0 * u3 * iS
+        self.p11 = max(p11 - u1 * u1 * iS, 1e-14)
+        self.p12 = p12 - u1 * u2 * iS
+        self.p13 = p13 - u1 * u3 * iS
+        self.p22 = max(p22 - u2 * u2 * iS, 1e-14)
+        self.p23 = p23 - u2 * u3 * iS
+        self.p33 = max(p33 - u3 * u3 * iS, 1e-14)
+        # The internal SoC may pass 1 a little (the OCV is extended linearly there; the
+        # reported SoC is clamped).  Clamping the state at 1 would bias the health states: a
+        # full pack sits at the bound, noise pushes the update above it half the time, and each
+        # clamp leaves rho and kappa where an SoC that was then taken back had put them.
+        lo, hi = SOC_RANGE
+        s = lo if s < lo else (hi if s > hi else s)
+        self.soc = s
+        self.v_d = v_d
+        lo, hi = RHO_RANGE
+        self.rho = lo if rho < lo else (hi if rho > hi else rho)
+        lo, hi = KAPPA_RANGE
+        self.kappa = lo if kap < lo else (hi if kap > hi else kap)
+
+    def update(self, t_s: float, v: float, i: float) -> Estimate | None:
+        why = self._usable(t_s, v, i)
+        if why:
+            self.skipped[why] += 1
+            return None
+        if self.t_last is not None:
+            dt = t_s - self.t_last
+            if dt > self.est.max_dt_s:
+                self.gaps += 1
+            self._q_blk += self.i_last * dt  # charge since the last filter update (ZOH, as eq. 1)
+            self._dt_blk += dt
+        self._sv += v
+        self._si += i
+        self._n += 1
+        if self._n == 1 and self.t_last is not None:
+            self._t_blk0 = self.t_last
+        if self.t_last is None or t_s - self._t_blk0 >= self.block_s:
+            self._close_block()
+        self.t_last = t_s
+        self.i_last = i
+        self.samples += 1
+        # between filter updates the SoC moves on by Coulomb counting with the estimated capacity
+        soc = self.soc - self.kappa * self._q_blk / self.capacity_as
+        soc = 0.0 if soc < 0.0 else (1.0 if soc > 1.0 else soc)
+        return Estimate(t_s, soc, self.p00, self.v_d,
+                        self.ocv.voltage(soc) - self.v_d - self.rho * self.r_int0 * i,
+                        capacity_ah=self.battery.capacity_total_ah / self.kappa,
+                        r_int_ohm=self.rho * self.r_int0)
+
+    def _close_block(self) -> None:
+        """One EKF step with the block's mean voltage and current (see ``block_s``)."""
+        n = self._n
+        if self._dt_blk > 0.0:
+            self.predict(self._dt_blk, self._q_blk / self._dt_blk)
+        self.correct(self._sv / n, self._si / n, self.r / n)
+        self.updates += 1
+        self._sv = self._si = self._q_blk = self._dt_blk = 0.0
+        self._n = 0
+
+    # -- health read-out ---------------------------------------------------------------------
+    def health_state(self) -> HealthState:
+        k = self.kappa
+        cap0 = self.battery.capacity_total_ah
+        cap = cap0 / k
+        cap_std = cap0 * math.sqrt(self.p33) / (k * k)
+        cov = ((self.p00, self.p02, self.p03), (self.p02, self.p22, self.p23), (self.p03, self.p23, self.p33))
+        return HealthState(min(self.soc, 1.0), self.v_d, self.rho, k, cov, cap, cap_std, self.rho * self.r_int0,
+                           math.sqrt(self.p22) * self.r_int0, self.rho * self.r_d0,
+                           cap / self.battery.capacity_ah)
+
+
+#: health-filter tuning, used unless EstimatorParams carries its own ``health_*`` fields
+HEALTH_DEFAULTS = {
+    "q_vd": 1e-9,  # V^2 per q_ref_dt_s (plain EKF default: 1e-6)
+    "q_r_scale": 1e-8,  # 1/s random walk of rho
+    "q_capacity": 1e-9,  # 1/s random walk of kappa
+    "initial_r_scale_std": 0.3,  # prior: resistance within about +-30 % of the configured one
+    "initial_capacity_std": 0.1,  # prior: capacity within about +-10 %
+    "block_s": 0.5,  # s: the filter runs on block means of V and I over this long (see below)
+}
+
+
+def _health_params(est: EstimatorParams) -> dict:
+    return {k: getattr(est, "health_" + k, d) for k, d in HEALTH_DEFAULTS.items()}
+
+
+def health_of(estimator) -> HealthState | None:
+    """The health state of an estimator that has one (``ekf_health``), else None."""
+    f = getattr(estimator, "health_state", None)
+    return f() if f is not None else None
