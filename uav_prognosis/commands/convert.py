@@ -1,0 +1,49 @@
+"""``uav-prognosis convert INPUT OUTPUT_BAG``: any supported log to a rosbag2 of BatteryState.
+
+The bag holds ``sensor_msgs/msg/BatteryState`` on ``battery_state`` (``--topic-out``)
+with ``header.stamp`` on the log's own clock (the bag's receive time equals the
+stamp), the current **negative while discharging** as the message defines it,
+``design_capacity`` = C_0, ``cell_voltage`` per cell (NaN per cell when only the
+count is known) and ``power_supply_technology`` from ``--chemistry``.  Play it into
+the nodes with ``bag_player`` (or ``ros2 bag play`` on a full ROS install).
+"""
+from __future__ import annotations
+
+import sys
+
+from ..logs import read_log
+from ..logs.rosbag import STORAGES, write_battery_bag
+from .replay import add_input_args
+
+
+def register(sub) -> None:
+    p = sub.add_parser("convert", help="convert a flight log to a rosbag2 of sensor_msgs/BatteryState",
+                       description=__doc__)
+    add_input_args(p)
+    p.add_argument("output", metavar="OUTPUT_BAG", help="bag directory to create (must not exist)")
+    p.add_argument("--storage", choices=STORAGES, default="sqlite3", help="rosbag2 storage (default sqlite3)")
+    p.add_argument("--topic-out", default="battery_state", help="topic to write (default battery_state)")
+    p.add_argument("--cells", type=int, metavar="N", help="cell count to record (default: from the log)")
+    p.add_argument("--capacity-ah", type=float, metavar="X", help="design capacity to record (default: from the log)")
+    p.add_argument("--chemistry", choices=("lipo", "lihv", "liion"), help="technology to record")
+    p.set_defaults(func=run)
+
+
+def run(a) -> int:
+    log = read_log(a.input, a.format, a.topic, a.instance)
+    if a.cells is not None:
+        if not 1 <= a.cells <= 24:
+            raise ValueError(f"--cells = {a.cells} is out of range: allowed [1, 24]")
+        log.cells = a.cells
+        if log.cell_voltage_v is not None and log.cell_voltage_v.shape[1] != a.cells:
+            log.cell_voltage_v = None
+    if a.capacity_ah is not None:
+        if not 0 < a.capacity_ah <= 1000:
+            raise ValueError(f"--capacity-ah = {a.capacity_ah} is out of range: allowed (0, 1000]")
+        log.capacity_ah = a.capacity_ah
+    for w in log.warnings:
+        print(f"warning: {w}", file=sys.stderr)
+    n = write_battery_bag(a.output, log, a.storage, a.topic_out, chemistry=a.chemistry)
+    print(f"wrote {n} BatteryState messages ({log.duration_s:.1f} s) on {a.topic_out} to {a.output} "
+          f"({a.storage})")
+    return 0

@@ -1,0 +1,295 @@
+"""``uav-prognosis replay INPUT``: the estimator and prognosis over a recorded flight, as fast as possible.
+
+The log (rosbag2, PX4 ULog, ArduPilot DataFlash, Airdata CSV, plain CSV or a cycler
+CSV; see :mod:`uav_prognosis.logs`) is read into time, voltage and discharge-positive
+current and run through the same pipeline as ``simulate`` and the nodes
+(:func:`uav_prognosis.core.pipeline.run_offline`).
+
+Where the pack description comes from, first match wins:
+
+- cells:     ``--cells``, ``battery.cells`` in ``--config``, the log (cell count or
+             cell voltages), else the only cell count the first resting voltage allows.
+- capacity:  ``--capacity-ah``, ``battery.capacity_ah`` in ``--config``, the log
+             (``BATT_CAPACITY``, ULog ``capacity``, BatteryState ``design_capacity``);
+             there is no silent default: without one the command stops.
+- OCV:       ``--chemistry``, an OCV in ``--config`` (e.g. from ``uav-prognosis fit``),
+             the log's chemistry, else ``lipo``.
+- initial SoC: ``--initial-soc``, ``estimator.initial_soc`` in ``--config``, else the
+             first resting voltage through the OCV.
+
+Times in the summary are seconds since the first sample of the log.
+"""
+from __future__ import annotations
+
+import math
+import sys
+
+import numpy as np
+
+from ..cli import UserError
+from ..core import chemistry
+from ..core.battery import OCV
+from ..core.params import Config, ParameterError, load_config
+from ..core.pipeline import run_offline
+from ..core.prognosis import EV_DECISION, svt_soc
+from ..logs import FORMATS, BatteryLog, read_log
+from ..report import dumps, staged_output, write_timeseries
+
+#: a sample is "at rest" when |I| is below this many amperes per Ah of capacity, or 0.5 A
+REST_C_RATE = 0.05
+REST_MIN_A = 0.5
+
+
+def add_input_args(p) -> None:
+    """INPUT and the options that say how to read it (replay, convert, fit)."""
+    p.add_argument("input", metavar="INPUT", help="log file or rosbag2 directory")
+    p.add_argument("--format", choices=FORMATS, help="input format (default: detected)")
+    p.add_argument("--topic", help="rosbag2: the BatteryState topic (default: the only one)")
+    p.add_argument("--instance", type=int, metavar="N", help="ulog/dataflash: battery instance (default: first)")
+
+
+def add_pack_args(p) -> None:
+    p.add_argument("--config", metavar="FILE", help="YAML configuration (sections battery, estimator, prognosis, ...)")
+    p.add_argument("--capacity-ah", type=float, metavar="X", help="pack capacity C_0 [Ah] (default: from the log)")
+    p.add_argument("--cells", type=int, metavar="N", help="cells in series (default: from the log)")
+    p.add_argument("--chemistry", choices=chemistry.CHEMISTRIES,
+                   help="OCV preset: lipo (4.20 V full), lihv (4.35 V full), liion (default: lipo)")
+
+
+def register(sub) -> None:
+    p = sub.add_parser("replay", help="run the estimator and prognosis over a recorded flight log",
+                       description=__doc__, formatter_class=__import__("argparse").RawDescriptionHelpFormatter)
+    add_input_args(p)
+    add_pack_args(p)
+    p.add_argument("--initial-soc", type=float, metavar="X",
+                   help="SoC at the first sample (default: first resting voltage through the OCV)")
+    g = p.add_mutually_exclusive_group()
+    g.add_argument("--svt-v-per-cell", type=float, metavar="V", help="safety voltage threshold per cell (OCV)")
+    g.add_argument("--threshold-soc", type=float, metavar="X", help="predict the time to this SoC instead of the SVT")
+    p.add_argument("--out", metavar="DIR", help="write summary.json, timeseries.csv and figures here")
+    p.add_argument("--json", action="store_true", help="print the summary as JSON to stdout")
+    p.add_argument("--no-figures", action="store_true", help="skip the PNG figures")
+    p.add_argument("--no-progress", action="store_true", help="no progress bar even on a terminal")
+    p.set_defaults(func=run)
+
+
+def explicit_keys(path) -> dict[str, set]:
+    """Which keys a config file sets (so the log's own values only fill in what it leaves open)."""
+    if path is None:
+        return {}
+    import yaml
+    try:
+        data = yaml.safe_load(open(path).read()) or {}
+    except Exception:
+        return {}  # load_config reports the real error
+    return {k: set(v) for k, v in data.items() if isinstance(v, dict)} if isinstance(data, dict) else {}
+
+
+def _resting_voltage(log: BatteryLog, capacity_ah: float) -> tuple[float, float, bool]:
+    """(voltage, current, at_rest) of the first resting stretch (up to 5 s), or of the first sample."""
+    thr = max(REST_MIN_A, REST_C_RATE * capacity_ah) if capacity_ah else REST_MIN_A
+    rest = np.abs(log.current_a) <= thr
+    if rest[0]:
+        k = int(np.argmin(rest)) if not rest.all() else len(rest)
+        sel = slice(0, k)
+        within = log.t_s[sel] <= log.t_s[0] + 5.0
+        v = log.voltage_v[sel][within]
+        i = log.current_a[sel][within]
+        return float(np.median(v)), float(np.median(i)), True
+    return float(log.voltage_v[0]), float(log.current_a[0]), False
+
+
+def infer_cells(v_rest: float, v_full_cell: float) -> list[int]:
+    return [n for n in range(1, 25) if 3.3 <= v_rest / n <= v_full_cell + 0.05]
+
+
+def _first(key: str, cli_value, config_keys: set, log_value):
+    """(value to set or None to keep the config's, source or None if nothing gives it)."""
+    if cli_value is not None:
+        return cli_value, "--" + key.replace("_", "-")
+    if key in config_keys:
+        return None, "config"
+    if log_value:
+        return log_value, f"log ({log_value:g})"
+    return None, None
+
+
+def prepare(log: BatteryLog, a) -> tuple[Config, float, list[str], dict]:
+    """The configuration for a log from the options ``a``; returns (cfg, initial_soc, notes, sources)."""
+    cfg = load_config(getattr(a, "config", None))
+    exp = explicit_keys(getattr(a, "config", None))
+    bexp = exp.get("battery", set())
+    notes: list[str] = []
+    src: dict = {}
+    b = cfg.battery
+    chem = getattr(a, "chemistry", None)
+    if chem:
+        b = chemistry.apply(b, chem)
+        src["ocv"] = f"--chemistry {chem}"
+    elif "ocv_lambdas" in bexp:
+        src["ocv"] = "config"
+    elif log.chemistry:
+        b = chemistry.apply(b, log.chemistry)
+        src["ocv"] = f"log ({log.chemistry})"
+    else:
+        src["ocv"] = "default (lipo)"
+    cap, src["capacity_ah"] = _first("capacity_ah", getattr(a, "capacity_ah", None), bexp, log.capacity_ah)
+    if src["capacity_ah"] is None:
+        raise UserError(f"{log.source}: the log does not state the pack capacity; pass --capacity-ah "
+                        f"(or battery.capacity_ah in --config)")
+    if cap is not None:
+        b = b.replace(capacity_ah=cap)
+    if log.soh and "soh" not in bexp:
+        b = b.replace(soh=min(1.0, log.soh))
+        src["soh"] = f"log ({log.soh:.3f})"
+    v_rest, i_rest, at_rest = _resting_voltage(log, b.capacity_ah)
+    cells, src["cells"] = _first("cells", getattr(a, "cells", None), bexp, log.cells)
+    if src["cells"] is None:
+        cand = infer_cells(v_rest, b.v_full_per_cell)
+        if len(cand) != 1:
+            opts = " or ".join(f"{n}S at {v_rest / n:.2f} V/cell" for n in cand) or "no cell count fits"
+            raise UserError(f"{log.source}: the log does not state the cell count and {v_rest:.2f} V does not "
+                            f"tell it ({opts}); pass --cells")
+        cells = cand[0]
+        src["cells"] = f"inferred from the first voltage {v_rest:.2f} V"
+        notes.append(f"cell count not in the log: {cells}S inferred from the first voltage {v_rest:.2f} V "
+                     f"({v_rest / cells:.2f} V/cell)")
+    if cells is not None:
+        b = b.replace(cells=cells)
+    if v_rest / b.cells > b.v_full_per_cell + 0.1:
+        notes.append(f"the first voltage {v_rest / b.cells:.2f} V/cell is above the full-charge "
+                     f"{b.v_full_per_cell:.2f} V/cell of the OCV: wrong --cells or --chemistry?")
+    # threshold
+    pr = cfg.prognosis
+    if getattr(a, "svt_v_per_cell", None) is not None:
+        pr = pr.replace(svt_v_per_cell=a.svt_v_per_cell)
+    elif getattr(a, "threshold_soc", None) is not None:
+        x = a.threshold_soc
+        if not (isinstance(x, float) and 0.0 < x < 1.0):
+            raise ParameterError(f"--threshold-soc = {x!r} is out of range: allowed (0, 1)")
+        # the prognosis maps a per-cell OCV to SoC; hand it the OCV of that SoC
+        pr = pr.replace(svt_v_per_cell=OCV(b).voltage(x) / b.cells)
+    cfg = Config(battery=b, vehicle=cfg.vehicle, mission=cfg.mission, noise=cfg.noise,
+                 estimator=cfg.estimator, prognosis=pr)
+    # initial SoC
+    ocv = OCV(b)
+    if getattr(a, "initial_soc", None) is not None:
+        soc0 = a.initial_soc
+        if not (0.0 <= soc0 <= 1.0) or not math.isfinite(soc0):
+            raise ParameterError(f"--initial-soc = {soc0!r} is out of range: allowed [0, 1]")
+        src["initial_soc"] = "--initial-soc"
+    elif "initial_soc" in exp.get("estimator", set()):
+        soc0 = cfg.estimator.initial_soc
+        src["initial_soc"] = "config"
+    else:
+        if at_rest:
+            v_ocv = v_rest + b.r_int_ohm * i_rest
+            src["initial_soc"] = f"first resting voltage {v_rest:.3f} V"
+        else:
+            v_ocv = v_rest + (b.r_int_ohm + b.r_d_ohm) * i_rest
+            src["initial_soc"] = f"first sample {v_rest:.3f} V + (R_int + R_d) * {i_rest:.2f} A"
+            notes.append(f"the log does not start at rest ({i_rest:.2f} A): initial SoC from the first "
+                         f"voltage corrected by (R_int + R_d) * I")
+        soc0 = ocv.soc_from_voltage(v_ocv)
+        lo, hi = ocv.voltage(0.0), ocv.voltage(1.0)
+        if at_rest and (v_ocv > hi + 0.05 * b.cells or v_ocv < lo - 0.05 * b.cells):
+            notes.append(f"the first voltage {v_ocv:.2f} V is outside the OCV range [{lo:.2f}, {hi:.2f}] V "
+                         f"of the {b.cells}S pack: initial SoC clamped to {soc0:.2f}")
+    return cfg, float(soc0), notes, src
+
+
+class ProgressBar:
+    def __init__(self, stream=sys.stderr, width=30):
+        self.stream, self.width, self.shown = stream, width, False
+
+    def __call__(self, k: int, n: int) -> None:
+        f = k / max(n, 1)
+        fill = int(self.width * f)
+        self.stream.write(f"\rreplay [{'#' * fill}{'.' * (self.width - fill)}] {100 * f:5.1f}%")
+        self.stream.flush()
+        self.shown = True
+
+    def done(self):
+        if self.shown:
+            self.stream.write(f"\rreplay [{'#' * self.width}] 100.0%\n")
+            self.stream.flush()
+
+
+def replay_log(log: BatteryLog, cfg: Config, initial_soc: float, progress=None):
+    """Run the pipeline over the log; returns (OfflineRun, summary dict)."""
+    run = run_offline(cfg, log.t_s, log.voltage_v, log.current_a, initial_soc=initial_soc, progress=progress)
+    ok = np.isfinite(run.soc)
+    final = float(run.soc[ok][-1]) if ok.any() else None
+    s = {
+        "input": log.metadata(),
+        "samples": int(len(log)),
+        "duration_s": log.duration_s,
+        "estimator": run.kind,
+        "initial_soc": initial_soc,
+        "final_soc": final,
+        "soc_svt": svt_soc(cfg.battery, cfg.prognosis),
+        "predictions": [p.to_dict() for p in run.predictions],
+        "events": [e.to_dict() for e in run.events],
+        "skipped": run.skipped,
+        "gaps": run.gaps,
+        "warnings": list(log.warnings),
+        "parameters": cfg.to_dict(),
+    }
+    return run, s
+
+
+def write_report(out, log: BatteryLog, cfg: Config, run, s: dict, figures: bool = True) -> None:
+    with staged_output(out) as d:
+        (d / "summary.json").write_text(dumps(s) + "\n")
+        write_timeseries(d / "timeseries.csv", {
+            "t_s": log.t_s, "current_a": log.current_a, "voltage_v": log.voltage_v,
+            "voltage_est_v": run.v_est, "soc_est": run.soc, "soc_est_std": np.sqrt(run.soc_var)})
+        if figures:
+            from .. import figures as F
+            bp = cfg.battery
+            preds = [p.to_dict() | {"_alpha": p.extra.get("_alpha")} for p in run.predictions]
+            dec = next((e["t_s"] for e in s["events"] if e["name"] == EV_DECISION), None)
+            F.write_all(d, ocv=OCV(bp), soc_svt=s["soc_svt"], svt_v=cfg.prognosis.svt_v_per_cell * bp.cells,
+                        eod_v=bp.v_eod_per_cell * bp.cells, t_s=log.t_s, current_a=log.current_a,
+                        voltage_v=log.voltage_v, voltage_est_v=run.v_est,
+                        soc_curves={f"{run.kind.upper()} estimate": run.soc}, soc_for_fig8=run.soc,
+                        predictions=preds, soc_est_primary=run.soc, decision_t_s=dec)
+
+
+def format_predictions(s: dict) -> str:
+    lines = [f"{'t [min]':>8} {'FE [s]':>9} {'RMT [s]':>9} {'SoC':>6}  note"]
+    for p in s["predictions"]:
+        if p["fe_s"] is None:
+            lines.append(f"{p['t_s'] / 60:>8.1f} {'-':>9} {'-':>9} {p['soc']:>6.3f}  {p.get('reason', '')}")
+        else:
+            lines.append(f"{p['t_s'] / 60:>8.1f} {p['fe_s']:>9.1f} {p['rmt_s']:>9.1f} {p['soc']:>6.3f}  "
+                         f"{'' if p.get('actionable') else '(before decision threshold)'}")
+    return "\n".join(lines)
+
+
+def run(a) -> int:
+    log = read_log(a.input, a.format, a.topic, a.instance)
+    cfg, soc0, notes, src = prepare(log, a)
+    log.warnings.extend(notes)
+    for w in log.warnings:
+        print(f"warning: {w}", file=sys.stderr)
+    bar = ProgressBar() if (not a.no_progress and sys.stderr.isatty() and len(log) > 20000) else None
+    runres, s = replay_log(log, cfg, soc0, bar)
+    if bar:
+        bar.done()
+    s["sources"] = src
+    if a.out:
+        write_report(a.out, log, cfg, runres, s, figures=not a.no_figures)
+    if a.json:
+        sys.stdout.write(dumps(s) + "\n")
+    else:
+        b = cfg.battery
+        print(f"{log.format} {log.source}: {len(log)} samples over {log.duration_s:.1f} s; "
+              f"{b.cells}S {b.capacity_ah:g} Ah, initial SoC {soc0:.3f} ({src['initial_soc']})")
+        print(format_predictions(s))
+        print(f"final SoC {s['final_soc']:.3f}" if s["final_soc"] is not None else "no estimate")
+        for e in s["events"]:
+            print(f"event at {e['t_s']:7.1f} s: {e['name']}")
+        if a.out:
+            print(f"report written to {a.out}")
+    return 0

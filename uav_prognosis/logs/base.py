@@ -1,0 +1,135 @@
+"""The normalized result of every log reader, and the checks all of them share.
+
+Every reader returns a :class:`BatteryLog`: float arrays ``t_s`` (seconds since the
+first kept sample, strictly increasing), ``voltage_v`` (pack voltage) and
+``current_a`` (**discharge positive**, the core's convention, whatever the file
+uses), plus what the log says about the pack (cells, capacity, chemistry) and the
+warnings raised while reading it.  Rows that cannot be used (non-finite values,
+time not increasing, a sensor reporting "unknown") are dropped and *counted*;
+a log with nothing usable left raises :class:`LogError` with one clear sentence.
+"""
+from __future__ import annotations
+
+from collections import Counter
+from dataclasses import dataclass, field
+
+import numpy as np
+
+
+class LogError(ValueError):
+    """The input cannot be read as a battery log; the message says why (one line)."""
+
+
+#: human-readable reasons for the drop counters
+DROP_REASONS = {
+    "bad_time": "non-finite time",
+    "time_backwards": "time going backwards or repeated",
+    "bad_voltage": "non-finite or non-positive voltage",
+    "bad_current": "non-finite or unknown current",
+    "disconnected": "battery reported not connected",
+}
+
+
+@dataclass
+class BatteryLog:
+    t_s: np.ndarray
+    voltage_v: np.ndarray
+    current_a: np.ndarray  # discharge positive
+    format: str
+    source: str
+    t0_s: float = 0.0  # the log's own clock at the first kept sample (stamps = t0_s + t_s)
+    t0_is_epoch: bool = False  # True when t0_s is UNIX time (bag stamps, GPS-derived time)
+    cells: int | None = None
+    capacity_ah: float | None = None  # C_0 the log states (design capacity)
+    soh: float | None = None  # full-charge / design capacity, if the log states both
+    chemistry: str | None = None  # "lipo", "lihv", "liion" if the log says
+    cell_voltage_v: np.ndarray | None = None  # (n, cells), if the log has per-cell voltages
+    warnings: list[str] = field(default_factory=list)
+    dropped: Counter = field(default_factory=Counter)
+    info: dict = field(default_factory=dict)  # format-specific details (topic, instance, ...)
+
+    def __len__(self) -> int:
+        return len(self.t_s)
+
+    @property
+    def duration_s(self) -> float:
+        return float(self.t_s[-1]) if len(self.t_s) else 0.0
+
+    @property
+    def stamps_s(self) -> np.ndarray:
+        """Sample times on the log's own clock (what a bag's header stamps hold)."""
+        return self.t0_s + self.t_s
+
+    def metadata(self) -> dict:
+        return {"format": self.format, "source": self.source, "samples": len(self),
+                "duration_s": self.duration_s, "t0_s": self.t0_s, "cells": self.cells,
+                "capacity_ah": self.capacity_ah, "soh": self.soh, "chemistry": self.chemistry,
+                "dropped": dict(self.dropped), "warnings": list(self.warnings), **self.info}
+
+
+def finalize(t, v, i, *, fmt: str, source: str, sign: float = 1.0, valid=None,
+             drop_reason: str = "bad_current", warnings=None, cell_voltage=None, **meta) -> BatteryLog:
+    """Clean raw arrays into a :class:`BatteryLog`.
+
+    ``sign`` converts the file's current to discharge positive (-1 for files that
+    report discharge negative).  ``valid`` (optional bool array) marks rows the
+    format itself flags as unusable, counted under ``drop_reason``.  Rows are kept in
+    file order; a row whose time is not after the last kept one is dropped (time
+    going backwards), never reordered: sorting would silently splice two recordings.
+    """
+    t = np.asarray(t, dtype=float).ravel()
+    v = np.asarray(v, dtype=float).ravel()
+    i = np.asarray(i, dtype=float).ravel() * sign
+    if not (len(t) == len(v) == len(i)):
+        raise LogError(f"{source}: time, voltage and current have different lengths "
+                       f"({len(t)}, {len(v)}, {len(i)})")
+    n_in = len(t)
+    if n_in == 0:
+        raise LogError(f"{source}: no battery samples in the {fmt} log")
+    dropped: Counter = Counter()
+    keep = np.ones(n_in, dtype=bool)
+
+    def drop(mask, reason):
+        m = mask & keep
+        c = int(np.count_nonzero(m))
+        if c:
+            dropped[reason] += c
+            keep[m] = False
+
+    if valid is not None:
+        drop(~np.asarray(valid, dtype=bool), drop_reason)
+    drop(~np.isfinite(t), "bad_time")
+    drop(~np.isfinite(v) | (v <= 0.0), "bad_voltage")
+    if not np.any(np.isfinite(i) & keep):
+        raise LogError(f"{source}: the current has no finite values in {n_in} rows; "
+                       f"the estimator needs the battery current")
+    drop(~np.isfinite(i), "bad_current")
+    # time going backwards: keep only rows after the running maximum of kept times
+    tk = np.where(keep, t, -np.inf)
+    prev_max = np.maximum.accumulate(np.concatenate(([-np.inf], tk[:-1])))
+    drop(t <= prev_max, "time_backwards")
+    n_keep = int(np.count_nonzero(keep))
+    if n_keep == 0:
+        why = ", ".join(f"{c} {DROP_REASONS.get(k, k)}" for k, c in dropped.items())
+        raise LogError(f"{source}: no usable battery samples ({why})")
+    if dropped.get("time_backwards", 0) > 0.5 * n_in:
+        raise LogError(f"{source}: time goes backwards in {dropped['time_backwards']} of {n_in} rows; "
+                       f"is this several recordings in one file?")
+    if n_keep < 2:
+        raise LogError(f"{source}: only {n_keep} usable battery sample; need at least 2")
+    warns = list(warnings or [])
+    if dropped:
+        why = ", ".join(f"{c} {DROP_REASONS.get(k, k)}" for k, c in sorted(dropped.items()))
+        warns.append(f"dropped {sum(dropped.values())} of {n_in} rows: {why}")
+    t, v, i = t[keep], v[keep], i[keep]
+    frac_neg = float(np.mean(i < -0.05 * max(1.0, float(np.max(np.abs(i))))))
+    if frac_neg > 0.5:
+        warns.append(f"the current is negative (charging) in {100 * frac_neg:.0f}% of the samples; "
+                     f"the {fmt} format is read as discharge {'positive' if sign > 0 else 'negative'}: "
+                     f"check the sign convention of this file")
+    cv = None
+    if cell_voltage is not None:
+        cv = np.asarray(cell_voltage, dtype=float)[keep]
+    t0 = float(t[0])
+    return BatteryLog(t - t0, v, i, fmt, source, t0_s=t0, warnings=warns, dropped=dropped,
+                      cell_voltage_v=cv, **meta)
