@@ -49,6 +49,10 @@ setup(
     entry_points={
         "console_scripts": [
             "uav-prognosis = uav_prognosis.cli:main",
+            # the ROS 2 nodes: `ros2 run uav_prognosis <name>` (setup.cfg puts them in lib/uav_prognosis)
+            "sim_propulsion = uav_prognosis.nodes.sim_propulsion:main",
+            "battery_estimator = uav_prognosis.nodes.battery_estimator:main",
+            "prognosis = uav_prognosis.nodes.prognosis:main",
         ],
     },
 )

@@ -1,0 +1,66 @@
+# battery_estimator: SoC estimation (EKF or Coulomb counting) from BatteryState
+#
+# Every parameter of the node with its meaning, unit, allowed range and default
+# (the value below). The same ranges are in the node's ParameterDescriptors, so a
+# bad value is refused at start-up and at run time with the reason.
+#   ros2 run uav_prognosis battery_estimator --ros-args --params-file config/battery_estimator.yaml
+# Generated from uav_prognosis/nodes/params.py: python -m uav_prognosis.nodes.params --write
+#
+# battery.* is the model the estimator believes (not the simulated truth).
+# Any parameter may change at run time: the estimator is rebuilt carrying its state.
+battery_estimator:
+  ros__parameters:
+    battery:
+      # cells in series (paper: 4S); unit: -; range: [1, 24]; default: 4
+      cells: 4
+      # C_0, capacity of the new pack; unit: Ah; range: (0, 1000]; default: 11.0
+      capacity_ah: 11.0
+      # state of health, C_T = C_0 * SoH (eq. 4); unit: -; range: (0, 1]; default: 1.0
+      soh: 1.0
+      # pack ohmic resistance R_int (4 x 8 mOhm); unit: ohm; range: [0, 10]; default: 0.032
+      r_int_ohm: 0.032
+      # pack RC-pair resistance R_d (4 x 5 mOhm); unit: ohm; range: (0, 10]; default: 0.02
+      r_d_ohm: 0.02
+      # pack RC-pair capacitance C_d (tau = R_d C_d = 30 s); unit: F; range: (0, 10000000.0]; default: 1500.0
+      c_d_f: 1500.0
+      # per-cell OCV polynomial lambda_0..lambda_n (eq. 3); unit: V; default: the value below
+      ocv_lambdas: [2.9664119335059955, -25.36695229871353, 77.26265715652019, -137.03074363261146, 167.97784086046474, -112.43980350790062, 30.802699375251986]
+      # per-cell coefficient of SoC*ln(SoC) (eq. 3 has 1.0); unit: V; range: [-1000.0, 1000.0]; default: -11.12154293993541
+      ocv_lambda_ln: -11.12154293993541
+      # full-charge voltage per cell (Li-Po 4.20 V); unit: V; range: [2.0, 5.0]; default: 4.2
+      v_full_per_cell: 4.2
+      # end of discharge per cell (paper: 12 V for 4S); unit: V; range: [1.5, 4.5]; default: 3.0
+      v_eod_per_cell: 3.0
+    estimator:
+      # estimator used downstream (ekf_health: EKF that also estimates R_int and capacity); unit: -; range: one of 'ekf', 'coulomb', 'ekf_health'; default: "ekf"
+      kind: "ekf"
+      # covariance profile; custom uses the q_/r_ values below; unit: -; range: one of 'default', 'paper', 'custom'; default: "default"
+      profile: "default"
+      # SoC the estimator believes at the first sample; unit: -; range: [0, 1]; default: 1.0
+      initial_soc: 1.0
+      # EKF initial SoC standard deviation; unit: -; range: (0, 1]; default: 0.3
+      initial_soc_std: 0.3
+      # EKF initial V_d standard deviation; unit: V; range: (0, 10]; default: 0.05
+      initial_vd_std_v: 0.05
+      # process noise variance of SoC; unit: 1^2 per q_ref_dt_s; range: [0, 1]; default: 1.0e-09
+      q_soc: 1.0e-09
+      # process noise variance of V_d; unit: V^2 per q_ref_dt_s; range: [0, 1]; default: 1.0e-06
+      q_vd: 1.0e-06
+      # measurement noise variance of V_batt; unit: V^2; range: (0, 100]; default: 0.01
+      r_v2: 0.01
+      # sample time Q is specified for; unit: s; range: (0, 10]; default: 0.01
+      q_ref_dt_s: 0.01
+      # a gap longer than this is integrated but flagged (counted); unit: s; range: (0, 3600]; default: 5.0
+      max_dt_s: 5.0
+    # treat present = false as present (for drivers that leave the field unset); unit: -; default: false
+    ignore_present: false
+    # a stamp this much older than the last one (a bag restarted) resets the estimator; smaller steps back and duplicates are skipped; unit: s; range: (0.0, 86400.0]; default: 1.0
+    time_jump_reset_s: 1.0
+    # measured voltage this far above the model's prediction (per cell) means a new pack; unit: V; range: [0.05, 5.0]; default: 0.3
+    pack_swap_v_per_cell: 0.3
+    # consecutive samples above pack_swap_v_per_cell before the SoC is re-initialised from the voltage; unit: samples; range: [1, 1000]; default: 3
+    pack_swap_samples: 3
+    # depth of the best-effort battery_state subscription; unit: messages; range: [1, 100000]; default: 100; read-only at run time
+    input_queue_depth: 100
+    # history depth of the reliable battery_estimate publisher; unit: messages; range: [1, 100000]; default: 1000; read-only at run time
+    output_qos_depth: 1000

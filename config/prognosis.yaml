@@ -1,0 +1,64 @@
+# prognosis: WLS flight-endurance prognosis and threshold events from battery_estimate
+#
+# Every parameter of the node with its meaning, unit, allowed range and default
+# (the value below). The same ranges are in the node's ParameterDescriptors, so a
+# bad value is refused at start-up and at run time with the reason.
+#   ros2 run uav_prognosis prognosis --ros-args --params-file config/prognosis.yaml
+# Generated from uav_prognosis/nodes/params.py: python -m uav_prognosis.nodes.params --write
+#
+# battery.* maps the SVT and end of discharge (volts per cell) to SoC through the OCV.
+# prognosis.polynomial_order is published on flight_endurance / remaining_mission_time;
+# prognosis.additional_orders only on ~/prediction. Changes at run time keep the fit
+# when its inputs (order, initial delay) are unchanged, otherwise it restarts.
+prognosis:
+  ros__parameters:
+    battery:
+      # cells in series (paper: 4S); unit: -; range: [1, 24]; default: 4
+      cells: 4
+      # C_0, capacity of the new pack; unit: Ah; range: (0, 1000]; default: 11.0
+      capacity_ah: 11.0
+      # state of health, C_T = C_0 * SoH (eq. 4); unit: -; range: (0, 1]; default: 1.0
+      soh: 1.0
+      # pack ohmic resistance R_int (4 x 8 mOhm); unit: ohm; range: [0, 10]; default: 0.032
+      r_int_ohm: 0.032
+      # pack RC-pair resistance R_d (4 x 5 mOhm); unit: ohm; range: (0, 10]; default: 0.02
+      r_d_ohm: 0.02
+      # pack RC-pair capacitance C_d (tau = R_d C_d = 30 s); unit: F; range: (0, 10000000.0]; default: 1500.0
+      c_d_f: 1500.0
+      # per-cell OCV polynomial lambda_0..lambda_n (eq. 3); unit: V; default: the value below
+      ocv_lambdas: [2.9664119335059955, -25.36695229871353, 77.26265715652019, -137.03074363261146, 167.97784086046474, -112.43980350790062, 30.802699375251986]
+      # per-cell coefficient of SoC*ln(SoC) (eq. 3 has 1.0); unit: V; range: [-1000.0, 1000.0]; default: -11.12154293993541
+      ocv_lambda_ln: -11.12154293993541
+      # full-charge voltage per cell (Li-Po 4.20 V); unit: V; range: [2.0, 5.0]; default: 4.2
+      v_full_per_cell: 4.2
+      # end of discharge per cell (paper: 12 V for 4S); unit: V; range: [1.5, 4.5]; default: 3.0
+      v_eod_per_cell: 3.0
+    prognosis:
+      # order m of the prediction polynomial (eq. 12); unit: -; range: [1, 4]; default: 2
+      polynomial_order: 2
+      # t_p: samples before it are not fitted; unit: s; range: [0, 3600]; default: 30.0
+      initial_delay_s: 30.0
+      # time between predictions (paper: 60 s); unit: s; range: [0.1, 3600]; default: 60.0
+      update_period_s: 60.0
+      # lower end of the R^2 gate [r2_min, 1]; unit: -; range: [0, 1]; default: 0.9
+      r2_min: 0.9
+      # safety voltage threshold per cell (OCV); unit: V; range: [1.5, 4.5]; default: 3.65
+      svt_v_per_cell: 3.65
+      # estimated SoC at which predictions become actionable; unit: -; range: [0, 1]; default: 0.6
+      decision_threshold_soc: 0.6
+      # no crossing within this horizon: no FE; unit: s; range: [1, 86400]; default: 7200.0
+      horizon_s: 7200.0
+      # further polynomial orders fitted and published on ~/prediction only; unit: -; range: each in [1, 4]; default: [1]
+      additional_orders: [1]
+    # a stamp this much older than the last one restarts the prognosis; unit: s; range: (0.0, 86400.0]; default: 1.0
+    time_jump_reset_s: 1.0
+    # an SoC rise this large between estimates (a new pack) restarts the prognosis; unit: -; range: (0.0, 1.0]; default: 0.1
+    soc_jump_reset: 0.1
+    # diagnostics level WARN when the RMT falls below this; unit: s; range: [0.0, 86400.0]; default: 120.0
+    rmt_warn_s: 120.0
+    # wall-clock period of /diagnostics besides each update; 0 = only at updates; unit: s; range: [0.0, 3600.0]; default: 1.0
+    diagnostics_period_s: 1.0
+    # diagnostics hardware_id; '' = the node's namespace; unit: -; default: ""
+    hardware_id: ""
+    # depth of the best-effort battery_estimate subscription; unit: messages; range: [1, 100000]; default: 1000; read-only at run time
+    input_queue_depth: 1000

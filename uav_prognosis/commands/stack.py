@@ -1,0 +1,143 @@
+"""``uav-prognosis stack``: the three ROS 2 nodes as one graph on the built-in simulator.
+
+``sim_propulsion`` -> ``battery_state`` -> ``battery_estimator`` -> ``battery_estimate`` ->
+``prognosis``, on a private DDS domain with loopback-only discovery, in this process
+(one SingleThreadedExecutor) or with ``--processes`` one OS process per node.  Prints
+each FE/RMT update and each event as it arrives and, with ``--out``, writes the same
+report as ``simulate`` from what the prognosis node published.
+
+rclpy is imported only when the command runs, so the other commands work without it.
+"""
+from __future__ import annotations
+
+import sys
+
+import numpy as np
+
+from ..cli import UserError
+from ..core.battery import OCV
+from ..core.params import load_config
+from ..core.prognosis import EV_DECISION
+from ..report import dumps, staged_output, write_timeseries
+from .simulate import add_common_sim_args, truth_from_args
+
+
+def register(sub) -> None:
+    p = sub.add_parser("stack", help="run sim_propulsion, battery_estimator and prognosis as a ROS 2 graph",
+                       description=__doc__)
+    add_common_sim_args(p)
+    add_stack_args(p, default_rtf=0.0)
+    p.set_defaults(func=run)
+
+
+def add_stack_args(p, default_rtf: float) -> None:
+    p.add_argument("--real-time-factor", type=float, default=default_rtf, metavar="X",
+                   help=f"simulated seconds per wall second; 0 = as fast as the graph keeps up (default {default_rtf:g})")
+    p.add_argument("--namespace", default="", metavar="NS", help="ROS namespace of the vehicle (default none)")
+    p.add_argument("--processes", action="store_true", help="one OS process per node (default: all in this one)")
+    p.add_argument("--domain-id", type=int, default=None, metavar="N",
+                   help="ROS_DOMAIN_ID (default: $ROS_DOMAIN_ID, else one derived from the process id in 10-39)")
+    p.add_argument("--timeout", type=float, default=3600.0, metavar="S", help="give up after S wall seconds")
+    p.add_argument("--out", metavar="DIR", help="write summary.json, timeseries.csv and figures here")
+    p.add_argument("--json", action="store_true", help="print the summary as JSON to stdout")
+    p.add_argument("--no-figures", action="store_true", help="skip the PNG figures")
+    p.add_argument("--quiet", action="store_true", help="do not print updates as they arrive")
+
+
+def _printer(stream):
+    def on_prediction(p: dict, rec) -> None:
+        if not p.get("primary"):
+            return
+        m = p["order"]
+        if p.get("fe_s") is None:
+            print(f"t = {p['t_s']:7.1f} s  order {m}: no prediction ({p.get('reason')})", file=stream, flush=True)
+            return
+        tf = rec.true_fe_s
+        err = f"  ({100 * (p['fe_s'] - tf) / tf:+.1f} % vs true FE)" if tf else ""
+        act = "" if p.get("actionable") else "  [before the decision threshold]"
+        print(f"t = {p['t_s']:7.1f} s  FE{m} = {p['fe_s']:7.1f} s  RMT{m} = {p['rmt_s']:7.1f} s{err}{act}",
+              file=stream, flush=True)
+
+    def on_event(e: dict, rec) -> None:
+        print(f"event at {e['t_s']:7.1f} s: {e['name']}  ({e.get('detail', '')})", file=stream, flush=True)
+    return on_prediction, on_event
+
+
+def run(a) -> int:
+    return run_with_config(a, load_config(a.config))
+
+
+def run_with_config(a, cfg) -> int:
+    truth = truth_from_args(a)
+    if a.real_time_factor < 0 or a.real_time_factor > 1000:
+        raise UserError(f"--real-time-factor {a.real_time_factor}: allowed [0, 1000] (0 = as fast as possible)")
+    if a.domain_id is not None and not 0 <= a.domain_id <= 232:
+        raise UserError(f"--domain-id {a.domain_id}: allowed [0, 232]")
+    try:
+        from ..nodes import graph
+    except ImportError as e:
+        raise UserError(f"the ROS 2 nodes need rclpy ({e}); install with: pip install '.[ros]'") from None
+    overrides = graph.node_overrides(cfg, truth, a.seed, a.noise, a.real_time_factor)
+    domain = a.domain_id if a.domain_id is not None else graph.default_domain_id()
+    stream = sys.stderr if a.json else sys.stdout
+    on_pred, on_event = (None, None) if a.quiet else _printer(stream)
+    if not a.quiet:
+        where = "one process per node" if a.processes else "one process"
+        print(f"stack: sim_propulsion -> battery_estimator -> prognosis ({where}, ROS_DOMAIN_ID {domain}, "
+              f"loopback only, real-time factor {a.real_time_factor:g})", file=stream, flush=True)
+    try:
+        res = graph.run_stack(overrides, namespace=a.namespace, processes=a.processes, domain_id=domain,
+                              timeout_s=a.timeout, on_prediction=on_pred, on_event=on_event)
+    except RuntimeError as e:
+        raise UserError(str(e)) from None
+    s = graph.summarize(res, cfg, truth, a.seed, a.noise)
+    if not res.complete:
+        print(f"warning: the stack stopped before the prognosis processed the last sample "
+              f"(messages: {s['messages']})", file=sys.stderr)
+    if a.out:
+        write_report(a.out, res, s, cfg, figures=not a.no_figures)
+    if a.json:
+        sys.stdout.write(dumps(s) + "\n")
+    elif not a.quiet:
+        tf = s["true_fe_s"]
+        print(f"true FE {tf:.1f} s; SoC RMSE ({s['estimator']}) {s['soc_rmse'][s['estimator']]:.4f}; "
+              f"messages {s['messages']}; {res.wall_time_s:.1f} s wall" if tf else f"messages {s['messages']}")
+        if a.out:
+            print(f"report written to {a.out}")
+    return 0 if res.complete else 1
+
+
+def write_report(out, res, s: dict, cfg, figures: bool = True) -> None:
+    """summary.json, timeseries.csv and the paper's figures from what the graph published (staged)."""
+    r = res.record
+    n = len(r.t_stamp_ns)
+    if n == 0:
+        raise UserError("stack: no battery_estimate received, nothing to report")
+    t0 = r.t_stamp_ns[0]
+    t = np.array([(x - t0) / 1e9 for x in r.t_stamp_ns])
+
+    def col(xs):
+        a = np.full(n, np.nan)
+        m = min(n, len(xs))
+        a[:m] = xs[:m]
+        return a
+    soc_true, soc_est, v_model = col(r.soc_true), col(r.soc_est), col(r.voltage_model_v)
+    kind = cfg.estimator.kind
+    with staged_output(out) as d:
+        (d / "summary.json").write_text(dumps(s) + "\n")
+        write_timeseries(d / "timeseries.csv", {
+            "t_s": t, "current_a": np.array(r.current_a), "voltage_v": np.array(r.voltage_v),
+            "voltage_est_v": v_model, "soc_true": soc_true, f"soc_{'cc' if kind == 'coulomb' else kind}": soc_est,
+        })
+        if figures:
+            from .. import figures as F
+            bp = cfg.battery
+            preds = [p | {"_alpha": p.get("alpha")} for p in r.predictions]
+            dec = next((e["t_s"] for e in s["events"] if e["name"] == EV_DECISION), None)
+            label = {"ekf": "EKF", "coulomb": "Coulomb counting"}[kind]
+            F.write_all(d, ocv=OCV(bp), soc_svt=s["soc_svt"], svt_v=cfg.prognosis.svt_v_per_cell * bp.cells,
+                        eod_v=bp.v_eod_per_cell * bp.cells, t_s=t, current_a=np.array(r.current_a),
+                        voltage_v=np.array(r.voltage_v), voltage_est_v=v_model,
+                        soc_curves={"true SoC": soc_true, f"{label} (battery_estimate)": soc_est},
+                        soc_for_fig8=soc_true, predictions=preds, soc_est_primary=soc_est,
+                        true_fe_s=s["true_fe_s"], pos_m=None, decision_t_s=dec)

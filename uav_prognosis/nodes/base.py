@@ -1,0 +1,156 @@
+"""What the three nodes share: parameter handling, throttled warnings, QoS, ``main()``."""
+from __future__ import annotations
+
+import sys
+import time
+from collections import Counter
+from typing import Any, Callable
+
+import rclpy
+from rcl_interfaces.msg import SetParametersResult
+from rclpy.exceptions import ParameterException
+from rclpy.executors import ExternalShutdownException, SingleThreadedExecutor
+from rclpy.node import Node
+from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy
+
+from ..core.params import ParameterError
+from .params import ParamSpec
+from .specs import NodeInfo
+
+
+def best_effort_qos(depth: int) -> QoSProfile:
+    """Subscriber QoS that receives from both reliable and best-effort publishers."""
+    return QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=depth, reliability=ReliabilityPolicy.BEST_EFFORT,
+                      durability=DurabilityPolicy.VOLATILE)
+
+
+def reliable_qos(depth: int) -> QoSProfile:
+    return QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=depth, reliability=ReliabilityPolicy.RELIABLE,
+                      durability=DurabilityPolicy.VOLATILE)
+
+
+def latched_qos(depth: int = 1) -> QoSProfile:
+    """TRANSIENT_LOCAL: a late subscriber gets the last ``depth`` messages."""
+    return QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=depth, reliability=ReliabilityPolicy.RELIABLE,
+                      durability=DurabilityPolicy.TRANSIENT_LOCAL)
+
+
+class ThrottledWarnings:
+    """Say each kind of problem once, then at most every ``period_s`` with a count.
+
+    rclpy's own ``throttle_duration_sec`` is keyed by call site; here every kind of
+    bad input has its own key, so a flood of one kind never hides another.
+    """
+
+    def __init__(self, log: Callable[[str], Any], period_s: float = 10.0, clock=time.monotonic):
+        self.log = log
+        self.period_s = period_s
+        self.clock = clock
+        self.counts: Counter = Counter()
+        self._last: dict[str, float] = {}
+        self._since: Counter = Counter()
+
+    def __call__(self, key: str, text: str) -> None:
+        self.counts[key] += 1
+        now = self.clock()
+        last = self._last.get(key)
+        if last is None:
+            self._last[key] = now
+            self.log(f"{text} (reported at most every {self.period_s:g} s)")
+        elif now - last >= self.period_s:
+            self._last[key] = now
+            n = self._since.pop(key, 0)
+            self.log(f"{text} ({n + 1} times in the last {now - last:.0f} s)")
+        else:
+            self._since[key] += 1
+
+    def once(self, key: str, text: str) -> None:
+        """Say it the first time only (an unset stamp: the fallback is the node clock)."""
+        self.counts[key] += 1
+        if self.counts[key] == 1:
+            self.log(text)
+
+
+class AdapterNode(Node):
+    """A Node whose parameters come from :mod:`specs`; a change is applied or refused with a reason.
+
+    Subclasses implement ``_configure(values, changed)``: build what the values define,
+    raising ParameterError/ValueError to refuse (nothing is changed then).
+    """
+
+    INFO: NodeInfo
+
+    def __init__(self, **kwargs):
+        super().__init__(self.INFO.name, **kwargs)
+        self.specs: dict[str, ParamSpec] = {s.name: s for s in self.INFO.specs()}
+        for s in self.specs.values():
+            self.declare_parameter(s.name, s.default, s.descriptor())
+        self.warn = ThrottledWarnings(self.get_logger().warning)
+        values = self.param_values()
+        for s in self.specs.values():
+            s.check(values[s.name])
+        self._configure(values, set(values))
+        self.add_on_set_parameters_callback(self._on_set_parameters)
+
+    def param_values(self) -> dict[str, Any]:
+        out = {}
+        for name in self.specs:
+            v = self.get_parameter(name).value
+            if type(v).__name__ == "array" or isinstance(v, tuple):
+                v = list(v)
+            out[name] = v
+        return out
+
+    def _on_set_parameters(self, params) -> SetParametersResult:
+        changed = {p.name: p.value for p in params if p.name in self.specs}
+        if not changed:
+            return SetParametersResult(successful=True)
+        values = self.param_values()
+        for k, v in changed.items():
+            values[k] = list(v) if type(v).__name__ == "array" or isinstance(v, tuple) else v
+        try:
+            for k in changed:
+                self.specs[k].check(values[k])
+            self._configure(values, set(changed))
+        except (ParameterError, ValueError) as e:
+            self.get_logger().warning(f"parameter change refused: {e}")
+            return SetParametersResult(successful=False, reason=str(e))
+        self.get_logger().info("parameters applied: " + ", ".join(f"{k}={values[k]!r}" for k in changed))
+        return SetParametersResult(successful=True)
+
+    def _configure(self, values: dict[str, Any], changed: set[str]) -> None:
+        raise NotImplementedError
+
+    def now_ns(self) -> int:
+        """The node clock (sim time under use_sim_time): the fallback for unset stamps."""
+        return self.get_clock().now().nanoseconds
+
+
+def _wants_help(argv: list[str]) -> bool:
+    user = argv[1:argv.index("--ros-args")] if "--ros-args" in argv else argv[1:]
+    return "-h" in user or "--help" in user
+
+
+def run_node(cls, argv: list[str] | None = None) -> int:
+    """``main()`` of a node executable: init, spin a SingleThreadedExecutor, shut down cleanly."""
+    argv = list(sys.argv if argv is None else argv)
+    if _wants_help(argv):
+        print(cls.INFO.help_text())
+        return 0
+    rclpy.init(args=argv)
+    node = None
+    try:
+        node = cls()
+        ex = SingleThreadedExecutor()
+        ex.add_node(node)
+        ex.spin()
+    except (KeyboardInterrupt, ExternalShutdownException):
+        pass
+    except (ParameterError, ValueError, ParameterException) as e:  # a bad value given at start-up
+        print(f"error: {cls.INFO.name}: {e}", file=sys.stderr)
+        return 2
+    finally:
+        if node is not None:
+            node.destroy_node()
+        rclpy.try_shutdown()
+    return 0

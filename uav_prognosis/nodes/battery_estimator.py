@@ -1,0 +1,229 @@
+"""``battery_estimator``: SoC estimate from ``battery_state``, published on ``battery_estimate``.
+
+A thin adapter: :class:`EstimatorLogic` turns each BatteryState into a core sample
+(:mod:`uav_prognosis.ros_conversions`), feeds the core estimator
+(:func:`uav_prognosis.core.estimators.make_estimator`, EKF of eq. 14 or Coulomb
+counting of eq. 1) and turns the estimate back into messages; the Node around it
+only wires topics and parameters.  The logic is usable without a running graph
+(the property test drives it directly).
+
+Bad input never stops the node; each kind is reported once, then at most every 10 s:
+
+- ``present = false``: skipped (``ignore_present`` for drivers that leave it unset);
+  the first sample after the pack is back is checked for a pack swap.
+- voltage NaN/inf/<= 0, current inf: skipped.  Current NaN (the message spec's
+  "unmeasured"): skipped, the model needs the current to propagate.
+- stamp unset (0/0): the node clock instead, warned once.
+- duplicate or older stamp: skipped; older by ``time_jump_reset_s`` or more (a bag
+  restarted): the estimator restarts from ``estimator.initial_soc``.
+- pack swapped in flight: the measured voltage stays ``pack_swap_v_per_cell`` above the
+  model's prediction for ``pack_swap_samples`` samples: the SoC is re-initialised
+  from the OCV at the measured voltage.
+"""
+from __future__ import annotations
+
+import math
+from collections import Counter
+from dataclasses import dataclass
+from typing import Any, Callable
+
+from sensor_msgs.msg import BatteryState
+from std_msgs.msg import Float64
+
+from .. import ros_conversions as conv
+from ..core.battery import OCV
+from ..core.estimators import make_estimator
+from ..core.params import Config
+from .base import AdapterNode, ThrottledWarnings, best_effort_qos, reliable_qos, run_node
+from .params import config_from_values
+from .specs import NODES
+
+
+@dataclass(frozen=True)
+class EstimatorSettings:
+    ignore_present: bool = False
+    time_jump_reset_s: float = 1.0
+    pack_swap_v_per_cell: float = 0.3
+    pack_swap_samples: int = 3
+
+    @classmethod
+    def from_values(cls, v: dict[str, Any]) -> "EstimatorSettings":
+        return cls(bool(v["ignore_present"]), float(v["time_jump_reset_s"]), float(v["pack_swap_v_per_cell"]),
+                   int(v["pack_swap_samples"]))
+
+
+@dataclass
+class EstimateOutput:
+    msg: BatteryState  # battery_estimate
+    soc: float
+    v_model_v: float
+
+
+def _carry_state(old, new) -> None:
+    """Continue a running estimate in a rebuilt estimator (run-time parameter change)."""
+    new.soc = old.soc
+    new.t_last, new.i_last, new.samples = old.t_last, old.i_last, old.samples
+    for k in ("v_d", "p00", "p01", "p11"):
+        if hasattr(old, k) and hasattr(new, k):
+            setattr(new, k, getattr(old, k))
+
+
+class EstimatorLogic:
+    """BatteryState in, battery_estimate out: conversions + core estimator + bad-input policy."""
+
+    def __init__(self, cfg: Config, settings: EstimatorSettings, warn: ThrottledWarnings,
+                 info: Callable[[str], Any] = lambda s: None):
+        self.warn = warn
+        self.info = info
+        self.resets: Counter = Counter()
+        self.received = 0
+        self.published = 0
+        self._apply(cfg, settings)
+        self.estimator = make_estimator(cfg.battery, cfg.estimator)
+        self._restart_clock()
+
+    def _apply(self, cfg: Config, settings: EstimatorSettings) -> None:
+        self.cfg = cfg
+        self.settings = settings
+        self.ocv = OCV(cfg.battery)
+        self.r_int = cfg.battery.r_int_ohm
+        self.capacity_total_ah = cfg.battery.capacity_total_ah
+        self.jump_ns = conv.s_to_ns(settings.time_jump_reset_s)
+        self.swap_v = settings.pack_swap_v_per_cell * cfg.battery.cells
+
+    def _restart_clock(self) -> None:
+        self.t0_ns: int | None = None
+        self.last_ns: int | None = None
+        self.swap_run = 0
+        self.consistent = False  # the model has matched the voltage at least once
+        self.was_absent = False
+
+    def reconfigure(self, cfg: Config, settings: EstimatorSettings) -> None:
+        new = make_estimator(cfg.battery, cfg.estimator)
+        _carry_state(self.estimator, new)
+        new.skipped = self.estimator.skipped
+        self.estimator = new
+        self._apply(cfg, settings)
+
+    def reset(self, why: str, initial_soc: float | None = None) -> None:
+        skipped = self.estimator.skipped
+        self.estimator = make_estimator(self.cfg.battery, self.cfg.estimator, initial_soc=initial_soc)
+        self.estimator.skipped = skipped
+        self.resets[why] += 1
+        self._restart_clock()
+
+    @property
+    def soc(self) -> float:
+        return self.estimator.soc
+
+    def on_battery_state(self, msg: BatteryState, now_ns: Callable[[], int]) -> EstimateOutput | None:
+        self.received += 1
+        s = conv.battery_state_to_sample(msg)
+        if not s.present and not self.settings.ignore_present:
+            self.warn("not_present", "battery_state: present = false, samples skipped until the pack is back")
+            self.was_absent = True
+            return None
+        stamp = s.stamp_ns
+        if stamp is None:
+            self.warn.once("unset_stamp", "battery_state: header stamp not set; using the node clock "
+                                          "(said once)")
+            stamp = now_ns()
+        v, i = s.voltage_v, s.i_draw_a
+        if not (math.isfinite(v) and v > 0.0):
+            self.warn("bad_voltage", f"battery_state: voltage {v!r} V is not a positive finite number: skipped")
+            self.estimator.skipped["bad_voltage"] += 1
+            return None
+        if math.isnan(i):
+            self.warn("current_unmeasured", "battery_state: current unmeasured (NaN): skipped, "
+                                            "the estimator needs the current")
+            self.estimator.skipped["bad_current"] += 1
+            return None
+        if not math.isfinite(i):
+            self.warn("bad_current", f"battery_state: current {msg.current!r} A is not finite: skipped")
+            self.estimator.skipped["bad_current"] += 1
+            return None
+        if self.last_ns is not None and stamp <= self.last_ns:
+            if self.last_ns - stamp >= self.jump_ns:
+                self.warn("time_jump", f"battery_state: stamp jumped back {(self.last_ns - stamp) / 1e9:.3f} s "
+                                       "(bag restarted?): estimator restarted")
+                self.reset("time_jump")
+            else:
+                self.warn("stale_stamp", "battery_state: duplicate or out-of-order stamp: skipped")
+                self.estimator.skipped["non_increasing_time"] += 1
+                return None
+        if self.t0_ns is not None:
+            est = self.estimator
+            excess = v - (self.ocv.voltage(est.soc) - getattr(est, "v_d", 0.0) - self.r_int * i)
+            if excess > self.swap_v:
+                self.swap_run += 1
+            else:
+                self.swap_run = 0
+                self.consistent = True
+            if excess > self.swap_v and (self.was_absent or (self.consistent
+                                                             and self.swap_run >= self.settings.pack_swap_samples)):
+                soc0 = self.ocv.soc_from_voltage(v + self.r_int * i)
+                self.warn("pack_swap", f"battery_state: voltage {excess:.2f} V above the model: new pack? "
+                                       f"SoC re-initialised to {soc0:.3f} from the voltage")
+                self.reset("pack_swap", initial_soc=soc0)
+        self.was_absent = False
+        if self.t0_ns is None:
+            self.t0_ns = stamp
+        est = self.estimator.update(conv.rel_s(stamp, self.t0_ns), v, i)
+        if est is None:  # the core refused it (counted in estimator.skipped)
+            return None
+        self.last_ns = stamp
+        cap = est.capacity_ah  # estimated in flight by ekf_health; else the configured C_T
+        if cap is None or not (math.isfinite(cap) and cap > 0.0):
+            cap = self.capacity_total_ah
+        out = conv.estimate_to_battery_state(msg, stamp, est.soc, cap, self.cfg.battery.capacity_ah)
+        self.published += 1
+        return EstimateOutput(out, est.soc, est.v_est_v)
+
+
+class BatteryEstimatorNode(AdapterNode):
+    INFO = NODES["battery_estimator"]
+
+    def __init__(self, **kwargs):
+        self.logic: EstimatorLogic | None = None
+        super().__init__(**kwargs)
+        v = self.param_values()
+        self.pub_estimate = self.create_publisher(BatteryState, "battery_estimate",
+                                                  reliable_qos(v["output_qos_depth"]))
+        self.pub_soc = self.create_publisher(Float64, "~/soc", reliable_qos(100))
+        self.pub_v_model = self.create_publisher(Float64, "~/voltage_model", reliable_qos(100))
+        self.sub = self.create_subscription(BatteryState, "battery_state", self._on_battery_state,
+                                            best_effort_qos(v["input_queue_depth"]))
+        self.get_logger().info(f"estimating with {self.logic.cfg.estimator.kind} "
+                               f"({self.logic.cfg.estimator.profile} profile)")
+
+    def _configure(self, values, changed) -> None:
+        cfg = config_from_values(values)
+        settings = EstimatorSettings.from_values(values)
+        if self.logic is None:
+            self.logic = EstimatorLogic(cfg, settings, self.warn, self.get_logger().info)
+        else:
+            self.logic.reconfigure(cfg, settings)
+
+    def _on_battery_state(self, msg: BatteryState) -> None:
+        try:
+            out = self.logic.on_battery_state(msg, self.now_ns)
+        except Exception as e:  # the boundary: never let one message stop the node
+            self.warn("internal", f"battery_state callback failed: {e!r}")
+            return
+        if out is None:
+            return
+        self.pub_estimate.publish(out.msg)
+        m = conv.float64(out.soc)
+        if m is not None:
+            self.pub_soc.publish(m)
+        m = conv.float64(out.v_model_v)
+        if m is not None:
+            self.pub_v_model.publish(m)
+
+
+def main(argv=None) -> int:
+    return run_node(BatteryEstimatorNode, argv)
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())

@@ -1,0 +1,334 @@
+"""The three nodes as one graph: in this process, or one OS process per node.
+
+Used by ``uav-prognosis stack`` and ``demo``.  A :class:`StackCollector` node records
+what the graph publishes (``battery_estimate``, ``~/prediction``, ``prognosis_event``,
+``/diagnostics``, the simulator's truth) and reports predictions and events as they
+arrive; :func:`run_stack` starts the nodes with parameters derived from one core
+:class:`~uav_prognosis.core.params.Config`, waits until the prognosis has processed
+the simulator's last sample, and tears everything down.
+
+DDS: loopback-only discovery (``ROS_AUTOMATIC_DISCOVERY_RANGE=LOCALHOST``) and the
+given domain, for this process and the children alike.
+"""
+from __future__ import annotations
+
+import math
+import os
+import pathlib
+import subprocess
+import sys
+import tempfile
+import time
+from dataclasses import dataclass, field
+from typing import Any, Callable
+
+import rclpy
+from diagnostic_msgs.msg import DiagnosticArray
+from rclpy.executors import SingleThreadedExecutor
+from rclpy.node import Node
+from rclpy.parameter import Parameter
+from sensor_msgs.msg import BatteryState
+from std_msgs.msg import Float64, String
+
+from .. import ros_conversions as conv
+from ..core.mission import Truth
+from ..core.params import Config
+from .base import best_effort_qos, latched_qos, reliable_qos
+from .params import values_from_config
+from .specs import NODES
+
+NODE_ORDER = ("prognosis", "battery_estimator", "sim_propulsion")  # downstream first
+
+
+def ros_env(domain_id: int) -> dict[str, str]:
+    """The environment every process of the stack runs with."""
+    env = dict(os.environ)
+    env["ROS_AUTOMATIC_DISCOVERY_RANGE"] = "LOCALHOST"
+    env["ROS_DOMAIN_ID"] = str(int(domain_id))
+    env.pop("ROS_LOCALHOST_ONLY", None)  # deprecated in Jazzy; the range above says it
+    return env
+
+
+def node_overrides(cfg: Config, truth: Truth, seed: int, noise: bool | None, real_time_factor: float,
+                   publish_clock: bool = True, extra: dict[str, dict] | None = None) -> dict[str, dict[str, Any]]:
+    """Parameter values for the three nodes from one core Config (what ``simulate`` would use)."""
+    if cfg.prognosis.weighting != "uniform":
+        raise ValueError("prognosis.weighting = 'variance' needs the SoC variance, which battery_estimate "
+                         "does not carry: the prognosis node fits with uniform weights only")
+    sim = values_from_config(cfg, NODES["sim_propulsion"].specs())
+    sim.update({"truth.soh": float(truth.soh), "truth.resistance_scale": float(truth.resistance_scale),
+                "truth.initial_soc": float(truth.initial_soc), "seed": int(seed),
+                "real_time_factor": float(real_time_factor), "publish_clock": bool(publish_clock),
+                "wait_for_subscribers": 1, "wait_for_downstream": 2})
+    if noise is not None:
+        sim["noise.enabled"] = bool(noise)
+    est = values_from_config(cfg, NODES["battery_estimator"].specs())
+    pro = values_from_config(cfg, NODES["prognosis"].specs())
+    primary = cfg.prognosis.polynomial_order
+    pro["prognosis.additional_orders"] = [o for o in (1, 2) if o != primary] or [primary]
+    pro["diagnostics_period_s"] = 0.2
+    out = {"sim_propulsion": sim, "battery_estimator": est, "prognosis": pro}
+    for k, v in (extra or {}).items():
+        out[k].update(v)
+    return out
+
+
+@dataclass
+class StackRecord:
+    """What the collector received."""
+    t_stamp_ns: list = field(default_factory=list)
+    voltage_v: list = field(default_factory=list)
+    current_a: list = field(default_factory=list)  # discharge-positive
+    soc_est: list = field(default_factory=list)
+    voltage_model_v: list = field(default_factory=list)
+    soc_true: list = field(default_factory=list)
+    predictions: list = field(default_factory=list)
+    events: list = field(default_factory=list)
+    fe_topic: list = field(default_factory=list)
+    rmt_topic: list = field(default_factory=list)
+    status: dict = field(default_factory=dict)
+    true_fe_s: float | None = None
+    diag_stamp_ns: int | None = None
+    diag_values: dict = field(default_factory=dict)
+
+
+class StackCollector(Node):
+    """Subscribes to everything the stack publishes for one vehicle (its namespace)."""
+
+    def __init__(self, on_prediction: Callable[[dict, StackRecord], Any] | None = None,
+                 on_event: Callable[[dict, StackRecord], Any] | None = None, **kwargs):
+        super().__init__("stack_collector", **kwargs)
+        self.rec = StackRecord()
+        self.on_prediction, self.on_event = on_prediction, on_event
+        self.create_subscription(BatteryState, "battery_estimate", self._estimate, best_effort_qos(1000))
+        self.create_subscription(Float64, "battery_estimator/voltage_model",
+                                 lambda m: self.rec.voltage_model_v.append(m.data), reliable_qos(1000))
+        self.create_subscription(Float64, "sim_propulsion/true_soc", lambda m: self.rec.soc_true.append(m.data),
+                                 reliable_qos(1000))
+        self.create_subscription(Float64, "sim_propulsion/true_fe", self._true_fe, latched_qos(1))
+        self.create_subscription(String, "sim_propulsion/mission_status", self._status, latched_qos(1))
+        self.create_subscription(String, "prognosis/prediction", self._prediction, reliable_qos(1000))
+        self.create_subscription(String, "prognosis_event", self._event, latched_qos(10))
+        self.create_subscription(Float64, "flight_endurance", lambda m: self.rec.fe_topic.append(m.data),
+                                 reliable_qos(100))
+        self.create_subscription(Float64, "remaining_mission_time", lambda m: self.rec.rmt_topic.append(m.data),
+                                 reliable_qos(100))
+        self.create_subscription(DiagnosticArray, "/diagnostics", self._diag, reliable_qos(100))
+        ns = self.get_namespace().rstrip("/")
+        self._diag_name = f"uav_prognosis: {ns}/prognosis"
+
+    def _estimate(self, m: BatteryState) -> None:
+        r = self.rec
+        s = conv.battery_state_to_sample(m)
+        r.t_stamp_ns.append(s.stamp_ns)
+        r.voltage_v.append(s.voltage_v)
+        r.current_a.append(s.i_draw_a)
+        r.soc_est.append(float(m.percentage))
+
+    def _true_fe(self, m: Float64) -> None:
+        self.rec.true_fe_s = m.data
+
+    def _status(self, m: String) -> None:
+        self.rec.status = conv.json_dict(m)
+
+    def _prediction(self, m: String) -> None:
+        d = conv.json_dict(m)
+        self.rec.predictions.append(d)
+        if self.on_prediction:
+            self.on_prediction(d, self.rec)
+
+    def _event(self, m: String) -> None:
+        d = conv.json_dict(m)
+        if d in self.rec.events:  # a latched event seen again after a reconnect
+            return
+        self.rec.events.append(d)
+        if self.on_event:
+            self.on_event(d, self.rec)
+
+    def _diag(self, m: DiagnosticArray) -> None:
+        for st in m.status:
+            if st.name == self._diag_name:
+                self.rec.diag_stamp_ns = conv.stamp_to_ns(m.header.stamp)
+                self.rec.diag_values = {kv.key: kv.value for kv in st.values}
+
+    def done(self) -> bool:
+        """The simulator finished and the prognosis has processed its last sample."""
+        st = self.rec.status
+        if st.get("state") != "finished" or self.rec.diag_stamp_ns is None:
+            return False
+        return self.rec.diag_stamp_ns >= st["last_stamp_ns"]
+
+
+@dataclass
+class StackRun:
+    record: StackRecord
+    wall_time_s: float
+    processes: bool
+    namespace: str
+    domain_id: int
+    complete: bool  # False: stopped by the timeout or stall guard before the prognosis saw the last sample
+
+
+def _parameters(values: dict[str, Any]) -> list[Parameter]:
+    return [Parameter(k, value=v) for k, v in values.items()]
+
+
+def _spin_until(ex, collector: StackCollector, timeout_s: float, stall_s: float,
+                alive: Callable[[], None] = lambda: None) -> bool:
+    deadline = time.monotonic() + timeout_s
+    last_n, last_change = -1, time.monotonic()
+    while time.monotonic() < deadline:
+        ex.spin_once(timeout_sec=0.05)
+        if collector.done():
+            return True
+        n = len(collector.rec.t_stamp_ns) + len(collector.rec.predictions)
+        now = time.monotonic()
+        if n != last_n:
+            last_n, last_change = n, now
+        elif collector.rec.status.get("state") in ("running", "finished") and now - last_change > stall_s:
+            return False
+        alive()
+    return False
+
+
+def run_stack(overrides: dict[str, dict[str, Any]], *, namespace: str = "", processes: bool = False,
+              domain_id: int = 10, timeout_s: float = 3600.0, stall_s: float = 20.0,
+              on_prediction=None, on_event=None, quiet_nodes: bool = True) -> StackRun:
+    """Run the three nodes until the mission is through the prognosis; return what was received."""
+    os.environ.update({k: v for k, v in ros_env(domain_id).items()
+                       if k in ("ROS_AUTOMATIC_DISCOVERY_RANGE", "ROS_DOMAIN_ID")})
+    os.environ.pop("ROS_LOCALHOST_ONLY", None)
+    ns = namespace.strip("/")
+    ctx = rclpy.Context()
+    # the collector reports; in-process nodes then say only what is wrong (their executables: INFO)
+    rclpy.init(context=ctx, domain_id=int(domain_id),
+               args=["--ros-args", "--log-level", "warn"] if quiet_nodes and not processes else None)
+    nodes, children, tmp = [], [], None
+    t0 = time.monotonic()
+    try:
+        ex = SingleThreadedExecutor(context=ctx)
+        # in one process nobody calls the parameter services: leaving them out shrinks the
+        # executor's wait set, which is most of the per-message cost here
+        lean = {"start_parameter_services": False}
+        collector = StackCollector(on_prediction, on_event, context=ctx, namespace="/" + ns if ns else "", **lean)
+        nodes.append(collector)
+        ex.add_node(collector)
+        alive = lambda: None  # noqa: E731
+        if processes:
+            tmp = tempfile.TemporaryDirectory(prefix="uav-prognosis-stack-")
+            children = _start_children(overrides, ns, domain_id, pathlib.Path(tmp.name))
+
+            def alive():
+                for name, p in children:
+                    if p.poll() is not None:
+                        err = p.stderr.read().decode(errors="replace").strip().splitlines()[-5:] if p.stderr else []
+                        raise RuntimeError(f"node {name} exited with status {p.returncode}: " + " | ".join(err))
+        else:
+            from .battery_estimator import BatteryEstimatorNode
+            from .prognosis import PrognosisNode
+            from .sim_propulsion import SimPropulsionNode
+            classes = {"sim_propulsion": SimPropulsionNode, "battery_estimator": BatteryEstimatorNode,
+                       "prognosis": PrognosisNode}
+            for name in NODE_ORDER:
+                n = classes[name](context=ctx, namespace="/" + ns if ns else "",
+                                  parameter_overrides=_parameters(overrides[name]), **lean)
+                nodes.append(n)
+                ex.add_node(n)
+        complete = _spin_until(ex, collector, timeout_s, stall_s, alive)
+        return StackRun(collector.rec, time.monotonic() - t0, processes, "/" + ns if ns else "/", int(domain_id),
+                        complete)
+    finally:
+        for name, p in children:
+            _stop(p)
+        for n in nodes:
+            n.destroy_node()
+        rclpy.try_shutdown(context=ctx)
+        if tmp is not None:
+            tmp.cleanup()
+
+
+def _params_file(path: pathlib.Path, values: dict[str, Any]) -> None:
+    import yaml
+    path.write_text(yaml.safe_dump({"/**": {"ros__parameters": values}}, default_flow_style=False))
+
+
+def _start_children(overrides, ns: str, domain_id: int, tmp: pathlib.Path):
+    env = ros_env(domain_id)
+    children = []
+    for name in NODE_ORDER:
+        f = tmp / f"{name}.yaml"
+        _params_file(f, overrides[name])
+        cmd = [sys.executable, "-m", f"uav_prognosis.nodes.{name}", "--ros-args", "--params-file", str(f)]
+        if ns:
+            cmd += ["-r", f"__ns:=/{ns}"]
+        cmd += ["--log-level", "warn"]  # the collector reports; the nodes say only what is wrong
+        children.append((name, subprocess.Popen(cmd, env=env, stdout=subprocess.DEVNULL, stderr=subprocess.PIPE)))
+    return children
+
+
+def _stop(p: subprocess.Popen) -> None:
+    if p.poll() is None:
+        p.send_signal(2)  # SIGINT: rclpy shuts down cleanly (no shared-memory segments left behind)
+        try:
+            p.wait(timeout=5)
+        except subprocess.TimeoutExpired:
+            p.kill()
+            p.wait()
+    if p.stderr:
+        p.stderr.close()
+
+
+def default_domain_id() -> int:
+    """ROS_DOMAIN_ID if set, else a private one derived from the process id (10-39)."""
+    env = os.environ.get("ROS_DOMAIN_ID", "").strip()
+    if env.isdigit():
+        return int(env)
+    return 10 + os.getpid() % 30
+
+
+def summarize(run: StackRun, cfg: Config, truth: Truth, seed: int, noise: bool | None) -> dict:
+    """The ``stack --json`` summary (same key names as ``simulate``'s where they mean the same)."""
+    r = run.record
+    st = r.status
+    kind = cfg.estimator.kind
+    n = min(len(r.soc_est), len(r.soc_true))
+    rmse = None
+    if n:
+        d = [(a - b) ** 2 for a, b in zip(r.soc_est[:n], r.soc_true[:n])]
+        rmse = math.sqrt(sum(d) / n)
+    preds = [{**{k: p.get(k) for k in ("t_s", "method", "order", "fe_s", "rmt_s", "r2", "accepted", "reason",
+                                       "actionable", "soc", "primary")}, "estimator": kind}
+             for p in r.predictions]
+    published = st.get("samples_published")
+    received = len(r.t_stamp_ns)
+    prog_recv = r.diag_values.get("estimates_received")
+    return {
+        "true_fe_s": r.true_fe_s if r.true_fe_s is not None else st.get("true_fe_s"),
+        "true_eod_s": st.get("true_eod_s"),
+        "soc_svt": st.get("soc_svt"),
+        "soc_eod": st.get("soc_eod"),
+        "duration_s": st.get("duration_s"),
+        "samples": published,
+        "soc_rmse": {kind: rmse},
+        "estimator": kind,
+        "predictions": preds,
+        "events": [{"t_s": e["t_s"], "name": e["name"], "detail": e.get("detail", "")} for e in r.events],
+        "messages": {
+            "battery_state_published": published,
+            "battery_estimate_received": received,
+            "true_soc_received": len(r.soc_true),
+            "prognosis_estimates_received": int(prog_recv) if prog_recv not in (None, "") else None,
+            "flight_endurance_received": len(r.fe_topic),
+            "lost": (published - received) if isinstance(published, int) else None,
+        },
+        "complete": run.complete,
+        "real_time_factor": st.get("real_time_factor"),
+        "wall_time_s": run.wall_time_s,
+        "processes": run.processes,
+        "namespace": run.namespace,
+        "ros_domain_id": run.domain_id,
+        "parameters": {**cfg.to_dict(),
+                       "truth": {"soh": truth.soh, "resistance_scale": truth.resistance_scale,
+                                 "initial_soc": truth.initial_soc},
+                       "seed": seed, "noise": cfg.noise.enabled if noise is None else noise},
+    }

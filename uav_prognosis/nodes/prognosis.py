@@ -1,0 +1,265 @@
+"""``prognosis``: flight endurance and remaining mission time from ``battery_estimate``.
+
+A thin adapter over :class:`uav_prognosis.core.prognosis.PrognosisEngine` (WLS
+polynomial of the estimated SoC, eqs. 12-13, Algorithm 2; R^2 gate; decision
+threshold, SVT and end-of-discharge events).  :class:`PrognosisLogic` does the
+conversions and the bad-input policy; the Node wires topics and parameters.
+
+Times are seconds since the first estimate this node received (after start-up or
+a restart).  Published:
+
+- ``flight_endurance``, ``remaining_mission_time`` (Float64, s): the primary order's
+  accepted predictions only, so never NaN and never an FE before the time it was made.
+- ``~/prediction`` (String, JSON): every prediction of every order, accepted or not.
+- ``prognosis_event`` (String, JSON, TRANSIENT_LOCAL, last 10).
+- ``/diagnostics`` (DiagnosticArray): at each update and every ``diagnostics_period_s``.
+
+Bad input: SoC NaN or outside [0, 1]: skipped; unset stamp: node clock (warned once);
+duplicate/older stamp: skipped; older by ``time_jump_reset_s``: restart; SoC rising by
+``soc_jump_reset`` (a new pack): restart.
+"""
+from __future__ import annotations
+
+import math
+from collections import Counter
+from dataclasses import dataclass, field
+from typing import Any, Callable
+
+from diagnostic_msgs.msg import DiagnosticArray
+from rclpy.clock import Clock, ClockType
+from sensor_msgs.msg import BatteryState
+from std_msgs.msg import Float64, String
+
+from .. import ros_conversions as conv
+from ..core.params import Config
+from ..core.prognosis import EV_DECISION, EV_EOD, EV_SVT, Event, Prediction, PrognosisEngine
+from .base import AdapterNode, ThrottledWarnings, best_effort_qos, latched_qos, reliable_qos, run_node
+from .params import config_from_values
+from .specs import NODES
+
+EVENT_HISTORY = 10
+
+
+@dataclass(frozen=True)
+class PrognosisSettings:
+    additional_orders: tuple = (1,)
+    time_jump_reset_s: float = 1.0
+    soc_jump_reset: float = 0.1
+    rmt_warn_s: float = 120.0
+
+    @classmethod
+    def from_values(cls, v: dict[str, Any]) -> "PrognosisSettings":
+        return cls(tuple(int(x) for x in v["prognosis.additional_orders"]), float(v["time_jump_reset_s"]),
+                   float(v["soc_jump_reset"]), float(v["rmt_warn_s"]))
+
+
+@dataclass
+class PrognosisOutput:
+    stamp_ns: int
+    t0_ns: int
+    predictions: list[tuple[Prediction, bool]] = field(default_factory=list)  # (prediction, primary)
+    events: list[Event] = field(default_factory=list)
+    fe_s: float | None = None  # the primary order's accepted FE, if one was made now
+    rmt_s: float | None = None
+
+
+class PrognosisLogic:
+    """battery_estimate in; predictions, events and the diagnostics state out."""
+
+    def __init__(self, cfg: Config, settings: PrognosisSettings, warn: ThrottledWarnings):
+        self.warn = warn
+        self.resets: Counter = Counter()
+        self.skipped: Counter = Counter()
+        self.received = 0
+        self.used = 0
+        self.cfg = cfg
+        self.settings = settings
+        self.engine = self._new_engine(cfg, settings)
+        self._restart_clock()
+
+    @staticmethod
+    def orders(cfg: Config, settings: PrognosisSettings) -> tuple[int, ...]:
+        primary = cfg.prognosis.polynomial_order
+        return (primary, *dict.fromkeys(o for o in settings.additional_orders if o != primary))
+
+    def _new_engine(self, cfg: Config, settings: PrognosisSettings) -> PrognosisEngine:
+        return PrognosisEngine(cfg.battery, cfg.prognosis, orders=self.orders(cfg, settings))
+
+    def _restart_clock(self) -> None:
+        self.t0_ns: int | None = None
+        self.last_ns: int | None = None
+        self.last_soc: float | None = None
+        self.last_t_s: float | None = None
+        self.last_primary: Prediction | None = None
+
+    def reconfigure(self, cfg: Config, settings: PrognosisSettings) -> None:
+        """Apply new parameters; the running fit is kept when its inputs are unchanged."""
+        old, new = self.engine, self._new_engine(cfg, settings)
+        keep_fit = cfg.prognosis.initial_delay_s == self.cfg.prognosis.initial_delay_s
+        by_order = {p.order: p for p in old.predictors}
+        kept = []
+        for p in new.predictors:
+            if keep_fit and p.order in by_order:
+                p.poly = by_order[p.order].poly
+                p.last_alpha = by_order[p.order].last_alpha
+                kept.append(p.order)
+        new.monitor.fired = set(old.monitor.fired)
+        new.predictions, new.events = old.predictions, old.events
+        if self.last_t_s is not None:
+            new.next_update_s = (old.next_update_s if cfg.prognosis.update_period_s == self.cfg.prognosis.update_period_s
+                                 else self.last_t_s + cfg.prognosis.update_period_s)
+        restarted = [p.order for p in new.predictors if p.order not in kept]
+        if restarted and self.t0_ns is not None:
+            self.warn("fit_restarted", f"prognosis: fit of order(s) {restarted} starts afresh from the next estimate")
+        self.engine, self.cfg, self.settings = new, cfg, settings
+
+    def reset(self, why: str) -> None:
+        self.engine = self._new_engine(self.cfg, self.settings)
+        self.resets[why] += 1
+        self._restart_clock()
+
+    def on_battery_estimate(self, msg: BatteryState, now_ns: Callable[[], int]) -> PrognosisOutput | None:
+        self.received += 1
+        s = conv.battery_estimate_to_soc(msg)
+        stamp = s.stamp_ns
+        if stamp is None:
+            self.warn.once("unset_stamp", "battery_estimate: header stamp not set; using the node clock (said once)")
+            stamp = now_ns()
+        soc = s.soc
+        if not (math.isfinite(soc) and 0.0 <= soc <= 1.0):
+            self.warn("bad_soc", f"battery_estimate: percentage {soc!r} is not an SoC in [0, 1]: skipped")
+            self.skipped["bad_soc"] += 1
+            return None
+        if self.last_ns is not None and stamp <= self.last_ns:
+            if self.last_ns - stamp >= conv.s_to_ns(self.settings.time_jump_reset_s):
+                self.warn("time_jump", f"battery_estimate: stamp jumped back {(self.last_ns - stamp) / 1e9:.3f} s: "
+                                       "prognosis restarted")
+                self.reset("time_jump")
+            else:
+                self.warn("stale_stamp", "battery_estimate: duplicate or out-of-order stamp: skipped")
+                self.skipped["non_increasing_time"] += 1
+                return None
+        if self.last_soc is not None and soc - self.last_soc >= self.settings.soc_jump_reset:
+            self.warn("soc_jump", f"battery_estimate: SoC rose {self.last_soc:.3f} -> {soc:.3f} (new pack?): "
+                                  "prognosis restarted")
+            self.reset("soc_jump")
+        if self.t0_ns is None:
+            self.t0_ns = stamp
+        t = conv.rel_s(stamp, self.t0_ns)
+        preds, events = self.engine.add(t, soc)
+        self.last_ns, self.last_soc, self.last_t_s = stamp, soc, t
+        self.used += 1
+        out = PrognosisOutput(stamp, self.t0_ns, events=list(events))
+        primary_order = self.engine.predictors[0].order
+        for p in preds:
+            if p.fe_s is not None and not (math.isfinite(p.fe_s) and p.fe_s >= p.t_s):
+                # the core guarantees FE >= t_a; a violation must not reach a pilot
+                p.accepted, p.fe_s, p.rmt_s, p.reason = False, None, None, "invalid"
+            primary = p.order == primary_order
+            out.predictions.append((p, primary))
+            if primary:
+                self.last_primary = p
+                if p.accepted and p.fe_s is not None:
+                    out.fe_s, out.rmt_s = p.fe_s, p.rmt_s
+        return out
+
+    def diagnostic(self) -> tuple[bytes, str, dict]:
+        """(level, message, key-values) of the current state."""
+        fired = self.engine.monitor.fired
+        p = self.last_primary
+        vals = {
+            "fe_s": p.fe_s if p and p.accepted else None,
+            "rmt_s": p.rmt_s if p and p.accepted else None,
+            "soc": self.last_soc,
+            "r2": p.r2 if p else None,
+            "order": self.engine.predictors[0].order,
+            "t_s": self.last_t_s,
+            "prediction_t_s": p.t_s if p else None,
+            "actionable": EV_DECISION in fired,
+            "estimates_received": self.received,
+            "estimates_used": self.used,
+            "estimates_skipped": sum(self.skipped.values()),
+            "restarts": sum(self.resets.values()),
+        }
+        if EV_EOD in fired:
+            return conv.DIAG_ERROR, "end of discharge reached", vals
+        if EV_SVT in fired:
+            return conv.DIAG_ERROR, "safety voltage threshold reached: land", vals
+        if p is None:
+            return conv.DIAG_OK, "waiting for the first prediction", vals
+        if not p.accepted:
+            return conv.DIAG_WARN, f"no valid prediction ({p.reason})", vals
+        if p.rmt_s is not None and p.rmt_s < self.settings.rmt_warn_s:
+            return conv.DIAG_WARN, f"RMT {p.rmt_s:.0f} s below {self.settings.rmt_warn_s:.0f} s", vals
+        return conv.DIAG_OK, f"FE {p.fe_s:.0f} s, RMT {p.rmt_s:.0f} s", vals
+
+
+class PrognosisNode(AdapterNode):
+    INFO = NODES["prognosis"]
+
+    def __init__(self, **kwargs):
+        self.logic: PrognosisLogic | None = None
+        self._diag_timer = None
+        super().__init__(**kwargs)
+        v = self.param_values()
+        self.pub_fe = self.create_publisher(Float64, "flight_endurance", reliable_qos(10))
+        self.pub_rmt = self.create_publisher(Float64, "remaining_mission_time", reliable_qos(10))
+        self.pub_event = self.create_publisher(String, "prognosis_event", latched_qos(EVENT_HISTORY))
+        self.pub_prediction = self.create_publisher(String, "~/prediction", reliable_qos(100))
+        self.pub_diag = self.create_publisher(DiagnosticArray, "/diagnostics", reliable_qos(10))
+        self.sub = self.create_subscription(BatteryState, "battery_estimate", self._on_estimate,
+                                            best_effort_qos(v["input_queue_depth"]))
+        self._steady = Clock(clock_type=ClockType.STEADY_TIME)
+        self._set_diag_timer(v["diagnostics_period_s"])
+
+    def _configure(self, values, changed) -> None:
+        cfg = config_from_values(values)
+        settings = PrognosisSettings.from_values(values)
+        if self.logic is None:
+            self.logic = PrognosisLogic(cfg, settings, self.warn)
+        else:
+            self.logic.reconfigure(cfg, settings)
+        if "diagnostics_period_s" in changed and hasattr(self, "_steady"):
+            self._set_diag_timer(values["diagnostics_period_s"])
+        self.hardware_id = values["hardware_id"] or self.get_namespace()
+
+    def _set_diag_timer(self, period_s: float) -> None:
+        if self._diag_timer is not None:
+            self.destroy_timer(self._diag_timer)
+            self._diag_timer = None
+        if period_s > 0:
+            self._diag_timer = self.create_timer(period_s, self.publish_diagnostics, clock=self._steady)
+
+    def publish_diagnostics(self) -> None:
+        level, message, vals = self.logic.diagnostic()
+        stamp = self.logic.last_ns if self.logic.last_ns is not None else self.now_ns()
+        self.pub_diag.publish(conv.diagnostic_array(stamp, f"uav_prognosis: {self.get_fully_qualified_name()}",
+                                                    self.hardware_id, level, message, vals))
+
+    def _on_estimate(self, msg: BatteryState) -> None:
+        try:
+            out = self.logic.on_battery_estimate(msg, self.now_ns)
+            if out is None:
+                return
+            for pred, primary in out.predictions:
+                self.pub_prediction.publish(conv.prediction_json(pred, out.stamp_ns, out.t0_ns, primary))
+            if out.fe_s is not None:
+                fe, rmt = conv.float64(out.fe_s), conv.float64(out.rmt_s)
+                if fe is not None and rmt is not None:
+                    self.pub_fe.publish(fe)
+                    self.pub_rmt.publish(rmt)
+            for ev in out.events:
+                self.get_logger().info(f"event {ev.name} at t = {ev.t_s:.1f} s: {ev.detail}")
+                self.pub_event.publish(conv.event_json(ev, out.stamp_ns, out.t0_ns))
+            if out.predictions or out.events:
+                self.publish_diagnostics()
+        except Exception as e:  # the boundary: never let one message stop the node
+            self.warn("internal", f"battery_estimate callback failed: {e!r}")
+
+
+def main(argv=None) -> int:
+    return run_node(PrognosisNode, argv)
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())

@@ -1,0 +1,181 @@
+"""``sim_propulsion``: the paper's hexarotor mission, published as ``sensor_msgs/BatteryState``.
+
+The mission is computed at start-up by the core
+(:func:`uav_prognosis.core.mission.simulate_mission`: take-off, circle with speed
+changes, Li-Po ECM + BLDC/ESC propulsion, seeded noise), so the samples are exactly
+those of ``uav-prognosis simulate`` with the same parameters and seed.  The node then
+publishes them with header stamps from the simulation clock
+(``start_stamp_s`` + t), optionally ``/clock``, and what only the simulator knows
+(``~/true_soc``, ``~/true_fe``) for evaluation.
+
+Pacing.  A steady-clock loop (period ``clock_period_s``) releases the samples whose
+simulated time has come at ``real_time_factor`` (0: as fast as possible).  With
+``pace_topic`` set (default ``battery_estimate``), at most ``max_in_flight`` samples
+are published ahead of the last stamp seen on that topic, and each acknowledgement
+releases the next: a slow graph slows the simulation instead of losing messages.
+After ``pace_timeout_s`` without an acknowledgement it goes on anyway (warned).
+"""
+from __future__ import annotations
+
+import bisect
+import time
+
+from rclpy.clock import Clock, ClockType
+from rosgraph_msgs.msg import Clock as ClockMsg
+from sensor_msgs.msg import BatteryState
+from std_msgs.msg import Float64, String
+
+from .. import ros_conversions as conv
+from ..core.mission import Truth, simulate_mission
+from .base import AdapterNode, best_effort_qos, latched_qos, reliable_qos, run_node
+from .params import config_from_values
+from .specs import NODES
+
+WAITING, RUNNING, FINISHED = "waiting", "running", "finished"
+
+
+class SimPropulsionNode(AdapterNode):
+    INFO = NODES["sim_propulsion"]
+
+    def __init__(self, **kwargs):
+        self._ready = False
+        super().__init__(**kwargs)
+        v = self.param_values()
+        cfg = config_from_values(v)
+        truth = Truth(v["truth.soh"], v["truth.resistance_scale"], v["truth.initial_soc"])
+        t_wall = time.perf_counter()
+        m = simulate_mission(cfg, truth, seed=v["seed"])
+        self.cfg, self.mission = cfg, m
+        self.get_logger().info(f"mission simulated: {len(m)} samples over {m.t_s[-1]:.1f} s, "
+                               f"true FE {m.true_fe_s} s ({time.perf_counter() - t_wall:.1f} s)")
+        origin = conv.s_to_ns(v["start_stamp_s"]) if v["start_stamp_s"] > 0 else time.time_ns()
+        self.stamps_ns = [origin + conv.s_to_ns(t) for t in m.t_s.tolist()]
+        self._v, self._i, self._soc = m.voltage_v.tolist(), m.current_a.tolist(), m.soc_true.tolist()
+        self.n = len(m)
+        self.k = 0  # next sample to publish
+        self.state = WAITING
+        self.acked_ns = -1
+        self.frame_id = v["frame_id"]
+        depth = v["qos_depth"]
+        self.pub_battery = self.create_publisher(BatteryState, "battery_state", reliable_qos(depth))
+        self.pub_true_soc = self.create_publisher(Float64, "~/true_soc", reliable_qos(depth))
+        self.pub_true_fe = self.create_publisher(Float64, "~/true_fe", latched_qos(1))
+        self.pub_status = self.create_publisher(String, "~/mission_status", latched_qos(1))
+        self.pub_clock = self.create_publisher(ClockMsg, "/clock", reliable_qos(10))
+        self.pace_topic = v["pace_topic"]
+        self.sub_pace = None
+        if self.pace_topic:
+            self.sub_pace = self.create_subscription(BatteryState, self.pace_topic, self._on_ack,
+                                                     best_effort_qos(max(depth, 1000)))
+        self.wait_subs, self.wait_down = v["wait_for_subscribers"], v["wait_for_downstream"]
+        if m.true_fe_s is not None:
+            self.pub_true_fe.publish(Float64(data=float(m.true_fe_s)))
+        self._publish_status()
+        self._steady = Clock(clock_type=ClockType.STEADY_TIME)
+        self._ready = True
+        self._timer = None
+        self._set_timer(v["clock_period_s"])
+
+    # ------------------------------------------------------------------ parameters
+    def _configure(self, values, changed) -> None:
+        self.rtf = float(values["real_time_factor"])
+        self.publish_clock = bool(values["publish_clock"])
+        self.max_in_flight = int(values["max_in_flight"])
+        self.pace_timeout_s = float(values["pace_timeout_s"])
+        if self._ready:
+            self._anchor()
+            if "clock_period_s" in changed:
+                self._set_timer(values["clock_period_s"])
+
+    def _set_timer(self, period_s: float) -> None:
+        if self._timer is not None:
+            self.destroy_timer(self._timer)
+        self._timer = self.create_timer(period_s, self._tick, clock=self._steady)
+
+    def _anchor(self) -> None:
+        """(Re)start the mapping wall time -> simulated time at the next sample."""
+        self.wall0 = time.monotonic()
+        self.t_sim0_ns = self.stamps_ns[min(self.k, self.n - 1)]
+        self.last_progress = self.wall0
+
+    # ------------------------------------------------------------------ loop
+    def _ready_to_start(self) -> bool:
+        if self.pub_battery.get_subscription_count() < self.wait_subs:
+            return False
+        if self.wait_down and self.count_subscribers(self._pace_fqn()) - 1 < self.wait_down:
+            return False
+        return True
+
+    def _pace_fqn(self) -> str:
+        return self.sub_pace.topic_name if self.sub_pace is not None else ""
+
+    def _tick(self) -> None:
+        try:
+            if self.state == WAITING:
+                if not self._ready_to_start():
+                    return
+                self.state = RUNNING
+                self._anchor()
+                self.get_logger().info(f"publishing {self.n} samples at real-time factor {self.rtf:g}")
+                self._publish_status()
+            if self.state == RUNNING:
+                self._pump()
+                if self.publish_clock and self.k > 0:
+                    self.pub_clock.publish(conv.clock(self.stamps_ns[self.k - 1]))
+        except Exception as e:  # the boundary
+            self.warn("internal", f"simulation loop failed: {e!r}")
+
+    def _on_ack(self, msg: BatteryState) -> None:
+        ns = conv.stamp_to_ns(msg.header.stamp)
+        if ns is not None and ns > self.acked_ns:
+            self.acked_ns = ns
+            self.last_progress = time.monotonic()
+            if self.state == RUNNING:
+                self._pump()
+
+    def _pump(self) -> None:
+        limit = due = self.n
+        now = time.monotonic()
+        if self.rtf > 0:
+            due = limit = bisect.bisect_right(self.stamps_ns, self.t_sim0_ns + int((now - self.wall0) * self.rtf * 1e9))
+        if self.sub_pace is not None:
+            acked = bisect.bisect_right(self.stamps_ns, self.acked_ns)
+            if self.k - acked >= self.max_in_flight and now - self.last_progress > self.pace_timeout_s:
+                self.warn("pace_timeout", f"no acknowledgement on {self._pace_fqn()} for {self.pace_timeout_s:g} s: "
+                                          "going on without it")
+                self.acked_ns = self.stamps_ns[self.k - 1]
+                self.last_progress = now
+                acked = self.k
+            limit = min(limit, acked + self.max_in_flight)
+        elif self.rtf == 0:
+            limit = min(limit, self.k + self.max_in_flight)
+        if self.rtf > 0 and due - limit > self.cfg.mission.sample_rate_hz:  # over 1 simulated second behind
+            self.warn("behind", f"the graph does not keep up with real_time_factor {self.rtf:g}: "
+                                "the simulation runs slower (no sample is dropped)")
+        cells, fid, cap = self.cfg.battery.cells, self.frame_id, self.cfg.battery.capacity_ah
+        while self.k < limit:
+            k = self.k
+            self.pub_battery.publish(conv.sim_battery_state(self.stamps_ns[k], self._v[k], self._i[k], cells, fid, cap))
+            self.pub_true_soc.publish(Float64(data=self._soc[k]))
+            self.k = k + 1
+        if self.k >= self.n and self.state == RUNNING:
+            self.state = FINISHED
+            self.get_logger().info(f"mission finished: {self.n} samples published")
+            self._publish_status()
+
+    def _publish_status(self) -> None:
+        m = self.mission
+        self.pub_status.publish(conv.status_json({
+            "state": self.state, "samples_published": self.k, "samples_total": self.n,
+            "true_fe_s": m.true_fe_s, "true_eod_s": m.true_eod_s, "soc_svt": m.soc_svt, "soc_eod": m.soc_eod,
+            "first_stamp_ns": self.stamps_ns[0], "last_stamp_ns": self.stamps_ns[-1],
+            "duration_s": float(m.t_s[-1]), "real_time_factor": self.rtf,
+        }))
+
+
+def main(argv=None) -> int:
+    return run_node(SimPropulsionNode, argv)
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())

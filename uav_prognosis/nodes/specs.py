@@ -1,0 +1,170 @@
+"""What each node declares: its parameters (with ranges) and its topics.
+
+Kept free of rclpy so the YAML documentation, ``--help`` and the ``stack`` command's
+parameter overrides can be produced without ROS.  Topic names are relative (one
+namespace per vehicle); ``~/`` names are node-private; ``/clock`` and
+``/diagnostics`` are global by ROS convention.
+"""
+from __future__ import annotations
+
+from dataclasses import dataclass
+from typing import Callable
+
+from .params import ParamSpec, section_specs
+
+
+@dataclass(frozen=True)
+class NodeInfo:
+    name: str
+    title: str
+    specs: Callable[[], list[ParamSpec]]
+    topics: tuple[tuple[str, str, str, str], ...]  # (direction, name, type, meaning)
+    yaml_header: str = ""
+
+    def help_text(self) -> str:
+        lines = [f"{self.name}: {self.title}", "",
+                 f"usage: ros2 run uav_prognosis {self.name} [--ros-args --params-file FILE -p NAME:=VALUE "
+                 "-r __ns:=/NAMESPACE]", "", "topics:"]
+        for d, n, t, m in self.topics:
+            lines.append(f"  {d:4} {n:26} {t:32} {m}")
+        lines += ["", "parameters (see config/" + self.name + ".yaml):"]
+        for s in self.specs():
+            lines.append(f"  {s.name:38} {s.kind:13} {s.range_text():24} default {s.default!r}")
+        return "\n".join(lines)
+
+
+# --------------------------------------------------------------------------- sim_propulsion
+def sim_propulsion_specs() -> list[ParamSpec]:
+    ro = True  # the mission is computed at start-up: its physics cannot change mid-flight
+    return [
+        *section_specs("battery", read_only=ro),
+        *section_specs("vehicle", read_only=ro),
+        *section_specs("mission", read_only=ro),
+        *section_specs("noise", read_only=ro),
+        *section_specs("prognosis", only=("svt_v_per_cell",), read_only=ro),
+        ParamSpec("truth.soh", 1.0, "double", "1", 0.0, 1.0, lo_open=True, read_only=ro,
+                  doc="true state of health of the simulated pack (the estimator does not know it)"),
+        ParamSpec("truth.resistance_scale", 1.0, "double", "1", 0.0, 10.0, lo_open=True, read_only=ro,
+                  doc="true factor on the pack resistances (the estimator does not know it)"),
+        ParamSpec("truth.initial_soc", 1.0, "double", "1", 0.0, 1.0, lo_open=True, read_only=ro,
+                  doc="SoC the simulated pack starts at (the estimator still believes estimator.initial_soc)"),
+        ParamSpec("seed", 0, "integer", "1", 0, 2**31 - 1, read_only=ro, doc="measurement-noise seed"),
+        ParamSpec("real_time_factor", 1.0, "double", "1", 0.0, 1000.0,
+                  doc="simulated seconds per wall-clock second; 0 = as fast as the graph keeps up "
+                      "(paced by pace_topic, no message lost)"),
+        ParamSpec("publish_clock", False, "bool", doc="publish the simulation time on /clock (for use_sim_time)"),
+        ParamSpec("clock_period_s", 0.01, "double", "s", 0.001, 1.0,
+                  doc="wall-clock period of the publishing loop and of /clock"),
+        ParamSpec("frame_id", "battery", "string", read_only=ro, doc="header.frame_id of battery_state"),
+        ParamSpec("start_stamp_s", 0.0, "double", "s", 0.0, 4.0e9, read_only=ro,
+                  doc="stamp of the first sample (seconds since the epoch); 0 = the wall clock at start"),
+        ParamSpec("pace_topic", "battery_estimate", "string", read_only=ro,
+                  doc="BatteryState topic whose stamps acknowledge published samples; '' = no pacing"),
+        ParamSpec("max_in_flight", 10, "integer", "samples", 1, 10000,
+                  doc="published samples not yet seen on pace_topic before the simulator waits "
+                      "(keep below the subscribers' queue depth)"),
+        ParamSpec("pace_timeout_s", 2.0, "double", "s", 0.01, 3600.0,
+                  doc="wall time without an acknowledgement after which the simulator goes on anyway"),
+        ParamSpec("wait_for_subscribers", 1, "integer", "1", 0, 100, read_only=ro,
+                  doc="start once battery_state has this many subscribers"),
+        ParamSpec("wait_for_downstream", 0, "integer", "1", 0, 100, read_only=ro,
+                  doc="and pace_topic this many subscribers besides this node"),
+        ParamSpec("qos_depth", 100, "integer", "messages", 1, 100000, read_only=ro,
+                  doc="history depth of the reliable publishers"),
+    ]
+
+
+SIM_TOPICS = (
+    ("pub", "battery_state", "sensor_msgs/BatteryState",
+     "measured pack: V, A negative while discharging, cell_voltage, LIPO, sim stamps"),
+    ("pub", "~/true_soc", "std_msgs/Float64", "true SoC of the simulated pack (evaluation only)"),
+    ("pub", "~/true_fe", "std_msgs/Float64", "true FE [s since the first sample], latched (evaluation only)"),
+    ("pub", "~/mission_status", "std_msgs/String", "JSON {state, samples_published, samples_total, ...}, latched"),
+    ("pub", "/clock", "rosgraph_msgs/Clock", "simulation time, if publish_clock"),
+    ("sub", "<pace_topic>", "sensor_msgs/BatteryState", "acknowledgements for pacing (default battery_estimate)"),
+)
+
+
+# --------------------------------------------------------------------------- battery_estimator
+def battery_estimator_specs() -> list[ParamSpec]:
+    return [
+        *section_specs("battery"),
+        *section_specs("estimator"),
+        ParamSpec("ignore_present", False, "bool",
+                  doc="treat present = false as present (for drivers that leave the field unset)"),
+        ParamSpec("time_jump_reset_s", 1.0, "double", "s", 0.0, 86400.0, lo_open=True,
+                  doc="a stamp this much older than the last one (a bag restarted) resets the estimator; "
+                      "smaller steps back and duplicates are skipped"),
+        ParamSpec("pack_swap_v_per_cell", 0.3, "double", "V", 0.05, 5.0,
+                  doc="measured voltage this far above the model's prediction (per cell) means a new pack"),
+        ParamSpec("pack_swap_samples", 3, "integer", "samples", 1, 1000,
+                  doc="consecutive samples above pack_swap_v_per_cell before the SoC is re-initialised "
+                      "from the voltage"),
+        ParamSpec("input_queue_depth", 100, "integer", "messages", 1, 100000, read_only=True,
+                  doc="depth of the best-effort battery_state subscription"),
+        ParamSpec("output_qos_depth", 1000, "integer", "messages", 1, 100000, read_only=True,
+                  doc="history depth of the reliable battery_estimate publisher"),
+    ]
+
+
+ESTIMATOR_TOPICS = (
+    ("sub", "battery_state", "sensor_msgs/BatteryState", "best effort: receives reliable and best-effort publishers"),
+    ("pub", "battery_estimate", "sensor_msgs/BatteryState",
+     "percentage = SoC estimate, charge/capacity [Ah], V and I passed through, input stamp"),
+    ("pub", "~/soc", "std_msgs/Float64", "SoC estimate, for plotting"),
+    ("pub", "~/voltage_model", "std_msgs/Float64", "model terminal voltage with the posterior state [V]"),
+)
+
+
+# --------------------------------------------------------------------------- prognosis
+def prognosis_specs() -> list[ParamSpec]:
+    return [
+        *section_specs("battery"),
+        # the WLS weights 1/Var(SoC) need a variance battery_estimate does not carry: uniform only
+        *section_specs("prognosis", exclude=("weighting",)),
+        ParamSpec("prognosis.additional_orders", [1], "integer_array", "1", 1, 4,
+                  doc="further polynomial orders fitted and published on ~/prediction only"),
+        ParamSpec("time_jump_reset_s", 1.0, "double", "s", 0.0, 86400.0, lo_open=True,
+                  doc="a stamp this much older than the last one restarts the prognosis"),
+        ParamSpec("soc_jump_reset", 0.1, "double", "1", 0.0, 1.0, lo_open=True,
+                  doc="an SoC rise this large between estimates (a new pack) restarts the prognosis"),
+        ParamSpec("rmt_warn_s", 120.0, "double", "s", 0.0, 86400.0,
+                  doc="diagnostics level WARN when the RMT falls below this"),
+        ParamSpec("diagnostics_period_s", 1.0, "double", "s", 0.0, 3600.0,
+                  doc="wall-clock period of /diagnostics besides each update; 0 = only at updates"),
+        ParamSpec("hardware_id", "", "string", doc="diagnostics hardware_id; '' = the node's namespace"),
+        ParamSpec("input_queue_depth", 1000, "integer", "messages", 1, 100000, read_only=True,
+                  doc="depth of the best-effort battery_estimate subscription"),
+    ]
+
+
+PROGNOSIS_TOPICS = (
+    ("sub", "battery_estimate", "sensor_msgs/BatteryState", "percentage = SoC, header stamp = sample time"),
+    ("pub", "flight_endurance", "std_msgs/Float64", "FE [s since the first estimate], each accepted update"),
+    ("pub", "remaining_mission_time", "std_msgs/Float64", "RMT = FE - now [s], each accepted update"),
+    ("pub", "prognosis_event", "std_msgs/String", "JSON {t_s, name, detail, ...}; TRANSIENT_LOCAL, last 10"),
+    ("pub", "~/prediction", "std_msgs/String", "JSON {t_s, method, order, fe_s, rmt_s, r2, accepted, ...}"),
+    ("pub", "/diagnostics", "diagnostic_msgs/DiagnosticArray", "OK/WARN/ERROR with FE, RMT, SoC, R^2"),
+)
+
+
+NODES = {
+    "sim_propulsion": NodeInfo(
+        "sim_propulsion", "the paper's hexarotor mission simulator publishing BatteryState",
+        sim_propulsion_specs, SIM_TOPICS,
+        "The mission (core: uav_prognosis.core.mission.simulate_mission) is computed at start-up\n"
+        "from the battery/vehicle/mission/noise/truth parameters and the seed, then published\n"
+        "sample by sample: the same seed gives the same samples as `uav-prognosis simulate`."),
+    "battery_estimator": NodeInfo(
+        "battery_estimator", "SoC estimation (EKF or Coulomb counting) from BatteryState",
+        battery_estimator_specs, ESTIMATOR_TOPICS,
+        "battery.* is the model the estimator believes (not the simulated truth).\n"
+        "Any parameter may change at run time: the estimator is rebuilt carrying its state."),
+    "prognosis": NodeInfo(
+        "prognosis", "WLS flight-endurance prognosis and threshold events from battery_estimate",
+        prognosis_specs, PROGNOSIS_TOPICS,
+        "battery.* maps the SVT and end of discharge (volts per cell) to SoC through the OCV.\n"
+        "prognosis.polynomial_order is published on flight_endurance / remaining_mission_time;\n"
+        "prognosis.additional_orders only on ~/prediction. Changes at run time keep the fit\n"
+        "when its inputs (order, initial delay) are unchanged, otherwise it restarts."),
+}

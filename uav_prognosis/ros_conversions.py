@@ -1,0 +1,232 @@
+"""Every conversion between ROS messages and the core's plain numbers, in one module.
+
+The core (``uav_prognosis.core``) takes time as float seconds, voltage in volts and
+the current **discharge-positive** in amperes.  ``sensor_msgs/BatteryState`` defines
+the current as *negative while discharging* and NaN as "unmeasured"; stamps are
+``builtin_interfaces/Time`` (sec, nanosec), with 0/0 meaning "not set".  Only this
+module flips the sign, maps NaN, and turns stamps into numbers, so a convention
+is never applied twice or forgotten.
+
+Stamps are kept as integer nanoseconds (:func:`stamp_to_ns`) and differences are
+taken in integers before they become float seconds (:func:`rel_s`): seconds since
+the flight's first stamp are then exact, whatever the epoch.
+
+Also here: the JSON of ``~/prediction``, ``prognosis_event`` and ``~/mission_status``
+(one definition for the node that writes it and the tools that read it) and the
+``diagnostic_msgs/DiagnosticArray`` of the prognosis node.
+
+Imported only by the nodes and the ``stack`` command, never by the core.
+"""
+from __future__ import annotations
+
+import json
+import math
+from dataclasses import dataclass
+
+from builtin_interfaces.msg import Time
+from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus, KeyValue
+from rosgraph_msgs.msg import Clock
+from sensor_msgs.msg import BatteryState
+from std_msgs.msg import Float64, String
+
+NS_PER_S = 1_000_000_000
+
+# DiagnosticStatus levels (bytes in rclpy)
+DIAG_OK = DiagnosticStatus.OK
+DIAG_WARN = DiagnosticStatus.WARN
+DIAG_ERROR = DiagnosticStatus.ERROR
+
+
+# --------------------------------------------------------------------------- stamps
+def stamp_to_ns(stamp) -> int | None:
+    """Header stamp as integer nanoseconds; None when unset (sec == nanosec == 0)."""
+    sec, nsec = int(stamp.sec), int(stamp.nanosec)
+    if sec == 0 and nsec == 0:
+        return None
+    return sec * NS_PER_S + nsec
+
+
+def ns_to_stamp(ns: int) -> Time:
+    sec, nsec = divmod(int(ns), NS_PER_S)
+    return Time(sec=sec, nanosec=nsec)
+
+
+def s_to_ns(t_s: float) -> int:
+    return int(round(t_s * NS_PER_S))
+
+
+def ns_to_s(ns: int) -> float:
+    return ns / NS_PER_S
+
+
+def rel_s(ns: int, t0_ns: int) -> float:
+    """Seconds from t0 to ns, exact to the nanosecond (difference taken in integers)."""
+    return (int(ns) - int(t0_ns)) / NS_PER_S
+
+
+# --------------------------------------------------------------------------- BatteryState in
+@dataclass(frozen=True)
+class BatterySample:
+    """A BatteryState in the core's terms."""
+    stamp_ns: int | None  # None: the header stamp was not set
+    voltage_v: float  # may be non-finite or <= 0: the core refuses it
+    i_draw_a: float  # discharge-positive; NaN = unmeasured (the message spec)
+    present: bool
+
+    @property
+    def current_measured(self) -> bool:
+        return not math.isnan(self.i_draw_a)
+
+
+def battery_state_to_sample(msg: BatteryState) -> BatterySample:
+    """BatteryState -> core sample: the sign flip (BatteryState: negative while discharging)."""
+    cur = float(msg.current)
+    return BatterySample(stamp_to_ns(msg.header.stamp), float(msg.voltage),
+                         -cur if not math.isnan(cur) else math.nan, bool(msg.present))
+
+
+def _finite_or_nan(x: float) -> float:
+    x = float(x)
+    return x if math.isfinite(x) else math.nan
+
+
+def sim_battery_state(stamp_ns: int, voltage_v: float, i_draw_a: float, cells: int, frame_id: str,
+                      design_capacity_ah: float) -> BatteryState:
+    """The simulator's measurement as a BatteryState (volts, amperes negative while discharging)."""
+    m = BatteryState()
+    m.header.stamp = ns_to_stamp(stamp_ns)
+    m.header.frame_id = frame_id
+    m.voltage = float(voltage_v)
+    m.current = -float(i_draw_a)
+    m.temperature = math.nan
+    m.charge = math.nan  # the simulated sensor measures voltage and current only
+    m.capacity = math.nan
+    m.design_capacity = float(design_capacity_ah)
+    m.percentage = math.nan
+    m.power_supply_status = (BatteryState.POWER_SUPPLY_STATUS_DISCHARGING if i_draw_a > 0.0
+                             else BatteryState.POWER_SUPPLY_STATUS_NOT_CHARGING)
+    m.power_supply_health = BatteryState.POWER_SUPPLY_HEALTH_GOOD
+    m.power_supply_technology = BatteryState.POWER_SUPPLY_TECHNOLOGY_LIPO
+    m.present = True
+    m.cell_voltage = [float(voltage_v) / cells] * cells  # identical cells in series
+    m.cell_temperature = [math.nan] * cells
+    m.location = "sim"
+    return m
+
+
+# --------------------------------------------------------------------------- battery_estimate
+def estimate_to_battery_state(src: BatteryState, stamp_ns: int, soc: float, capacity_total_ah: float,
+                              design_capacity_ah: float) -> BatteryState:
+    """battery_estimate: the input with percentage/charge/capacity from the estimate.
+
+    Voltage and current are passed through unchanged (same sign convention); the
+    stamp is the input's (or the node-clock fallback when it was unset); passed-
+    through optional fields keep the spec's NaN for "unmeasured" (inf becomes NaN).
+    """
+    m = BatteryState()
+    m.header.stamp = ns_to_stamp(stamp_ns)
+    m.header.frame_id = src.header.frame_id
+    m.voltage = float(src.voltage)
+    m.current = float(src.current)
+    m.temperature = _finite_or_nan(src.temperature)
+    m.percentage = float(soc)
+    m.capacity = float(capacity_total_ah)
+    m.charge = float(soc) * float(capacity_total_ah)
+    m.design_capacity = float(design_capacity_ah)
+    m.power_supply_status = src.power_supply_status
+    m.power_supply_health = src.power_supply_health
+    m.power_supply_technology = src.power_supply_technology
+    m.present = True
+    m.cell_voltage = [_finite_or_nan(x) for x in src.cell_voltage]
+    m.cell_temperature = [_finite_or_nan(x) for x in src.cell_temperature]
+    m.location = src.location
+    m.serial_number = src.serial_number
+    return m
+
+
+@dataclass(frozen=True)
+class SocSample:
+    stamp_ns: int | None
+    soc: float  # may be NaN or outside [0, 1]: the prognosis node refuses it
+
+
+def battery_estimate_to_soc(msg: BatteryState) -> SocSample:
+    return SocSample(stamp_to_ns(msg.header.stamp), float(msg.percentage))
+
+
+# --------------------------------------------------------------------------- scalars, clock
+def float64(x: float) -> Float64 | None:
+    """Float64 message, or None for a non-finite value (never published)."""
+    x = float(x)
+    return Float64(data=x) if math.isfinite(x) else None
+
+
+def clock(ns: int) -> Clock:
+    return Clock(clock=ns_to_stamp(ns))
+
+
+# --------------------------------------------------------------------------- JSON topics
+def _num(x):
+    if x is None:
+        return None
+    x = float(x)
+    return x if math.isfinite(x) else None
+
+
+def prediction_json(pred, stamp_ns: int, t0_ns: int, primary: bool) -> String:
+    """One ``~/prediction`` message: the core Prediction as JSON (see README, 'Nodes').
+
+    ``t_s``, ``fe_s`` are seconds since the flight's first estimate (``t0_stamp_s``, an
+    absolute stamp); ``alpha`` are the fitted polynomial coefficients in
+    ``uav_prognosis.core.prognosis.T_SCALE``-scaled time, lowest power first.
+    """
+    alpha = pred.extra.get("_alpha")
+    d = {
+        "t_s": _num(pred.t_s), "method": pred.method, "order": int(pred.order),
+        "fe_s": _num(pred.fe_s), "rmt_s": _num(pred.rmt_s), "r2": _num(pred.r2),
+        "accepted": bool(pred.accepted), "reason": pred.reason, "actionable": bool(pred.actionable),
+        "soc": _num(pred.soc), "primary": bool(primary),
+        "stamp_s": ns_to_s(stamp_ns), "t0_stamp_s": ns_to_s(t0_ns),
+        "alpha": None if alpha is None else [_num(a) for a in alpha],
+    }
+    return String(data=json.dumps(d, allow_nan=False))
+
+
+def event_json(ev, stamp_ns: int, t0_ns: int) -> String:
+    """One ``prognosis_event`` message: ``{t_s, name, detail, stamp_s, t0_stamp_s}``."""
+    d = {"t_s": _num(ev.t_s), "name": ev.name, "detail": ev.detail,
+         "stamp_s": ns_to_s(stamp_ns), "t0_stamp_s": ns_to_s(t0_ns)}
+    return String(data=json.dumps(d, allow_nan=False))
+
+
+def json_dict(msg: String) -> dict:
+    return json.loads(msg.data)
+
+
+def status_json(d: dict) -> String:
+    return String(data=json.dumps({k: _num(v) if isinstance(v, float) else v for k, v in d.items()},
+                                  allow_nan=False))
+
+
+# --------------------------------------------------------------------------- diagnostics
+def diagnostic_array(stamp_ns: int, name: str, hardware_id: str, level: bytes, message: str,
+                     values: dict) -> DiagnosticArray:
+    """A one-status DiagnosticArray; values -> key/value strings ('' for None)."""
+    st = DiagnosticStatus(level=level, name=name, message=message, hardware_id=hardware_id)
+
+    def fmt(v):
+        if v is None:
+            return ""
+        if isinstance(v, float):
+            return f"{v:.6g}" if math.isfinite(v) else ""
+        return str(v)
+
+    st.values = [KeyValue(key=k, value=fmt(v)) for k, v in values.items()]
+    arr = DiagnosticArray()
+    arr.header.stamp = ns_to_stamp(stamp_ns)
+    arr.status = [st]
+    return arr
+
+
+def diagnostic_values(arr: DiagnosticArray) -> dict[str, str]:
+    return {kv.key: kv.value for st in arr.status for kv in st.values}
