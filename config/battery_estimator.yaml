@@ -56,11 +56,11 @@ battery_estimator:
     ignore_present: false
     # a stamp this much older than the last one (a bag restarted) resets the estimator; smaller steps back and duplicates are skipped; unit: s; range: (0.0, 86400.0]; default: 1.0
     time_jump_reset_s: 1.0
-    # measured voltage this far above the model's prediction (per cell) means a new pack; unit: V; range: [0.05, 5.0]; default: 0.3
+    # a jump up of V + R_int I this large (per cell) that persists means a new pack; unit: V; range: [0.05, 5.0]; default: 0.3
     pack_swap_v_per_cell: 0.3
     # consecutive samples above pack_swap_v_per_cell before the SoC is re-initialised from the voltage; unit: samples; range: [1, 1000]; default: 3
     pack_swap_samples: 3
     # depth of the best-effort battery_state subscription; unit: messages; range: [1, 100000]; default: 100; read-only at run time
     input_queue_depth: 100
-    # history depth of the reliable battery_estimate publisher; unit: messages; range: [1, 100000]; default: 1000; read-only at run time
+    # history of the reliable, TRANSIENT_LOCAL battery_estimate publisher: a subscriber that connects late and asks for TRANSIENT_LOCAL gets this many recent estimates; unit: messages; range: [1, 100000]; default: 1000; read-only at run time
     output_qos_depth: 1000

@@ -60,5 +60,7 @@ prognosis:
     diagnostics_period_s: 1.0
     # diagnostics hardware_id; '' = the node's namespace; unit: -; default: ""
     hardware_id: ""
-    # depth of the best-effort battery_estimate subscription; unit: messages; range: [1, 100000]; default: 1000; read-only at run time
+    # battery_estimate subscription: reliable; best_effort (any publisher, may lose under load); transient_local (also gets battery_estimator's recent history on connecting); unit: -; range: one of 'reliable', 'best_effort', 'transient_local'; default: "reliable"; read-only at run time
+    input_qos: "reliable"
+    # depth of the battery_estimate subscription; unit: messages; range: [1, 100000]; default: 1000; read-only at run time
     input_queue_depth: 1000

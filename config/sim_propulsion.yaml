@@ -107,6 +107,8 @@ sim_propulsion:
     real_time_factor: 1.0
     # publish the simulation time on /clock (for use_sim_time); unit: -; default: false
     publish_clock: false
+    # hold the simulation (set false to start or resume); unit: -; default: false
+    paused: false
     # wall-clock period of the publishing loop and of /clock; unit: s; range: [0.001, 1.0]; default: 0.01
     clock_period_s: 0.01
     # header.frame_id of battery_state; unit: -; default: "battery"; read-only at run time

@@ -49,4 +49,7 @@ def main(argv=None) -> int:
 
 
 if __name__ == "__main__":
-    sys.exit(main())
+    # `python -m uav_prognosis.cli`: run the imported module's main, so that the UserError
+    # the commands raise (uav_prognosis.cli.UserError) is the one caught, not __main__.UserError
+    from uav_prognosis.cli import main as _main
+    sys.exit(_main())

@@ -16,9 +16,9 @@ Bad input never stops the node; each kind is reported once, then at most every 1
 - stamp unset (0/0): the node clock instead, warned once.
 - duplicate or older stamp: skipped; older by ``time_jump_reset_s`` or more (a bag
   restarted): the estimator restarts from ``estimator.initial_soc``.
-- pack swapped in flight: the measured voltage stays ``pack_swap_v_per_cell`` above the
-  model's prediction for ``pack_swap_samples`` samples: the SoC is re-initialised
-  from the OCV at the measured voltage.
+- pack swapped in flight: the voltage corrected for the ohmic drop (V + R_int I) jumps
+  up by ``pack_swap_v_per_cell`` per cell and stays there for ``pack_swap_samples``
+  samples (one after ``present = false``): the SoC is re-initialised from the OCV.
 """
 from __future__ import annotations
 
@@ -34,7 +34,7 @@ from .. import ros_conversions as conv
 from ..core.battery import OCV
 from ..core.estimators import make_estimator
 from ..core.params import Config
-from .base import AdapterNode, ThrottledWarnings, best_effort_qos, reliable_qos, run_node
+from .base import AdapterNode, ThrottledWarnings, best_effort_qos, latched_qos, reliable_qos, run_node
 from .params import config_from_values
 from .specs import NODES
 
@@ -95,7 +95,7 @@ class EstimatorLogic:
         self.t0_ns: int | None = None
         self.last_ns: int | None = None
         self.swap_run = 0
-        self.consistent = False  # the model has matched the voltage at least once
+        self.level_v: float | None = None  # smoothed V + R_int I before any suspected jump
         self.was_absent = False
 
     def reconfigure(self, cfg: Config, settings: EstimatorSettings) -> None:
@@ -111,6 +111,22 @@ class EstimatorLogic:
         self.estimator.skipped = skipped
         self.resets[why] += 1
         self._restart_clock()
+
+    def _pack_swapped(self, v_comp: float) -> bool:
+        """A jump up of the voltage corrected for the ohmic drop that persists: a new pack.
+
+        V + R_int I is continuous through load steps (the model's ohmic drop) and drifts
+        slowly with the SoC and V_d; a fresh pack makes it jump by ~0.5 V per cell.
+        """
+        if self.level_v is None:
+            self.level_v = v_comp
+            return False
+        if v_comp - self.level_v > self.swap_v:
+            self.swap_run += 1
+            return self.was_absent or self.swap_run >= self.settings.pack_swap_samples
+        self.swap_run = 0
+        self.level_v += 0.2 * (v_comp - self.level_v)
+        return False
 
     @property
     def soc(self) -> float:
@@ -151,20 +167,11 @@ class EstimatorLogic:
                 self.warn("stale_stamp", "battery_state: duplicate or out-of-order stamp: skipped")
                 self.estimator.skipped["non_increasing_time"] += 1
                 return None
-        if self.t0_ns is not None:
-            est = self.estimator
-            excess = v - (self.ocv.voltage(est.soc) - getattr(est, "v_d", 0.0) - self.r_int * i)
-            if excess > self.swap_v:
-                self.swap_run += 1
-            else:
-                self.swap_run = 0
-                self.consistent = True
-            if excess > self.swap_v and (self.was_absent or (self.consistent
-                                                             and self.swap_run >= self.settings.pack_swap_samples)):
-                soc0 = self.ocv.soc_from_voltage(v + self.r_int * i)
-                self.warn("pack_swap", f"battery_state: voltage {excess:.2f} V above the model: new pack? "
-                                       f"SoC re-initialised to {soc0:.3f} from the voltage")
-                self.reset("pack_swap", initial_soc=soc0)
+        if self._pack_swapped(v + self.r_int * i):
+            soc0 = self.ocv.soc_from_voltage(v + self.r_int * i)
+            self.warn("pack_swap", f"battery_state: voltage jumped up {v + self.r_int * i - self.level_v:.2f} V "
+                                   f"(new pack?): SoC re-initialised to {soc0:.3f} from the voltage")
+            self.reset("pack_swap", initial_soc=soc0)
         self.was_absent = False
         if self.t0_ns is None:
             self.t0_ns = stamp
@@ -187,8 +194,10 @@ class BatteryEstimatorNode(AdapterNode):
         self.logic: EstimatorLogic | None = None
         super().__init__(**kwargs)
         v = self.param_values()
+        # TRANSIENT_LOCAL: a subscriber that matches late (another process still discovering
+        # this one, a restarted prognosis) can still get the estimates it missed
         self.pub_estimate = self.create_publisher(BatteryState, "battery_estimate",
-                                                  reliable_qos(v["output_qos_depth"]))
+                                                  latched_qos(v["output_qos_depth"]))
         self.pub_soc = self.create_publisher(Float64, "~/soc", reliable_qos(100))
         self.pub_v_model = self.create_publisher(Float64, "~/voltage_model", reliable_qos(100))
         self.sub = self.create_subscription(BatteryState, "battery_state", self._on_battery_state,

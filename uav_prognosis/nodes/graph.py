@@ -33,7 +33,7 @@ from std_msgs.msg import Float64, String
 from .. import ros_conversions as conv
 from ..core.mission import Truth
 from ..core.params import Config
-from .base import best_effort_qos, latched_qos, reliable_qos
+from .base import latched_qos, reliable_qos
 from .params import values_from_config
 from .specs import NODES
 
@@ -67,6 +67,7 @@ def node_overrides(cfg: Config, truth: Truth, seed: int, noise: bool | None, rea
     primary = cfg.prognosis.polynomial_order
     pro["prognosis.additional_orders"] = [o for o in (1, 2) if o != primary] or [primary]
     pro["diagnostics_period_s"] = 0.2
+    pro["input_qos"] = "transient_local"  # no estimate lost while the processes discover each other
     out = {"sim_propulsion": sim, "battery_estimator": est, "prognosis": pro}
     for k, v in (extra or {}).items():
         out[k].update(v)
@@ -100,20 +101,20 @@ class StackCollector(Node):
         super().__init__("stack_collector", **kwargs)
         self.rec = StackRecord()
         self.on_prediction, self.on_event = on_prediction, on_event
-        self.create_subscription(BatteryState, "battery_estimate", self._estimate, best_effort_qos(1000))
-        self.create_subscription(Float64, "battery_estimator/voltage_model",
-                                 lambda m: self.rec.voltage_model_v.append(m.data), reliable_qos(1000))
-        self.create_subscription(Float64, "sim_propulsion/true_soc", lambda m: self.rec.soc_true.append(m.data),
-                                 reliable_qos(1000))
-        self.create_subscription(Float64, "sim_propulsion/true_fe", self._true_fe, latched_qos(1))
-        self.create_subscription(String, "sim_propulsion/mission_status", self._status, latched_qos(1))
-        self.create_subscription(String, "prognosis/prediction", self._prediction, reliable_qos(1000))
-        self.create_subscription(String, "prognosis_event", self._event, latched_qos(10))
-        self.create_subscription(Float64, "flight_endurance", lambda m: self.rec.fe_topic.append(m.data),
-                                 reliable_qos(100))
-        self.create_subscription(Float64, "remaining_mission_time", lambda m: self.rec.rmt_topic.append(m.data),
-                                 reliable_qos(100))
-        self.create_subscription(DiagnosticArray, "/diagnostics", self._diag, reliable_qos(100))
+        sub = self.create_subscription
+        self.subs = [
+            sub(BatteryState, "battery_estimate", self._estimate, latched_qos(1000)),
+            sub(Float64, "battery_estimator/voltage_model", lambda m: self.rec.voltage_model_v.append(m.data),
+                reliable_qos(1000)),
+            sub(Float64, "sim_propulsion/true_soc", lambda m: self.rec.soc_true.append(m.data), reliable_qos(1000)),
+            sub(String, "sim_propulsion/mission_status", self._status, latched_qos(1)),
+            sub(String, "prognosis/prediction", self._prediction, reliable_qos(1000)),
+            sub(String, "prognosis_event", self._event, latched_qos(10)),
+            sub(Float64, "flight_endurance", lambda m: self.rec.fe_topic.append(m.data), reliable_qos(100)),
+            sub(Float64, "remaining_mission_time", lambda m: self.rec.rmt_topic.append(m.data), reliable_qos(100)),
+            sub(DiagnosticArray, "/diagnostics", self._diag, reliable_qos(100)),
+            sub(Float64, "sim_propulsion/true_fe", self._true_fe, latched_qos(1)),
+        ]
         ns = self.get_namespace().rstrip("/")
         self._diag_name = f"uav_prognosis: {ns}/prognosis"
 
@@ -151,12 +152,18 @@ class StackCollector(Node):
                 self.rec.diag_stamp_ns = conv.stamp_to_ns(m.header.stamp)
                 self.rec.diag_values = {kv.key: kv.value for kv in st.values}
 
+    def connected(self) -> bool:
+        """Every topic the collector needs has a publisher matched to it."""
+        return all(s.get_publisher_count() >= 1 for s in self.subs)
+
     def done(self) -> bool:
-        """The simulator finished and the prognosis has processed its last sample."""
+        """The simulator finished, the prognosis has processed its last sample, and so has this node."""
         st = self.rec.status
         if st.get("state") != "finished" or self.rec.diag_stamp_ns is None:
             return False
-        return self.rec.diag_stamp_ns >= st["last_stamp_ns"]
+        r, last = self.rec, st["last_stamp_ns"]
+        return (r.diag_stamp_ns >= last and bool(r.t_stamp_ns) and r.t_stamp_ns[-1] >= last
+                and len(r.soc_true) >= st["samples_published"])
 
 
 @dataclass
@@ -195,9 +202,9 @@ def run_stack(overrides: dict[str, dict[str, Any]], *, namespace: str = "", proc
               domain_id: int = 10, timeout_s: float = 3600.0, stall_s: float = 20.0,
               on_prediction=None, on_event=None, quiet_nodes: bool = True) -> StackRun:
     """Run the three nodes until the mission is through the prognosis; return what was received."""
-    os.environ.update({k: v for k, v in ros_env(domain_id).items()
-                       if k in ("ROS_AUTOMATIC_DISCOVERY_RANGE", "ROS_DOMAIN_ID")})
-    os.environ.pop("ROS_LOCALHOST_ONLY", None)
+    # discovery stays on loopback (read by the middleware when the context's participant is
+    # created); the domain goes to rclpy.init, and to the children through their environment
+    os.environ["ROS_AUTOMATIC_DISCOVERY_RANGE"] = "LOCALHOST"
     ns = namespace.strip("/")
     ctx = rclpy.Context()
     # the collector reports; in-process nodes then say only what is wrong (their executables: INFO)
@@ -216,6 +223,9 @@ def run_stack(overrides: dict[str, dict[str, Any]], *, namespace: str = "", proc
         alive = lambda: None  # noqa: E731
         if processes:
             tmp = tempfile.TemporaryDirectory(prefix="uav-prognosis-stack-")
+            # the simulator starts paused: across processes every pair of participants discovers
+            # the other in its own time, so the collector first waits to see all the publishers
+            overrides = {**overrides, "sim_propulsion": {**overrides["sim_propulsion"], "paused": True}}
             children = _start_children(overrides, ns, domain_id, pathlib.Path(tmp.name))
 
             def alive():
@@ -223,6 +233,7 @@ def run_stack(overrides: dict[str, dict[str, Any]], *, namespace: str = "", proc
                     if p.poll() is not None:
                         err = p.stderr.read().decode(errors="replace").strip().splitlines()[-5:] if p.stderr else []
                         raise RuntimeError(f"node {name} exited with status {p.returncode}: " + " | ".join(err))
+            _unpause_when_connected(ex, collector, alive, timeout_s=min(timeout_s, 60.0))
         else:
             from .battery_estimator import BatteryEstimatorNode
             from .prognosis import PrognosisNode
@@ -245,6 +256,25 @@ def run_stack(overrides: dict[str, dict[str, Any]], *, namespace: str = "", proc
         rclpy.try_shutdown(context=ctx)
         if tmp is not None:
             tmp.cleanup()
+
+
+def _unpause_when_connected(ex, collector: StackCollector, alive, timeout_s: float) -> None:
+    from rclpy.parameter_client import AsyncParameterClient
+    deadline = time.monotonic() + timeout_s
+    client = AsyncParameterClient(collector, "sim_propulsion")
+    while not (collector.connected() and collector.rec.status.get("state") == "waiting"
+               and client.services_are_ready()):
+        if time.monotonic() > deadline:
+            raise RuntimeError(f"the nodes did not connect within {timeout_s:g} s")
+        ex.spin_once(timeout_sec=0.05)
+        alive()
+    fut = client.set_parameters([Parameter("paused", value=False)])
+    while not fut.done():
+        if time.monotonic() > deadline:
+            raise RuntimeError("sim_propulsion did not answer the request to start")
+        ex.spin_once(timeout_sec=0.05)
+    if not all(r.successful for r in fut.result().results):
+        raise RuntimeError("sim_propulsion refused to start: " + "; ".join(r.reason for r in fut.result().results))
 
 
 def _params_file(path: pathlib.Path, values: dict[str, Any]) -> None:

@@ -207,8 +207,9 @@ class PrognosisNode(AdapterNode):
         self.pub_event = self.create_publisher(String, "prognosis_event", latched_qos(EVENT_HISTORY))
         self.pub_prediction = self.create_publisher(String, "~/prediction", reliable_qos(100))
         self.pub_diag = self.create_publisher(DiagnosticArray, "/diagnostics", reliable_qos(10))
+        qos = {"reliable": reliable_qos, "best_effort": best_effort_qos, "transient_local": latched_qos}
         self.sub = self.create_subscription(BatteryState, "battery_estimate", self._on_estimate,
-                                            best_effort_qos(v["input_queue_depth"]))
+                                            qos[v["input_qos"]](v["input_queue_depth"]))
         self._steady = Clock(clock_type=ClockType.STEADY_TIME)
         self._set_diag_timer(v["diagnostics_period_s"])
 

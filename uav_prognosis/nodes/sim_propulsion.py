@@ -80,6 +80,7 @@ class SimPropulsionNode(AdapterNode):
     def _configure(self, values, changed) -> None:
         self.rtf = float(values["real_time_factor"])
         self.publish_clock = bool(values["publish_clock"])
+        self.paused = bool(values["paused"])
         self.max_in_flight = int(values["max_in_flight"])
         self.pace_timeout_s = float(values["pace_timeout_s"])
         if self._ready:
@@ -100,6 +101,8 @@ class SimPropulsionNode(AdapterNode):
 
     # ------------------------------------------------------------------ loop
     def _ready_to_start(self) -> bool:
+        if self.paused:
+            return False
         if self.pub_battery.get_subscription_count() < self.wait_subs:
             return False
         if self.wait_down and self.count_subscribers(self._pace_fqn()) - 1 < self.wait_down:
@@ -118,7 +121,7 @@ class SimPropulsionNode(AdapterNode):
                 self._anchor()
                 self.get_logger().info(f"publishing {self.n} samples at real-time factor {self.rtf:g}")
                 self._publish_status()
-            if self.state == RUNNING:
+            if self.state == RUNNING and not self.paused:
                 self._pump()
                 if self.publish_clock and self.k > 0:
                     self.pub_clock.publish(conv.clock(self.stamps_ns[self.k - 1]))
@@ -130,7 +133,7 @@ class SimPropulsionNode(AdapterNode):
         if ns is not None and ns > self.acked_ns:
             self.acked_ns = ns
             self.last_progress = time.monotonic()
-            if self.state == RUNNING:
+            if self.state == RUNNING and not self.paused:
                 self._pump()
 
     def _pump(self) -> None:

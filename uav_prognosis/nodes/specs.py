@@ -53,6 +53,7 @@ def sim_propulsion_specs() -> list[ParamSpec]:
                   doc="simulated seconds per wall-clock second; 0 = as fast as the graph keeps up "
                       "(paced by pace_topic, no message lost)"),
         ParamSpec("publish_clock", False, "bool", doc="publish the simulation time on /clock (for use_sim_time)"),
+        ParamSpec("paused", False, "bool", doc="hold the simulation (set false to start or resume)"),
         ParamSpec("clock_period_s", 0.01, "double", "s", 0.001, 1.0,
                   doc="wall-clock period of the publishing loop and of /clock"),
         ParamSpec("frame_id", "battery", "string", read_only=ro, doc="header.frame_id of battery_state"),
@@ -96,21 +97,23 @@ def battery_estimator_specs() -> list[ParamSpec]:
                   doc="a stamp this much older than the last one (a bag restarted) resets the estimator; "
                       "smaller steps back and duplicates are skipped"),
         ParamSpec("pack_swap_v_per_cell", 0.3, "double", "V", 0.05, 5.0,
-                  doc="measured voltage this far above the model's prediction (per cell) means a new pack"),
+                  doc="a jump up of V + R_int I this large (per cell) that persists means a new pack"),
         ParamSpec("pack_swap_samples", 3, "integer", "samples", 1, 1000,
                   doc="consecutive samples above pack_swap_v_per_cell before the SoC is re-initialised "
                       "from the voltage"),
         ParamSpec("input_queue_depth", 100, "integer", "messages", 1, 100000, read_only=True,
                   doc="depth of the best-effort battery_state subscription"),
         ParamSpec("output_qos_depth", 1000, "integer", "messages", 1, 100000, read_only=True,
-                  doc="history depth of the reliable battery_estimate publisher"),
+                  doc="history of the reliable, TRANSIENT_LOCAL battery_estimate publisher: a subscriber "
+                      "that connects late and asks for TRANSIENT_LOCAL gets this many recent estimates"),
     ]
 
 
 ESTIMATOR_TOPICS = (
     ("sub", "battery_state", "sensor_msgs/BatteryState", "best effort: receives reliable and best-effort publishers"),
     ("pub", "battery_estimate", "sensor_msgs/BatteryState",
-     "percentage = SoC estimate, charge/capacity [Ah], V and I passed through, input stamp"),
+     "percentage = SoC estimate, charge/capacity [Ah], V and I passed through, input stamp; "
+     "TRANSIENT_LOCAL history output_qos_depth"),
     ("pub", "~/soc", "std_msgs/Float64", "SoC estimate, for plotting"),
     ("pub", "~/voltage_model", "std_msgs/Float64", "model terminal voltage with the posterior state [V]"),
 )
@@ -133,13 +136,18 @@ def prognosis_specs() -> list[ParamSpec]:
         ParamSpec("diagnostics_period_s", 1.0, "double", "s", 0.0, 3600.0,
                   doc="wall-clock period of /diagnostics besides each update; 0 = only at updates"),
         ParamSpec("hardware_id", "", "string", doc="diagnostics hardware_id; '' = the node's namespace"),
+        ParamSpec("input_qos", "reliable", "string", read_only=True,
+                  choices=("reliable", "best_effort", "transient_local"),
+                  doc="battery_estimate subscription: reliable; best_effort (any publisher, may lose under "
+                      "load); transient_local (also gets battery_estimator's recent history on connecting)"),
         ParamSpec("input_queue_depth", 1000, "integer", "messages", 1, 100000, read_only=True,
-                  doc="depth of the best-effort battery_estimate subscription"),
+                  doc="depth of the battery_estimate subscription"),
     ]
 
 
 PROGNOSIS_TOPICS = (
-    ("sub", "battery_estimate", "sensor_msgs/BatteryState", "percentage = SoC, header stamp = sample time"),
+    ("sub", "battery_estimate", "sensor_msgs/BatteryState",
+     "percentage = SoC, header stamp = sample time (QoS: input_qos)"),
     ("pub", "flight_endurance", "std_msgs/Float64", "FE [s since the first estimate], each accepted update"),
     ("pub", "remaining_mission_time", "std_msgs/Float64", "RMT = FE - now [s], each accepted update"),
     ("pub", "prognosis_event", "std_msgs/String", "JSON {t_s, name, detail, ...}; TRANSIENT_LOCAL, last 10"),

@@ -1,0 +1,82 @@
+"""Shared test set-up.
+
+DDS safety: every test process keeps discovery on loopback and, unless the caller
+chose one, runs on a private ROS_DOMAIN_ID derived from the process id (10-39,
+the ROS-nodes range).  Tests that start rclpy use the ``ros`` fixture: its own
+``rclpy.Context`` on that domain, a SingleThreadedExecutor, condition waits with
+deadlines (never fixed sleeps), and teardown of everything it created.
+"""
+from __future__ import annotations
+
+import os
+import time
+
+os.environ["ROS_AUTOMATIC_DISCOVERY_RANGE"] = "LOCALHOST"
+os.environ.setdefault("ROS_DOMAIN_ID", str(10 + os.getpid() % 30))
+os.environ.setdefault("MPLBACKEND", "Agg")
+
+import pytest  # noqa: E402
+
+#: the domain the node tests use, whatever ROS_DOMAIN_ID says (10-39 belong to them)
+NODE_TEST_DOMAIN = 10 + os.getpid() % 30
+
+
+def pytest_configure(config):
+    # importing any ROS message type makes lark emit a DeprecationWarning (sre_parse)
+    config.addinivalue_line("filterwarnings", "ignore:module .sre_:DeprecationWarning")
+
+
+class RosGraph:
+    """One in-process graph: context, executor, nodes; torn down by the fixture."""
+
+    def __init__(self, domain_id: int):
+        import rclpy
+        from rclpy.executors import SingleThreadedExecutor
+        self.domain_id = domain_id
+        self.context = rclpy.Context()
+        rclpy.init(context=self.context, domain_id=domain_id)
+        self.executor = SingleThreadedExecutor(context=self.context)
+        self.nodes = []
+
+    def add(self, node):
+        self.nodes.append(node)
+        self.executor.add_node(node)
+        return node
+
+    def node(self, name: str = "test_probe", **kwargs):
+        from rclpy.node import Node
+        return self.add(Node(name, context=self.context, **kwargs))
+
+    def spin_until(self, predicate, timeout_s: float = 10.0) -> bool:
+        deadline = time.monotonic() + timeout_s
+        while time.monotonic() < deadline:
+            if predicate():
+                return True
+            self.executor.spin_once(timeout_sec=0.02)
+        return bool(predicate())
+
+    def spin_for_matches(self, publisher, n: int = 1, timeout_s: float = 10.0) -> None:
+        assert self.spin_until(lambda: publisher.get_subscription_count() >= n, timeout_s), \
+            f"no subscriber matched {publisher.topic_name} within {timeout_s} s"
+
+    def close(self):
+        import rclpy
+        for n in reversed(self.nodes):
+            self.executor.remove_node(n)
+            n.destroy_node()
+        self.executor.shutdown()
+        rclpy.try_shutdown(context=self.context)
+
+
+@pytest.fixture
+def ros():
+    g = RosGraph(NODE_TEST_DOMAIN)
+    try:
+        yield g
+    finally:
+        g.close()
+
+
+@pytest.fixture
+def node_test_domain() -> int:
+    return NODE_TEST_DOMAIN
