@@ -1,0 +1,96 @@
+"""``fit``: recovers known parameters from a synthetic HPPC test; the real Nissan Leaf test; bad input."""
+import json
+import pathlib
+
+import numpy as np
+import pytest
+
+from uav_prognosis.cli import main
+from uav_prognosis.core.battery import LiPoBattery
+from uav_prognosis.core.fitting import fit_ecm, model_voltage
+from uav_prognosis.core.params import BatteryParams, load_config
+from uav_prognosis.logs import read_log
+
+LEAF = pathlib.Path(__file__).resolve().parents[1].parent / "shared" / "data" / "nissan_leaf" / \
+    "NissanLeaf-cell-Low-Current-HPPC-25C-2.csv"
+
+
+def synthetic_hppc(bp: BatteryParams, noise_v=0.002, seed=0):
+    """1 Hz HPPC on the core's own model: 1C/30 s pulse, 40 s rest, 0.5C/10 s regen, 0.1 SoC step, rest."""
+    c = bp.capacity_ah
+    prof = [(0.0, 300)]
+    while sum(i * d for i, d in prof) / 3600 < 0.9 * c:
+        prof += [(c, 30), (0.0, 40), (-0.5 * c, 10), (c, 360), (0.0, 300)]
+    i = np.concatenate([np.full(d, i) for i, d in prof])
+    t = np.arange(len(i), dtype=float)
+    bat = LiPoBattery(bp, soc0=1.0)
+    v = np.empty(len(t))
+    for k in range(len(t)):
+        if k:
+            bat.step(i[k - 1], 1.0)
+        v[k] = bat.terminal_voltage(i[k])
+    return t, v + noise_v * np.random.default_rng(seed).standard_normal(len(t)), i
+
+
+def test_fit_recovers_known_parameters():
+    bp = BatteryParams(cells=1, capacity_ah=2.0, r_int_ohm=0.030, r_d_ohm=0.020, c_d_f=2000.0)  # tau 40 s
+    t, v, i = synthetic_hppc(bp)
+    res = fit_ecm(t, v, i, order=6)
+    drawn = float(np.sum(i[:-1] * np.diff(t)) / 3600)
+    assert res.capacity_ah == pytest.approx(drawn, rel=1e-9)  # measured: charge drawn full -> end
+    # SoC is referenced to this test's end, not to 3.0 V: the resistances and tau do not depend on it
+    assert res.r_int_ohm == pytest.approx(0.030, rel=0.03)
+    assert res.r_d_ohm == pytest.approx(0.020, rel=0.05)
+    assert res.tau_s == pytest.approx(40.0, rel=0.05)
+    assert res.rmse_v < 0.004 and res.monotone  # near the 2 mV noise (the SoC axis is remapped)
+    # the OCV shape is the truth's over the range the test covered
+    s = np.linspace(0.15, 1.0, 50)
+    soc_true = 1.0 - (1.0 - s) * res.capacity_ah / bp.capacity_ah
+    from uav_prognosis.core.battery import OCV
+    np.testing.assert_allclose(OCV(res.battery_params(1)).voltage_array(s), OCV(bp).voltage_array(soc_true),
+                               atol=0.01)
+
+
+def test_fit_leaf_writes_a_config_replay_accepts(tmp_path, capsys):
+    if not LEAF.exists():
+        pytest.skip("shared data not present (../shared is absent)")
+    out = tmp_path / "leaf.yaml"
+    assert main(["fit", str(LEAF), "--out", str(out), "--json"]) == 0
+    s = json.loads(capsys.readouterr().out)
+    pc = s["per_cell"]
+    # MANIFEST: 33 Ah nominal cell, 31.9 Ah discharged in this test
+    assert pc["capacity_ah"] == pytest.approx(31.9, rel=0.01)
+    assert 0 < pc["r_int_ohm"] < 0.01 and 0 < pc["r_d_ohm"] < 0.01 and 1 < pc["tau_s"] < 3000
+    assert s["rmse_v"] < 0.025 and s["monotone"]
+    cfg = load_config(out)  # the config format of core/params.py
+    assert cfg.battery.capacity_ah == pytest.approx(pc["capacity_ah"]) and cfg.battery.cells == 1
+    # the YAML reproduces the fit through the core's own model code
+    log = read_log(LEAF)
+    soc = 1.0 - (np.r_[0, np.cumsum(log.current_a[:-1] * np.diff(log.t_s))] / 3600
+                 - np.min(np.r_[0, np.cumsum(log.current_a[:-1] * np.diff(log.t_s))] / 3600)) / pc["capacity_ah"]
+    vm = model_voltage(cfg.battery, log.t_s, log.current_a, soc0=soc[0])
+    assert np.sqrt(np.mean((vm - log.voltage_v) ** 2)) == pytest.approx(s["rmse_v"], rel=1e-3)
+    # and replay takes it
+    assert main(["replay", str(LEAF), "--config", str(out), "--format", "lab", "--json"]) == 0
+    r = json.loads(capsys.readouterr().out)
+    assert r["parameters"]["battery"]["r_int_ohm"] == pytest.approx(pc["r_int_ohm"])
+
+
+def test_fit_bad_inputs(tmp_path, capsys):
+    p = tmp_path / "charge.csv"
+    t = np.arange(400.0)
+    np.savetxt(p, np.column_stack([t, 3.6 + t * 1e-4, np.full(400, -2.0)]), delimiter=",",
+               header="time_s,voltage_v,current_a", comments="")
+    assert main(["fit", str(p)]) == 2
+    err = capsys.readouterr().err
+    errors = [ln for ln in err.splitlines() if ln.startswith("error:")]
+    assert len(errors) == 1 and "draws no net charge" in errors[0] and "Traceback" not in err
+    p2 = tmp_path / "cc.csv"
+    bp = BatteryParams(cells=1, capacity_ah=2.0)
+    tt = np.arange(3000.0)
+    vv = model_voltage(bp, tt, np.full(3000, 2.0))
+    np.savetxt(p2, np.column_stack([tt, vv, np.full(3000, 2.0)]), delimiter=",",
+               header="time_s,voltage_v,current_a", comments="")
+    assert main(["fit", str(p2), "--order", "4"]) == 2  # constant current: R_int is not identifiable
+    err = capsys.readouterr().err
+    assert "pulse-discharge or HPPC test is needed" in err and "Traceback" not in err
