@@ -54,6 +54,9 @@ from .params import BatteryParams, EstimatorParams
 RHO_RANGE = (0.2, 5.0)
 KAPPA_RANGE = (0.5, 3.0)
 SOC_RANGE = (0.0, 1.2)
+#: iterate the update (IEKF) when the innovation exceeds this many standard deviations (squared)
+_IEKF_GATE2 = 3.0 ** 2
+_IEKF_MAX_ITER = 8
 
 
 @dataclass
@@ -131,30 +134,50 @@ class HealthEKF(_Base):
         self.p22 = p22 + self._qr * dt
         self.p33 = p33 + self._qk * dt
 
-    def correct(self, v: float, i: float, r: float | None = None) -> None:
-        s = self.soc
+    def _ocv(self, s: float) -> tuple[float, float]:
+        """OCV and its slope; linear extension above full charge."""
         if s <= 1.0:
-            c0 = self.ocv.slope(s)
-            e = self.ocv.voltage(s)
-        else:  # linear extension above full charge
-            c0 = self._slope1
-            e = self._v1 + c0 * (s - 1.0)
+            return self.ocv.voltage(s), self.ocv.slope(s)
+        return self._v1 + self._slope1 * (s - 1.0), self._slope1
+
+    def correct(self, v: float, i: float, r: float | None = None) -> None:
+        s0, vd0, rho0 = self.soc, self.v_d, self.rho
+        e, c0 = self._ocv(s0)
         c2 = -self.r_int0 * i  # H = [c0, -1, c2, 0]
-        h = e - self.v_d - self.rho * self.r_int0 * i
+        r = self.r if r is None else r
         p00, p01, p02, p03 = self.p00, self.p01, self.p02, self.p03
         p11, p12, p13, p22, p23, p33 = self.p11, self.p12, self.p13, self.p22, self.p23, self.p33
-        u0 = c0 * p00 - p01 + c2 * p02  # P H^T
-        u1 = c0 * p01 - p11 + c2 * p12
-        u2 = c0 * p02 - p12 + c2 * p22
-        u3 = c0 * p03 - p13 + c2 * p23
-        S = c0 * u0 - u1 + c2 * u2 + (self.r if r is None else r)
-        y = v - h
+        p0c = p01 - c2 * p02  # rows of P H^T without the c0 part
+        p1c = p11 - c2 * p12
+        p2c = p12 - c2 * p22
+        p3c = p13 - c2 * p23
+        y = v - (e - vd0 - rho0 * self.r_int0 * i)
         self.last_innovation = y
-        f = y / S
-        s += u0 * f
-        v_d = self.v_d + u1 * f
-        rho = self.rho + u2 * f
-        kap = self.kappa + u3 * f
+        s, v_d, rho = s0, vd0, rho0
+        for it in range(_IEKF_MAX_ITER):
+            u0 = c0 * p00 - p0c  # P H^T
+            u1 = c0 * p01 - p1c
+            u2 = c0 * p02 - p2c
+            u3 = c0 * p03 - p3c
+            S = c0 * u0 - u1 + c2 * u2 + r
+            # iterated EKF: relinearise the OCV about the updated SoC while the update moves it
+            # far (a wrong initial SoC puts the prior where the OCV slope is not the posterior's;
+            # a single EKF step then leaves half the voltage error to rho and V_d)
+            yi = y if it == 0 else v - (self._ocv(s)[0] - v_d - rho * self.r_int0 * i) \
+                - (c0 * (s0 - s) - (vd0 - v_d) + c2 * (rho0 - rho))
+            f = yi / S
+            s_new = s0 + u0 * f
+            v_d = vd0 + u1 * f
+            rho = rho0 + u2 * f
+            kap = self.kappa + u3 * f
+            if it == 0 and y * y < _IEKF_GATE2 * S:
+                s = s_new
+                break
+            done = abs(s_new - s) < 1e-4
+            s = min(max(s_new, 0.0), SOC_RANGE[1])
+            if done:
+                break
+            c0 = self._ocv(s)[1]
         # P - K S K^T = P - u u^T / S (symmetric by construction, as in BatteryEKF)
         iS = 1.0 / S
         self.p00 = max(p00 - u0 * u0 * iS, 1e-14)

@@ -116,7 +116,9 @@ class Trajectory:
 
 
 def simulate_mission(cfg: Config, truth: Truth | None = None, seed: int = 0,
-                     noise: bool | None = None) -> MissionResult:
+                     noise: bool | None = None, disturbance_w=None) -> MissionResult:
+    """Fly the mission.  ``disturbance_w``: optional callable t_s -> extra shaft power [W] of all
+    rotors together (e.g. wind-like steps, as ``uav-prognosis evaluate``'s load_steps uses)."""
     truth = truth or Truth()
     bp = cfg.battery.replace(soh=truth.soh)
     battery = LiPoBattery(bp, soc0=truth.initial_soc, r_scale=truth.resistance_scale)
@@ -144,7 +146,10 @@ def simulate_mission(cfg: Config, truth: Truth | None = None, seed: int = 0,
             pos = np.resize(pos, (cap, 3))
         p, vel, acc, speed = traj.step(t, dt if n else 0.0)
         thrust = vehicle.thrust_needed(*acc, *vel)
-        st = vehicle.solve(battery, thrust, dt, vehicle.parasite_power(*vel))
+        extra_w = vehicle.parasite_power(*vel)
+        if disturbance_w is not None:
+            extra_w += disturbance_w(t)
+        st = vehicle.solve(battery, thrust, dt, extra_w)
         saturated += st.saturated
         cols["t"][n] = t
         cols["i"][n] = st.battery_current_a

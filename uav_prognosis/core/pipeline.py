@@ -15,6 +15,7 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from .estimators import Estimate, make_estimator
+from .model_predictor import LoadTracker
 from .params import Config
 from .prognosis import Event, Prediction, PrognosisEngine
 
@@ -35,6 +36,10 @@ class OnlinePipeline:
         self.estimator = make_estimator(cfg.battery, cfg.estimator, self.kind, initial_soc)
         self.engine = PrognosisEngine(cfg.battery, cfg.prognosis, orders, predictors)
         self.t0: float | None = None
+        # recent electrical power: the load forecast of the model predictor and the load
+        # term of every prediction's bounds (core/uncertainty.py)
+        self.load = LoadTracker()
+        self._ctx = {"estimator": self.estimator, "load": self.load}
 
     @property
     def skipped(self):
@@ -53,7 +58,8 @@ class OnlinePipeline:
             return None
         if self.t0 is None:
             self.t0 = t_first
-        preds, events = self.engine.add(est.t_s, est.soc, est.soc_var)
+        self.load.add(est.t_s, v, i)
+        preds, events = self.engine.add(est.t_s, est.soc, est.soc_var, **self._ctx)
         for p in preds:
             p.extra["estimator"] = self.kind
         return StepOutput(est, est.t_s, preds, events)

@@ -148,7 +148,8 @@ class WlsPrognoser:
             w = 1.0 / soc_var
         self.poly.add(t_s, soc, w)
 
-    def predict(self, t_a: float, soc_now: float) -> Prediction:
+    def predict(self, t_a: float, soc_now: float, **context) -> Prediction:
+        """Algorithm 2 at t_a; ``context`` (soc_var, load, ...) feeds the bounds (core/uncertainty.py)."""
         fit = self.poly.fit()
         if fit is None:
             return Prediction(t_a, self.method, self.order, None, None, None, False, soc_now,
@@ -163,6 +164,9 @@ class WlsPrognoser:
         else:
             pred = Prediction(t_a, self.method, self.order, fe, fe - t_a, r2, True, soc_now)
         pred.extra["_alpha"] = alpha
+        if pred.accepted:
+            from .uncertainty import attach_wls_bounds
+            attach_wls_bounds(self, pred, **context)
         return pred
 
 
@@ -194,6 +198,14 @@ def eod_soc(battery: BatteryParams) -> float:
     return OCV(battery).soc_from_cell_voltage(battery.v_eod_per_cell)
 
 
+def _takes_context(fn) -> bool:
+    import inspect
+    try:
+        return any(q.kind is inspect.Parameter.VAR_KEYWORD for q in inspect.signature(fn).parameters.values())
+    except (TypeError, ValueError):
+        return False
+
+
 class PrognosisEngine:
     """Schedules predictions (initial delay, update period) and raises threshold events.
 
@@ -207,6 +219,8 @@ class PrognosisEngine:
         self.soc_eod = eod_soc(battery)
         orders = tuple(orders) if orders else (p.polynomial_order,)
         self.predictors = list(predictors) if predictors else [WlsPrognoser(p, self.soc_svt, m) for m in orders]
+        # context (estimator, load, soc_var) goes only to predictors whose predict takes it
+        self._takes_context = [_takes_context(pr.predict) for pr in self.predictors]
         self.monitor = ThresholdMonitor(p, self.soc_svt, self.soc_eod)
         self.next_update_s = max(p.update_period_s, p.initial_delay_s)
         self.predictions: list[Prediction] = []
@@ -224,8 +238,8 @@ class PrognosisEngine:
         if t_s >= self.next_update_s:
             while self.next_update_s <= t_s:
                 self.next_update_s += self.p.update_period_s
-            for pr in self.predictors:
-                pred = pr.predict(t_s, soc, **context) if context else pr.predict(t_s, soc)
+            for pr, ctx_ok in zip(self.predictors, self._takes_context):
+                pred = pr.predict(t_s, soc, soc_var=soc_var, **context) if ctx_ok else pr.predict(t_s, soc)
                 pred.actionable = self.actionable
                 preds.append(pred)
                 if pred.reason == "r2_gate":
