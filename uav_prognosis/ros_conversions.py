@@ -181,7 +181,10 @@ def prediction_json(pred, stamp_ns: int, t0_ns: int, primary: bool) -> String:
     ``uav_prognosis.core.prognosis.T_SCALE``-scaled time, lowest power first.
     """
     alpha = pred.extra.get("_alpha")
-    d = {
+    # further numbers the core attaches (e.g. fe_lo_s/fe_hi_s bounds); "_x" keys are in-memory only
+    extra = {k: (_num(v) if isinstance(v, float) else v) for k, v in pred.extra.items()
+             if not k.startswith("_") and (v is None or isinstance(v, (bool, int, float, str)))}
+    d = {**extra,
         "t_s": _num(pred.t_s), "method": pred.method, "order": int(pred.order),
         "fe_s": _num(pred.fe_s), "rmt_s": _num(pred.rmt_s), "r2": _num(pred.r2),
         "accepted": bool(pred.accepted), "reason": pred.reason, "actionable": bool(pred.actionable),

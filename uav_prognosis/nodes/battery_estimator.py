@@ -132,6 +132,18 @@ class EstimatorLogic:
     def soc(self) -> float:
         return self.estimator.soc
 
+    def messages(self, msg: BatteryState, now_ns: Callable[[], int]) -> list[tuple[str, Any]]:
+        """What the node publishes for one input: (topic, message) pairs -- never a NaN."""
+        out = self.on_battery_state(msg, now_ns)
+        if out is None:
+            return []
+        pubs: list[tuple[str, Any]] = [("battery_estimate", out.msg)]
+        for topic, x in (("~/soc", out.soc), ("~/voltage_model", out.v_model_v)):
+            m = conv.float64(x)
+            if m is not None:
+                pubs.append((topic, m))
+        return pubs
+
     def on_battery_state(self, msg: BatteryState, now_ns: Callable[[], int]) -> EstimateOutput | None:
         self.received += 1
         s = conv.battery_state_to_sample(msg)
@@ -198,8 +210,9 @@ class BatteryEstimatorNode(AdapterNode):
         # this one, a restarted prognosis) can still get the estimates it missed
         self.pub_estimate = self.create_publisher(BatteryState, "battery_estimate",
                                                   latched_qos(v["output_qos_depth"]))
-        self.pub_soc = self.create_publisher(Float64, "~/soc", reliable_qos(100))
-        self.pub_v_model = self.create_publisher(Float64, "~/voltage_model", reliable_qos(100))
+        self.pubs = {"battery_estimate": self.pub_estimate,
+                     "~/soc": self.create_publisher(Float64, "~/soc", reliable_qos(100)),
+                     "~/voltage_model": self.create_publisher(Float64, "~/voltage_model", reliable_qos(100))}
         self.sub = self.create_subscription(BatteryState, "battery_state", self._on_battery_state,
                                             best_effort_qos(v["input_queue_depth"]))
         self.get_logger().info(f"estimating with {self.logic.cfg.estimator.kind} "
@@ -215,19 +228,10 @@ class BatteryEstimatorNode(AdapterNode):
 
     def _on_battery_state(self, msg: BatteryState) -> None:
         try:
-            out = self.logic.on_battery_state(msg, self.now_ns)
+            for topic, m in self.logic.messages(msg, self.now_ns):
+                self.pubs[topic].publish(m)
         except Exception as e:  # the boundary: never let one message stop the node
             self.warn("internal", f"battery_state callback failed: {e!r}")
-            return
-        if out is None:
-            return
-        self.pub_estimate.publish(out.msg)
-        m = conv.float64(out.soc)
-        if m is not None:
-            self.pub_soc.publish(m)
-        m = conv.float64(out.v_model_v)
-        if m is not None:
-            self.pub_v_model.publish(m)
 
 
 def main(argv=None) -> int:

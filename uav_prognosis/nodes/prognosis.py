@@ -66,8 +66,12 @@ class PrognosisOutput:
 class PrognosisLogic:
     """battery_estimate in; predictions, events and the diagnostics state out."""
 
-    def __init__(self, cfg: Config, settings: PrognosisSettings, warn: ThrottledWarnings):
+    def __init__(self, cfg: Config, settings: PrognosisSettings, warn: ThrottledWarnings,
+                 info: Callable[[str], Any] = lambda s: None):
         self.warn = warn
+        self.info = info
+        self.diag_name = "uav_prognosis: prognosis"  # the node sets its own names
+        self.hardware_id = ""
         self.resets: Counter = Counter()
         self.skipped: Counter = Counter()
         self.received = 0
@@ -118,6 +122,29 @@ class PrognosisLogic:
         self.resets[why] += 1
         self._restart_clock()
 
+    def messages(self, msg: BatteryState, now_ns: Callable[[], int]) -> list[tuple[str, Any]]:
+        """What the node publishes for one estimate: (topic, message) pairs -- never a NaN."""
+        out = self.on_battery_estimate(msg, now_ns)
+        if out is None:
+            return []
+        pubs: list[tuple[str, Any]] = [("~/prediction", conv.prediction_json(p, out.stamp_ns, out.t0_ns, primary))
+                                       for p, primary in out.predictions]
+        if out.fe_s is not None:
+            fe, rmt = conv.float64(out.fe_s), conv.float64(out.rmt_s)
+            if fe is not None and rmt is not None:
+                pubs += [("flight_endurance", fe), ("remaining_mission_time", rmt)]
+        for ev in out.events:
+            self.info(f"event {ev.name} at t = {ev.t_s:.1f} s: {ev.detail}")
+            pubs.append(("prognosis_event", conv.event_json(ev, out.stamp_ns, out.t0_ns)))
+        if out.predictions or out.events:
+            pubs.append(("/diagnostics", self.diagnostics_msg(now_ns)))
+        return pubs
+
+    def diagnostics_msg(self, now_ns: Callable[[], int]) -> DiagnosticArray:
+        level, message, vals = self.diagnostic()
+        stamp = self.last_ns if self.last_ns is not None else now_ns()
+        return conv.diagnostic_array(stamp, self.diag_name, self.hardware_id, level, message, vals)
+
     def on_battery_estimate(self, msg: BatteryState, now_ns: Callable[[], int]) -> PrognosisOutput | None:
         self.received += 1
         s = conv.battery_estimate_to_soc(msg)
@@ -146,7 +173,13 @@ class PrognosisLogic:
         if self.t0_ns is None:
             self.t0_ns = stamp
         t = conv.rel_s(stamp, self.t0_ns)
-        preds, events = self.engine.add(t, soc)
+        eng = self.engine
+        period = eng.p.update_period_s
+        if t - eng.next_update_s > 2 * period:
+            # a long gap (or a node-clock fallback far from the stamps): the engine would step its
+            # schedule one period at a time; jump to the same place (one prediction is made now)
+            eng.next_update_s += (int((t - eng.next_update_s) // period) - 1) * period
+        preds, events = eng.add(t, soc)
         self.last_ns, self.last_soc, self.last_t_s = stamp, soc, t
         self.used += 1
         out = PrognosisOutput(stamp, self.t0_ns, events=list(events))
@@ -202,11 +235,14 @@ class PrognosisNode(AdapterNode):
         self._diag_timer = None
         super().__init__(**kwargs)
         v = self.param_values()
-        self.pub_fe = self.create_publisher(Float64, "flight_endurance", reliable_qos(10))
-        self.pub_rmt = self.create_publisher(Float64, "remaining_mission_time", reliable_qos(10))
-        self.pub_event = self.create_publisher(String, "prognosis_event", latched_qos(EVENT_HISTORY))
-        self.pub_prediction = self.create_publisher(String, "~/prediction", reliable_qos(100))
         self.pub_diag = self.create_publisher(DiagnosticArray, "/diagnostics", reliable_qos(10))
+        self.pubs = {
+            "flight_endurance": self.create_publisher(Float64, "flight_endurance", reliable_qos(10)),
+            "remaining_mission_time": self.create_publisher(Float64, "remaining_mission_time", reliable_qos(10)),
+            "prognosis_event": self.create_publisher(String, "prognosis_event", latched_qos(EVENT_HISTORY)),
+            "~/prediction": self.create_publisher(String, "~/prediction", reliable_qos(100)),
+            "/diagnostics": self.pub_diag,
+        }
         qos = {"reliable": reliable_qos, "best_effort": best_effort_qos, "transient_local": latched_qos}
         self.sub = self.create_subscription(BatteryState, "battery_estimate", self._on_estimate,
                                             qos[v["input_qos"]](v["input_queue_depth"]))
@@ -217,12 +253,13 @@ class PrognosisNode(AdapterNode):
         cfg = config_from_values(values)
         settings = PrognosisSettings.from_values(values)
         if self.logic is None:
-            self.logic = PrognosisLogic(cfg, settings, self.warn)
+            self.logic = PrognosisLogic(cfg, settings, self.warn, self.get_logger().info)
+            self.logic.diag_name = f"uav_prognosis: {self.get_fully_qualified_name()}"
         else:
             self.logic.reconfigure(cfg, settings)
         if "diagnostics_period_s" in changed and hasattr(self, "_steady"):
             self._set_diag_timer(values["diagnostics_period_s"])
-        self.hardware_id = values["hardware_id"] or self.get_namespace()
+        self.logic.hardware_id = values["hardware_id"] or self.get_namespace()
 
     def _set_diag_timer(self, period_s: float) -> None:
         if self._diag_timer is not None:
@@ -232,28 +269,15 @@ class PrognosisNode(AdapterNode):
             self._diag_timer = self.create_timer(period_s, self.publish_diagnostics, clock=self._steady)
 
     def publish_diagnostics(self) -> None:
-        level, message, vals = self.logic.diagnostic()
-        stamp = self.logic.last_ns if self.logic.last_ns is not None else self.now_ns()
-        self.pub_diag.publish(conv.diagnostic_array(stamp, f"uav_prognosis: {self.get_fully_qualified_name()}",
-                                                    self.hardware_id, level, message, vals))
+        try:
+            self.pub_diag.publish(self.logic.diagnostics_msg(self.now_ns))
+        except Exception as e:  # the boundary
+            self.warn("internal", f"diagnostics failed: {e!r}")
 
     def _on_estimate(self, msg: BatteryState) -> None:
         try:
-            out = self.logic.on_battery_estimate(msg, self.now_ns)
-            if out is None:
-                return
-            for pred, primary in out.predictions:
-                self.pub_prediction.publish(conv.prediction_json(pred, out.stamp_ns, out.t0_ns, primary))
-            if out.fe_s is not None:
-                fe, rmt = conv.float64(out.fe_s), conv.float64(out.rmt_s)
-                if fe is not None and rmt is not None:
-                    self.pub_fe.publish(fe)
-                    self.pub_rmt.publish(rmt)
-            for ev in out.events:
-                self.get_logger().info(f"event {ev.name} at t = {ev.t_s:.1f} s: {ev.detail}")
-                self.pub_event.publish(conv.event_json(ev, out.stamp_ns, out.t0_ns))
-            if out.predictions or out.events:
-                self.publish_diagnostics()
+            for topic, m in self.logic.messages(msg, self.now_ns):
+                self.pubs[topic].publish(m)
         except Exception as e:  # the boundary: never let one message stop the node
             self.warn("internal", f"battery_estimate callback failed: {e!r}")
 
