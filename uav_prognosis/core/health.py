@@ -106,9 +106,13 @@ class HealthEKF(_Base):
         self._slope1 = self.ocv.slope(1.0)
         self.block_s = h["block_s"]
         self.updates = 0
-        self._sv = self._si = self._q_blk = self._dt_blk = 0.0
+        self._sv = self._si = self._sii = self._st = self._sq = 0.0  # block sums
         self._n = 0
         self._t_blk0 = 0.0
+        self._dt_last = 0.0
+        self._q = 0.0  # charge counted since the first sample [A s]
+        self._q_state = 0.0  # ... up to the time of the filter state
+        self._t_state = 0.0
 
     # -- filter ------------------------------------------------------------------------------
     def predict(self, dt: float, i: float) -> None:
@@ -140,7 +144,15 @@ class HealthEKF(_Base):
             return self.ocv.voltage(s), self.ocv.slope(s)
         return self._v1 + self._slope1 * (s - 1.0), self._slope1
 
-    def correct(self, v: float, i: float, r: float | None = None) -> None:
+    def correct(self, v: float, i: float, r: float | None = None, var_i: float = 0.0) -> None:
+        """Measurement update with terminal voltage v, current i and (optionally) the variance
+        var_i of the current's noise.
+
+        The measured current enters H and h, the pack's response the true one; their noise
+        correlates the innovation with the gain (errors in variables) and drags rho low by
+        rho R_int0^2 var_i P[:, rho] / S per update.  That expected drift is added back
+        (bias-compensated update, as in bias-compensated least squares).
+        """
         s0, vd0, rho0 = self.soc, self.v_d, self.rho
         e, c0 = self._ocv(s0)
         c2 = -self.r_int0 * i  # H = [c0, -1, c2, 0]
@@ -178,6 +190,12 @@ class HealthEKF(_Base):
             if done:
                 break
             c0 = self._ocv(s)[1]
+        if var_i > 0.0:
+            comp = rho0 * self.r_int0 * self.r_int0 * var_i / S
+            s += comp * p02
+            v_d += comp * p12
+            rho += comp * p22
+            kap += comp * p23
         # P - K S K^T = P - u u^T / S (symmetric by construction, as in BatteryEKF)
         iS = 1.0 / S
         self.p00 = max(p00 - u0 * u0 * iS, 1e-14)
@@ -212,20 +230,26 @@ class HealthEKF(_Base):
             dt = t_s - self.t_last
             if dt > self.est.max_dt_s:
                 self.gaps += 1
-            self._q_blk += self.i_last * dt  # charge since the last filter update (ZOH, as eq. 1)
-            self._dt_blk += dt
+            self._q += self.i_last * dt  # counted charge (ZOH, as eq. 1)
+            self._dt_last = dt
+        else:
+            self._t_state = t_s
+        if self._n == 0:
+            self._t_blk0 = t_s
+        self._n += 1
         self._sv += v
         self._si += i
-        self._n += 1
-        if self._n == 1 and self.t_last is not None:
-            self._t_blk0 = self.t_last
-        if self.t_last is None or t_s - self._t_blk0 >= self.block_s:
+        self._sii += i * i
+        self._st += t_s
+        self._sq += self._q
+        # close the block when the next sample would fall past it
+        if self.t_last is None or t_s - self._t_blk0 + self._dt_last >= self.block_s:
             self._close_block()
         self.t_last = t_s
         self.i_last = i
         self.samples += 1
         # between filter updates the SoC moves on by Coulomb counting with the estimated capacity
-        soc = self.soc - self.kappa * self._q_blk / self.capacity_as
+        soc = self.soc - self.kappa * (self._q - self._q_state) / self.capacity_as
         soc = 0.0 if soc < 0.0 else (1.0 if soc > 1.0 else soc)
         return Estimate(t_s, soc, self.p00, self.v_d,
                         self.ocv.voltage(soc) - self.v_d - self.rho * self.r_int0 * i,
@@ -233,13 +257,26 @@ class HealthEKF(_Base):
                         r_int_ohm=self.rho * self.r_int0)
 
     def _close_block(self) -> None:
-        """One EKF step with the block's mean voltage and current (see ``block_s``)."""
+        """One EKF step with the block's mean voltage and current, placed at its mean sample time.
+
+        Placing it at the block's end instead biases kappa by about 1 % early in the flight,
+        while V_d is still charging.  The charge to the mean time is the mean of the counted
+        charge over the block's samples (it grows linearly within a block).
+        """
         n = self._n
-        if self._dt_blk > 0.0:
-            self.predict(self._dt_blk, self._q_blk / self._dt_blk)
-        self.correct(self._sv / n, self._si / n, self.r / n)
+        t_m = self._st / n
+        q_m = self._sq / n
+        i_m = self._si / n
+        dt = t_m - self._t_state
+        if dt > 0.0:
+            self.predict(dt, (q_m - self._q_state) / dt)
+        # variance of the block's mean current from its own spread (white sensor noise)
+        var_i = max(self._sii / n - i_m * i_m, 0.0) / (n - 1) if n > 1 else 0.0
+        self.correct(self._sv / n, i_m, self.r / n, var_i)
+        self._t_state = t_m
+        self._q_state = q_m
         self.updates += 1
-        self._sv = self._si = self._q_blk = self._dt_blk = 0.0
+        self._sv = self._si = self._sii = self._st = self._sq = 0.0
         self._n = 0
 
     # -- health read-out ---------------------------------------------------------------------
