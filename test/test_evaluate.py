@@ -1,0 +1,59 @@
+"""``uav-prognosis evaluate``: the JSON shape the issue fixes, and bad options."""
+import json
+import subprocess
+import sys
+
+import pytest
+
+from uav_prognosis.cli import main
+from uav_prognosis.commands.evaluate import PREDICTORS
+
+
+@pytest.fixture(scope="module")
+def aged_json(tmp_path_factory):
+    out = tmp_path_factory.mktemp("eval")
+    r = subprocess.run([sys.executable, "-m", "uav_prognosis.cli", "evaluate", "--seeds", "1", "--jobs", "1",
+                        "--scenarios", "aged", "--json", "--out", str(out)],
+                       capture_output=True, text=True, timeout=120)
+    assert r.returncode == 0, r.stderr
+    return json.loads(r.stdout), out
+
+
+def test_json_shape_and_metrics(aged_json):
+    res, out = aged_json
+    assert set(res["scenarios"]) == {"aged"}
+    preds = res["scenarios"]["aged"]
+    assert set(preds) == set(PREDICTORS)
+    for name, m in preds.items():
+        for k in ("true_fe_s", "predictions", "coverage_90", "alpha_lambda_pass", "relative_accuracy",
+                  "cumulative_relative_accuracy", "prognostic_horizon_s", "convergence"):
+            assert k in m, (name, k)
+        assert m["predictions"] and set(m["predictions"][0]) == {"t_s", "fe_s", "fe_lo_s", "fe_hi_s", "rmt_s"}
+        assert 0.0 <= m["coverage_90"] <= 1.0
+    # the bounds bracket every model prediction and the file equals stdout
+    for p in preds["model"]["predictions"]:
+        if p["fe_s"] is not None:
+            assert p["fe_lo_s"] <= p["fe_s"] <= p["fe_hi_s"]
+    assert json.loads((out / "evaluate.json").read_text())["scenarios"] == res["scenarios"]
+    assert (out / "power_profile.csv").read_text().splitlines()[1] == "t_s,power_w"
+
+
+def test_aged_pack_model_prediction_beats_the_polynomial(aged_json):
+    res, _ = aged_json
+    m = res["scenarios"]["aged"]
+    # issue target (one seed here; bench/bench_eval.py reports all seeds): <= 3 % from the midpoint
+    assert m["model"]["max_abs_error_pct_after_midpoint"] <= 3.0
+    assert m["model"]["coverage_90_after_3min"] >= 0.8
+    assert m["model"]["cumulative_relative_accuracy"] > m["px4"]["cumulative_relative_accuracy"]
+    assert res["health"]["aged"][-1]["soh"] == pytest.approx(0.85, abs=0.03)
+
+
+@pytest.mark.parametrize("args, match", [
+    (["--scenarios", "windy"], "scenario 'windy'"),
+    (["--seeds", "0"], "--seeds"),
+    (["--jobs", "0"], "--jobs"),
+])
+def test_bad_options_are_one_line_errors(capsys, args, match):
+    assert main(["evaluate", *args]) == 2
+    err = capsys.readouterr().err.strip().splitlines()
+    assert len(err) == 1 and err[0].startswith("error:") and match in err[0]

@@ -1,0 +1,127 @@
+"""ekf_health (core/health.py): its algebra against numpy, and recognising an aged pack in flight."""
+import math
+
+import numpy as np
+import pytest
+
+from uav_prognosis.core.estimators import make_estimator
+from uav_prognosis.core.health import HealthEKF, health_of
+from uav_prognosis.core.mission import Truth, simulate_mission
+from uav_prognosis.core.params import Config, EstimatorParams, ParameterError
+
+CFG = Config()
+
+
+def _P(e):
+    return np.array([[e.p00, e.p01, e.p02, e.p03], [e.p01, e.p11, e.p12, e.p13],
+                     [e.p02, e.p12, e.p22, e.p23], [e.p03, e.p13, e.p23, e.p33]])
+
+
+def _set_P(e, M):
+    e.p00, e.p01, e.p02, e.p03 = M[0]
+    e.p11, e.p12, e.p13 = M[1, 1:]
+    e.p22, e.p23 = M[2, 2:]
+    e.p33 = M[3, 3]
+
+
+def _f(e, x, dt, i):
+    """The process model of the module docstring, written independently on a state vector."""
+    s, vd, rho, kap = x
+    a = math.exp(-dt / (rho * e.tau0))
+    return np.array([s - kap * i * dt / e.capacity_as, a * vd + (1 - a) * rho * e.r_d0 * i, rho, kap])
+
+
+@pytest.mark.parametrize("seed", [0, 1, 2])
+def test_predict_matches_numpy_with_numerical_jacobian(seed):
+    rng = np.random.default_rng(seed)
+    e = HealthEKF(CFG.battery, CFG.estimator)
+    e.soc, e.v_d, e.rho, e.kappa = 0.7, 0.3, 1.2, 1.1
+    A = rng.normal(size=(4, 4)) * 0.02
+    M = A @ A.T + np.eye(4) * 1e-4
+    _set_P(e, M)
+    dt, i = 0.5, 25.0
+    x = np.array([e.soc, e.v_d, e.rho, e.kappa])
+    F = np.empty((4, 4))
+    for j in range(4):  # central differences: an independent Jacobian
+        d = np.zeros(4)
+        d[j] = 1e-6
+        F[:, j] = (_f(e, x + d, dt, i) - _f(e, x - d, dt, i)) / 2e-6
+    Q = np.diag([e._qs * dt, e._qv * dt, e._qr * dt, e._qk * dt])
+    e.predict(dt, i)
+    np.testing.assert_allclose([e.soc, e.v_d, e.rho, e.kappa], _f(e, x, dt, i), rtol=1e-12)
+    np.testing.assert_allclose(_P(e), F @ M @ F.T + Q, rtol=1e-6, atol=1e-12)
+
+
+def test_correct_matches_numpy_kalman_update():
+    rng = np.random.default_rng(5)
+    e = HealthEKF(CFG.battery, CFG.estimator)
+    e.soc, e.v_d, e.rho, e.kappa = 0.6, 0.2, 1.1, 0.95
+    A = rng.normal(size=(4, 4)) * 0.01
+    M = A @ A.T + np.eye(4) * 1e-5
+    _set_P(e, M)
+    i = 27.0
+    x = np.array([e.soc, e.v_d, e.rho, e.kappa])
+    H = np.array([e.ocv.slope(e.soc), -1.0, -e.r_int0 * i, 0.0])
+    h = e.ocv.voltage(e.soc) - e.v_d - e.rho * e.r_int0 * i
+    v = h + 0.01  # small innovation: the plain (non-iterated) EKF update
+    S = H @ M @ H + e.r
+    K = M @ H / S
+    e.correct(v, i)
+    np.testing.assert_allclose([e.soc, e.v_d, e.rho, e.kappa], x + K * (v - h), rtol=1e-10)
+    np.testing.assert_allclose(_P(e), M - np.outer(K, K) * S, rtol=1e-9, atol=1e-15)
+
+
+def _run(truth, seed=0, est=None):
+    m = simulate_mission(CFG, truth, seed=seed)
+    e = make_estimator(CFG.battery, est or CFG.estimator, "ekf_health")
+    marks = {}
+    for t, v, i, s in zip(m.t_s.tolist(), m.voltage_v.tolist(), m.current_a.tolist(), m.soc_true.tolist()):
+        out = e.update(t, v, i)
+        k = int(t)
+        if k in (60, 120, 300, 600) and k not in marks:
+            marks[k] = (health_of(e), out, s)
+    return m, e, marks
+
+
+def test_aged_pack_is_recognised_within_minutes():
+    m, e, marks = _run(Truth(soh=0.85, resistance_scale=1.3))
+    r_true = 1.3 * CFG.battery.r_int_ohm
+    h2, est2, _ = marks[120]
+    assert abs(h2.r_int_ohm - r_true) < 0.05 * r_true  # resistance within 2 minutes
+    assert est2.r_int_ohm == pytest.approx(h2.r_int_ohm)
+    for k in (300, 600):
+        h, est, soc_true = marks[k]
+        assert abs(h.soh - 0.85) < 0.03, (k, h.soh)
+        assert est.capacity_ah == pytest.approx(h.capacity_ah)
+        assert abs(est.soc - soc_true) < 0.02
+        # the estimate's own uncertainty covers its error (2 sigma)
+        assert abs(h.capacity_ah - 0.85 * CFG.battery.capacity_ah) < 2 * h.capacity_std_ah + 0.05
+
+
+def test_new_pack_stays_new_and_wrong_initial_soc_converges():
+    _m, _e, marks = _run(Truth(), seed=1)
+    for k in (120, 600):
+        h, _est, _s = marks[k]
+        assert abs(h.soh - 1.0) < 0.03 and abs(h.rho - 1.0) < 0.03
+    _m, _e, marks = _run(Truth(initial_soc=0.7), seed=3)
+    _h, est, soc_true = marks[120]
+    assert abs(est.soc - soc_true) < 0.03
+
+
+def test_bad_samples_are_skipped_and_counted():
+    e = make_estimator(CFG.battery, CFG.estimator, "ekf_health")
+    assert e.update(0.0, 16.0, 20.0) is not None
+    assert e.update(0.01, float("nan"), 20.0) is None
+    assert e.update(0.02, 16.0, float("inf")) is None
+    assert e.update(0.0, 16.0, 20.0) is None  # time not increasing
+    out = e.update(0.03, 16.0, 20.0)
+    assert out is not None and math.isfinite(out.soc)
+    assert sum(e.skipped.values()) == 3
+
+
+def test_kind_is_a_documented_choice():
+    assert EstimatorParams(kind="ekf_health").kind == "ekf_health"
+    with pytest.raises(ParameterError, match="estimator.kind"):
+        EstimatorParams(kind="ekf_healthy")
+    with pytest.raises(ValueError, match="ekf_health"):
+        make_estimator(CFG.battery, CFG.estimator, "nope")

@@ -1,0 +1,126 @@
+"""The model-based predictor (core/model_predictor.py) against independent computations."""
+import math
+
+import numpy as np
+import pytest
+from scipy.integrate import quad
+
+from uav_prognosis.core.battery import LiPoBattery
+from uav_prognosis.core.estimators import make_estimator
+from uav_prognosis.core.model_predictor import (AverageForecast, LoadTracker, ModelPredictor, PowerProfile,
+                                                ProfileForecast, write_power_profile)
+from uav_prognosis.core.params import Config, ParameterError
+from uav_prognosis.core.prognosis import svt_soc
+
+CFG = Config()
+SVT = svt_soc(CFG.battery, CFG.prognosis)
+
+
+class _Est:
+    """A plain-EKF-like state: SoC, V_d and its variance (no health states)."""
+
+    def __init__(self, soc, v_d=0.0, var=0.0):
+        self.soc, self.v_d, self.p00 = soc, v_d, var
+
+
+def _tracker(power_w, seconds=300.0, noise=0.0, seed=0):
+    tr = LoadTracker()
+    rng = np.random.default_rng(seed)
+    for k in range(int(seconds * 10)):
+        tr.add(k * 0.1, 15.0, (power_w + noise * rng.normal()) / 15.0)
+    return tr
+
+
+def test_constant_power_without_resistance_matches_the_energy_integral():
+    bp = CFG.battery.replace(r_int_ohm=0.0, r_d_ohm=1e-9)
+    mp = ModelPredictor(bp, CFG.prognosis, SVT, AverageForecast(), grid_steps=400)
+    p_w, s0 = 400.0, 0.8
+    pred = mp.predict(100.0, s0, estimator=_Est(s0), load=_tracker(p_w))
+    cap_as = 3600 * bp.capacity_total_ah
+    # dSoC/dt = -P / (C OCV(SoC))  =>  t = C / P * integral OCV(s) ds from SVT to s0
+    t_ref = cap_as / p_w * quad(lambda s: mp.ocv.voltage(s), SVT, s0)[0]
+    assert pred.accepted and pred.method == "model"
+    assert pred.rmt_s == pytest.approx(t_ref, rel=2e-3)
+
+
+def test_constant_power_matches_the_truth_model_with_resistance():
+    bp = CFG.battery
+    p_w, s0 = 380.0, 0.9
+    b = LiPoBattery(bp, soc0=s0)
+    t, dt = 0.0, 0.1
+    b.v_d = bp.r_d_ohm * b.current_for_power(p_w)  # start with V_d settled, as the model assumes
+    while b.soc > SVT:
+        b.step(b.current_for_power(p_w), dt)
+        t += dt
+    mp = ModelPredictor(bp, CFG.prognosis, SVT, AverageForecast())
+    pred = mp.predict(0.0, s0, estimator=_Est(s0, v_d=bp.r_d_ohm * p_w / 15.0), load=_tracker(p_w))
+    assert pred.fe_s == pytest.approx(t, rel=3e-3)
+    lo, hi = pred.extra["fe_lo_s"], pred.extra["fe_hi_s"]
+    assert lo <= pred.fe_s <= hi
+
+
+def test_profile_forecast_follows_a_power_step_and_bounds_widen_with_uncertainty(tmp_path):
+    bp = CFG.battery
+    # 300 W for 10 min, then 500 W: the profile forecast must end earlier than 300 W held
+    t = np.arange(0, 4000, 1.0)
+    p = np.where(t < 600, 300.0, 500.0)
+    f = tmp_path / "plan.csv"
+    write_power_profile(f, t, p)
+    prof = PowerProfile.from_csv(f)
+    assert prof.mean_power(0, 600) == pytest.approx(300.0, rel=1e-3)
+    mp_avg = ModelPredictor(bp, CFG.prognosis, SVT, AverageForecast())
+    mp_pro = ModelPredictor(bp, CFG.prognosis, SVT, ProfileForecast(prof, rescale=False))
+    tr = _tracker(300.0)
+    a = mp_avg.predict(300.0, 0.8, estimator=_Est(0.8), load=tr)
+    b = mp_pro.predict(300.0, 0.8, estimator=_Est(0.8), load=tr)
+    assert b.fe_s < a.fe_s
+    assert b.extra["forecast"] == "profile" and a.extra["forecast"] == "average"
+    narrow = mp_avg.predict(300.0, 0.8, estimator=_Est(0.8, var=1e-6), load=tr)
+    wide = mp_avg.predict(300.0, 0.8, estimator=_Est(0.8, var=4e-4), load=tr)
+    assert wide.extra["fe_hi_s"] - wide.extra["fe_lo_s"] > narrow.extra["fe_hi_s"] - narrow.extra["fe_lo_s"]
+    noisy = mp_avg.predict(300.0, 0.8, estimator=_Est(0.8, var=1e-6), load=_tracker(300.0, noise=80.0))
+    assert noisy.extra["fe_hi_s"] - noisy.extra["fe_lo_s"] > narrow.extra["fe_hi_s"] - narrow.extra["fe_lo_s"]
+
+
+def test_health_states_move_the_prediction():
+    est = make_estimator(CFG.battery, CFG.estimator, "ekf_health")
+    est.update(0.0, 15.5, 25.0)
+    mp = ModelPredictor(CFG.battery, CFG.prognosis, SVT, AverageForecast())
+    tr = _tracker(380.0)
+    base = mp.predict(60.0, est.soc, estimator=est, load=tr).rmt_s
+    est.kappa = 1.0 / 0.85  # the filter found 15 % less capacity
+    aged = mp.predict(60.0, est.soc, estimator=est, load=tr).rmt_s
+    assert aged == pytest.approx(0.85 * base, rel=0.02)
+
+
+def test_below_the_svt_and_without_load():
+    mp = ModelPredictor(CFG.battery, CFG.prognosis, SVT, AverageForecast())
+    p = mp.predict(50.0, SVT - 0.01, estimator=_Est(SVT - 0.01), load=_tracker(300.0))
+    assert p.accepted and p.fe_s == 50.0 and p.rmt_s == 0.0
+    p = mp.predict(50.0, 0.8, estimator=_Est(0.8), load=LoadTracker())
+    assert not p.accepted and p.reason == "no_load"
+
+
+@pytest.mark.parametrize("text, match", [
+    ("t_s,power_w\n0,100\n0,200\n", "strictly increasing"),
+    ("t_s,power_w\n0,100\n1,-5\n", ">= 0"),
+    ("time,watts\n0,100\n", "header"),
+    ("t_s,power_w\n0,abc\n", "numbers"),
+    ("# only a comment\n", "no rows"),
+])
+def test_bad_profile_files_are_refused(tmp_path, text, match):
+    f = tmp_path / "p.csv"
+    f.write_text(text)
+    with pytest.raises(ParameterError, match=match):
+        PowerProfile.from_csv(f)
+    with pytest.raises(ParameterError, match="power profile"):
+        PowerProfile.from_csv(tmp_path / "missing.csv")
+
+
+def test_profile_without_header_and_energy_past_the_end(tmp_path):
+    f = tmp_path / "p.csv"
+    f.write_text("0,100\n10,300\n")
+    prof = PowerProfile.from_csv(f)
+    assert prof.energy(10.0) == pytest.approx(2000.0)  # trapezoid of a linear ramp
+    assert prof.energy(20.0) == pytest.approx(2000.0 + 3000.0)  # last value held
+    assert math.isclose(prof.mean_power(0, 10), 200.0)
