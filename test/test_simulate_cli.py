@@ -31,9 +31,12 @@ def test_report_files_and_stable_names(report):
     p = s["predictions"][0]
     for k in ("t_s", "method", "order", "fe_s", "rmt_s", "r2", "accepted"):
         assert k in p
-    assert {(q["estimator"], q["order"]) for q in s["predictions"]} == {("ekf", 1), ("ekf", 2),
-                                                                         ("coulomb", 1), ("coulomb", 2)}
-    assert all(q["method"] == "wls" for q in s["predictions"])
+    wls = [q for q in s["predictions"] if q["method"] == "wls"]
+    assert {(q["estimator"], q["order"]) for q in wls} == {("ekf", 1), ("ekf", 2), ("coulomb", 1), ("coulomb", 2)}
+    # beside the paper's WLS: the model-based predictor (issue 5), with 5-95 % bounds
+    assert {q["method"] for q in s["predictions"]} == {"wls", "model"}
+    assert all(q["fe_lo_s"] <= q["fe_s"] <= q["fe_hi_s"] for q in s["predictions"]
+               if q["method"] == "model" and q["fe_s"] is not None)
     assert [e["name"] for e in s["events"]][:2] == ["decision_threshold_crossed", "svt_reached"]
     assert s["parameters"]["seed"] == 3
     with open(out / "timeseries.csv") as f:

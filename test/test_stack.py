@@ -103,7 +103,7 @@ def test_stack_json_agrees_with_simulate_and_writes_the_report(short_yaml, tmp_p
     assert sim.returncode == 0, sim.stderr
     ref = json.loads(sim.stdout)
     assert st["true_fe_s"] == pytest.approx(ref["true_fe_s"])
-    want = {(p["t_s"], p["order"]): p for p in ref["predictions"] if p["estimator"] == "ekf"}
+    want = {(p["t_s"], p["order"]): p for p in ref["predictions"] if p["estimator"] == "ekf" and p["method"] == "wls"}
     got = {(p["t_s"], p["order"]): p for p in st["predictions"]}
     assert set(got) == set(want)
     n = 0

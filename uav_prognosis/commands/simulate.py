@@ -42,20 +42,25 @@ def register(sub) -> None:
     p.add_argument("--out", metavar="DIR", help="write summary.json, timeseries.csv and figures here")
     p.add_argument("--json", action="store_true", help="print the summary as JSON to stdout")
     p.add_argument("--no-figures", action="store_true", help="skip the PNG figures")
+    p.add_argument("--no-model", action="store_true",
+                   help="only the paper's WLS polynomial (no model-based predictions, method \"model\")")
+    p.add_argument("--power-profile", metavar="FILE",
+                   help="mission power profile (CSV t_s,power_w; see core/model_predictor.py): adds model-based "
+                        "predictions under that plan (predictor \"model_profile\")")
     p.set_defaults(func=run)
 
 
 def format_table(summary: dict, estimator: str) -> str:
     rows = {}
     for p in summary["predictions"]:
-        if p.get("estimator") != estimator or p["method"] != "wls":
+        if p.get("estimator") != estimator or p.get("predictor", p["method"]) not in ("wls", "model"):
             continue
-        rows.setdefault(p["t_s"], {})[p["order"]] = p
+        rows.setdefault(p["t_s"], {})[p["order"] if p["method"] == "wls" else "m"] = p
     true_fe = summary["true_fe_s"]
     lines = [f"estimator {estimator}; true FE {true_fe:.1f} s ({true_fe / 60:.2f} min)" if true_fe
              else f"estimator {estimator}; the truth did not reach the SVT",
              f"{'t [min]':>8} {'FE1 [s]':>9} {'RMT1 [s]':>9} {'err1':>7} {'FE2 [s]':>9} {'RMT2 [s]':>9} "
-             f"{'err2':>7} {'true FE':>8}"]
+             f"{'err2':>7} {'true FE':>8} {'FEm [s]':>9} {'5-95 % [s]':>13} {'errm':>7}"]
 
     def cell(p):
         if p is None or p["fe_s"] is None:
@@ -67,7 +72,12 @@ def format_table(summary: dict, estimator: str) -> str:
 
     for t in sorted(rows):
         r = rows[t]
-        lines.append(f"{t / 60:>8.1f} {cell(r.get(1))} {cell(r.get(2))} {true_fe or float('nan'):>8.1f}")
+        line = f"{t / 60:>8.1f} {cell(r.get(1))} {cell(r.get(2))} {true_fe or float('nan'):>8.1f}"
+        pm = r.get("m")  # model-based predictor (recent average power)
+        if pm is not None and pm["fe_s"] is not None:
+            err = f"{100 * (pm['fe_s'] - true_fe) / true_fe:+6.1f}%" if true_fe else ""
+            line += f" {pm['fe_s']:>9.1f} {pm['fe_lo_s']:>6.0f}-{pm['fe_hi_s']:<6.0f} {err:>7}"
+        lines.append(line)
     return "\n".join(lines)
 
 
@@ -101,7 +111,11 @@ def write_report(out, res, figures: bool = True) -> dict:
 def run(a) -> int:
     cfg = load_config(a.config)
     truth = truth_from_args(a)
-    res = run_experiment(cfg, truth, seed=a.seed, noise=a.noise)
+    profile = None
+    if a.power_profile:
+        from ..core.model_predictor import PowerProfile
+        profile = PowerProfile.from_csv(a.power_profile)
+    res = run_experiment(cfg, truth, seed=a.seed, noise=a.noise, model=not a.no_model, power_profile=profile)
     if a.out:
         s = write_report(a.out, res, figures=not a.no_figures)
     else:
@@ -110,7 +124,8 @@ def run(a) -> int:
         sys.stdout.write(dumps(s) + "\n")
     else:
         print(format_table(s, cfg.estimator.kind))
-        print(f"SoC RMSE: EKF {s['soc_rmse']['ekf']:.4f}, Coulomb counting {s['soc_rmse']['coulomb']:.4f}")
+        print(f"SoC RMSE: EKF {s['soc_rmse']['ekf']:.4f}, Coulomb counting {s['soc_rmse']['coulomb']:.4f}"
+              + (f", EKF with health states {s['soc_rmse']['ekf_health']:.4f}" if "ekf_health" in s["soc_rmse"] else ""))
         for e in s["events"]:
             print(f"event at {e['t_s']:7.1f} s: {e['name']}")
         if a.out:

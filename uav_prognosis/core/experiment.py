@@ -29,7 +29,7 @@ class ExperimentResult:
     def summary(self) -> dict:
         m = self.mission
         preds = []
-        for kind in ESTIMATORS:
+        for kind in self.runs:
             preds.extend(p.to_dict() for p in self.runs[kind].predictions)
         preds.sort(key=lambda p: (p["t_s"], p["estimator"] != self.cfg.estimator.kind, p["order"]))
         return {
@@ -39,8 +39,7 @@ class ExperimentResult:
             "soc_eod": m.soc_eod,
             "duration_s": float(m.t_s[-1]) if len(m) else 0.0,
             "samples": len(m),
-            "soc_rmse": {"ekf": rmse(self.runs["ekf"].soc, m.soc_true),
-                         "coulomb": rmse(self.runs["coulomb"].soc, m.soc_true)},
+            "soc_rmse": {k: rmse(r.soc, m.soc_true) for k, r in self.runs.items()},
             "estimator": self.cfg.estimator.kind,
             "predictions": preds,
             "events": [e.to_dict() for e in self.primary.events],
@@ -54,8 +53,29 @@ class ExperimentResult:
 
 
 def run_experiment(cfg: Config, truth: Truth | None = None, seed: int = 0, noise: bool | None = None,
-                   estimators=ESTIMATORS, orders=ORDERS) -> ExperimentResult:
+                   estimators=ESTIMATORS, orders=ORDERS, model: bool = True,
+                   power_profile=None) -> ExperimentResult:
+    """The mission through each estimator.  Beside the WLS orders, ``model`` adds the model-based
+    predictor under the recent average power (method "model", forecast "average") and a
+    ``power_profile`` (core.model_predictor.PowerProfile) one under that plan (forecast "profile")."""
     noise_on = cfg.noise.enabled if noise is None else noise
     m = simulate_mission(cfg, truth, seed=seed, noise=noise_on)
-    runs = {k: run_offline(cfg, m.t_s, m.voltage_v, m.current_a, k, orders) for k in estimators}
+    if cfg.estimator.kind not in estimators:
+        estimators = tuple(estimators) + (cfg.estimator.kind,)
+
+    def predictors():
+        if not model and power_profile is None:
+            return None
+        from .model_predictor import AverageForecast, ModelPredictor, ProfileForecast
+        from .prognosis import WlsPrognoser, svt_soc
+        s_svt = svt_soc(cfg.battery, cfg.prognosis)
+        out = [WlsPrognoser(cfg.prognosis, s_svt, o) for o in orders]
+        if model:
+            out.append(ModelPredictor(cfg.battery, cfg.prognosis, s_svt, AverageForecast(), label="model"))
+        if power_profile is not None:
+            out.append(ModelPredictor(cfg.battery, cfg.prognosis, s_svt, ProfileForecast(power_profile),
+                                      label="model_profile"))
+        return out
+    runs = {k: run_offline(cfg, m.t_s, m.voltage_v, m.current_a, k, orders, predictors=predictors())
+            for k in estimators}
     return ExperimentResult(cfg, m, runs, seed, noise_on)

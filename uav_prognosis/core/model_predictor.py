@@ -315,6 +315,9 @@ class ModelPredictor:
     def add(self, t_s: float, soc: float, soc_var: float = 0.0) -> None:
         """Nothing to keep: the model starts from the estimator's state at prediction time."""
 
+    def add_many(self, t_s, soc, soc_var) -> None:
+        """As :meth:`add`, for the engine's batched path."""
+
     # -- core integration (vectorised over sigma points) --------------------------------------
     def _integrate(self, t_a: float, s0, kappa, rho, pscale, v_d0: float, load, horizon_s: float):
         """FE [s] per sigma point (NaN where the SVT is not reached within horizon_s), and the grid."""
