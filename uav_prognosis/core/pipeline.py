@@ -79,9 +79,19 @@ class OfflineRun:
 
 
 def run_offline(cfg: Config, t_s, v, i, estimator_kind: str | None = None, orders=None,
-                initial_soc: float | None = None, predictors=None, progress=None) -> OfflineRun:
-    """Run the pipeline over arrays; rows of skipped samples hold the last estimate (NaN before)."""
+                initial_soc: float | None = None, predictors=None, progress=None,
+                batched: bool = True) -> OfflineRun:
+    """Run the pipeline over arrays; rows of skipped samples hold the last estimate (NaN before).
+
+    ``batched`` (default) gives the prognosis engine the estimates in blocks between
+    prediction times (:meth:`PrognosisEngine.add_many`) instead of one call per
+    sample; the result is identical to stepping :meth:`OnlinePipeline.step`
+    (``batched=False``, checked by ``test/test_replay_fastpath.py``) at about half
+    the cost per sample.
+    """
     pipe = OnlinePipeline(cfg, estimator_kind, orders, initial_soc, predictors)
+    if batched:
+        return _run_batched(pipe, t_s, v, i, progress)
     n = len(t_s)
     soc = np.full(n, np.nan)
     var = np.full(n, np.nan)
@@ -103,3 +113,76 @@ def run_offline(cfg: Config, t_s, v, i, estimator_kind: str | None = None, order
             progress(k, n)
     return OfflineRun(pipe.kind, trel, soc, var, vest, pipe.engine.predictions, pipe.engine.events,
                       dict(pipe.skipped), pipe.estimator.gaps)
+
+
+def _run_batched(pipe: OnlinePipeline, t_s, v, i, progress=None) -> OfflineRun:
+    """:meth:`OnlinePipeline.step` per sample for the estimator and the load, the engine in blocks.
+
+    Mirrors ``step`` line for line (first finite time as t0, estimator on t - t0, load
+    on the estimate's time); only the engine call is deferred to the next sample at
+    which a prediction falls due, where the estimator and load are in the same state
+    as the per-sample path would have them.
+    """
+    est_obj, engine, load_add, ctx, kind = pipe.estimator, pipe.engine, pipe.load.add, pipe._ctx, pipe.kind
+    update = est_obj.update
+    n = len(t_s)
+    tl, vl, il = (np.asarray(a, dtype=float).tolist() for a in (t_s, v, i))
+    kept: list[int] = []
+    k_t: list[float] = []
+    k_soc: list[float] = []
+    k_var: list[float] = []
+    k_vest: list[float] = []
+    start = 0  # first kept index not yet given to the engine
+    isfinite = math.isfinite
+    t_first = pipe.t0
+
+    def flush():
+        nonlocal start
+        if start < len(k_t):
+            preds, _ = engine.add_many(np.array(k_t[start:]), np.array(k_soc[start:]),
+                                       np.array(k_var[start:]), **ctx)
+            for p in preds:
+                p.extra["estimator"] = kind
+            start = len(k_t)
+
+    for k in range(n):
+        if progress is not None and (k & 0x3FFF) == 0:
+            progress(k, n)
+        t = tl[k]
+        if t_first is None:
+            if not isfinite(t):
+                est_obj.skipped["bad_time"] += 1
+                continue
+            e = update(t - t, vl[k], il[k])
+            if e is None:
+                continue
+            t_first = pipe.t0 = t
+        else:
+            e = update(t - t_first, vl[k], il[k])
+            if e is None:
+                continue
+        load_add(e.t_s, vl[k], il[k])
+        kept.append(k)
+        k_t.append(e.t_s)
+        k_soc.append(e.soc)
+        k_var.append(e.soc_var)
+        k_vest.append(e.v_est_v)
+        if e.t_s >= engine.next_update_s:
+            flush()
+    flush()
+    soc = np.full(n, np.nan)
+    var = np.full(n, np.nan)
+    vest = np.full(n, np.nan)
+    trel = np.full(n, np.nan)
+    if kept:
+        idx = np.array(kept)
+        trel[idx] = k_t
+        # rows of skipped samples hold the last estimate
+        fill = np.full(n, -1)
+        fill[idx] = np.arange(len(idx))
+        fill = np.maximum.accumulate(fill)
+        ok = fill >= 0
+        for out, vals in ((soc, k_soc), (var, k_var), (vest, k_vest)):
+            out[ok] = np.asarray(vals)[fill[ok]]
+    return OfflineRun(pipe.kind, trel, soc, var, vest, engine.predictions, engine.events,
+                      dict(pipe.skipped), est_obj.gaps)

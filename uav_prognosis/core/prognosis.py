@@ -60,6 +60,11 @@ class Event:
         return {"t_s": self.t_s, "name": self.name, "detail": self.detail}
 
 
+def _seq_sum(start: float, values: np.ndarray) -> float:
+    """start + v0 + v1 + ... added left to right (as a running Python sum would)."""
+    return float(np.add.accumulate(np.concatenate(([start], values)))[-1])
+
+
 class WlsPolynomial:
     """Running weighted least squares of y against t for a polynomial of order m (eq. 13)."""
 
@@ -84,6 +89,24 @@ class WlsPolynomial:
             p *= tau
         self.syy += w * y * y
         self.n += 1
+
+    def add_many(self, t_s: np.ndarray, y: np.ndarray, w: np.ndarray) -> None:
+        """The same sums as :meth:`add` for each sample in order, bit for bit: the same
+        products (w tau^k by repeated multiplication) and sequential sums (``np.add.accumulate``
+        adds left to right, unlike ``np.sum``'s pairwise reduction)."""
+        if len(t_s) == 0:
+            return
+        tau = t_s / T_SCALE
+        p = w
+        s, b = self.s, self.b
+        m = self.order
+        for k in range(2 * m + 1):
+            s[k] = _seq_sum(s[k], p)
+            if k <= m:
+                b[k] = _seq_sum(b[k], p * y)
+            p = p * tau
+        self.syy = _seq_sum(self.syy, w * y * y)
+        self.n += len(t_s)
 
     def fit(self) -> tuple[np.ndarray, float] | None:
         """Coefficients in scaled time (lowest power first) and weighted R^2; None if singular."""
@@ -148,6 +171,16 @@ class WlsPrognoser:
             w = 1.0 / soc_var
         self.poly.add(t_s, soc, w)
 
+    def add_many(self, t_s: np.ndarray, soc: np.ndarray, soc_var: np.ndarray) -> None:
+        """:meth:`add` for each sample in order (see :meth:`WlsPolynomial.add_many`)."""
+        keep = t_s >= self.p.initial_delay_s
+        t, y, var = t_s[keep], soc[keep], soc_var[keep]
+        w = np.ones(len(t))
+        if self.p.weighting == "variance":
+            pos = var > 0.0
+            w[pos] = 1.0 / var[pos]
+        self.poly.add_many(t, y, w)
+
     def predict(self, t_a: float, soc_now: float, **context) -> Prediction:
         """Algorithm 2 at t_a; ``context`` (soc_var, load, ...) feeds the bounds (core/uncertainty.py)."""
         fit = self.poly.fit()
@@ -183,6 +216,22 @@ class ThresholdMonitor:
             if name not in self.fired and soc <= level:
                 self.fired.add(name)
                 out.append(Event(t_s, name, f"estimated SoC {soc:.4f} <= {level:.4f}"))
+        return out
+
+    def check_many(self, t_s: np.ndarray, soc: np.ndarray) -> list[Event]:
+        """:meth:`check` for each sample in order: events sorted by sample, then by level."""
+        found = []
+        for j, (name, level) in enumerate(self.levels):
+            if name in self.fired:
+                continue
+            hit = np.nonzero(soc <= level)[0]
+            if hit.size:
+                k = int(hit[0])
+                found.append((k, j, name, level))
+        out = []
+        for k, _, name, level in sorted(found):
+            self.fired.add(name)
+            out.append(Event(float(t_s[k]), name, f"estimated SoC {float(soc[k]):.4f} <= {level:.4f}"))
         return out
 
     def reset(self) -> None:
@@ -234,6 +283,34 @@ class PrognosisEngine:
         for pr in self.predictors:
             pr.add(t_s, soc, soc_var)
         events = self.monitor.check(t_s, soc)
+        return self._schedule(t_s, soc, soc_var, events, context)
+
+    def add_many(self, t_s, soc, soc_var, **context) -> tuple[list[Prediction], list[Event]]:
+        """:meth:`add` for each of many samples, with the same result, in one vectorized step.
+
+        A prediction may fall due only at the last sample (``context`` describes the
+        state there): the caller flushes its buffer when ``t_s >= next_update_s``.
+        Predictors without ``add_many`` get ``add`` per sample.
+        """
+        t = np.asarray(t_s, dtype=float)
+        y = np.asarray(soc, dtype=float)
+        var = np.asarray(soc_var, dtype=float)
+        if len(t) == 0:
+            return [], []
+        if len(t) > 1 and t[-2] >= self.next_update_s:
+            raise ValueError("add_many: a prediction falls due before the last sample; flush at next_update_s")
+        for pr in self.predictors:
+            many = getattr(pr, "add_many", None)
+            if many is not None:
+                many(t, y, var)
+            else:
+                for a, b, c in zip(t.tolist(), y.tolist(), var.tolist()):
+                    pr.add(a, b, c)
+        events = self.monitor.check_many(t, y)
+        return self._schedule(float(t[-1]), float(y[-1]), float(var[-1]), events, context)
+
+    def _schedule(self, t_s: float, soc: float, soc_var: float, events: list[Event],
+                  context: dict) -> tuple[list[Prediction], list[Event]]:
         preds: list[Prediction] = []
         if t_s >= self.next_update_s:
             while self.next_update_s <= t_s:

@@ -186,7 +186,8 @@ def _read_messages(r, conns, d, topic, storage) -> BatteryLog:
         chem = TECH_TO_CHEM.get(int(first.power_supply_technology))
         if chem:
             meta["chemistry"] = chem
-    log = finalize((stamp - ns0) * 1e-9, volt, curr, fmt="rosbag2", source=str(d), sign=-1.0,
+    # seconds from the first stamp, divided as the nodes do (ros_conversions.rel_s): same floats
+    log = finalize((stamp - ns0) / 1e9, volt, curr, fmt="rosbag2", source=str(d), sign=-1.0,
                    warnings=warnings, info={"topic": topic, "storage": storage}, **meta)
     log.t0_s += ns0 * 1e-9
     log.t0_is_epoch = bool(log.t0_s > 1e8)

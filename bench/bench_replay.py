@@ -1,0 +1,89 @@
+#!/usr/bin/env python3
+"""Replay throughput on one core for a 20-minute 100 Hz flight (issue 4 targets).
+
+Usage:  .venv/bin/python bench/bench_replay.py [--minutes 20] [--rate-hz 100] [--repeat 3]
+
+The flight is the paper's simulated mission (noise on), cut to the first
+``--minutes``, written as a plain CSV and as rosbag2 bags (sqlite3 and mcap).  The
+timed part is what ``uav-prognosis replay INPUT --json`` does minus printing: read
+and clean the log, set up the pack, run the estimator and the prognosis, build the
+summary.  Best of ``--repeat`` runs; the split read / pipeline is shown.
+
+Targets: plain CSV >= 200,000 samples/s, rosbag2 >= 50,000 messages/s.
+"""
+from __future__ import annotations
+
+import argparse
+import os
+import pathlib
+import sys
+import tempfile
+import time
+
+ROOT = pathlib.Path(__file__).resolve().parents[1]
+sys.path.insert(0, str(ROOT))
+
+
+def main(argv=None) -> int:
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--minutes", type=float, default=20.0)
+    ap.add_argument("--rate-hz", type=float, default=100.0)
+    ap.add_argument("--repeat", type=int, default=3)
+    a = ap.parse_args(argv)
+    try:
+        os.sched_setaffinity(0, {min(os.sched_getaffinity(0))})  # one core
+    except (AttributeError, OSError):
+        pass
+    from uav_prognosis.commands.replay import prepare, replay_log
+    from uav_prognosis.core.mission import simulate_mission
+    from uav_prognosis.core.params import Config
+    from uav_prognosis.logs import read_log
+    from uav_prognosis.logs.base import finalize
+    from uav_prognosis.logs.rosbag import write_battery_bag
+    from uav_prognosis.logs.synthetic import write_plain_csv
+
+    base = Config()
+    cfg = base.with_overrides({"mission": {"sample_rate_hz": a.rate_hz, "stop": "eod",
+                                           "max_time_s": max(60.0 * a.minutes, 10.0)}})
+    t0 = time.perf_counter()
+    m = simulate_mission(cfg, seed=0)
+    n = int((m.t_s <= 60.0 * a.minutes + 1e-9).sum())
+    log = finalize(m.t_s[:n], m.voltage_v[:n], m.current_a[:n], fmt="csv", source="sim", cells=4,
+                   capacity_ah=cfg.battery.capacity_ah)
+    print(f"flight: {n} samples, {log.duration_s / 60:.1f} min at {a.rate_hz:g} Hz "
+          f"(simulated in {time.perf_counter() - t0:.1f} s)")
+    opts = argparse.Namespace(config=None, capacity_ah=cfg.battery.capacity_ah, cells=4, chemistry=None,
+                              initial_soc=None, svt_v_per_cell=None, threshold_soc=None)
+
+    def replay(path, fmt):
+        t = time.perf_counter()
+        lg = read_log(path, fmt)
+        t_read = time.perf_counter() - t
+        c, soc0, _, _ = prepare(lg, opts)
+        t1 = time.perf_counter()
+        _, s = replay_log(lg, c, soc0)
+        t_pipe = time.perf_counter() - t1
+        return time.perf_counter() - t, t_read, t_pipe, s
+
+    with tempfile.TemporaryDirectory() as d:
+        d = pathlib.Path(d)
+        csv = d / "flight.csv"
+        write_plain_csv(csv, log)
+        inputs = [("plain CSV", csv, "csv", "samples/s", 200_000)]
+        for st in ("sqlite3", "mcap"):
+            write_battery_bag(d / f"bag_{st}", log, st)
+            inputs.append((f"rosbag2 {st}", d / f"bag_{st}", "rosbag2", "messages/s", 50_000))
+        print(f"{'input':<16} {'total [s]':>9} {'read [s]':>9} {'pipeline [s]':>12} {'throughput':>22} "
+              f"{'target':>10}  predictions")
+        for name, path, fmt, unit, target in inputs:
+            best = min((replay(path, fmt) for _ in range(a.repeat)), key=lambda r: r[0])
+            tot, tr, tp, s = best
+            rate = s["samples"] / tot
+            ok = "ok" if rate >= target else "MISSED"
+            print(f"{name:<16} {tot:>9.3f} {tr:>9.3f} {tp:>12.3f} {rate:>12,.0f} {unit:<10}{target:>9,} {ok}"
+                  f"  {len(s['predictions'])}; {1e6 * tp / s['samples']:.2f} us/sample in the pipeline")
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
