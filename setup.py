@@ -53,6 +53,8 @@ setup(
             "sim_propulsion = uav_prognosis.nodes.sim_propulsion:main",
             "battery_estimator = uav_prognosis.nodes.battery_estimator:main",
             "prognosis = uav_prognosis.nodes.prognosis:main",
+            # plays a rosbag2 into the graph with /clock (ros2 bag play stand-in)
+            "bag_player = uav_prognosis.nodes.bag_player:main",
         ],
     },
 )
