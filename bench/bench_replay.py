@@ -7,7 +7,9 @@ The flight is the paper's simulated mission (noise on), cut to the first
 ``--minutes``, written as a plain CSV and as rosbag2 bags (sqlite3 and mcap).  The
 timed part is what ``uav-prognosis replay INPUT --json`` does minus printing: read
 and clean the log, set up the pack, run the estimator and the prognosis, build the
-summary.  Best of ``--repeat`` runs; the split read / pipeline is shown.
+summary.  Time is the process's CPU time (``time.process_time``, pinned to one core),
+so other load on the machine does not count against it; wall time is shown too.
+Best of ``--repeat`` runs; the split read / pipeline is shown.
 
 Targets: plain CSV >= 200,000 samples/s, rosbag2 >= 50,000 messages/s.
 """
@@ -55,15 +57,18 @@ def main(argv=None) -> int:
     opts = argparse.Namespace(config=None, capacity_ah=cfg.battery.capacity_ah, cells=4, chemistry=None,
                               initial_soc=None, svt_v_per_cell=None, threshold_soc=None)
 
+    clock = time.process_time
+
     def replay(path, fmt):
-        t = time.perf_counter()
+        w = time.perf_counter()
+        t = clock()
         lg = read_log(path, fmt)
-        t_read = time.perf_counter() - t
+        t_read = clock() - t
         c, soc0, _, _ = prepare(lg, opts)
-        t1 = time.perf_counter()
+        t1 = clock()
         _, s = replay_log(lg, c, soc0)
-        t_pipe = time.perf_counter() - t1
-        return time.perf_counter() - t, t_read, t_pipe, s
+        t_pipe = clock() - t1
+        return clock() - t, t_read, t_pipe, s, time.perf_counter() - w
 
     with tempfile.TemporaryDirectory() as d:
         d = pathlib.Path(d)
@@ -73,15 +78,16 @@ def main(argv=None) -> int:
         for st in ("sqlite3", "mcap"):
             write_battery_bag(d / f"bag_{st}", log, st)
             inputs.append((f"rosbag2 {st}", d / f"bag_{st}", "rosbag2", "messages/s", 50_000))
-        print(f"{'input':<16} {'total [s]':>9} {'read [s]':>9} {'pipeline [s]':>12} {'throughput':>22} "
-              f"{'target':>10}  predictions")
+        print(f"{'input':<16} {'CPU [s]':>9} {'read [s]':>9} {'pipeline [s]':>12} {'throughput (CPU)':>22} "
+              f"{'target':>10}  {'wall [s]':>8}  predictions")
         for name, path, fmt, unit, target in inputs:
             best = min((replay(path, fmt) for _ in range(a.repeat)), key=lambda r: r[0])
-            tot, tr, tp, s = best
+            tot, tr, tp, s, wall = best
             rate = s["samples"] / tot
             ok = "ok" if rate >= target else "MISSED"
-            print(f"{name:<16} {tot:>9.3f} {tr:>9.3f} {tp:>12.3f} {rate:>12,.0f} {unit:<10}{target:>9,} {ok}"
-                  f"  {len(s['predictions'])}; {1e6 * tp / s['samples']:.2f} us/sample in the pipeline")
+            print(f"{name:<16} {tot:>9.3f} {tr:>9.3f} {tp:>12.3f} {rate:>12,.0f} {unit:<10}{target:>9,} {ok:<6}"
+                  f" {wall:>8.3f}  {len(s['predictions'])}; {1e6 * tp / s['samples']:.2f} us/sample in the pipeline")
+    print(f"load average {os.getloadavg()[0]:.2f} on {os.cpu_count()} cores during the run")
     return 0
 
 

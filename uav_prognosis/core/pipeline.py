@@ -132,11 +132,13 @@ def _run_batched(pipe: OnlinePipeline, t_s, v, i, progress=None) -> OfflineRun:
     k_soc: list[float] = []
     k_var: list[float] = []
     k_vest: list[float] = []
+    # bound methods and locals: this loop is the replay's per-sample cost
+    keep, put_t, put_soc, put_var, put_vest = kept.append, k_t.append, k_soc.append, k_var.append, k_vest.append
     start = 0  # first kept index not yet given to the engine
     isfinite = math.isfinite
     t_first = pipe.t0
 
-    def flush():
+    def flush() -> float:
         nonlocal start
         if start < len(k_t):
             preds, _ = engine.add_many(np.array(k_t[start:]), np.array(k_soc[start:]),
@@ -144,7 +146,9 @@ def _run_batched(pipe: OnlinePipeline, t_s, v, i, progress=None) -> OfflineRun:
             for p in preds:
                 p.extra["estimator"] = kind
             start = len(k_t)
+        return engine.next_update_s
 
+    due = engine.next_update_s
     for k in range(n):
         if progress is not None and (k & 0x3FFF) == 0:
             progress(k, n)
@@ -161,14 +165,15 @@ def _run_batched(pipe: OnlinePipeline, t_s, v, i, progress=None) -> OfflineRun:
             e = update(t - t_first, vl[k], il[k])
             if e is None:
                 continue
-        load_add(e.t_s, vl[k], il[k])
-        kept.append(k)
-        k_t.append(e.t_s)
-        k_soc.append(e.soc)
-        k_var.append(e.soc_var)
-        k_vest.append(e.v_est_v)
-        if e.t_s >= engine.next_update_s:
-            flush()
+        te = e.t_s
+        load_add(te, vl[k], il[k])
+        keep(k)
+        put_t(te)
+        put_soc(e.soc)
+        put_var(e.soc_var)
+        put_vest(e.v_est_v)
+        if te >= due:
+            due = flush()
     flush()
     soc = np.full(n, np.nan)
     var = np.full(n, np.nan)
