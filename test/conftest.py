@@ -1,8 +1,8 @@
 """Shared test set-up.
 
 DDS safety: every test process keeps discovery on loopback and, unless the caller
-chose one, runs on a private ROS_DOMAIN_ID derived from the process id (10-39,
-the ROS-nodes range).  Tests that start rclpy use the ``ros`` fixture: its own
+chose one, runs on a private ROS_DOMAIN_ID derived from the process id (10-33:
+the ROS-nodes range is 10-39; 34-37 are the `stack` command's default, 38 the benchmark's).  Tests that start rclpy use the ``ros`` fixture: its own
 ``rclpy.Context`` on that domain, a SingleThreadedExecutor, condition waits with
 deadlines (never fixed sleeps), and teardown of everything it created.
 """
@@ -12,13 +12,13 @@ import os
 import time
 
 os.environ["ROS_AUTOMATIC_DISCOVERY_RANGE"] = "LOCALHOST"
-os.environ.setdefault("ROS_DOMAIN_ID", str(10 + os.getpid() % 30))
+os.environ.setdefault("ROS_DOMAIN_ID", str(10 + os.getpid() % 24))
 os.environ.setdefault("MPLBACKEND", "Agg")
 
 import pytest  # noqa: E402
 
-#: the domain the node tests use, whatever ROS_DOMAIN_ID says (10-39 belong to them)
-NODE_TEST_DOMAIN = 10 + os.getpid() % 30
+#: the domain the node tests use, whatever ROS_DOMAIN_ID says (10-33 belong to them)
+NODE_TEST_DOMAIN = 10 + os.getpid() % 24
 
 
 def pytest_configure(config):

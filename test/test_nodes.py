@@ -63,14 +63,21 @@ class Inbox:
         self.sub = node.create_subscription(msg_type, topic, self.msgs.append, qos)
 
 
-def test_estimator_publishes_the_core_estimate_with_input_stamps(ros, flight):
-    est = ros.add(BatteryEstimatorNode(context=ros.context))
+def estimator_rig(ros, qos=RELIABLE, **overrides):
+    """battery_estimator with a probe publishing battery_state and listening to battery_estimate."""
+    est = ros.add(BatteryEstimatorNode(context=ros.context, parameter_overrides=[
+        Parameter(k, value=v) for k, v in overrides.items()]))
     probe = ros.node()
-    pub = probe.create_publisher(BatteryState, "battery_state", RELIABLE)
+    pub = probe.create_publisher(BatteryState, "battery_state", qos)
     out = Inbox(probe, BatteryState, "battery_estimate")
-    soc = Inbox(probe, Float64, "battery_estimator/soc")
     ros.spin_for_matches(pub)
     assert ros.spin_until(lambda: est.pub_estimate.get_subscription_count() >= 1)
+    return est, probe, pub, out
+
+
+def test_estimator_publishes_the_core_estimate_with_input_stamps(ros, flight):
+    est, probe, pub, out = estimator_rig(ros)
+    soc = Inbox(probe, Float64, "battery_estimator/soc")
     t, v, i = flight
     n = 120
     stamps = [T0_NS + conv.s_to_ns(x) for x in t[:n]]
@@ -96,12 +103,7 @@ def test_estimator_publishes_the_core_estimate_with_input_stamps(ros, flight):
 
 
 def test_best_effort_publisher_is_received(ros, flight):
-    est = ros.add(BatteryEstimatorNode(context=ros.context))
-    probe = ros.node()
-    pub = probe.create_publisher(BatteryState, "battery_state", BEST_EFFORT)
-    out = Inbox(probe, BatteryState, "battery_estimate")
-    ros.spin_for_matches(pub)
-    assert ros.spin_until(lambda: est.pub_estimate.get_subscription_count() >= 1)
+    est, probe, pub, out = estimator_rig(ros, qos=BEST_EFFORT)
     t, v, i = flight
     for k in range(20):
         pub.publish(battery_msg(T0_NS + conv.s_to_ns(t[k]), v[k], i[k]))
@@ -134,12 +136,7 @@ def test_out_of_range_parameters_are_refused_with_a_reason(ros):
 
 
 def test_parameter_change_is_applied_at_run_time(ros, flight):
-    est = ros.add(BatteryEstimatorNode(context=ros.context))
-    probe = ros.node()
-    pub = probe.create_publisher(BatteryState, "battery_state", RELIABLE)
-    out = Inbox(probe, BatteryState, "battery_estimate")
-    ros.spin_for_matches(pub)
-    assert ros.spin_until(lambda: est.pub_estimate.get_subscription_count() >= 1)
+    est, probe, pub, out = estimator_rig(ros)
     t, v, i = flight
     stamps = [T0_NS + conv.s_to_ns(x) for x in t]
     for k in range(10):
@@ -234,12 +231,7 @@ def test_latched_event_reaches_a_late_subscriber_and_diagnostics(ros):
 
 
 def test_bad_input_is_skipped_and_the_node_keeps_running(ros, flight):
-    est = ros.add(BatteryEstimatorNode(context=ros.context))
-    probe = ros.node()
-    pub = probe.create_publisher(BatteryState, "battery_state", RELIABLE)
-    out = Inbox(probe, BatteryState, "battery_estimate")
-    ros.spin_for_matches(pub)
-    assert ros.spin_until(lambda: est.pub_estimate.get_subscription_count() >= 1)
+    est, probe, pub, out = estimator_rig(ros)
     t, v, i = flight
     s = [T0_NS + conv.s_to_ns(x) for x in t]
     seq = [
@@ -277,13 +269,7 @@ def test_bad_input_is_skipped_and_the_node_keeps_running(ros, flight):
 
 def test_pack_swap_reinitialises_the_soc(ros):
     """Half-empty pack replaced by a full one in flight: the voltage jumps up by ~2 V."""
-    est = ros.add(BatteryEstimatorNode(context=ros.context, parameter_overrides=[
-        Parameter("estimator.initial_soc", value=0.5)]))
-    probe = ros.node()
-    pub = probe.create_publisher(BatteryState, "battery_state", RELIABLE)
-    out = Inbox(probe, BatteryState, "battery_estimate")
-    ros.spin_for_matches(pub)
-    assert ros.spin_until(lambda: est.pub_estimate.get_subscription_count() >= 1)
+    est, probe, pub, out = estimator_rig(ros, **{"estimator.initial_soc": 0.5})
     ocv = est.logic.ocv
     r = est.logic.r_int
     i_draw = 20.0

@@ -36,7 +36,7 @@ def add_stack_args(p, default_rtf: float) -> None:
     p.add_argument("--namespace", default="", metavar="NS", help="ROS namespace of the vehicle (default none)")
     p.add_argument("--processes", action="store_true", help="one OS process per node (default: all in this one)")
     p.add_argument("--domain-id", type=int, default=None, metavar="N",
-                   help="ROS_DOMAIN_ID (default: $ROS_DOMAIN_ID, else one derived from the process id in 10-39)")
+                   help="ROS_DOMAIN_ID (default: $ROS_DOMAIN_ID, else one derived from the process id in 34-37)")
     p.add_argument("--timeout", type=float, default=3600.0, metavar="S", help="give up after S wall seconds")
     p.add_argument("--out", metavar="DIR", help="write summary.json, timeseries.csv and figures here")
     p.add_argument("--json", action="store_true", help="print the summary as JSON to stdout")

@@ -309,11 +309,11 @@ def _stop(p: subprocess.Popen) -> None:
 
 
 def default_domain_id() -> int:
-    """ROS_DOMAIN_ID if set, else a private one derived from the process id (10-39)."""
+    """ROS_DOMAIN_ID if set, else a private one derived from the process id (34-37)."""
     env = os.environ.get("ROS_DOMAIN_ID", "").strip()
     if env.isdigit():
         return int(env)
-    return 10 + os.getpid() % 30
+    return 34 + os.getpid() % 4
 
 
 def summarize(run: StackRun, cfg: Config, truth: Truth, seed: int, noise: bool | None) -> dict:

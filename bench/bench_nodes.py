@@ -1,0 +1,195 @@
+"""Benchmark of the ROS 2 nodes (the figures of issue 3).
+
+    .venv/bin/python bench/bench_nodes.py            # all three, the stack on the default 100 Hz mission
+    .venv/bin/python bench/bench_nodes.py --quick    # the stack comparison on a 10 Hz mission
+
+1. Latency BatteryState in -> battery_estimate out, in-process (one SingleThreadedExecutor:
+   a probe publishes, battery_estimator estimates and publishes, the probe receives):
+   median and p99, next to the executor floor (the same probe round trip with no node
+   in between, a plain echo).
+2. Highest sustained input rate with no message lost, in-process: the probe publishes
+   BatteryState at R Hz for a few seconds while the same executor runs the estimator;
+   R is raised until battery_estimate misses a message or the loop cannot publish at R.
+3. ``uav-prognosis stack --json`` vs ``uav-prognosis simulate --json``, same seed and
+   config: the largest relative difference of the FE predictions (EKF, both orders).
+
+DDS stays on loopback (ROS_AUTOMATIC_DISCOVERY_RANGE=LOCALHOST) on a private domain.
+"""
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import pathlib
+import statistics
+import subprocess
+import sys
+import tempfile
+import time
+
+os.environ["ROS_AUTOMATIC_DISCOVERY_RANGE"] = "LOCALHOST"
+
+import rclpy  # noqa: E402
+from rclpy.executors import SingleThreadedExecutor  # noqa: E402
+from rclpy.node import Node  # noqa: E402
+from rclpy.qos import QoSProfile, ReliabilityPolicy  # noqa: E402
+from sensor_msgs.msg import BatteryState  # noqa: E402
+
+from uav_prognosis import ros_conversions as conv  # noqa: E402
+from uav_prognosis.nodes.battery_estimator import BatteryEstimatorNode  # noqa: E402
+
+ROOT = pathlib.Path(__file__).resolve().parents[1]
+T0_NS = 1_700_000_000 * conv.NS_PER_S
+
+
+class Graph:
+    def __init__(self, domain: int, with_estimator: bool):
+        self.ctx = rclpy.Context()
+        rclpy.init(context=self.ctx, domain_id=domain)
+        self.ex = SingleThreadedExecutor(context=self.ctx)
+        self.nodes = []
+        qos = QoSProfile(depth=1000, reliability=ReliabilityPolicy.RELIABLE)
+        self.probe = self._add(Node("bench_probe", context=self.ctx, start_parameter_services=False))
+        if with_estimator:
+            self.est = self._add(BatteryEstimatorNode(context=self.ctx, start_parameter_services=False))
+            out_topic = "battery_estimate"
+        else:  # the floor: the probe hears its own topic
+            out_topic = "battery_state"
+        self.pub = self.probe.create_publisher(BatteryState, "battery_state", qos)
+        self.t_pub: dict[int, float] = {}
+        self.lat: list[float] = []
+        self.received = 0
+        self.probe.create_subscription(BatteryState, out_topic, self._on_out, qos)
+        deadline = time.monotonic() + 10
+        while self.pub.get_subscription_count() < 1 and time.monotonic() < deadline:
+            self.ex.spin_once(timeout_sec=0.01)
+        if with_estimator:
+            while self.est.pub_estimate.get_subscription_count() < 1 and time.monotonic() < deadline:
+                self.ex.spin_once(timeout_sec=0.01)
+        self.k = 0
+
+    def _add(self, n):
+        self.nodes.append(n)
+        self.ex.add_node(n)
+        return n
+
+    def _on_out(self, m: BatteryState) -> None:
+        t = time.perf_counter()
+        self.received += 1
+        t0 = self.t_pub.pop(conv.stamp_to_ns(m.header.stamp), None)
+        if t0 is not None:
+            self.lat.append(t - t0)
+
+    def publish(self) -> None:
+        self.k += 1
+        ns = T0_NS + self.k * 10_000_000
+        m = BatteryState(voltage=16.4 - 1e-5 * self.k, current=-15.0, present=True)
+        m.header.stamp = conv.ns_to_stamp(ns)
+        self.t_pub[ns] = time.perf_counter()
+        self.pub.publish(m)
+
+    def close(self):
+        for n in self.nodes:
+            n.destroy_node()
+        rclpy.try_shutdown(context=self.ctx)
+
+
+def latency(domain: int, n: int, with_estimator: bool) -> tuple[float, float]:
+    g = Graph(domain, with_estimator)
+    try:
+        for i in range(n + 200):
+            before = g.received
+            g.publish()
+            while g.received == before:
+                g.ex.spin_once(timeout_sec=1.0)
+            if i == 199:
+                g.lat.clear()  # warm-up
+        lat = sorted(g.lat)
+        return statistics.median(lat) * 1e3, lat[int(0.99 * (len(lat) - 1))] * 1e3
+    finally:
+        g.close()
+
+
+def sustained(domain: int, rate_hz: float, duration_s: float) -> tuple[int, int, float]:
+    """(published, received, achieved rate) at the requested input rate."""
+    g = Graph(domain, True)
+    try:
+        period = 1.0 / rate_hz
+        t_start = time.perf_counter()
+        due = t_start
+        end = t_start + duration_s
+        while True:
+            now = time.perf_counter()
+            if now >= end:
+                break
+            if now >= due:
+                g.publish()
+                due += period
+            g.ex.spin_once(timeout_sec=0)
+        achieved = g.k / (time.perf_counter() - t_start)
+        drain = time.monotonic() + 2.0
+        while g.received < g.k and time.monotonic() < drain:
+            g.ex.spin_once(timeout_sec=0.01)
+        return g.k, g.received, achieved
+    finally:
+        g.close()
+
+
+def stack_vs_simulate(domain: int, quick: bool, seed: int) -> None:
+    cli = [sys.executable, "-m", "uav_prognosis.cli"]
+    args = ["--seed", str(seed), "--json"]
+    with tempfile.TemporaryDirectory() as d:
+        if quick:
+            cfg = pathlib.Path(d) / "c.yaml"
+            cfg.write_text("mission:\n  sample_rate_hz: 10.0\n")
+            args += ["--config", str(cfg)]
+        env = dict(os.environ, ROS_DOMAIN_ID=str(domain))
+        t = time.perf_counter()
+        st = subprocess.run([*cli, "stack", *args, "--quiet"], capture_output=True, text=True, env=env)
+        t_stack = time.perf_counter() - t
+        t = time.perf_counter()
+        sim = subprocess.run([*cli, "simulate", *args], capture_output=True, text=True)
+        t_sim = time.perf_counter() - t
+    if st.returncode or sim.returncode:
+        print("stack/simulate failed:", st.stderr[-800:], sim.stderr[-800:])
+        return
+    a, b = json.loads(st.stdout), json.loads(sim.stdout)
+    ref = {(p["t_s"], p["order"]): p["fe_s"] for p in b["predictions"] if p["estimator"] == "ekf"}
+    diffs = [abs(p["fe_s"] - ref[(p["t_s"], p["order"])]) / ref[(p["t_s"], p["order"])]
+             for p in a["predictions"] if p["fe_s"] is not None and ref.get((p["t_s"], p["order"]))]
+    missing = len(ref) - len({(p["t_s"], p["order"]) for p in a["predictions"]} & set(ref))
+    rate = b["parameters"]["mission"]["sample_rate_hz"]
+    print(f"3. stack vs simulate, seed {seed}, {b['samples']} samples at {rate:g} Hz: "
+          f"{len(diffs)} FE predictions compared, max relative difference {100 * max(diffs):.2e} %, "
+          f"{missing} missing; messages {a['messages']}; stack {t_stack:.1f} s wall "
+          f"({b['samples'] / a['wall_time_s']:.0f} samples/s through the graph), simulate {t_sim:.1f} s")
+
+
+def main() -> int:
+    ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    ap.add_argument("--domain-id", type=int, default=38)
+    ap.add_argument("--quick", action="store_true", help="stack comparison on a 10 Hz mission")
+    ap.add_argument("--seed", type=int, default=0)
+    ap.add_argument("-n", type=int, default=3000, help="messages for the latency figures")
+    a = ap.parse_args()
+    print(f"ROS_DOMAIN_ID {a.domain_id}, loopback-only discovery, {os.cpu_count()} CPUs")
+    fm, fp = latency(a.domain_id, a.n, with_estimator=False)
+    em, ep = latency(a.domain_id, a.n, with_estimator=True)
+    print(f"1. latency BatteryState -> battery_estimate, in-process: median {em:.3f} ms, p99 {ep:.3f} ms "
+          f"(executor floor, plain echo: median {fm:.3f} ms, p99 {fp:.3f} ms; n = {a.n})")
+    best = None
+    for r in (250, 500, 1000, 1500, 2000, 2500, 3000, 4000, 5000, 6000, 8000):
+        pub, rec, ach = sustained(a.domain_id, r, 3.0)
+        ok = rec == pub and ach >= 0.98 * r
+        print(f"   input {r:5d} Hz: published {pub}, received {rec}, achieved {ach:.0f} Hz"
+              f"{'' if ok else '  <- lost or could not keep up'}")
+        if not ok:
+            break
+        best = r
+    print(f"2. highest sustained input rate with no message lost, in-process: {best} Hz")
+    stack_vs_simulate(a.domain_id, a.quick, a.seed)
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())
