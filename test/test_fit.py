@@ -94,3 +94,34 @@ def test_fit_bad_inputs(tmp_path, capsys):
     assert main(["fit", str(p2), "--order", "4"]) == 2  # constant current: R_int is not identifiable
     err = capsys.readouterr().err
     assert "pulse-discharge or HPPC test is needed" in err and "Traceback" not in err
+
+
+def test_fit_ros_params_file_configures_the_nodes(tmp_path, capsys):
+    """The --ros-params file, given to a node as --params-file, sets its battery model."""
+    pytest.importorskip("rclpy")
+    import os
+
+    import rclpy
+    from uav_prognosis.nodes.battery_estimator import BatteryEstimatorNode
+    from uav_prognosis.nodes.prognosis import PrognosisNode
+    bp = BatteryParams(cells=1, capacity_ah=2.0, r_int_ohm=0.030, r_d_ohm=0.020, c_d_f=2000.0)
+    t, v, i = synthetic_hppc(bp)
+    csv = tmp_path / "hppc.csv"
+    np.savetxt(csv, np.column_stack([t, v, i]), delimiter=",", header="time_s,voltage_v,current_a", comments="")
+    ros_file, cfg_file = tmp_path / "ros.yaml", tmp_path / "cfg.yaml"
+    assert main(["fit", str(csv), "--pack-cells", "3", "--ros-params", str(ros_file), "--out", str(cfg_file)]) == 0
+    capsys.readouterr()
+    want = load_config(cfg_file).battery
+    ctx = rclpy.Context()
+    os.environ["ROS_AUTOMATIC_DISCOVERY_RANGE"] = "LOCALHOST"
+    rclpy.init(context=ctx, domain_id=40 + os.getpid() % 20, args=["x", "--ros-args", "--params-file", str(ros_file)])
+    try:
+        for cls in (BatteryEstimatorNode, PrognosisNode):
+            node = cls(context=ctx)
+            try:
+                got = node.logic.cfg.battery
+                assert got.cells == 3 and got == want
+            finally:
+                node.destroy_node()
+    finally:
+        rclpy.try_shutdown(context=ctx)

@@ -271,3 +271,15 @@ def test_detect_unknown_and_empty(tmp_path):
     with pytest.raises(LogError, match="not a rosbag2"):
         read_log(tmp_path / "dir")
     assert math.isfinite(1.0)
+
+
+def test_dataflash_text_truncated_copy(tmp_path):
+    """The real text log cut mid-line (a copy in tmp_path only: the log's licence keeps it in ../shared)."""
+    raw = need(DFLOG).read_bytes()
+    cut = tmp_path / "cut.log"
+    cut.write_bytes(raw[: int(len(raw) * 0.6)] + b"CURR, 4")
+    log = read_log(cut)
+    assert 10 < len(log) < 68 and np.all(np.diff(log.t_s) > 0)
+    (tmp_path / "fmt_only.log").write_bytes(raw[:3000])  # formats and parameters, no battery rows
+    with pytest.raises(LogError, match="no BAT or CURR"):
+        read_log(tmp_path / "fmt_only.log")

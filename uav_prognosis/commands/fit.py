@@ -8,8 +8,10 @@ series the measured voltage spans (default 1), ``--pack-cells`` how many the
 written pack has (default: ``--cells``).
 
 ``--out FILE.yaml`` writes the parameters in the configuration format (section
-``battery``) that ``replay --config`` and the nodes accept; the header comments
-give the source and the fit error.
+``battery``) that ``replay --config`` accepts; ``--ros-params FILE.yaml`` the same
+values as a ROS 2 parameters file for every node (``/**: ros__parameters: battery:``),
+for ``--ros-args --params-file FILE.yaml``.  The header comments give the source
+and the fit error.
 """
 from __future__ import annotations
 
@@ -35,21 +37,25 @@ def register(sub) -> None:
     p.add_argument("--order", type=int, default=6, help="OCV polynomial order (default 6, as the defaults)")
     p.add_argument("--capacity-ah", type=float, metavar="X",
                    help="capacity [Ah] if the test does not go from full to empty (default: charge drawn)")
-    p.add_argument("--out", metavar="FILE", help="write the parameter YAML here")
+    p.add_argument("--out", metavar="FILE", help="write the parameter YAML (config format) here")
+    p.add_argument("--ros-params", metavar="FILE", help="write the same as a ROS 2 parameters file for the nodes")
     p.add_argument("--figure", metavar="PNG", help="plot measured vs fitted voltage")
     p.add_argument("--json", action="store_true", help="print the result as JSON")
     p.set_defaults(func=run)
 
 
-def to_yaml(bp, res, source: str) -> str:
+def to_yaml(bp, res, source: str, ros: bool = False) -> str:
     import yaml
     head = [f"# Battery model fitted by `uav-prognosis fit` to {source}",
             f"# {res.samples} samples; voltage RMSE {1e3 * res.rmse_v:.2f} mV per cell over the whole test, "
             f"max |error| {1e3 * res.max_abs_error_v:.1f} mV",
             f"# RC time constant tau = R_d C_d = {res.tau_s:.1f} s; OCV order {res.order}"
             f"{'' if res.monotone else ' (NOT monotone)'}; per-cell values x {bp.cells} cells in series",
-            "# Use: uav-prognosis replay LOG --config THIS_FILE (and the nodes' config parameter)"]
+            "# Use: uav-prognosis replay LOG --config THIS_FILE" if not ros else
+            "# Use: ros2 run uav_prognosis battery_estimator --ros-args --params-file THIS_FILE (any node)"]
     body = {"battery": {k: (list(v) if isinstance(v, tuple) else v) for k, v in bp.to_dict().items()}}
+    if ros:
+        body = {"/**": {"ros__parameters": body}}
     return "\n".join(head) + "\n" + yaml.safe_dump(body, sort_keys=False, default_flow_style=None)
 
 
@@ -84,6 +90,8 @@ def run(a) -> int:
                "battery": bp.to_dict(), "warnings": res.warnings}
     if a.out:
         _write_atomic(pathlib.Path(a.out), to_yaml(bp, res, a.input))
+    if a.ros_params:
+        _write_atomic(pathlib.Path(a.ros_params), to_yaml(bp, res, a.input, ros=True))
     if a.figure:
         _figure(a.figure, log, res, cells)
     if a.json:
@@ -99,8 +107,9 @@ def run(a) -> int:
         print(f"  voltage RMSE  {1e3 * res.rmse_v:10.2f} mV over the whole test (max |error| "
               f"{1e3 * res.max_abs_error_v:.1f} mV); {1e3 * res.rmse_from_full_v:.2f} mV from the "
               f"most-charged point on")
-        if a.out:
-            print(f"wrote {a.out} ({pack} cells in series)")
+        for f in (a.out, a.ros_params):
+            if f:
+                print(f"wrote {f} ({pack} cells in series)")
     return 0
 
 
