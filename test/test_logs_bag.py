@@ -106,17 +106,27 @@ def test_corrupt_bags_are_one_clear_error(tmp_path, storage):
     write_battery_bag(bag, src, storage)
     (store,) = [p for p in bag.iterdir() if p.suffix in (".db3", ".mcap")]
     raw = store.read_bytes()
-    store.write_bytes(raw[: len(raw) // 3])  # truncated storage file
-    try:
-        log = read_log(bag)  # partly readable: must say so
-        assert len(log) < len(src) and any("damaged" in w for w in log.warnings)
-    except LogError as e:
-        assert str(bag) in str(e)
+    store.write_bytes(raw[: len(raw) // 3])  # truncated storage file: nothing recoverable
+    with pytest.raises(LogError, match="not a readable rosbag2"):
+        read_log(bag)
     bag2 = tmp_path / "c"
     shutil.copytree(bag, bag2)
     (bag2 / "metadata.yaml").write_text("rosbag2_bagfile_information: [unclosed")
     with pytest.raises(LogError, match="not a readable rosbag2"):
         read_log(bag2)
+
+
+def test_truncated_mcap_is_recovered_up_to_the_damage(tmp_path):
+    """A recorder that crashed leaves an mcap without its summary: the complete chunks are read."""
+    src = synthetic_flight(2400, 10, t0_s=1_700_000_000.0)  # 24001 messages: several 1 MB chunks
+    bag = tmp_path / "crashed"
+    write_battery_bag(bag, src, "mcap")
+    (store,) = bag.glob("*.mcap")
+    raw = store.read_bytes()
+    store.write_bytes(raw[: int(len(raw) * 0.7)])
+    log = read_log(bag)
+    assert 0 < len(log) < len(src) and any("damaged" in w and "recovered" in w for w in log.warnings)
+    np.testing.assert_array_equal(log.voltage_v, src.voltage_v[: len(log)].astype(np.float32).astype(float))
 
 
 def test_write_refuses_existing_and_leaves_nothing_on_failure(tmp_path):

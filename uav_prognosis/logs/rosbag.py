@@ -87,36 +87,63 @@ def battery_topics(r) -> list[str]:
     return sorted({c.topic for c in r.connections if c.msgtype == BATTERY_STATE})
 
 
+def _recover_mcap(d: pathlib.Path):
+    """Messages of a damaged mcap bag (no summary: a recorder that crashed) read front to back.
+
+    Returns ({topic: msgtype}, {topic: [(t_ns, raw), ...]}, error text or None), or None if
+    there is no mcap file.
+    """
+    from mcap.records import Channel, Message, Schema
+    from mcap.stream_reader import StreamReader
+    files = sorted(p for p in d.iterdir() if p.suffix == ".mcap")
+    if not files:
+        return None
+    schemas, chans, types, msgs, err = {}, {}, {}, {}, None
+    for f in files:
+        try:
+            with open(f, "rb") as fh:
+                for rec in StreamReader(fh, skip_magic=False).records:
+                    if isinstance(rec, Schema):
+                        schemas[rec.id] = rec.name
+                    elif isinstance(rec, Channel):
+                        chans[rec.id] = rec.topic
+                        types[rec.topic] = schemas.get(rec.schema_id, "")
+                    elif isinstance(rec, Message) and rec.channel_id in chans:
+                        msgs.setdefault(chans[rec.channel_id], []).append((rec.log_time, rec.data))
+        except Exception as e:  # the damage: keep what came before it
+            err = f"{type(e).__name__}: {str(e)[:80]}"
+            break
+    return types, msgs, err
+
+
 def read_bag(path, topic: str | None = None) -> BatteryLog:
     path = pathlib.Path(path)
     d = _bag_dir(path)
-    r = _open_reader(d)
+    notes: list[str] = []
+    try:
+        r = _open_reader(d)
+    except LogError as e:
+        rec = _recover_mcap(d) if d.is_dir() else None
+        if rec is None or not rec[1]:
+            raise e from None
+        types, msgs, err = rec
+        topic = _choose_topic(d, sorted(t for t, ty in types.items() if ty == BATTERY_STATE),
+                              sorted(f"{t} ({ty})" for t, ty in types.items()), topic, notes)
+        got = sorted(msgs.get(topic, []), key=lambda x: x[0])
+        notes.append(f"the mcap bag is damaged ({str(e).split('(', 1)[-1].rstrip(')')}): recovered "
+                     f"{len(got)} messages of {topic} by reading it front to back"
+                     + (f", up to the damage ({err})" if err else ""))
+        log = _read_messages(got, len(got), d, topic, "mcap")
+        log.warnings[:0] = notes
+        return log
     try:
         topics = battery_topics(r)
-        if not topics:
-            others = sorted({f"{c.topic} ({c.msgtype})" for c in r.connections})
-            raise LogError(f"{d}: no {BATTERY_STATE} topic in the bag (topics: {', '.join(others) or 'none'})")
-        notes = []
-        if topic is None:
-            if len(topics) > 1:
-                plain = [t for t in topics if t.lstrip("/") == DEFAULT_TOPIC]
-                if not plain:
-                    raise LogError(f"{d}: {len(topics)} BatteryState topics ({', '.join(topics)}); "
-                                   f"choose one with --topic")
-                notes.append(f"{len(topics)} BatteryState topics ({', '.join(topics)}); using {plain[0]} "
-                             f"(choose with --topic)")
-                topic = plain[0]
-            else:
-                topic = topics[0]
-        else:
-            want = {topic, "/" + topic.lstrip("/"), topic.lstrip("/")}
-            match = [t for t in topics if t in want]
-            if not match:
-                raise LogError(f"{d}: no BatteryState topic {topic!r} (BatteryState topics: {', '.join(topics)})")
-            topic = match[0]
+        others = sorted({f"{c.topic} ({c.msgtype})" for c in r.connections})
+        topic = _choose_topic(d, topics, others, topic, notes)
         conns = [c for c in r.connections if c.topic == topic]
         storage = "mcap" if any(p.suffix == ".mcap" for p in d.iterdir()) else "sqlite3"
-        log = _read_messages(r, conns, d, topic, storage)
+        stream = ((t_ns, raw) for _c, t_ns, raw in r.messages(connections=conns))
+        log = _read_messages(stream, sum(c.msgcount for c in conns), d, topic, storage)
         log.warnings[:0] = notes
         return log
     finally:
@@ -126,9 +153,28 @@ def read_bag(path, topic: str | None = None) -> BatteryLog:
             pass
 
 
-def _read_messages(r, conns, d, topic, storage) -> BatteryLog:
+def _choose_topic(d, topics: list[str], others: list[str], topic: str | None, notes: list[str]) -> str:
+    if not topics:
+        raise LogError(f"{d}: no {BATTERY_STATE} topic in the bag (topics: {', '.join(others) or 'none'})")
+    if topic is None:
+        if len(topics) == 1:
+            return topics[0]
+        plain = [t for t in topics if t.lstrip("/") == DEFAULT_TOPIC]
+        if not plain:
+            raise LogError(f"{d}: {len(topics)} BatteryState topics ({', '.join(topics)}); choose one with --topic")
+        notes.append(f"{len(topics)} BatteryState topics ({', '.join(topics)}); using {plain[0]} "
+                     f"(choose with --topic)")
+        return plain[0]
+    want = {topic, "/" + topic.lstrip("/"), topic.lstrip("/")}
+    match = [t for t in topics if t in want]
+    if not match:
+        raise LogError(f"{d}: no BatteryState topic {topic!r} (BatteryState topics: {', '.join(topics)})")
+    return match[0]
+
+
+def _read_messages(stream, n: int, d, topic, storage) -> BatteryLog:
+    """Decode (receive time ns, raw CDR) pairs of one BatteryState topic into a BatteryLog."""
     ts = typestore()
-    n = sum(c.msgcount for c in conns)
     stamp = np.empty(n, dtype=np.int64)  # ns: float seconds since 1970 would lose 0.2 us
     recv = np.empty(n, dtype=np.int64)
     volt = np.empty(n)
@@ -139,7 +185,7 @@ def _read_messages(r, conns, d, topic, storage) -> BatteryLog:
     warnings = []
     deser = ts.deserialize_cdr
     try:
-        for _conn, t_ns, raw in r.messages(connections=conns):
+        for t_ns, raw in stream:
             if k >= n:  # msgcount in the metadata was short: grow
                 stamp, recv, volt, curr = (np.resize(a, 2 * n + 16) for a in (stamp, recv, volt, curr))
                 n = len(stamp)
