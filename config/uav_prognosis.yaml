@@ -93,7 +93,7 @@ noise:
 
 # --- SoC estimator (Coulomb counting, eq. 1; EKF, eq. 14 / Algorithm 1).
 estimator:
-  # estimator used downstream; range one of 'ekf', 'coulomb'
+  # estimator used downstream (ekf_health: EKF that also estimates R_int and capacity); range one of 'ekf', 'coulomb', 'ekf_health'
   kind: ekf
   # covariance profile; custom uses the q_/r_ values below; range one of 'default', 'paper', 'custom'
   profile: default
