@@ -1,5 +1,4 @@
 """Log readers: every format from a real file where one exists, sign conventions, bad input."""
-import math
 import pathlib
 import struct
 
@@ -270,7 +269,6 @@ def test_detect_unknown_and_empty(tmp_path):
     (tmp_path / "dir").mkdir()
     with pytest.raises(LogError, match="not a rosbag2"):
         read_log(tmp_path / "dir")
-    assert math.isfinite(1.0)
 
 
 def test_dataflash_text_truncated_copy(tmp_path):

@@ -9,7 +9,7 @@ other instances) gives the capacity.
 Time: rows with ``TimeUS``/``TimeMS`` use it.  Old ``CURR`` rows (ArduCopter 3.0
 and earlier) carry **no timestamp**; their time is derived from the log's timed
 messages: the ``GPS`` rows' ``Time`` (ms of the GPS week) or ``TimeMS``, linearly
-interpolated by message position in the log, and extrapolated at the median
+interpolated by position in the log (byte offset), and extrapolated at the median
 ``CURR`` period before the first and after the last timed message.  A warning
 says so, with how many rows were extrapolated.
 
@@ -26,6 +26,7 @@ from .base import BatteryLog, LogError, finalize
 
 DF_BINARY_MAGIC = b"\xa3\x95"
 _INT_CHARS = set("bBhHiIqQ")
+WANTED = ["BAT", "BAT2", "CURR", "GPS", "GPS2", "PARM"]
 
 
 class _NullClock:
@@ -86,20 +87,23 @@ def read_dataflash(path, instance: int | None = None) -> BatteryLog:
     except Exception as e:  # pymavlink raises many kinds on damaged files
         raise LogError(f"{path}: not a readable DataFlash log ({type(e).__name__}: {str(e)[:120]})") from None
 
-    pos = 0
-    rows = {}  # (kind, inst) -> list of (pos, time or nan, V, I)
+    rows = {}  # (kind, inst) -> list of (pos, time or nan, V, I, CurrTot)
     timed: list[tuple[int, float]] = []  # (pos, t_s) from messages carrying time
     params = {}
     bad_rows = 0
+    count = 0
     while True:
         try:
-            m = r.recv_msg()
+            # only the types needed: pymavlink's per-type index skips the rest (IMU, EKF, ...)
+            m = r.recv_match(type=WANTED)
         except Exception:  # a damaged record: pymavlink cannot resync reliably
             bad_rows += 1
             break
         if m is None:
             break
-        pos += 1
+        count += 1
+        # position in the file (bytes): the clock of untimed rows is interpolated along it
+        pos = getattr(r, "offset", count)
         typ = m.get_type()
         if typ == "PARM":
             params[str(getattr(m, "Name", ""))] = getattr(m, "Value", None)
@@ -197,7 +201,6 @@ def derive_time(pos: np.ndarray, timed: list[tuple[int, float]], path, current_a
     before = np.nonzero(pos < ap[0])[0]
     after = np.nonzero(pos > ap[-1])[0]
     if before.size:
-        k0 = before[-1] + 1  # first row inside the timed span
         for k in before[::-1]:
             t[k] = t[k + 1] - step[k + 1]
             n_cc += bool(step[k + 1] != period)
@@ -205,7 +208,7 @@ def derive_time(pos: np.ndarray, timed: list[tuple[int, float]], path, current_a
         for k in after:
             t[k] = t[k - 1] + step[k]
             n_cc += bool(step[k] != period)
-    note = (f"CURR rows carry no timestamp: time derived from GPS Time by message position "
+    note = (f"CURR rows carry no timestamp: time derived from GPS Time by position in the log "
             f"({len(pos)} rows; {before.size + after.size} outside the GPS-timed span extrapolated, "
             f"{n_cc} of them from CurrTot/Curr, the rest at the median CURR period {period:.2f} s)")
     return t, note
