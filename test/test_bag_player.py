@@ -127,3 +127,30 @@ def test_executable_bad_bag_is_one_error_line(tmp_path):
     env = dict(os.environ, ROS_DOMAIN_ID=str(DOMAIN), ROS_AUTOMATIC_DISCOVERY_RANGE="LOCALHOST")
     r = subprocess.run([exe, str(tmp_path / "notabag")], capture_output=True, text=True, timeout=60, env=env)
     assert r.returncode == 2 and "error:" in r.stderr and "Traceback" not in r.stderr
+
+
+def test_executable_plays_into_another_process(graph, bag, tmp_path):
+    exe = os.path.join(os.path.dirname(sys.executable), "bag_player")
+    if not os.path.exists(exe):
+        pytest.skip("bag_player console script not installed (pip install -e .)")
+    from sensor_msgs.msg import BatteryState
+    probe = graph.node("probe3")
+    got, clock = [], []
+    rel = QoSProfile(depth=1000, reliability=ReliabilityPolicy.RELIABLE)
+    probe.create_subscription(BatteryState, "uav7/battery_state", lambda m: got.append(m), rel)
+    probe.create_subscription(Clock, "/clock", lambda m: clock.append(m), rel)
+    env = dict(os.environ, ROS_DOMAIN_ID=str(DOMAIN), ROS_AUTOMATIC_DISCOVERY_RANGE="LOCALHOST")
+    p = subprocess.Popen([exe, str(bag), "--rate", "50", "--wait-for-subscribers", "15",
+                          "--ros-args", "-r", "__ns:=/uav7"], env=env, stdout=subprocess.PIPE,
+                         stderr=subprocess.PIPE, text=True)
+    try:
+        ok = graph.spin_until(lambda: len(got) >= 751, 40.0)
+        rc = p.wait(timeout=20)
+    finally:
+        if p.poll() is None:
+            p.kill()
+            p.wait()
+    assert rc == 0 and ok, (len(got), p.stderr.read() if p.stderr else "")
+    log = read_log(bag)
+    np.testing.assert_allclose([-m.current for m in got], log.current_a, rtol=1e-6)  # bytes as recorded
+    assert clock  # and /clock stays global: not namespaced

@@ -143,3 +143,16 @@ def test_console_script_never_prints_a_traceback(tmp_path):
     exe = pathlib.Path(sys.executable).with_name("uav-prognosis")
     r = subprocess.run([str(exe), "replay", str(bad)], capture_output=True, text=True, timeout=60)
     assert r.returncode == 2 and r.stderr.startswith("error:") and "Traceback" not in r.stderr
+
+
+def test_progress_bar_reaches_100_percent():
+    import io
+    from uav_prognosis.commands.replay import ProgressBar, replay_log
+    log = synthetic_flight(400, 100, seed=1)  # 40,001 samples: the bar updates every 16,384
+    buf = io.StringIO()
+    bar = ProgressBar(stream=buf)
+    cfg = Config(battery=BatteryParams(capacity_ah=log.capacity_ah))
+    replay_log(log, cfg, 1.0, bar)
+    bar.done()
+    out = buf.getvalue()
+    assert "  0.0%" in out and " 41.0%" in out and out.endswith("100.0%\n")
