@@ -146,6 +146,11 @@ def run_node(cls, argv: list[str] | None = None) -> int:
         ex.spin()
     except (KeyboardInterrupt, ExternalShutdownException):
         pass
+    except RuntimeError:
+        # SIGINT shuts the context down from the signal handler; a wait in progress can then
+        # fail inside rclpy's C++ layer ("Unable to convert call argument"): a clean stop too
+        if rclpy.ok():
+            raise
     except (ParameterError, ValueError, ParameterException) as e:  # a bad value given at start-up
         print(f"error: {cls.INFO.name}: {e}", file=sys.stderr)
         return 2
