@@ -4,7 +4,7 @@
 its documented behaviour, not ported code):
 
 * voltage-based SoC: the cell voltage compensated for the load drop
-  (V / N + R_cell I, R from the configuration), low-passed, mapped *linearly* between
+  (V / N + R_cell I, R the configured ohmic + RC resistance), low-passed, mapped *linearly* between
   an empty and a charged cell voltage.  PX4's defaults are 3.6 V and 4.05 V; here, unless
   given, they are the least-squares straight line through the configured OCV curve
   (SoC 0.05-1), i.e. a PX4 set up as well as its linear model allows;
@@ -37,7 +37,10 @@ class Px4StyleBaseline:
                  current_tau_s: float = 50.0, voltage_tau_s: float = 1.0, update_period_s: float = 60.0,
                  first_prediction_s: float = 60.0):
         self.cells = battery.cells
-        self.r_cell = battery.r_int_ohm / battery.cells
+        # the steady-state resistance (ohmic + RC): what PX4's resistance estimate (RLS on V
+        # against I) or a tuned BAT_R_INTERNAL sees over seconds; the ohmic part alone leaves
+        # the RC drop (~0.13 V per cell here) in the voltage and the SoC reads 0.25 low
+        self.r_cell = (battery.r_int_ohm + battery.r_d_ohm) / battery.cells
         self.capacity_as = 3600.0 * battery.capacity_total_ah
         self.soc_svt = soc_svt
         if v_empty is None or v_charged is None:
