@@ -16,6 +16,8 @@ Where the pack description comes from, first match wins:
              the log's chemistry, else ``lipo``.
 - initial SoC: ``--initial-soc``, ``estimator.initial_soc`` in ``--config``, else the
              first resting voltage through the OCV.
+- resistances: ``--config`` (e.g. from ``uav-prognosis fit``), else the defaults of the
+             4S 11 Ah reference pack scaled per cell and per Ah to this pack.
 
 Times in the summary are seconds since the first sample of the log.
 """
@@ -29,7 +31,7 @@ import numpy as np
 from ..cli import UserError
 from ..core import chemistry
 from ..core.battery import OCV
-from ..core.params import Config, ParameterError, load_config
+from ..core.params import BatteryParams, Config, ParameterError, load_config
 from ..core.pipeline import run_offline
 from ..core.prognosis import EV_DECISION, svt_soc
 from ..logs import FORMATS, BatteryLog, read_log
@@ -103,6 +105,24 @@ def infer_cells(v_rest: float, v_full_cell: float) -> list[int]:
     return [n for n in range(1, 25) if 3.3 <= v_rest / n <= v_full_cell + 0.05]
 
 
+def scale_default_resistances(b, config_keys: set, src: dict):
+    """The default resistances belong to the default 4S 11 Ah pack; scale them to this pack.
+
+    Per cell and per Ah the defaults are constant (R_int 8 mOhm and R_d 5 mOhm per 11 Ah
+    cell, about 0.09 and 0.055 Ohm Ah, see BatteryParams), so R = r_cell_ah * cells / C_0,
+    and C_d keeps the 30 s time constant.  Values the config file sets are kept.
+    """
+    d = BatteryParams()
+    if {"r_int_ohm", "r_d_ohm", "c_d_f"} & config_keys or (b.cells, b.capacity_ah) == (d.cells, d.capacity_ah):
+        return b
+    k = (b.cells / d.cells) * (d.capacity_ah / b.capacity_ah)
+    tau = d.r_d_ohm * d.c_d_f
+    src["resistances"] = (f"defaults scaled to {b.cells}S {b.capacity_ah:g} Ah (x{k:.3g}): "
+                          f"R_int {d.r_int_ohm * k:.4g} ohm, R_d {d.r_d_ohm * k:.4g} ohm, tau {tau:g} s")
+    return b.replace(r_int_ohm=min(d.r_int_ohm * k, 10.0), r_d_ohm=min(d.r_d_ohm * k, 10.0),
+                     c_d_f=tau / min(d.r_d_ohm * k, 10.0))
+
+
 def _first(key: str, cli_value, config_keys: set, log_value):
     """(value to set or None to keep the config's, source or None if nothing gives it)."""
     if cli_value is not None:
@@ -156,6 +176,7 @@ def prepare(log: BatteryLog, a) -> tuple[Config, float, list[str], dict]:
                      f"({v_rest / cells:.2f} V/cell)")
     if cells is not None:
         b = b.replace(cells=cells)
+    b = scale_default_resistances(b, bexp, src)
     if v_rest / b.cells > b.v_full_per_cell + 0.1:
         notes.append(f"the first voltage {v_rest / b.cells:.2f} V/cell is above the full-charge "
                      f"{b.v_full_per_cell:.2f} V/cell of the OCV: wrong --cells or --chemistry?")
