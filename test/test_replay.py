@@ -158,11 +158,11 @@ def test_progress_bar_reaches_100_percent():
     assert "  0.0%" in out and " 41.0%" in out and out.endswith("100.0%\n")
 
 
-def test_default_resistances_scale_to_the_pack_unless_configured(flight_csv, tmp_path, capsys):
+def test_default_resistances_scale_with_the_cells_unless_configured(flight_csv, tmp_path, capsys):
     p, log = flight_csv
     s, _ = run_json(capsys, p, "--capacity-ah", 2.2, "--cells", 6, "--initial-soc", 1.0)
     b, d = s["parameters"]["battery"], BatteryParams()
-    k = (6 / 4) * (11.0 / 2.2)  # per cell and per Ah the defaults stay the same
+    k = 6 / 4  # cells in series; not by capacity (C ratings differ)
     assert b["r_int_ohm"] == pytest.approx(d.r_int_ohm * k) and b["r_d_ohm"] == pytest.approx(d.r_d_ohm * k)
     assert b["r_d_ohm"] * b["c_d_f"] == pytest.approx(d.r_d_ohm * d.c_d_f)  # same time constant
     assert "scaled" in s["sources"]["resistances"]

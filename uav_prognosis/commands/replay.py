@@ -17,7 +17,7 @@ Where the pack description comes from, first match wins:
 - initial SoC: ``--initial-soc``, ``estimator.initial_soc`` in ``--config``, else the
              first resting voltage through the OCV.
 - resistances: ``--config`` (e.g. from ``uav-prognosis fit``), else the defaults of the
-             4S 11 Ah reference pack scaled per cell and per Ah to this pack.
+             4S reference pack scaled to this pack's cell count.
 
 Times in the summary are seconds since the first sample of the log.
 """
@@ -106,21 +106,21 @@ def infer_cells(v_rest: float, v_full_cell: float) -> list[int]:
 
 
 def scale_default_resistances(b, config_keys: set, src: dict):
-    """The default resistances belong to the default 4S 11 Ah pack; scale them to this pack.
+    """The default resistances are those of the 4S reference pack; scale them to this pack's cells.
 
-    Per cell and per Ah the defaults are constant (R_int 8 mOhm and R_d 5 mOhm per 11 Ah
-    cell, about 0.09 and 0.055 Ohm Ah, see BatteryParams), so R = r_cell_ah * cells / C_0,
-    and C_d keeps the 30 s time constant.  Values the config file sets are kept.
+    N cells in series have N times a cell's resistance (and 1/N of its capacitance, so the
+    30 s time constant stays).  Nothing is scaled by capacity: hobby packs of the same
+    capacity differ several-fold in C rating and resistance, and on the real ArduPilot log
+    (4S 1.76 Ah, 25 A) a per-Ah scaling gave a model drop of 8 V against the 1 V measured.
+    Values the config file sets are kept; fit the pack (``uav-prognosis fit``) for better.
     """
     d = BatteryParams()
-    if {"r_int_ohm", "r_d_ohm", "c_d_f"} & config_keys or (b.cells, b.capacity_ah) == (d.cells, d.capacity_ah):
+    if {"r_int_ohm", "r_d_ohm", "c_d_f"} & config_keys or b.cells == d.cells:
         return b
-    k = (b.cells / d.cells) * (d.capacity_ah / b.capacity_ah)
-    tau = d.r_d_ohm * d.c_d_f
-    src["resistances"] = (f"defaults scaled to {b.cells}S {b.capacity_ah:g} Ah (x{k:.3g}): "
-                          f"R_int {d.r_int_ohm * k:.4g} ohm, R_d {d.r_d_ohm * k:.4g} ohm, tau {tau:g} s")
-    return b.replace(r_int_ohm=min(d.r_int_ohm * k, 10.0), r_d_ohm=min(d.r_d_ohm * k, 10.0),
-                     c_d_f=tau / min(d.r_d_ohm * k, 10.0))
+    k = b.cells / d.cells
+    src["resistances"] = (f"defaults of the {d.cells}S reference pack scaled to {b.cells}S: "
+                          f"R_int {d.r_int_ohm * k:.4g} ohm, R_d {d.r_d_ohm * k:.4g} ohm")
+    return b.replace(r_int_ohm=d.r_int_ohm * k, r_d_ohm=d.r_d_ohm * k, c_d_f=d.c_d_f / k)
 
 
 def _first(key: str, cli_value, config_keys: set, log_value):
