@@ -154,7 +154,9 @@ def stack_vs_simulate(domain: int, quick: bool, seed: int) -> None:
         print("stack/simulate failed:", st.stderr[-800:], sim.stderr[-800:])
         return
     a, b = json.loads(st.stdout), json.loads(sim.stdout)
-    ref = {(p["t_s"], p["order"]): p["fe_s"] for p in b["predictions"] if p["estimator"] == "ekf"}
+    # the prognosis node runs the paper's WLS; simulate may add other methods (compared: WLS, EKF)
+    ref = {(p["t_s"], p["order"]): p["fe_s"] for p in b["predictions"]
+           if p["estimator"] == "ekf" and p["method"] == "wls"}
     diffs = [abs(p["fe_s"] - ref[(p["t_s"], p["order"])]) / ref[(p["t_s"], p["order"])]
              for p in a["predictions"] if p["fe_s"] is not None and ref.get((p["t_s"], p["order"]))]
     missing = len(ref) - len({(p["t_s"], p["order"]) for p in a["predictions"]} & set(ref))

@@ -63,6 +63,22 @@ def test_full_graph_in_process_fe_within_tolerance(node_test_domain):
     assert s["soc_rmse"]["ekf"] < 0.01
 
 
+def test_same_answers_at_any_speed(node_test_domain):
+    """Time comes from the stamps: as fast as possible and at 100x (paced by the wall clock) agree."""
+    cfg = short_cfg()
+    runs = []
+    for rtf in (0.0, 100.0):
+        ov = graph.node_overrides(cfg, Truth(), seed=3, noise=None, real_time_factor=rtf)
+        runs.append(graph.run_stack(ov, domain_id=node_test_domain, timeout_s=120))
+    fast, paced = runs
+    assert fast.complete and paced.complete
+    key = [(p["t_s"], p["order"], p["fe_s"]) for p in fast.record.predictions]
+    assert key and key == [(p["t_s"], p["order"], p["fe_s"]) for p in paced.record.predictions]
+    assert fast.record.soc_est == paced.record.soc_est
+    duration = paced.record.status["duration_s"]
+    assert paced.wall_time_s >= 0.9 * duration / 100.0  # paced by the wall clock: not faster than 100x
+
+
 def test_two_namespaced_vehicles_do_not_mix(ros):
     """Two vehicles with different packs on one graph: each prognosis follows its own pack."""
     collectors, sims = {}, {}
@@ -138,6 +154,23 @@ def test_stack_one_process_per_node(short_yaml, node_test_domain):
     assert s["processes"] and s["namespace"] == "/uav7" and s["complete"]
     assert s["messages"]["flight_endurance_received"] > 5
     assert any(p["accepted"] and p["fe_s"] for p in s["predictions"])
+
+
+def test_demo_prints_updates_and_writes_figures(short_yaml, tmp_path, node_test_domain):
+    """What `make demo` runs (here as fast as possible, on the short mission)."""
+    out = tmp_path / "demo"
+    env = dict(os.environ, ROS_AUTOMATIC_DISCOVERY_RANGE="LOCALHOST", ROS_DOMAIN_ID=str(node_test_domain))
+    r = subprocess.run([*CLI, "demo", "--config", str(short_yaml), "--real-time-factor", "0", "--out", str(out)],
+                       capture_output=True, text=True, env=env, timeout=180)
+    assert r.returncode == 0, r.stderr
+    lines = r.stdout.splitlines()
+    fe_lines = [x for x in lines if "FE2 =" in x and "RMT2 =" in x]
+    assert len(fe_lines) >= 10 and any("event at" in x and "svt_reached" in x for x in lines)
+    assert "loopback only" in lines[0]
+    s = json.loads((out / "summary.json").read_text())
+    assert s["parameters"]["mission"]["sample_rate_hz"] == 10.0 and s["messages"]["lost"] == 0
+    assert len([p for p in s["predictions"] if p["primary"] and p["fe_s"]]) == len(fe_lines)
+    assert {f.name[:5] for f in out.glob("fig*.png")} >= {"fig08", "fig13", "fig14", "fig15", "fig17", "fig18"}
 
 
 def test_stack_bad_options_one_line_error(short_yaml):
