@@ -106,6 +106,9 @@ def check_prognosis(topic: str, m) -> None:
             assert p["accepted"] and p["fe_s"] >= p["t_s"] and p["rmt_s"] == pytest.approx(p["fe_s"] - p["t_s"])
             assert p["t_s"] >= 0.0
         assert p["soc"] is None or 0.0 <= p["soc"] <= 1.0
+    elif topic == "~/flight_endurance_bounds":
+        lo, fe, hi = m.data
+        assert all(_finite(x) for x in (lo, fe, hi)) and 0.0 <= lo <= fe <= hi
     elif topic == "prognosis_event":
         assert json.loads(m.data)["name"]
     elif topic == "/diagnostics":
@@ -122,7 +125,7 @@ def silent() -> ThrottledWarnings:
 
 @settings(max_examples=EXAMPLES, deadline=None, database=None,
           suppress_health_check=[HealthCheck.too_slow, HealthCheck.data_too_large])
-@given(msgs=sequences(), kind=st.sampled_from(["ekf", "coulomb"]))
+@given(msgs=sequences(), kind=st.sampled_from(["ekf", "coulomb", "ekf_health"]))
 def test_random_battery_state_sequences(msgs, kind):
     cfg = CFG.with_overrides({"estimator": {"kind": kind}})
     est = EstimatorLogic(cfg, EstimatorSettings(), silent())
@@ -135,6 +138,9 @@ def test_random_battery_state_sequences(msgs, kind):
                 check_estimate(out, now, stamps_in)
                 for ptopic, pout in pro.messages(out, lambda: now):
                     check_prognosis(ptopic, pout)
+            elif topic == "~/health":  # ekf_health: capacity and resistance found in flight
+                h = json.loads(out.data)
+                assert all(_finite(float(v)) for v in h.values()) and h["capacity_ah"] > 0 and h["r_int_ohm"] >= 0
             else:
                 assert _finite(out.data)
         assert 0.0 <= est.soc <= 1.0

@@ -82,7 +82,7 @@ class HealthEKF(_Base):
 
     def __init__(self, battery: BatteryParams, est: EstimatorParams, initial_soc: float | None = None):
         super().__init__(battery, est)
-        self.soc = est.initial_soc if initial_soc is None else float(initial_soc)
+        self.s = est.initial_soc if initial_soc is None else float(initial_soc)
         self.v_d = 0.0
         self.rho = 1.0
         self.kappa = 1.0
@@ -114,6 +114,16 @@ class HealthEKF(_Base):
         self._q_state = 0.0  # ... up to the time of the filter state
         self._t_state = 0.0
 
+    @property
+    def soc(self) -> float:
+        """The SoC of the filter state, clamped to [0, 1] (the state ``s`` may pass 1 a little)."""
+        s = self.s
+        return 0.0 if s < 0.0 else (1.0 if s > 1.0 else s)
+
+    @soc.setter
+    def soc(self, value: float) -> None:
+        self.s = float(value)
+
     # -- filter ------------------------------------------------------------------------------
     def predict(self, dt: float, i: float) -> None:
         rho = self.rho
@@ -122,7 +132,7 @@ class HealthEKF(_Base):
         g = -i * dt / self.capacity_as  # d SoC' / d kappa
         vinf = rho * self.r_d0 * i  # V_d settles here
         hh = (1.0 - a) * self.r_d0 * i + a * x / rho * (self.v_d - vinf)  # d V_d' / d rho
-        self.soc += g * self.kappa
+        self.s += g * self.kappa
         self.v_d = a * self.v_d + (1.0 - a) * vinf
         p00, p01, p02, p03 = self.p00, self.p01, self.p02, self.p03
         p11, p12, p13, p22, p23, p33 = self.p11, self.p12, self.p13, self.p22, self.p23, self.p33
@@ -153,7 +163,7 @@ class HealthEKF(_Base):
         rho R_int0^2 var_i P[:, rho] / S per update.  That expected drift is added back
         (bias-compensated update, as in bias-compensated least squares).
         """
-        s0, vd0, rho0 = self.soc, self.v_d, self.rho
+        s0, vd0, rho0 = self.s, self.v_d, self.rho
         e, c0 = self._ocv(s0)
         c2 = -self.r_int0 * i  # H = [c0, -1, c2, 0]
         r = self.r if r is None else r
@@ -214,7 +224,7 @@ class HealthEKF(_Base):
         # clamp leaves rho and kappa where an SoC that was then taken back had put them.
         lo, hi = SOC_RANGE
         s = lo if s < lo else (hi if s > hi else s)
-        self.soc = s
+        self.s = s
         self.v_d = v_d
         lo, hi = RHO_RANGE
         self.rho = lo if rho < lo else (hi if rho > hi else rho)
@@ -249,7 +259,7 @@ class HealthEKF(_Base):
         self.i_last = i
         self.samples += 1
         # between filter updates the SoC moves on by Coulomb counting with the estimated capacity
-        soc = self.soc - self.kappa * (self._q - self._q_state) / self.capacity_as
+        soc = self.s - self.kappa * (self._q - self._q_state) / self.capacity_as
         soc = 0.0 if soc < 0.0 else (1.0 if soc > 1.0 else soc)
         return Estimate(t_s, soc, self.p00, self.v_d,
                         self.ocv.voltage(soc) - self.v_d - self.rho * self.r_int0 * i,
@@ -286,7 +296,7 @@ class HealthEKF(_Base):
         cap = cap0 / k
         cap_std = cap0 * math.sqrt(self.p33) / (k * k)
         cov = ((self.p00, self.p02, self.p03), (self.p02, self.p22, self.p23), (self.p03, self.p23, self.p33))
-        return HealthState(min(self.soc, 1.0), self.v_d, self.rho, k, cov, cap, cap_std, self.rho * self.r_int0,
+        return HealthState(self.soc, self.v_d, self.rho, k, cov, cap, cap_std, self.rho * self.r_int0,
                            math.sqrt(self.p22) * self.r_int0, self.rho * self.r_d0,
                            cap / self.battery.capacity_ah)
 

@@ -7,6 +7,10 @@ counting of eq. 1) and turns the estimate back into messages; the Node around it
 only wires topics and parameters.  The logic is usable without a running graph
 (the property test drives it directly).
 
+With ``estimator.kind: ekf_health`` (core/health.py) the usable capacity found in flight
+goes out as ``battery_estimate.capacity``, and ``~/health`` (String JSON, at most 1 Hz)
+carries capacity_ah, capacity_std_ah, soh, r_int_ohm, r_int_std_ohm and r_scale.
+
 Bad input never stops the node; each kind is reported once, then at most every 10 s:
 
 - ``present = false``: skipped (``ignore_present`` for drivers that leave it unset);
@@ -22,17 +26,19 @@ Bad input never stops the node; each kind is reported once, then at most every 1
 """
 from __future__ import annotations
 
+import json
 import math
 from collections import Counter
 from dataclasses import dataclass
 from typing import Any, Callable
 
 from sensor_msgs.msg import BatteryState
-from std_msgs.msg import Float64
+from std_msgs.msg import Float64, String
 
 from .. import ros_conversions as conv
 from ..core.battery import OCV
 from ..core.estimators import make_estimator
+from ..core.health import health_of
 from ..core.params import Config
 from .base import AdapterNode, ThrottledWarnings, best_effort_qos, latched_qos, reliable_qos, run_node
 from .params import config_from_values
@@ -97,6 +103,7 @@ class EstimatorLogic:
         self.swap_run = 0
         self.level_v: float | None = None  # smoothed V + R_int I before any suspected jump
         self.was_absent = False
+        self._health_ns: int | None = None  # stamp of the last ~/health message
 
     def reconfigure(self, cfg: Config, settings: EstimatorSettings) -> None:
         new = make_estimator(cfg.battery, cfg.estimator)
@@ -142,6 +149,15 @@ class EstimatorLogic:
             m = conv.float64(x)
             if m is not None:
                 pubs.append((topic, m))
+        h = health_of(self.estimator)  # ekf_health only: capacity and resistance found in flight
+        if h is not None and self.last_ns is not None and (
+                self._health_ns is None or self.last_ns - self._health_ns >= 1_000_000_000):
+            self._health_ns = self.last_ns
+            vals = {"stamp_s": self.last_ns / 1e9, "capacity_ah": h.capacity_ah, "capacity_std_ah": h.capacity_std_ah,
+                    "soh": h.soh, "r_int_ohm": h.r_int_ohm, "r_int_std_ohm": h.r_int_std_ohm,
+                    "r_scale": h.rho}
+            if all(math.isfinite(v) for v in vals.values()):
+                pubs.append(("~/health", String(data=json.dumps(vals))))
         return pubs
 
     def on_battery_state(self, msg: BatteryState, now_ns: Callable[[], int]) -> EstimateOutput | None:
@@ -211,6 +227,7 @@ class BatteryEstimatorNode(AdapterNode):
         self.pub_estimate = self.create_publisher(BatteryState, "battery_estimate",
                                                   latched_qos(v["output_qos_depth"]))
         self.pubs = {"battery_estimate": self.pub_estimate,
+                     "~/health": self.create_publisher(String, "~/health", reliable_qos(10)),
                      "~/soc": self.create_publisher(Float64, "~/soc", reliable_qos(100)),
                      "~/voltage_model": self.create_publisher(Float64, "~/voltage_model", reliable_qos(100))}
         self.sub = self.create_subscription(BatteryState, "battery_state", self._on_battery_state,

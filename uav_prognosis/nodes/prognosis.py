@@ -10,7 +10,11 @@ a restart).  Published:
 
 - ``flight_endurance``, ``remaining_mission_time`` (Float64, s): the primary order's
   accepted predictions only, so never NaN and never an FE before the time it was made.
-- ``~/prediction`` (String, JSON): every prediction of every order, accepted or not.
+- ``~/prediction`` (String, JSON): every prediction of every order, accepted or not,
+  with its 5 % / 95 % bounds ``fe_lo_s``, ``fe_hi_s`` (core/uncertainty.py).
+- ``~/flight_endurance_bounds`` (Float64MultiArray ``[fe_lo_s, fe_s, fe_hi_s]``): the primary
+  order's accepted FE with its bounds; the load term of the bounds comes from the power
+  (voltage x current) of ``battery_estimate``.
 - ``prognosis_event`` (String, JSON, TRANSIENT_LOCAL, last 10).
 - ``/diagnostics`` (DiagnosticArray): at each update and every ``diagnostics_period_s``.
 
@@ -28,9 +32,10 @@ from typing import Any, Callable
 from diagnostic_msgs.msg import DiagnosticArray
 from rclpy.clock import Clock, ClockType
 from sensor_msgs.msg import BatteryState
-from std_msgs.msg import Float64, String
+from std_msgs.msg import Float64, Float64MultiArray, String
 
 from .. import ros_conversions as conv
+from ..core.model_predictor import LoadTracker
 from ..core.params import Config
 from ..core.prognosis import EV_DECISION, EV_EOD, EV_SVT, Event, Prediction, PrognosisEngine
 from .base import AdapterNode, ThrottledWarnings, best_effort_qos, latched_qos, reliable_qos, run_node
@@ -61,6 +66,8 @@ class PrognosisOutput:
     events: list[Event] = field(default_factory=list)
     fe_s: float | None = None  # the primary order's accepted FE, if one was made now
     rmt_s: float | None = None
+    fe_lo_s: float | None = None  # its 5 % and 95 % bounds (core/uncertainty.py)
+    fe_hi_s: float | None = None
 
 
 class PrognosisLogic:
@@ -95,6 +102,10 @@ class PrognosisLogic:
         self.last_soc: float | None = None
         self.last_t_s: float | None = None
         self.last_primary: Prediction | None = None
+        # the power drawn (battery_estimate's voltage and current): the load term of the bounds
+        self.load = LoadTracker()
+        self.last_capacity_ah: float | None = None
+        self.design_capacity_ah: float | None = None
 
     def reconfigure(self, cfg: Config, settings: PrognosisSettings) -> None:
         """Apply new parameters; the running fit is kept when its inputs are unchanged."""
@@ -133,6 +144,9 @@ class PrognosisLogic:
             fe, rmt = conv.float64(out.fe_s), conv.float64(out.rmt_s)
             if fe is not None and rmt is not None:
                 pubs += [("flight_endurance", fe), ("remaining_mission_time", rmt)]
+            b = (out.fe_lo_s, out.fe_s, out.fe_hi_s)
+            if all(x is not None and math.isfinite(x) for x in b):
+                pubs.append(("~/flight_endurance_bounds", Float64MultiArray(data=[float(x) for x in b])))
         for ev in out.events:
             self.info(f"event {ev.name} at t = {ev.t_s:.1f} s: {ev.detail}")
             pubs.append(("prognosis_event", conv.event_json(ev, out.stamp_ns, out.t0_ns)))
@@ -179,7 +193,13 @@ class PrognosisLogic:
             # a long gap (or a node-clock fallback far from the stamps): the engine would step its
             # schedule one period at a time; jump to the same place (one prediction is made now)
             eng.next_update_s += (int((t - eng.next_update_s) // period) - 1) * period
-        preds, events = eng.add(t, soc)
+        smp = conv.battery_state_to_sample(msg)
+        if math.isfinite(smp.voltage_v) and math.isfinite(smp.i_draw_a):
+            self.load.add(t, smp.voltage_v, smp.i_draw_a)
+        cap, dcap = float(msg.capacity), float(msg.design_capacity)
+        self.last_capacity_ah = cap if math.isfinite(cap) and cap > 0 else None
+        self.design_capacity_ah = dcap if math.isfinite(dcap) and dcap > 0 else None
+        preds, events = eng.add(t, soc, load=self.load)
         self.last_ns, self.last_soc, self.last_t_s = stamp, soc, t
         self.used += 1
         out = PrognosisOutput(stamp, self.t0_ns, events=list(events))
@@ -194,6 +214,7 @@ class PrognosisLogic:
                 self.last_primary = p
                 if p.accepted and p.fe_s is not None:
                     out.fe_s, out.rmt_s = p.fe_s, p.rmt_s
+                    out.fe_lo_s, out.fe_hi_s = p.extra.get("fe_lo_s"), p.extra.get("fe_hi_s")
         return out
 
     def diagnostic(self) -> tuple[bytes, str, dict]:
@@ -202,6 +223,8 @@ class PrognosisLogic:
         p = self.last_primary
         vals = {
             "fe_s": p.fe_s if p and p.accepted else None,
+            "fe_lo_s": p.extra.get("fe_lo_s") if p and p.accepted else None,
+            "fe_hi_s": p.extra.get("fe_hi_s") if p and p.accepted else None,
             "rmt_s": p.rmt_s if p and p.accepted else None,
             "soc": self.last_soc,
             "r2": p.r2 if p else None,
@@ -213,6 +236,10 @@ class PrognosisLogic:
             "estimates_used": self.used,
             "estimates_skipped": sum(self.skipped.values()),
             "restarts": sum(self.resets.values()),
+            # battery_estimate.capacity: the usable capacity ekf_health estimates in flight
+            "capacity_ah": self.last_capacity_ah,
+            "soh": (self.last_capacity_ah / self.design_capacity_ah
+                    if self.last_capacity_ah and self.design_capacity_ah else None),
         }
         if EV_EOD in fired:
             return conv.DIAG_ERROR, "end of discharge reached", vals
@@ -241,6 +268,8 @@ class PrognosisNode(AdapterNode):
             "remaining_mission_time": self.create_publisher(Float64, "remaining_mission_time", reliable_qos(10)),
             "prognosis_event": self.create_publisher(String, "prognosis_event", latched_qos(EVENT_HISTORY)),
             "~/prediction": self.create_publisher(String, "~/prediction", reliable_qos(100)),
+            "~/flight_endurance_bounds": self.create_publisher(Float64MultiArray, "~/flight_endurance_bounds",
+                                                               reliable_qos(10)),
             "/diagnostics": self.pub_diag,
         }
         qos = {"reliable": reliable_qos, "best_effort": best_effort_qos, "transient_local": latched_qos}

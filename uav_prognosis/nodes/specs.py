@@ -116,6 +116,8 @@ ESTIMATOR_TOPICS = (
      "TRANSIENT_LOCAL history output_qos_depth"),
     ("pub", "~/soc", "std_msgs/Float64", "SoC estimate, for plotting"),
     ("pub", "~/voltage_model", "std_msgs/Float64", "model terminal voltage with the posterior state [V]"),
+    ("pub", "~/health", "std_msgs/String", "JSON {stamp_s, capacity_ah, capacity_std_ah, soh, r_int_ohm, "
+                                           "r_int_std_ohm, r_scale}, at most 1 Hz; estimator.kind ekf_health only"),
 )
 
 
@@ -151,8 +153,12 @@ PROGNOSIS_TOPICS = (
     ("pub", "flight_endurance", "std_msgs/Float64", "FE [s since the first estimate], each accepted update"),
     ("pub", "remaining_mission_time", "std_msgs/Float64", "RMT = FE - now [s], each accepted update"),
     ("pub", "prognosis_event", "std_msgs/String", "JSON {t_s, name, detail, ...}; TRANSIENT_LOCAL, last 10"),
-    ("pub", "~/prediction", "std_msgs/String", "JSON {t_s, method, order, fe_s, rmt_s, r2, accepted, ...}"),
-    ("pub", "/diagnostics", "diagnostic_msgs/DiagnosticArray", "OK/WARN/ERROR with FE, RMT, SoC, R^2"),
+    ("pub", "~/prediction", "std_msgs/String", "JSON {t_s, method, order, fe_s, rmt_s, r2, accepted, "
+                                               "fe_lo_s, fe_hi_s, ...}"),
+    ("pub", "~/flight_endurance_bounds", "std_msgs/Float64MultiArray",
+     "[fe_lo_s, fe_s, fe_hi_s]: the 5 %, central and 95 % FE [s] of each accepted update"),
+    ("pub", "/diagnostics", "diagnostic_msgs/DiagnosticArray", "OK/WARN/ERROR with FE and its 5-95 % bounds, RMT, "
+                                                               "SoC, R^2, estimated capacity and SoH"),
 )
 
 
