@@ -87,7 +87,40 @@ def main(argv=None) -> int:
             ok = "ok" if rate >= target else "MISSED"
             print(f"{name:<16} {tot:>9.3f} {tr:>9.3f} {tp:>12.3f} {rate:>12,.0f} {unit:<10}{target:>9,} {ok:<6}"
                   f" {wall:>8.3f}  {len(s['predictions'])}; {1e6 * tp / s['samples']:.2f} us/sample in the pipeline")
+    breakdown(cfg, log, a.repeat)
     print(f"load average {os.getloadavg()[0]:.2f} on {os.cpu_count()} cores during the run")
+
+
+def breakdown(cfg, log, repeat: int) -> None:
+    """Where the pipeline's time goes, CPU us per sample (same flight, no file reading)."""
+    from uav_prognosis.core.pipeline import OnlinePipeline, run_offline
+    t, v, i = log.t_s, log.voltage_v, log.current_a
+    n = len(t)
+    tl, vl, il = t.tolist(), v.tolist(), i.tolist()
+
+    def best(f):
+        b = float("inf")
+        for _ in range(repeat):
+            c = time.process_time()
+            f()
+            b = min(b, time.process_time() - c)
+        return 1e6 * b / n
+
+    def estimator_only():
+        u = OnlinePipeline(cfg).estimator.update
+        for k in range(n):
+            u(tl[k], vl[k], il[k])
+
+    def estimator_and_load():
+        p = OnlinePipeline(cfg)
+        u, la = p.estimator.update, p.load.add
+        for k in range(n):
+            e = u(tl[k], vl[k], il[k])
+            la(e.t_s, vl[k], il[k])
+
+    print(f"per sample (CPU): estimator.update {best(estimator_only):.2f} us; + load tracker "
+          f"{best(estimator_and_load):.2f} us; run_offline batched {best(lambda: run_offline(cfg, t, v, i)):.2f} us; "
+          f"stepping OnlinePipeline.step {best(lambda: run_offline(cfg, t, v, i, batched=False)):.2f} us")
     return 0
 
 
