@@ -262,6 +262,9 @@ def battery_messages(log: BatteryLog, frame_id: str = "battery", chemistry: str 
     full = cap * log.soh if (log.capacity_ah and log.soh) else nan
     tech = TECHNOLOGY.get(chemistry or log.chemistry or "", 0)
     stamps_ns = np.round(log.stamps_s * 1e9).astype(np.int64)
+    if len(stamps_ns) and stamps_ns[0] < 0:
+        raise LogError(f"{log.source}: the first sample is at {log.stamps_s[0]:.3f} s, before time 0; "
+                       f"a ROS stamp cannot be negative")
     for k in range(len(log)):
         ns = int(stamps_ns[k])
         i = float(log.current_a[k])
