@@ -115,7 +115,7 @@ sim_propulsion:
     frame_id: "battery"
     # stamp of the first sample (seconds since the epoch); 0 = the wall clock at start; unit: s; range: [0.0, 4000000000.0]; default: 0.0; read-only at run time
     start_stamp_s: 0.0
-    # BatteryState topic whose stamps acknowledge published samples; '' = no pacing; unit: -; default: "battery_estimate"; read-only at run time
+    # BatteryState topic whose stamps acknowledge published samples (used while it has a publisher); '' = no pacing; unit: -; default: "battery_estimate"; read-only at run time
     pace_topic: "battery_estimate"
     # published samples not yet seen on pace_topic before the simulator waits (keep below the subscribers' queue depth); unit: samples; range: [1, 10000]; default: 10
     max_in_flight: 10

@@ -55,6 +55,7 @@ class SimPropulsionNode(AdapterNode):
         self.k = 0  # next sample to publish
         self.state = WAITING
         self.acked_ns = -1
+        self._pacer = False  # pace_topic has a publisher: acknowledgements pace the simulation
         self.frame_id = v["frame_id"]
         depth = v["qos_depth"]
         self.pub_battery = self.create_publisher(BatteryState, "battery_state", reliable_qos(depth))
@@ -122,6 +123,9 @@ class SimPropulsionNode(AdapterNode):
                 self.get_logger().info(f"publishing {self.n} samples at real-time factor {self.rtf:g}")
                 self._publish_status()
             if self.state == RUNNING and not self.paused:
+                # pace only when something publishes the acknowledgements (an estimator is up);
+                # with nobody to acknowledge, the wall clock alone sets the pace
+                self._pacer = self.sub_pace is not None and self.sub_pace.get_publisher_count() > 0
                 self._pump()
                 if self.publish_clock and self.k > 0:
                     self.pub_clock.publish(conv.clock(self.stamps_ns[self.k - 1]))
@@ -141,7 +145,7 @@ class SimPropulsionNode(AdapterNode):
         now = time.monotonic()
         if self.rtf > 0:
             due = limit = bisect.bisect_right(self.stamps_ns, self.t_sim0_ns + int((now - self.wall0) * self.rtf * 1e9))
-        if self.sub_pace is not None:
+        if self._pacer:
             acked = bisect.bisect_right(self.stamps_ns, self.acked_ns)
             if self.k - acked >= self.max_in_flight and now - self.last_progress > self.pace_timeout_s:
                 self.warn("pace_timeout", f"no acknowledgement on {self._pace_fqn()} for {self.pace_timeout_s:g} s: "

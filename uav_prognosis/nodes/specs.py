@@ -60,7 +60,8 @@ def sim_propulsion_specs() -> list[ParamSpec]:
         ParamSpec("start_stamp_s", 0.0, "double", "s", 0.0, 4.0e9, read_only=ro,
                   doc="stamp of the first sample (seconds since the epoch); 0 = the wall clock at start"),
         ParamSpec("pace_topic", "battery_estimate", "string", read_only=ro,
-                  doc="BatteryState topic whose stamps acknowledge published samples; '' = no pacing"),
+                  doc="BatteryState topic whose stamps acknowledge published samples (used while it has a "
+                      "publisher); '' = no pacing"),
         ParamSpec("max_in_flight", 10, "integer", "samples", 1, 10000,
                   doc="published samples not yet seen on pace_topic before the simulator waits "
                       "(keep below the subscribers' queue depth)"),
