@@ -18,7 +18,9 @@ Vb = qb / Cb) reaching the SVT of 3.65 V (as uav_prognosis's SVT is an OCV level
 * uav_prognosis: its battery model identified from an HPPC test of the *nominal* cell
   (core/fitting.py, as a user would characterise a pack), the ``ekf_health`` estimator,
   the model-based predictor (recent average power) and the paper's WLS (order 2);
-  a PX4-style baseline (core/baselines.py).
+  the model-based predictor on the plain EKF as well (``model_ekf``: capacity and
+  resistance as identified, not estimated in flight); a PX4-style baseline
+  (core/baselines.py).
 
 Printed: FE error per prediction time, mean and worst error, 5-95 % coverage, CPU time
 (process time, so other load on the machine does not count) per estimator update and
@@ -160,11 +162,11 @@ def our_config(fit) -> Config:
     return Config(battery=bp, estimator=est, prognosis=pro)
 
 
-def run_ours(cfg: Config, meas):
+def run_ours(cfg: Config, meas, kind: str = "ekf_health"):
     s_svt = svt_soc(cfg.battery, cfg.prognosis)
     preds = [WlsPrognoser(cfg.prognosis, s_svt, 2),
              ModelPredictor(cfg.battery, cfg.prognosis, s_svt, AverageForecast(), label="model")]
-    pipe = OnlinePipeline(cfg, "ekf_health", predictors=preds)
+    pipe = OnlinePipeline(cfg, kind, predictors=preds)
     px4 = Px4StyleBaseline(cfg.battery, s_svt, update_period_s=120.0, first_prediction_s=120.0)
     t_upd = 0.0
     t_pred = {"wls2": [], "model": []}
@@ -197,10 +199,10 @@ def run_ours(cfg: Config, meas):
         ps = [p for p in pipe.engine.predictions if p.extra.get("predictor") == name]
         out[name] = [(p.t_s, p.fe_s, p.extra.get("fe_lo_s"), p.extra.get("fe_hi_s")) for p in ps]
     out["px4"] = [(p.t_s, p.fe_s, None, None) for p in px4.predictions]
-    h = est.health_state()
+    h = est.health_state() if kind == "ekf_health" else None
     cost = {"update_us": 1e6 * t_upd / len(meas["t"]),
             "predict_ms": {k: 1e3 * float(np.mean(v)) for k, v in t_pred.items()}}
-    return out, cost, {"soh": h.soh, "r_scale": h.rho}
+    return out, cost, ({"soh": h.soh, "r_scale": h.rho} if h else {})
 
 
 def run_progpy(meas, pred_times, n_mc: int = 100, mc: bool = True):
@@ -299,13 +301,15 @@ def main() -> int:
     for scen in ("nominal", "aged"):
         cell = make_cell(scen == "aged")
         meas, t_fe = fly(cell, prof_t, prof_p, a.seed)
-        ours, cost_ours, health = run_ours(cfg, meas)
+        ours, cost_ours, health = run_ours(cfg, meas, "ekf_health")
+        plain, cost_plain, _ = run_ours(cfg, meas, "ekf")
+        ours = {"wls2": ours["wls2"], "model": ours["model"], "model_ekf": plain["model"], "px4": ours["px4"]}
         times = [t for t, *_ in ours["model"]]
         pp, cost_pp = run_progpy(meas, times, a.mc_samples, mc=not a.no_mc)
         allp = {**ours, **pp}
         summ = {k: summarise(v, t_fe) for k, v in allp.items()}
         out["scenarios"][scen] = {"true_fe_s": t_fe, "health": health, "predictors": summ}
-        out["cost"][scen] = {"uav_prognosis": cost_ours, "progpy": cost_pp}
+        out["cost"][scen] = {"uav_prognosis": cost_ours, "uav_prognosis_ekf": cost_plain, "progpy": cost_pp}
         print(f"\n== {scen}: true FE {t_fe:.0f} s; ekf_health end-of-flight SoH {health['soh']:.3f}, "
               f"resistance x{health['r_scale']:.2f}")
         names = list(allp)
@@ -322,7 +326,8 @@ def main() -> int:
                            ("coverage_90", "5-95 % cov.")):
             print(f"{label:>14} " + " ".join(f"{summ[n][key]:>11.2f}" if summ[n][key] is not None else f"{'-':>11}"
                                              for n in names))
-        print(f"CPU: estimator update  ours {cost_ours['update_us']:.1f} us   ProgPy UKF {cost_pp['update_us']:.0f} us"
+        print(f"CPU: estimator update  ours ekf_health {cost_ours['update_us']:.1f} us, ekf "
+              f"{cost_plain['update_us']:.1f} us   ProgPy UKF {cost_pp['update_us']:.0f} us"
               f"   ({cost_pp['update_us'] / cost_ours['update_us']:.0f}x)")
         for k, v in {**cost_ours["predict_ms"], **cost_pp["predict_ms"]}.items():
             print(f"CPU: prediction {k:<11} {v:10.3f} ms")

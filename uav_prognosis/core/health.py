@@ -54,6 +54,8 @@ from .params import BatteryParams, EstimatorParams
 RHO_RANGE = (0.2, 5.0)
 KAPPA_RANGE = (0.5, 3.0)
 SOC_RANGE = (0.0, 1.2)
+#: std of the "SoC = 1" pseudo-measurement applied when the state passes full charge
+SOC_SOFT_STD = 0.005
 #: iterate the update (IEKF) when the innovation exceeds this many standard deviations (squared)
 _IEKF_GATE2 = 3.0 ** 2
 _IEKF_MAX_ITER = 8
@@ -226,10 +228,40 @@ class HealthEKF(_Base):
         s = lo if s < lo else (hi if s > hi else s)
         self.s = s
         self.v_d = v_d
+        if s > 1.0 and SOC_SOFT_STD > 0.0:
+            rho, kap = self._soft_full(rho, kap)
         lo, hi = RHO_RANGE
         self.rho = lo if rho < lo else (hi if rho > hi else rho)
         lo, hi = KAPPA_RANGE
         self.kappa = lo if kap < lo else (hi if kap > hi else kap)
+
+    def _soft_full(self, rho: float, kap: float) -> tuple[float, float]:
+        """Pseudo-measurement SoC = 1 (std SOC_SOFT_STD) when the state passed full charge.
+
+        A soft constraint: a proper Kalman update, so the states correlated with the SoC move
+        with it, where a clamp would leave them where an SoC that was then taken back had put
+        them.  Needed when the pack's first response differs from the model (a cell with no
+        instantaneous ohmic drop reads as 'more than full' at the first sample).
+        """
+        u0, u1, u2, u3 = self.p00, self.p01, self.p02, self.p03
+        S = u0 + SOC_SOFT_STD * SOC_SOFT_STD
+        f = (1.0 - self.s) / S
+        self.s += u0 * f
+        self.v_d += u1 * f
+        rho += u2 * f
+        kap += u3 * f
+        iS = 1.0 / S
+        self.p00 = max(self.p00 - u0 * u0 * iS, 1e-14)
+        self.p01 -= u0 * u1 * iS
+        self.p02 -= u0 * u2 * iS
+        self.p03 -= u0 * u3 * iS
+        self.p11 = max(self.p11 - u1 * u1 * iS, 1e-14)
+        self.p12 -= u1 * u2 * iS
+        self.p13 -= u1 * u3 * iS
+        self.p22 = max(self.p22 - u2 * u2 * iS, 1e-14)
+        self.p23 -= u2 * u3 * iS
+        self.p33 = max(self.p33 - u3 * u3 * iS, 1e-14)
+        return rho, kap
 
     def update(self, t_s: float, v: float, i: float) -> Estimate | None:
         why = self._usable(t_s, v, i)
