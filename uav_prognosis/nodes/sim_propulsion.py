@@ -156,7 +156,8 @@ class SimPropulsionNode(AdapterNode):
             limit = min(limit, acked + self.max_in_flight)
         elif self.rtf == 0:
             limit = min(limit, self.k + self.max_in_flight)
-        if self.rtf > 0 and due - limit > self.cfg.mission.sample_rate_hz:  # over 1 simulated second behind
+        # over a wall-clock second behind (short stalls of a loaded machine are caught up)
+        if self.rtf > 0 and due - limit > self.cfg.mission.sample_rate_hz * self.rtf:
             self.warn("behind", f"the graph does not keep up with real_time_factor {self.rtf:g}: "
                                 "the simulation runs slower (no sample is dropped)")
         cells, fid, cap = self.cfg.battery.cells, self.frame_id, self.cfg.battery.capacity_ah
