@@ -231,8 +231,8 @@ def run_stack(overrides: dict[str, dict[str, Any]], *, namespace: str = "", proc
             def alive():
                 for name, p in children:
                     if p.poll() is not None:
-                        err = p.stderr.read().decode(errors="replace").strip().splitlines()[-5:] if p.stderr else []
-                        raise RuntimeError(f"node {name} exited with status {p.returncode}: " + " | ".join(err))
+                        raise RuntimeError(f"node {name} exited with status {p.returncode} "
+                                           "(its messages are above)")
             _unpause_when_connected(ex, collector, alive, timeout_s=min(timeout_s, 60.0))
         else:
             from .battery_estimator import BatteryEstimatorNode
@@ -292,7 +292,8 @@ def _start_children(overrides, ns: str, domain_id: int, tmp: pathlib.Path):
         if ns:
             cmd += ["-r", f"__ns:=/{ns}"]
         cmd += ["--log-level", "warn"]  # the collector reports; the nodes say only what is wrong
-        children.append((name, subprocess.Popen(cmd, env=env, stdout=subprocess.DEVNULL, stderr=subprocess.PIPE)))
+        # stderr is shared with this process: the nodes' warnings reach the user as they happen
+        children.append((name, subprocess.Popen(cmd, env=env, stdout=subprocess.DEVNULL)))
     return children
 
 
@@ -304,8 +305,6 @@ def _stop(p: subprocess.Popen) -> None:
         except subprocess.TimeoutExpired:
             p.kill()
             p.wait()
-    if p.stderr:
-        p.stderr.close()
 
 
 def default_domain_id() -> int:
