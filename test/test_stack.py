@@ -64,11 +64,13 @@ def test_full_graph_in_process_fe_within_tolerance(node_test_domain):
 
 
 def test_same_answers_at_any_speed(node_test_domain):
-    """Time comes from the stamps: as fast as possible and at 100x (paced by the wall clock) agree."""
+    """Time comes from the stamps: as fast as possible, and at 100x with the estimator and the
+    prognosis under use_sim_time following the simulator's /clock, give the same answers."""
     cfg = short_cfg()
     runs = []
-    for rtf in (0.0, 100.0):
-        ov = graph.node_overrides(cfg, Truth(), seed=3, noise=None, real_time_factor=rtf)
+    sim_time = {"battery_estimator": {"use_sim_time": True}, "prognosis": {"use_sim_time": True}}
+    for rtf, extra in ((0.0, None), (100.0, sim_time)):
+        ov = graph.node_overrides(cfg, Truth(), seed=3, noise=None, real_time_factor=rtf, extra=extra)
         runs.append(graph.run_stack(ov, domain_id=node_test_domain, timeout_s=120))
     fast, paced = runs
     assert fast.complete and paced.complete
