@@ -230,6 +230,36 @@ def test_latched_event_reaches_a_late_subscriber_and_diagnostics(ros):
     assert diag.msgs[-1].status[0].level == conv.DIAG_OK
 
 
+def test_prognosis_parameter_change_keeps_or_restarts_the_fit(ros):
+    """r2_min/update period change at run time: the fit is kept; a new order: that fit starts afresh."""
+    over = [Parameter("prognosis.initial_delay_s", value=0.0), Parameter("prognosis.update_period_s", value=5.0)]
+    a = ros.add(PrognosisNode(context=ros.context, parameter_overrides=over))
+    ref = PrognosisNode(context=ros.context, parameter_overrides=over, namespace="ref")
+    ros.add(ref)
+
+    def feed(node, k):  # a gently curved discharge, fed through the node's callback path
+        return node.logic.messages(_soc_msg(T0_NS + k * conv.NS_PER_S, 0.95 - 0.004 * k - 2e-5 * k * k),
+                                   node.now_ns)
+    for k in range(20):
+        feed(a, k), feed(ref, k)
+    r = a.set_parameters([Parameter("prognosis.r2_min", value=0.5), Parameter("prognosis.update_period_s",
+                                                                              value=2.0)])
+    assert all(x.successful for x in r) and a.logic.cfg.prognosis.r2_min == 0.5
+    times_a, times_ref = [], []
+    for k in range(20, 31):
+        for node, times in ((a, times_a), (ref, times_ref)):
+            for topic, m in feed(node, k):
+                if topic == "~/prediction" and json.loads(m.data)["primary"]:
+                    times.append((json.loads(m.data)["t_s"], json.loads(m.data)["fe_s"]))
+    assert [t for t, _ in times_ref] == [20.0, 25.0, 30.0]
+    assert [t for t, _ in times_a] == [21.0, 23.0, 25.0, 27.0, 29.0]  # one new period after the last estimate
+    assert dict(times_a)[25.0] == pytest.approx(dict(times_ref)[25.0], rel=1e-12)  # the same fit, kept
+    assert a.set_parameters([Parameter("prognosis.polynomial_order", value=3)])[0].successful
+    assert a.warn.counts["fit_restarted"] == 1
+    assert [p.order for p in a.logic.engine.predictors] == [3, 1]
+    assert a.logic.engine.predictors[0].poly.n == 0 and a.logic.engine.predictors[1].poly.n == 31
+
+
 def test_bad_input_is_skipped_and_the_node_keeps_running(ros, flight):
     est, probe, pub, out = estimator_rig(ros)
     t, v, i = flight
