@@ -7,7 +7,8 @@
 # Generated from uav_prognosis/nodes/params.py: python -m uav_prognosis.nodes.params --write
 #
 # battery.* is the model the estimator believes (not the simulated truth).
-# Any parameter may change at run time: the estimator is rebuilt carrying its state.
+# Any parameter may change at run time: the estimator is rebuilt carrying its state
+# (estimator.initial_soc then applies at the next restart: a jump back in time).
 battery_estimator:
   ros__parameters:
     battery:

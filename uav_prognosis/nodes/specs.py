@@ -174,7 +174,8 @@ NODES = {
         "battery_estimator", "SoC estimation (EKF or Coulomb counting) from BatteryState",
         battery_estimator_specs, ESTIMATOR_TOPICS,
         "battery.* is the model the estimator believes (not the simulated truth).\n"
-        "Any parameter may change at run time: the estimator is rebuilt carrying its state."),
+        "Any parameter may change at run time: the estimator is rebuilt carrying its state\n"
+        "(estimator.initial_soc then applies at the next restart: a jump back in time)."),
     "prognosis": NodeInfo(
         "prognosis", "WLS flight-endurance prognosis and threshold events from battery_estimate",
         prognosis_specs, PROGNOSIS_TOPICS,
