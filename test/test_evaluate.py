@@ -29,7 +29,9 @@ def test_json_shape_and_metrics(aged_json):
                   "cumulative_relative_accuracy", "prognostic_horizon_s", "convergence"):
             assert k in m, (name, k)
         assert m["predictions"] and set(m["predictions"][0]) == {"t_s", "fe_s", "fe_lo_s", "fe_hi_s", "rmt_s"}
-        assert 0.0 <= m["coverage_90"] <= 1.0
+        if name != "px4":  # the PX4-style baseline gives no bounds: no coverage
+            assert 0.0 <= m["coverage_90"] <= 1.0
+    assert preds["px4"]["coverage_90"] is None
     # the bounds bracket every model prediction and the file equals stdout
     for p in preds["model"]["predictions"]:
         if p["fe_s"] is not None:

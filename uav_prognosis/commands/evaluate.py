@@ -17,7 +17,7 @@ baseline, core/baselines.py).
 
 Metrics (core/metrics.py, Saxena et al. 2010) over all seeds: ``coverage_90`` (share of the
 predictions before the true FE whose 5-95 % bounds hold the true FE; a prediction without
-an FE or without bounds is a miss), ``alpha_lambda_pass`` (alpha = 0.2, lambda = 0.5, t0 = 0:
+an FE or without bounds is a miss; null for px4, which gives no bounds), ``alpha_lambda_pass`` (alpha = 0.2, lambda = 0.5, t0 = 0:
 passed in every seed), ``relative_accuracy`` (at lambda = 0.5, mean over seeds),
 ``cumulative_relative_accuracy``, ``prognostic_horizon_s`` (alpha = 0.05, mean over seeds),
 ``convergence`` (centroid distance [s] of the absolute FE error curve, mean over seeds).
@@ -201,6 +201,9 @@ def predictor_metrics(runs: list[dict], key: str) -> dict:
     def share(x):
         return float(np.mean(x)) if x else None
 
+    has_bounds = any(p["fe_lo_s"] is not None for r in runs for p in r["predictions"][key])
+    if not has_bounds:  # a point predictor (px4): no calibration to measure
+        cov_all, cov_3 = [], []
     return {
         "true_fe_s": first["true_fe_s"],
         "predictions": [{k: p[k] for k in ("t_s", "fe_s", "fe_lo_s", "fe_hi_s", "rmt_s")}
