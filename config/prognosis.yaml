@@ -50,6 +50,13 @@ prognosis:
       horizon_s: 7200.0
       # further polynomial orders fitted and published on ~/prediction only; unit: -; range: each in [1, 4]; default: [1]
       additional_orders: [1]
+    model:
+      # also run the model-based predictor (battery model under the recent average power, core/model_predictor.py) and publish it on ~/prediction (method model); unit: -; default: false
+      enabled: false
+      # SoC standard deviation the model's bounds assume (battery_estimate has no variance); unit: -; range: (0.0, 0.5]; default: 0.02
+      soc_std: 0.02
+      # relative standard deviation of battery_estimate.capacity for the model's bounds; unit: -; range: [0.0, 0.5]; default: 0.03
+      capacity_std_rel: 0.03
     # a stamp this much older than the last one restarts the prognosis; unit: s; range: (0.0, 86400.0]; default: 1.0
     time_jump_reset_s: 1.0
     # an SoC rise this large between estimates (a new pack) restarts the prognosis; unit: -; range: (0.0, 1.0]; default: 0.1

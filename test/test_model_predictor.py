@@ -124,3 +124,44 @@ def test_profile_without_header_and_energy_past_the_end(tmp_path):
     assert prof.energy(10.0) == pytest.approx(2000.0)  # trapezoid of a linear ramp
     assert prof.energy(20.0) == pytest.approx(2000.0 + 3000.0)  # last value held
     assert math.isclose(prof.mean_power(0, 10), 200.0)
+
+
+def test_prognosis_node_logic_runs_the_model_predictor_on_an_aged_pack():
+    """battery_estimator (ekf_health) -> prognosis (model.enabled) logic, no DDS: the model's
+    predictions come out on ~/prediction with bounds, the WLS ones keep theirs, and the model
+    finds the aged pack's FE that the configured capacity alone would miss."""
+    pytest.importorskip("rclpy")
+    import json
+
+    from uav_prognosis import ros_conversions as conv
+    from uav_prognosis.core.mission import Truth, simulate_mission
+    from uav_prognosis.nodes.base import ThrottledWarnings
+    from uav_prognosis.nodes.battery_estimator import EstimatorLogic, EstimatorSettings
+    from uav_prognosis.nodes.prognosis import PrognosisLogic, PrognosisSettings
+
+    cfg = CFG.with_overrides({"estimator": {"kind": "ekf_health"}})
+    m = simulate_mission(cfg, Truth(soh=0.85, resistance_scale=1.3), seed=0)
+    quiet = ThrottledWarnings(lambda s: None)
+    est = EstimatorLogic(cfg, EstimatorSettings(), quiet)
+    pro = PrognosisLogic(cfg, PrognosisSettings(model_enabled=True), quiet)
+    t0 = 1_700_000_000 * conv.NS_PER_S
+    preds, bounds = [], []
+    for k in range(0, len(m), 10):  # 10 Hz
+        msg = conv.sim_battery_state(t0 + int(m.t_s[k] * 1e9), m.voltage_v[k], m.current_a[k], 4, "b", 11.0)
+        for topic, out in est.messages(msg, lambda: t0):
+            if topic != "battery_estimate":
+                continue
+            for ptopic, pout in pro.messages(out, lambda: t0):
+                if ptopic == "~/prediction":
+                    preds.append(json.loads(pout.data))
+                elif ptopic == "~/flight_endurance_bounds":
+                    bounds.append(list(pout.data))
+    fe = m.true_fe_s
+    model = [p for p in preds if p["method"] == "model" and p["fe_s"] is not None]
+    wls = [p for p in preds if p["method"] == "wls" and p["fe_s"] is not None]
+    assert model and wls and bounds
+    assert all(p["fe_lo_s"] <= p["fe_s"] <= p["fe_hi_s"] for p in model + wls)
+    assert all(lo <= f <= hi for lo, f, hi in bounds)
+    late = [p for p in model if 0.5 * fe <= p["t_s"] < fe]
+    assert late and max(abs(p["fe_s"] - fe) / fe for p in late) < 0.05
+    assert pro.diagnostic()[2]["soh"] == pytest.approx(0.85, abs=0.04)

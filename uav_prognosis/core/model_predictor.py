@@ -285,6 +285,53 @@ def state_from_estimator(estimator, soc_now: float, soc_var: float) -> ModelStat
     return ModelState(soc_now, v_d, 1.0, 1.0, cov)
 
 
+class ObservedState:
+    """A model state from what a ``battery_estimate`` message carries (SoC, capacity, V, I).
+
+    For a consumer that sees the estimate but not the estimator (the ``prognosis`` node):
+    kappa from the capacity the estimator reports (ekf_health estimates it in flight),
+    rho from the sag it sees, (OCV(SoC) - V) / I against the configured R_int + R_d,
+    averaged over ``sag_tau_s``; the standard deviations are assumed (the message has no
+    covariance): ``soc_std`` and ``capacity_std_rel``, rho's 10 %.
+    """
+
+    def __init__(self, battery: BatteryParams, soc_std: float = 0.02, capacity_std_rel: float = 0.03,
+                 sag_tau_s: float = 60.0):
+        self.battery = battery
+        self.ocv = OCV(battery)
+        self.r0 = battery.r_int_ohm + battery.r_d_ohm
+        self.soc_std, self.cap_rel = float(soc_std), float(capacity_std_rel)
+        self.sag_tau_s = float(sag_tau_s)
+        self.soc = 1.0
+        self.p00 = self.soc_std ** 2
+        self.kappa = 1.0
+        self.rho = 1.0
+        self.v_d = 0.0
+        self._t = None
+
+    def update(self, t_s: float, soc: float, capacity_ah: float | None, v: float, i: float) -> None:
+        self.soc = soc
+        if capacity_ah is not None and math.isfinite(capacity_ah) and capacity_ah > 0:
+            self.kappa = self.battery.capacity_total_ah / capacity_ah
+        if math.isfinite(v) and math.isfinite(i) and i > 1e-3 * self.battery.capacity_total_ah and self.r0 > 0:
+            r = (self.ocv.voltage(soc) - v) / i / self.r0
+            if 0.2 <= r <= 5.0:
+                dt = 0.0 if self._t is None else max(t_s - self._t, 0.0)
+                a = 1.0 if self._t is None else min(dt / self.sag_tau_s, 1.0)
+                self.rho += a * (r - self.rho)
+                self._t = t_s
+        self.v_d = self.rho * self.battery.r_d_ohm * (i if math.isfinite(i) else 0.0)
+
+    def health_state(self):
+        from .health import HealthState
+        cap = self.battery.capacity_total_ah / self.kappa
+        k_std = self.cap_rel * self.kappa
+        cov = ((self.soc_std ** 2, 0.0, 0.0), (0.0, 0.01 * self.rho ** 2, 0.0), (0.0, 0.0, k_std ** 2))
+        return HealthState(self.soc, self.v_d, self.rho, self.kappa, cov, cap, self.cap_rel * cap,
+                           self.rho * self.battery.r_int_ohm, 0.1 * self.rho * self.battery.r_int_ohm,
+                           self.rho * self.battery.r_d_ohm, cap / self.battery.capacity_ah)
+
+
 class ModelPredictor:
     """Prognosis by the battery model under a load forecast (``method = "model"``)."""
 

@@ -12,6 +12,9 @@ a restart).  Published:
   accepted predictions only, so never NaN and never an FE before the time it was made.
 - ``~/prediction`` (String, JSON): every prediction of every order, accepted or not,
   with its 5 % / 95 % bounds ``fe_lo_s``, ``fe_hi_s`` (core/uncertainty.py).
+- with ``model.enabled``, the model-based predictor's (method ``model``) predictions on
+  ``~/prediction`` too: the battery model from battery_estimate's SoC and capacity (ekf_health
+  estimates it in flight) and the sag it shows, under the recent average power.
 - ``~/flight_endurance_bounds`` (Float64MultiArray ``[fe_lo_s, fe_s, fe_hi_s]``): the primary
   order's accepted FE with its bounds; the load term of the bounds comes from the power
   (voltage x current) of ``battery_estimate``.
@@ -35,9 +38,9 @@ from sensor_msgs.msg import BatteryState
 from std_msgs.msg import Float64, Float64MultiArray, String
 
 from .. import ros_conversions as conv
-from ..core.model_predictor import LoadTracker
+from ..core.model_predictor import AverageForecast, LoadTracker, ModelPredictor, ObservedState
 from ..core.params import Config
-from ..core.prognosis import EV_DECISION, EV_EOD, EV_SVT, Event, Prediction, PrognosisEngine
+from ..core.prognosis import EV_DECISION, EV_EOD, EV_SVT, Event, Prediction, PrognosisEngine, WlsPrognoser, svt_soc
 from .base import AdapterNode, ThrottledWarnings, best_effort_qos, latched_qos, reliable_qos, run_node
 from .params import config_from_values
 from .specs import NODES
@@ -51,11 +54,15 @@ class PrognosisSettings:
     time_jump_reset_s: float = 1.0
     soc_jump_reset: float = 0.1
     rmt_warn_s: float = 120.0
+    model_enabled: bool = False  # the model-based predictor beside the WLS orders
+    model_soc_std: float = 0.02
+    model_capacity_std_rel: float = 0.03
 
     @classmethod
     def from_values(cls, v: dict[str, Any]) -> "PrognosisSettings":
         return cls(tuple(int(x) for x in v["prognosis.additional_orders"]), float(v["time_jump_reset_s"]),
-                   float(v["soc_jump_reset"]), float(v["rmt_warn_s"]))
+                   float(v["soc_jump_reset"]), float(v["rmt_warn_s"]), bool(v["model.enabled"]),
+                   float(v["model.soc_std"]), float(v["model.capacity_std_rel"]))
 
 
 @dataclass
@@ -94,7 +101,15 @@ class PrognosisLogic:
         return (primary, *dict.fromkeys(o for o in settings.additional_orders if o != primary))
 
     def _new_engine(self, cfg: Config, settings: PrognosisSettings) -> PrognosisEngine:
-        return PrognosisEngine(cfg.battery, cfg.prognosis, orders=self.orders(cfg, settings))
+        # the state the model predictor and the bounds start from: what battery_estimate carries
+        self.observed = ObservedState(cfg.battery, settings.model_soc_std, settings.model_capacity_std_rel)
+        orders = self.orders(cfg, settings)
+        predictors = None
+        if settings.model_enabled:
+            s_svt = svt_soc(cfg.battery, cfg.prognosis)
+            predictors = [WlsPrognoser(cfg.prognosis, s_svt, o) for o in orders]
+            predictors.append(ModelPredictor(cfg.battery, cfg.prognosis, s_svt, AverageForecast(), label="model"))
+        return PrognosisEngine(cfg.battery, cfg.prognosis, orders=orders, predictors=predictors)
 
     def _restart_clock(self) -> None:
         self.t0_ns: int | None = None
@@ -111,9 +126,12 @@ class PrognosisLogic:
         """Apply new parameters; the running fit is kept when its inputs are unchanged."""
         old, new = self.engine, self._new_engine(cfg, settings)
         keep_fit = cfg.prognosis.initial_delay_s == self.cfg.prognosis.initial_delay_s
-        by_order = {p.order: p for p in old.predictors}
+        by_order = {p.order: p for p in old.predictors if hasattr(p, "poly")}
         kept = []
         for p in new.predictors:
+            if not hasattr(p, "poly"):  # the model predictor keeps no fit
+                kept.append(p.order)
+                continue
             if keep_fit and p.order in by_order:
                 p.poly = by_order[p.order].poly
                 p.last_alpha = by_order[p.order].last_alpha
@@ -199,7 +217,9 @@ class PrognosisLogic:
         cap, dcap = float(msg.capacity), float(msg.design_capacity)
         self.last_capacity_ah = cap if math.isfinite(cap) and cap > 0 else None
         self.design_capacity_ah = dcap if math.isfinite(dcap) and dcap > 0 else None
-        preds, events = eng.add(t, soc, load=self.load)
+        self.observed.update(t, soc, self.last_capacity_ah, smp.voltage_v, smp.i_draw_a)
+        # the SoC variance is the assumed model.soc_std: battery_estimate carries none
+        preds, events = eng.add(t, soc, self.observed.p00, load=self.load, estimator=self.observed)
         self.last_ns, self.last_soc, self.last_t_s = stamp, soc, t
         self.used += 1
         out = PrognosisOutput(stamp, self.t0_ns, events=list(events))

@@ -130,6 +130,13 @@ def prognosis_specs() -> list[ParamSpec]:
         *section_specs("prognosis", exclude=("weighting",)),
         ParamSpec("prognosis.additional_orders", [1], "integer_array", "1", 1, 4,
                   doc="further polynomial orders fitted and published on ~/prediction only"),
+        ParamSpec("model.enabled", False, "bool",
+                  doc="also run the model-based predictor (battery model under the recent average power, "
+                      "core/model_predictor.py) and publish it on ~/prediction (method model)"),
+        ParamSpec("model.soc_std", 0.02, "double", "1", 0.0, 0.5, lo_open=True,
+                  doc="SoC standard deviation the model's bounds assume (battery_estimate has no variance)"),
+        ParamSpec("model.capacity_std_rel", 0.03, "double", "1", 0.0, 0.5,
+                  doc="relative standard deviation of battery_estimate.capacity for the model's bounds"),
         ParamSpec("time_jump_reset_s", 1.0, "double", "s", 0.0, 86400.0, lo_open=True,
                   doc="a stamp this much older than the last one restarts the prognosis"),
         ParamSpec("soc_jump_reset", 0.1, "double", "1", 0.0, 1.0, lo_open=True,
