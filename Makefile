@@ -6,7 +6,7 @@ PY := $(VENV)/bin/python
 STAMP := $(VENV)/.installed-stamp
 # DDS stays on loopback, on a domain of its own (override ROS_DOMAIN_ID to run several at once)
 export ROS_AUTOMATIC_DISCOVERY_RANGE := LOCALHOST
-export ROS_DOMAIN_ID ?= 42
+export ROS_DOMAIN_ID ?= 90
 export MPLBACKEND := Agg
 
 .PHONY: demo test bench install clean
@@ -25,8 +25,12 @@ demo: $(STAMP)
 test: $(STAMP)
 	$(PY) -m pytest -q test
 
+# the benchmarks that print the figures in the README (ProgPy side by side: bench/progpy/run.sh)
 bench: $(STAMP)
 	$(PY) bench/bench_core.py
+	$(PY) bench/bench_replay.py
+	$(PY) bench/bench_nodes.py
+	$(PY) bench/bench_eval.py
 
 clean:
 	rm -rf out build install log .pytest_cache

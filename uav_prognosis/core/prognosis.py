@@ -313,8 +313,11 @@ class PrognosisEngine:
                   context: dict) -> tuple[list[Prediction], list[Event]]:
         preds: list[Prediction] = []
         if t_s >= self.next_update_s:
-            while self.next_update_s <= t_s:
-                self.next_update_s += self.p.update_period_s
+            # next due time strictly after t_s, in one step (a long gap must not loop per period)
+            period = self.p.update_period_s
+            self.next_update_s += (math.floor((t_s - self.next_update_s) / period) + 1) * period
+            if self.next_update_s <= t_s:  # floating-point edge
+                self.next_update_s += period
             for pr, ctx_ok in zip(self.predictors, self._takes_context):
                 pred = pr.predict(t_s, soc, soc_var=soc_var, **context) if ctx_ok else pr.predict(t_s, soc)
                 pred.actionable = self.actionable
