@@ -156,8 +156,10 @@ def hppc_fit():
 
 def our_config(fit) -> Config:
     bp = fit.battery_params(cells=1)
-    est = EstimatorParams(kind="ekf_health", profile="custom", q_soc=1e-9, q_vd=1e-6,
-                          r_v2=(2 * NOISE["v"]) ** 2)
+    # the package's default estimator tuning, unchanged: its R (0.01 V^2) stands for model
+    # mismatch as much as for sensor noise -- set to the sensor's 1e-4 V^2 the health states
+    # chase the BatteryCircuit's different dynamics (FE -4 .. -8 %, bounds too narrow)
+    est = EstimatorParams(kind="ekf_health")
     pro = PrognosisParams(svt_v_per_cell=SVT_V, update_period_s=120.0, initial_delay_s=30.0)
     return Config(battery=bp, estimator=est, prognosis=pro)
 
