@@ -165,3 +165,34 @@ def test_prognosis_node_logic_runs_the_model_predictor_on_an_aged_pack():
     late = [p for p in model if 0.5 * fe <= p["t_s"] < fe]
     assert late and max(abs(p["fe_s"] - fe) / fe for p in late) < 0.05
     assert pro.diagnostic()[2]["soh"] == pytest.approx(0.85, abs=0.04)
+
+
+def test_replay_selects_the_model_predictor(tmp_path):
+    """``replay --model --power-profile`` adds the model and model_profile predictors beside the
+    WLS (the profile one within 2 % from minute 5 on a noiseless flight); without the flags
+    replay stays WLS only."""
+    import json
+
+    from uav_prognosis.cli import main
+    from uav_prognosis.core.mission import simulate_mission
+
+    m = simulate_mission(CFG, None, seed=0, noise=False)
+    k = np.arange(0, len(m), 50)  # 2 Hz is plenty here
+    log = tmp_path / "flight.csv"
+    np.savetxt(log, np.column_stack([m.t_s[k], m.voltage_v[k], m.current_a[k]]), delimiter=",",
+               header="time_s,voltage_v,current_a", comments="")
+    plan = tmp_path / "plan.csv"
+    write_power_profile(plan, m.t_s, m.current_true_a * m.voltage_true_v)
+    import contextlib
+    import io
+    for args, want in ((["--model", "--power-profile", str(plan)], {"wls", "model"}), ([], {"wls"})):
+        buf = io.StringIO()
+        with contextlib.redirect_stdout(buf):
+            assert main(["replay", str(log), "--format", "csv", "--cells", "4", "--capacity-ah", "11",
+                         "--initial-soc", "1.0", "--json", *args]) == 0
+        s = json.loads(buf.getvalue())
+        assert {p["method"] for p in s["predictions"]} == want
+        if args:
+            prof = [p for p in s["predictions"] if p.get("predictor") == "model_profile" and p["fe_s"]]
+            late = [p for p in prof if p["t_s"] >= 300]
+            assert late and max(abs(p["fe_s"] - m.true_fe_s) for p in late) < 0.02 * m.true_fe_s

@@ -72,6 +72,11 @@ def register(sub) -> None:
     p.add_argument("--json", action="store_true", help="print the summary as JSON to stdout")
     p.add_argument("--no-figures", action="store_true", help="skip the PNG figures")
     p.add_argument("--no-progress", action="store_true", help="no progress bar even on a terminal")
+    p.add_argument("--model", action="store_true",
+                   help="also the model-based predictor under the recent average power (method \"model\", "
+                        "core/model_predictor.py) beside the WLS polynomial")
+    p.add_argument("--power-profile", metavar="FILE",
+                   help="mission power profile (CSV t_s,power_w): also the model-based predictor under that plan")
     p.set_defaults(func=run)
 
 
@@ -236,9 +241,10 @@ class ProgressBar:
             self.stream.flush()
 
 
-def replay_log(log: BatteryLog, cfg: Config, initial_soc: float, progress=None):
+def replay_log(log: BatteryLog, cfg: Config, initial_soc: float, progress=None, predictors=None):
     """Run the pipeline over the log; returns (OfflineRun, summary dict)."""
-    run = run_offline(cfg, log.t_s, log.voltage_v, log.current_a, initial_soc=initial_soc, progress=progress)
+    run = run_offline(cfg, log.t_s, log.voltage_v, log.current_a, initial_soc=initial_soc, progress=progress,
+                      predictors=predictors)
     ok = np.isfinite(run.soc)
     final = float(run.soc[ok][-1]) if ok.any() else None
     s = {
@@ -295,7 +301,12 @@ def run(a) -> int:
     for w in log.warnings:
         print(f"warning: {w}", file=sys.stderr)
     bar = ProgressBar() if (not a.no_progress and sys.stderr.isatty() and len(log) > 20000) else None
-    runres, s = replay_log(log, cfg, soc0, bar)
+    predictors = None
+    if a.model or a.power_profile:
+        from ..core.model_predictor import PowerProfile, make_predictors
+        profile = PowerProfile.from_csv(a.power_profile) if a.power_profile else None
+        predictors = make_predictors(cfg, None, a.model, profile)
+    runres, s = replay_log(log, cfg, soc0, bar, predictors)
     if bar:
         bar.done()
     s["sources"] = src

@@ -66,16 +66,8 @@ def run_experiment(cfg: Config, truth: Truth | None = None, seed: int = 0, noise
     def predictors():
         if not model and power_profile is None:
             return None
-        from .model_predictor import AverageForecast, ModelPredictor, ProfileForecast
-        from .prognosis import WlsPrognoser, svt_soc
-        s_svt = svt_soc(cfg.battery, cfg.prognosis)
-        out = [WlsPrognoser(cfg.prognosis, s_svt, o) for o in orders]
-        if model:
-            out.append(ModelPredictor(cfg.battery, cfg.prognosis, s_svt, AverageForecast(), label="model"))
-        if power_profile is not None:
-            out.append(ModelPredictor(cfg.battery, cfg.prognosis, s_svt, ProfileForecast(power_profile),
-                                      label="model_profile"))
-        return out
+        from .model_predictor import make_predictors
+        return make_predictors(cfg, orders, model, power_profile)
     runs = {k: run_offline(cfg, m.t_s, m.voltage_v, m.current_a, k, orders, predictors=predictors())
             for k in estimators}
     return ExperimentResult(cfg, m, runs, seed, noise_on)

@@ -478,3 +478,17 @@ class ModelPredictor:
                           rmt_hi_s=float(fe_hi - t_a), load_w=float(p_mean), load_rel_std=float(rel),
                           soh_est=float(self.battery.soh / st.kappa), r_scale_est=float(st.rho))
         return pred
+
+
+def make_predictors(cfg, orders=None, model: bool = True, power_profile: PowerProfile | None = None) -> list:
+    """WLS per order (default: the configured one), plus the model-based predictor under the recent
+    average power (label "model") and, given a plan, under that power profile ("model_profile")."""
+    from .prognosis import WlsPrognoser, svt_soc
+    s_svt = svt_soc(cfg.battery, cfg.prognosis)
+    out = [WlsPrognoser(cfg.prognosis, s_svt, o) for o in (orders or (cfg.prognosis.polynomial_order,))]
+    if model:
+        out.append(ModelPredictor(cfg.battery, cfg.prognosis, s_svt, AverageForecast(), label="model"))
+    if power_profile is not None:
+        out.append(ModelPredictor(cfg.battery, cfg.prognosis, s_svt, ProfileForecast(power_profile),
+                                  label="model_profile"))
+    return out
