@@ -88,9 +88,18 @@ def test_health_states_move_the_prediction():
     mp = ModelPredictor(CFG.battery, CFG.prognosis, SVT, AverageForecast())
     tr = _tracker(380.0)
     base = mp.predict(60.0, est.soc, estimator=est, load=tr).rmt_s
-    est.kappa = 1.0 / 0.85  # the filter found 15 % less capacity
-    aged = mp.predict(60.0, est.soc, estimator=est, load=tr).rmt_s
-    assert aged == pytest.approx(0.85 * base, rel=0.02)
+    est.kappa = 1.0 / 0.85  # the filter found 15 % less capacity, and is sure of it
+    est.p33 = 0.01 ** 2
+    aged = mp.predict(60.0, est.soc, estimator=est, load=tr)
+    assert aged.rmt_s == pytest.approx(0.85 * base, rel=0.02)
+    assert aged.extra["p_as_configured"] < 1e-6
+    # a 3 % difference the filter is unsure of (sd 8 %): mostly the configured capacity is kept
+    est.kappa, est.p33 = 1.03, 0.08 ** 2
+    unsure = mp.predict(60.0, est.soc, estimator=est, load=tr)
+    assert unsure.extra["p_as_configured"] > 0.5
+    assert abs(unsure.rmt_s - base) < 0.5 * abs(base / 1.03 - base)
+    plain = ModelPredictor(CFG.battery, CFG.prognosis, SVT, AverageForecast(), p_nominal=0.0)
+    assert plain.predict(60.0, est.soc, estimator=est, load=tr).rmt_s == pytest.approx(base / 1.03, rel=0.01)
 
 
 def test_below_the_svt_and_without_load():

@@ -93,6 +93,7 @@ class HealthEKF(_Base):
         self.p11 = est.initial_vd_std_v ** 2
         self.p22 = h["initial_r_scale_std"] ** 2
         self.p33 = h["initial_capacity_std"] ** 2
+        self.kappa_prior_std = h["initial_capacity_std"]  # read by the model predictor's model averaging
         self.p01 = self.p02 = self.p03 = self.p12 = self.p13 = self.p23 = 0.0
         q_soc, _q_vd, r = est.effective_covariances()
         self._qs = q_soc / est.q_ref_dt_s

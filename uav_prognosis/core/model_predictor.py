@@ -40,6 +40,11 @@ time to the SVT) by Picard iteration -- three sweeps of "SoC path -> OCV -> curr
 at once -- so a prediction with its bounds costs a few hundred microseconds
 (``bench/bench_eval.py`` measures it).
 
+Capacity: the health filter's capacity is averaged with the configured one by their
+posterior probabilities (:func:`average_with_nominal`, prior probability ``p_nominal`` = 0.8
+that the pack is as configured): early in a flight a 2 % capacity "change" is noise and the
+configuration is kept; a clearly aged pack is taken as measured.
+
 Bounds: sigma points at +-1 standard deviation along the Cholesky axes of the
 covariance of (SoC, rho, kappa) from the estimator and along the load scale
 (relative standard deviation from the forecast); the FE deviations of each axis,
@@ -84,6 +89,7 @@ class LoadTracker:
         self._k = None
         self._sum = 0.0
         self._n = 0
+        self._t_last = math.nan
         self.last_power_w = math.nan
         self.last_current_a = math.nan
 
@@ -100,6 +106,7 @@ class LoadTracker:
             self._n = 0
         self._sum += p
         self._n += 1
+        self._t_last = t_s
         self.last_power_w = p
         self.last_current_a = i
 
@@ -109,6 +116,20 @@ class LoadTracker:
         if self._n:
             vals.append(self._sum / self._n)
         return np.asarray(vals, dtype=float)
+
+    def window_mean(self) -> tuple[float, float, float] | None:
+        """(t_from, t_to, mean power) over the window, time-weighted: full bins count bin_s, the
+        open bin from its start to the last sample.  None before the first sample."""
+        if self._k is None:
+            return None
+        t_open = self._k * self.bin_s
+        t_to = self._t_last if self._n else t_open
+        e = sum(b[1] for b in self.bins) * self.bin_s
+        if self._n:
+            e += self._sum / self._n * (t_to - t_open)
+        t_from = (self.bins[0][0] - self.bin_s) if self.bins else t_open
+        span = t_to - t_from
+        return (t_from, t_to, e / span) if span > 0 else None
 
     def stats(self, horizon_s: float, corr_s: float | None = None) -> tuple[float, float]:
         """(mean power [W], relative std of the mean power over the next ``horizon_s``).
@@ -242,13 +263,13 @@ class ProfileForecast:
         if not self.rescale or load is None:
             return 1.0, 0.0
         v = load.values()
-        if v.size < 2:
+        wm = load.window_mean()
+        if v.size < 2 or wm is None:
             return 1.0, 0.0
-        t0 = max(t_a - v.size * load.bin_s, float(self.profile.t[0]))
-        planned = self.profile.mean_power(t0, t_a)
+        t0, t1, measured = wm  # the same span of the plan as was measured
+        planned = self.profile.mean_power(t0, t1)
         if not planned > 0:
             return 1.0, 0.0
-        measured = float(v.mean())
         # the ratio is noisy by the load's own spread over the window (bins ~ corr_s apart)
         n_eff = max(1.0, v.size * load.bin_s / load.corr_s)
         rel = float(v.std(ddof=1)) / measured / math.sqrt(n_eff) * 0.5
@@ -283,6 +304,32 @@ def state_from_estimator(estimator, soc_now: float, soc_var: float) -> ModelStat
     v_d = float(getattr(estimator, "v_d", 0.0)) if estimator is not None else 0.0
     cov = np.diag([max(soc_var, 0.0), 0.0, 0.0])
     return ModelState(soc_now, v_d, 1.0, 1.0, cov)
+
+
+def average_with_nominal(st: ModelState, prior_std: float | None, p_nominal: float) -> tuple[ModelState, float]:
+    """Bayesian model averaging of the capacity: 'the pack is as configured' (kappa = 1) or not.
+
+    The health filter's Gaussian prior on kappa (std ``prior_std`` about 1) is one hypothesis,
+    H1; H0 is kappa = 1 exactly, with prior probability ``p_nominal``.  The Savage-Dickey ratio
+    gives the Bayes factor from the filter's posterior alone, BF01 = N(1; kappa, var) / N(1; 1,
+    prior_std^2); the state used is the mixture's mean and covariance (the SoC moves by its
+    regression on kappa).  Early in a flight, while the data cannot tell a 2 % capacity error from
+    noise, the configured capacity is kept; a clearly aged pack (kappa many sigmas from 1) gets
+    w = 0 at once.  Returns (state, w = P(H0 | data)).
+    """
+    var = float(st.cov[2, 2])
+    if not (prior_std and prior_std > 0 and var > 0 and 0.0 < p_nominal):
+        return st, 0.0
+    k = st.kappa
+    d = k - 1.0
+    bf = prior_std / math.sqrt(var) * math.exp(-0.5 * d * d / var)
+    w = 1.0 if p_nominal >= 1.0 else bf * p_nominal / (bf * p_nominal + (1.0 - p_nominal))
+    cov = st.cov.copy()
+    soc = st.soc - w * cov[0, 2] / var * d  # E[SoC | kappa = 1] = SoC + P_sk / P_kk (1 - kappa)
+    cov[2, :] *= 1.0 - w
+    cov[:, 2] *= 1.0 - w
+    cov[2, 2] = (1.0 - w) * var + w * (1.0 - w) * d * d
+    return ModelState(min(max(soc, 0.0), 1.0), st.v_d, st.rho, 1.0 + (1.0 - w) * d, cov), w
 
 
 class ObservedState:
@@ -340,7 +387,7 @@ class ModelPredictor:
 
     def __init__(self, battery: BatteryParams, p: PrognosisParams, soc_svt: float, forecast=None,
                  z: float = Z90, grid_steps: int = 160, sweeps: int = 3, model_rel_std: float = 0.005,
-                 label: str | None = None):
+                 label: str | None = None, p_nominal: float = 0.8):
         self.battery = battery
         self.p = p
         self.soc_svt = soc_svt
@@ -350,6 +397,7 @@ class ModelPredictor:
         self.sweeps = int(sweeps)
         self.model_rel_std = model_rel_std
         self.label = label or f"model_{self.forecast.name}"
+        self.p_nominal = float(p_nominal)  # prior probability that the pack is as configured
         ocv = OCV(battery)
         self._grid_soc = ocv._grid_soc
         self._grid_v = ocv._grid_v
@@ -412,6 +460,8 @@ class ModelPredictor:
                 **_context) -> Prediction:
         var = soc_var if soc_var is not None else float(getattr(estimator, "p00", 0.0) or 0.0)
         st = state_from_estimator(estimator, soc_now, var)
+        st, w_nominal = average_with_nominal(st, getattr(estimator, "kappa_prior_std", None), self.p_nominal)
+        soc_now = st.soc
         pred = Prediction(t_a, self.method, self.order, None, None, None, False, soc_now)
         pred.extra["forecast"] = self.forecast.name
         pred.extra["predictor"] = self.label
@@ -476,7 +526,8 @@ class ModelPredictor:
         pred.accepted = True
         pred.extra.update(fe_lo_s=float(fe_lo), fe_hi_s=float(fe_hi), rmt_lo_s=float(fe_lo - t_a),
                           rmt_hi_s=float(fe_hi - t_a), load_w=float(p_mean), load_rel_std=float(rel),
-                          soh_est=float(self.battery.soh / st.kappa), r_scale_est=float(st.rho))
+                          soh_est=float(self.battery.soh / st.kappa), r_scale_est=float(st.rho),
+                          p_as_configured=float(w_nominal))
         return pred
 
 
