@@ -94,8 +94,9 @@ def targets(res: dict, res_ekf: dict) -> None:
         for p in ("model", "model_profile", "wls1", "wls2", "px4"):
             e, c = a[p]["max_abs_error_pct_after_midpoint"], a[p]["coverage_90_after_3min"]
             ok = e is not None and e <= 3.0 and c is not None and c >= 0.8
+            cs = f"{c:.2f}" if c is not None else "-- (no bounds)"
             print(f"  {p:<14} max |FE error| from the midpoint {e:6.2f} %   coverage after 3 min "
-                  f"{c if c is not None else float('nan'):.2f}   {'MET' if ok else 'missed'}")
+                  f"{cs}   {'MET' if ok else 'missed'}")
     if "nominal" in sc:
         print("\ntarget nominal (model FE within 1 % from minute 2 under the mission power profile):")
         for label, r in (("ekf_health", res), ("ekf (capacity as configured)", res_ekf)):

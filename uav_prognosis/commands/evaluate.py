@@ -294,7 +294,15 @@ def format_tables(res: dict) -> str:
     lines.append(hdr)
 
     def f(x, fmt):
-        return format(x, fmt) if x is not None else "-"
+        w = int(fmt.split(".")[0])
+        if x is None:
+            return f"{'-':>{w}}"
+        if not math.isfinite(x):  # a prediction without an FE (R^2 gate, no crossing) in the range
+            return f"{'miss':>{w}}"
+        return format(x, fmt)
+
+    def pct(x, w):
+        return f(x, f"{w}.2f") if x is None or not math.isfinite(x) else f"{x:{w - 1}.2f}%"
     for s, preds in res["scenarios"].items():
         for k, m in preds.items():
             if m.get("true_fe_s") is None:
@@ -303,8 +311,11 @@ def format_tables(res: dict) -> str:
             lines.append(f"{s:<18} {k:<14} {f(m['coverage_90'], '6.2f')} {f(m['coverage_90_after_3min'], '8.2f')} "
                          f"{'pass' if m['alpha_lambda_pass'] else 'FAIL':>5} {f(m['relative_accuracy'], '6.3f')} "
                          f"{f(m['cumulative_relative_accuracy'], '6.3f')} {f(m['prognostic_horizon_s'], '7.0f')} "
-                         f"{f(m['convergence'], '8.0f')} {f(m['max_abs_error_pct_after_midpoint'], '9.2f')}% "
-                         f"{f(m['max_abs_error_pct_from_2min'], '8.2f')}%")
+                         f"{f(m['convergence'], '8.0f')} {pct(m['max_abs_error_pct_after_midpoint'], 10)} "
+                         f"{pct(m['max_abs_error_pct_from_2min'], 9)}")
+    lines.append("(cov90: share of the 5-95 % bounds holding the true FE; a-l: alpha-lambda accuracy, alpha 0.2, "
+                 "lambda 0.5; max|e|: worst |FE error| in % of the true FE from the midpoint / from minute 2; "
+                 "miss: a prediction without an FE in that range)")
     for s in ("nominal", "aged"):
         if s not in res["scenarios"]:
             continue
