@@ -259,26 +259,33 @@ class ProfileForecast:
         self.rescale = rescale
         self.rel_std = float(rel_std)  # how far the plan itself is trusted (1 sigma, relative)
 
-    def _scale(self, t_a: float, load: LoadTracker | None) -> tuple[float, float]:
+    def _scale(self, t_a: float, load: LoadTracker | None, horizon_s: float = 600.0) -> tuple[float, float]:
+        """(measured / planned power over the recent window, relative std of that ratio over the
+        horizon).  The spread is the bin-to-bin spread of measured / planned (what the plan does
+        not know: wind, payload changes), correlated over ``corr_s`` as in LoadTracker.stats."""
         if not self.rescale or load is None:
             return 1.0, 0.0
-        v = load.values()
         wm = load.window_mean()
-        if v.size < 2 or wm is None:
+        if len(load.bins) < 2 or wm is None:
             return 1.0, 0.0
         t0, t1, measured = wm  # the same span of the plan as was measured
         planned = self.profile.mean_power(t0, t1)
         if not planned > 0:
             return 1.0, 0.0
-        # the ratio is noisy by the load's own spread over the window (bins ~ corr_s apart)
-        n_eff = max(1.0, v.size * load.bin_s / load.corr_s)
-        rel = float(v.std(ddof=1)) / measured / math.sqrt(n_eff) * 0.5
+        ends = np.array([b[0] for b in load.bins])
+        plan_bins = np.diff(self.profile.energy(np.concatenate([[ends[0] - load.bin_s], ends]))) / load.bin_s
+        ok = plan_bins > 0
+        rel = 0.0
+        if ok.sum() >= 2:
+            r = np.array([b[1] for b in load.bins])[ok] / plan_bins[ok]
+            c, w = load.corr_s, len(load.bins) * load.bin_s
+            rel = float(r.std(ddof=1) / r.mean()) * math.sqrt(min(1.0, c / max(horizon_s, 1e-9)) + min(1.0, c / w))
         return measured / planned, rel
 
     def cell_power(self, t_edges: np.ndarray, load: LoadTracker | None) -> tuple[np.ndarray, float] | None:
         e = self.profile.energy(t_edges)
         p = np.diff(e) / np.diff(t_edges)
-        scale, rel = self._scale(float(t_edges[0]), load)
+        scale, rel = self._scale(float(t_edges[0]), load, float(t_edges[-1] - t_edges[0]))
         return p * scale, math.sqrt(self.rel_std ** 2 + rel ** 2)
 
     def mean_power(self, t_a: float, horizon_s: float, load: LoadTracker | None) -> float:
