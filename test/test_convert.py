@@ -89,3 +89,17 @@ def test_convert_refuses_existing_output(tmp_path, capsys):
     (tmp_path / "out").mkdir()
     assert main(["convert", str(csv), str(tmp_path / "out")]) == 2
     assert "exists" in capsys.readouterr().err
+
+
+def test_log_starting_at_zero_gets_no_unset_stamp(tmp_path, capsys):
+    """A stamp of sec = nanosec = 0 means "unset" to ROS nodes; a log starting at t = 0 must not produce it."""
+    log = synthetic_flight(30, 10, soc0=0.9, seed=1)
+    csv = tmp_path / "f.csv"
+    write_plain_csv(csv, log)
+    assert read_log(csv).stamps_s[0] == 0.0
+    bag = tmp_path / "bag"
+    assert main(["convert", str(csv), str(bag), "--cells", "4", "--capacity-ah", str(log.capacity_ah)]) == 0
+    capsys.readouterr()
+    back = read_log(bag)
+    assert 0.0 < back.stamps_s[0] < 1e-6
+    np.testing.assert_allclose(np.diff(back.stamps_s), np.diff(read_log(csv).stamps_s), atol=1e-9)

@@ -265,6 +265,10 @@ def battery_messages(log: BatteryLog, frame_id: str = "battery", chemistry: str 
     if len(stamps_ns) and stamps_ns[0] < 0:
         raise LogError(f"{log.source}: the first sample is at {log.stamps_s[0]:.3f} s, before time 0; "
                        f"a ROS stamp cannot be negative")
+    if len(stamps_ns) and stamps_ns[0] == 0:
+        # sec == nanosec == 0 is ROS's "unset" stamp (nodes fall back to their clock); a log whose
+        # time starts at exactly 0 is written 1 ns later, which no consumer of float seconds can see.
+        stamps_ns = stamps_ns + 1
     for k in range(len(log)):
         ns = int(stamps_ns[k])
         i = float(log.current_a[k])
