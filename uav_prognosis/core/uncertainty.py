@@ -15,9 +15,11 @@ through the slope of the fitted polynomial where it crosses the SVT's SoC:
   of the recent load (:meth:`LoadTracker.stats`) times the RMT;
 * the model form: a polynomial extrapolates the past SoC trend, but at constant power
   the current rises as the pack sags towards the SVT (by OCV_now / OCV_svt); a straight
-  line misses about half of that rise over the RMT, order m >= 2 part of it (/ m).
+  line misses about half of that rise over the RMT, order m >= 2 part of it (/ m);
+* the capacity, when the estimator learns it in flight (ekf_health): its relative std times
+  the RMT (the fitted SoCs were counted against a capacity it has since revised).
 
-The four are combined in quadrature and scaled by ``z`` = 1.645 (5 % and 95 % of a
+The terms are combined in quadrature and scaled by ``z`` = 1.645 (5 % and 95 % of a
 normal).  ``uav-prognosis evaluate`` measures how often the bounds hold the truth.
 """
 from __future__ import annotations
@@ -91,6 +93,12 @@ def attach_wls_bounds(prognoser, pred, soc_var: float = 0.0, load=None, z: float
                             ocv=getattr(estimator, "ocv", None), soc_now=pred.soc)
     if parts is None:
         return
+    # capacity: an estimator still learning it (ekf_health) fed the fit SoCs counted against a
+    # capacity it has since revised; the discharge rate the polynomial extrapolates is uncertain
+    # by the capacity's relative std
+    k, p33 = getattr(estimator, "kappa", None), getattr(estimator, "p33", None)
+    if k and p33 and p33 > 0 and hasattr(estimator, "health_state"):
+        parts["capacity"] = math.sqrt(p33) / k * max(pred.fe_s - pred.t_s, 0.0)
     pred.extra["_sigma_parts"] = parts
     sigma = math.sqrt(sum(v * v for v in parts.values()))
     lo = max(pred.t_s, pred.fe_s - z * sigma)
