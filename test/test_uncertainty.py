@@ -59,3 +59,19 @@ def test_coverage_counts_missing_bounds_as_misses():
     assert n == 3 and share == pytest.approx(1 / 3)
     share, n = coverage(preds, 1050.0, t_from_s=100.0)
     assert n == 2 and share == 0.0
+
+
+def test_capacity_term_only_while_the_capacity_is_learned():
+    from uav_prognosis.core.estimators import make_estimator
+    from uav_prognosis.core.params import Config
+
+    cfg = Config()
+    w = _fit(1, 0.002, 400.0)
+    plain = make_estimator(cfg.battery, cfg.estimator, "ekf")
+    health = make_estimator(cfg.battery, cfg.estimator, "ekf_health")
+    p0 = w.predict(400.0, 0.76, soc_var=1e-6, estimator=plain)
+    p1 = w.predict(400.0, 0.76, soc_var=1e-6, estimator=health)
+    assert "capacity" not in p0.extra["_sigma_parts"]
+    rmt = p1.fe_s - 400.0
+    assert p1.extra["_sigma_parts"]["capacity"] == pytest.approx(0.1 * rmt)  # prior sd 10 %, kappa 1
+    assert p1.extra["fe_hi_s"] - p1.extra["fe_lo_s"] > p0.extra["fe_hi_s"] - p0.extra["fe_lo_s"]
