@@ -349,8 +349,10 @@ def run(a) -> int:
     if a.jobs < 1:
         raise ValueError(f"--jobs = {a.jobs}: must be >= 1")
 
+    show = not a.json and sys.stderr.isatty()
+
     def progress(k, n):
-        if not a.json:
+        if show:
             print(f"\r{k}/{n} runs", end="", file=sys.stderr, flush=True)
     if a.out:
         from ..report import staged_output
@@ -359,7 +361,7 @@ def run(a) -> int:
             (d / "evaluate.json").write_text(dumps(res) + "\n")
     else:
         res = evaluate(cfg, scen, a.seeds, a.estimator, a.jobs, progress=progress)
-    if not a.json:
+    if show:
         print("", file=sys.stderr)
     if a.json:
         sys.stdout.write(dumps(res) + "\n")
