@@ -61,6 +61,25 @@ class _Base:
             return "non_increasing_time"
         return None
 
+    def _admit(self, t_s: float, v: float, i: float) -> float | None:
+        """Check a sample: None if it is skipped (and counted), else the time since the last
+        accepted sample (0.0 for the first; later ones are > 0, time must increase)."""
+        why = self._usable(t_s, v, i)
+        if why:
+            self.skipped[why] += 1
+            return None
+        if self.t_last is None:
+            return 0.0
+        dt = t_s - self.t_last
+        if dt > self.est.max_dt_s:
+            self.gaps += 1
+        return dt
+
+    def _accepted(self, t_s: float, i: float) -> None:
+        self.t_last = t_s
+        self.i_last = i
+        self.samples += 1
+
     def reset_time(self) -> None:
         """Forget the last stamp (after a jump back in time the next sample restarts the clock)."""
         self.t_last = None
@@ -74,19 +93,13 @@ class CoulombCounter(_Base):
         self.soc = est.initial_soc if initial_soc is None else float(initial_soc)
 
     def update(self, t_s: float, v: float, i: float) -> Estimate | None:
-        why = self._usable(t_s, v, i)
-        if why:
-            self.skipped[why] += 1
+        dt = self._admit(t_s, v, i)
+        if dt is None:
             return None
-        if self.t_last is not None:
-            dt = t_s - self.t_last
-            if dt > self.est.max_dt_s:
-                self.gaps += 1
+        if dt:
             s = self.soc - self.i_last * dt / self.capacity_as
             self.soc = 0.0 if s < 0.0 else (1.0 if s > 1.0 else s)
-        self.t_last = t_s
-        self.i_last = i
-        self.samples += 1
+        self._accepted(t_s, i)
         return Estimate(t_s, self.soc, 0.0, 0.0, self.ocv.voltage(self.soc) - self.battery.r_int_ohm * i)
 
 
@@ -151,19 +164,13 @@ class BatteryEKF(_Base):
         self.soc = 0.0 if s < 0.0 else (1.0 if s > 1.0 else s)
 
     def update(self, t_s: float, v: float, i: float) -> Estimate | None:
-        why = self._usable(t_s, v, i)
-        if why:
-            self.skipped[why] += 1
+        dt = self._admit(t_s, v, i)
+        if dt is None:
             return None
-        if self.t_last is not None:
-            dt = t_s - self.t_last
-            if dt > self.est.max_dt_s:
-                self.gaps += 1
+        if dt:
             self.predict(dt, self.i_last)
         self.correct(v, i)
-        self.t_last = t_s
-        self.i_last = i
-        self.samples += 1
+        self._accepted(t_s, i)
         return Estimate(t_s, self.soc, self.p00, self.v_d,
                         self.ocv.voltage(self.soc) - self.v_d - self.r_int * i)
 

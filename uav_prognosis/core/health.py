@@ -265,14 +265,10 @@ class HealthEKF(_Base):
         return rho, kap
 
     def update(self, t_s: float, v: float, i: float) -> Estimate | None:
-        why = self._usable(t_s, v, i)
-        if why:
-            self.skipped[why] += 1
+        dt = self._admit(t_s, v, i)
+        if dt is None:
             return None
-        if self.t_last is not None:
-            dt = t_s - self.t_last
-            if dt > self.est.max_dt_s:
-                self.gaps += 1
+        if dt:
             self._q += self.i_last * dt  # counted charge (ZOH, as eq. 1)
             self._dt_last = dt
         else:
@@ -288,9 +284,7 @@ class HealthEKF(_Base):
         # close the block when the next sample would fall past it
         if self.t_last is None or t_s - self._t_blk0 + self._dt_last >= self.block_s:
             self._close_block()
-        self.t_last = t_s
-        self.i_last = i
-        self.samples += 1
+        self._accepted(t_s, i)
         # between filter updates the SoC moves on by Coulomb counting with the estimated capacity
         soc = self.s - self.kappa * (self._q - self._q_state) / self.capacity_as
         soc = 0.0 if soc < 0.0 else (1.0 if soc > 1.0 else soc)
