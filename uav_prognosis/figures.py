@@ -107,7 +107,8 @@ def fig14_soc(path, t_s, curves: dict[str, np.ndarray], truth_key="true SoC"):
             _, e = _dec(t_s, np.asarray(y) - truth)
             ax2.plot(t, e, lw=0.8, color=line.get_color(), label=f"{name} - truth")
     ax.set_ylabel("SoC")
-    ax.set_title("Fig. 14: SoC, EKF vs Coulomb counting")
+    names = [k for k in curves if k != truth_key]
+    ax.set_title("Fig. 14: SoC, " + " vs ".join(names) if len(names) > 1 else "Fig. 14: estimated SoC")
     ax.grid(alpha=0.3)
     ax.legend()
     if ax2 is not None:
