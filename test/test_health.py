@@ -71,6 +71,29 @@ def test_correct_matches_numpy_kalman_update():
     np.testing.assert_allclose(_P(e), M - np.outer(K, K) * S, rtol=1e-9, atol=1e-15)
 
 
+def test_companion_is_the_plain_ekf_on_the_configured_pack():
+    """The "pack as configured" companion: eq. 14's EKF (BatteryEKF) with kappa = rho = 1 and its
+    own V_d process noise, step for step."""
+    hp = CFG.estimator
+    e = HealthEKF(CFG.battery, hp)
+    q_soc, _q_vd, r = hp.effective_covariances()
+    plain = make_estimator(CFG.battery, EstimatorParams(profile="custom", q_soc=q_soc, r_v2=r,
+                                                        q_vd=e._qv_n * hp.q_ref_dt_s), "ekf")
+    e.rho, e.kappa = 1.3, 1.2  # the health states must not enter the companion
+    e.n_s = plain.soc = 0.8
+    e.n_vd = plain.v_d = 0.1
+    e.n_p00, e.n_p01, e.n_p11 = plain.p00, plain.p01, plain.p11 = 1e-4, 2e-6, 1e-5
+    rng = np.random.default_rng(2)
+    for _ in range(20):
+        i = 25.0 + 5.0 * rng.normal()
+        v = plain.ocv.voltage(plain.soc) - plain.v_d - plain.r_int * i + 0.02 * rng.normal()
+        e._nominal_step(0.5, i, v, i, r)
+        plain.predict(0.5, i)
+        plain.correct(v, i)
+        np.testing.assert_allclose([e.n_s, e.n_vd, e.n_p00, e.n_p01, e.n_p11],
+                                   [plain.soc, plain.v_d, plain.p00, plain.p01, plain.p11], rtol=1e-9)
+
+
 def _run(truth, seed=0, est=None):
     m = simulate_mission(CFG, truth, seed=seed)
     e = make_estimator(CFG.battery, est or CFG.estimator, "ekf_health")
@@ -101,8 +124,9 @@ def test_aged_pack_is_recognised_within_minutes():
 def test_new_pack_stays_new_and_wrong_initial_soc_converges():
     _m, _e, marks = _run(Truth(), seed=1)
     for k in (120, 600):
-        h, _est, _s = marks[k]
+        h, _est, s_true = marks[k]
         assert abs(h.soh - 1.0) < 0.03 and abs(h.rho - 1.0) < 0.03
+        assert abs(h.soc_nominal - s_true) < 0.01 and 0.0 < h.soc_nominal_var < 0.01 ** 2
     _m, _e, marks = _run(Truth(initial_soc=0.7), seed=3)
     _h, est, soc_true = marks[120]
     assert abs(est.soc - soc_true) < 0.03

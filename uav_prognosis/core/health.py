@@ -38,6 +38,10 @@ the noise variance by the number of samples; between block updates the reported 
 moves on by Coulomb counting with the estimated capacity.  It also makes the filter
 cheap per sample.
 
+Beside it, at the same block rate, runs a 2-state companion on [SoC, V_d] with kappa = rho = 1:
+the SoC if the pack is as configured (``HealthState.soc_nominal``), which the model predictor's
+capacity model averaging uses under that hypothesis (see ``_nominal_step``).
+
 Like :class:`BatteryEKF` the 4x4 algebra is expanded by hand on the 10 unique
 elements of the symmetric P (``p01`` = P[0, 1], ...); ``test/test_health.py``
 checks it against a numpy implementation of the same equations.
@@ -75,6 +79,10 @@ class HealthState:
     r_int_std_ohm: float
     r_d_ohm: float
     soh: float  # C_T / C_0 of the configured new pack
+    #: SoC (and its variance) of the companion filter that takes the pack as configured (kappa = rho
+    #: = 1): the state under the model predictor's "pack as configured" hypothesis
+    soc_nominal: float | None = None
+    soc_nominal_var: float | None = None
 
 
 class HealthEKF(_Base):
@@ -116,6 +124,13 @@ class HealthEKF(_Base):
         self._q = 0.0  # charge counted since the first sample [A s]
         self._q_state = 0.0  # ... up to the time of the filter state
         self._t_state = 0.0
+        # companion filter on [SoC, V_d]: the same equations with kappa = rho = 1, i.e. the SoC
+        # under the hypothesis "the pack is as configured" (see _nominal_step)
+        self.n_s = self.s
+        self.n_vd = 0.0
+        self.n_p00, self.n_p01, self.n_p11 = self.p00, 0.0, self.p11
+        self._n_dt = self._n_a = 0.0
+        self._qv_n = h["nominal_q_vd"] / est.q_ref_dt_s
 
     @property
     def soc(self) -> float:
@@ -125,7 +140,7 @@ class HealthEKF(_Base):
 
     @soc.setter
     def soc(self, value: float) -> None:
-        self.s = float(value)
+        self.s = self.n_s = float(value)  # the companion filter continues from it as well
 
     # -- filter ------------------------------------------------------------------------------
     def predict(self, dt: float, i: float) -> None:
@@ -310,11 +325,53 @@ class HealthEKF(_Base):
         # variance of the block's mean current from its own spread (white sensor noise)
         var_i = max(self._sii / n - i_m * i_m, 0.0) / (n - 1) if n > 1 else 0.0
         self.correct(self._sv / n, i_m, self.r / n, var_i)
+        self._nominal_step(dt, (q_m - self._q_state) / dt if dt > 0.0 else 0.0, self._sv / n, i_m, self.r / n)
         self._t_state = t_m
         self._q_state = q_m
         self.updates += 1
         self._sv = self._si = self._sii = self._st = self._sq = 0.0
         self._n = 0
+
+    def _nominal_step(self, dt: float, i_dt: float, v: float, i: float, r: float) -> None:
+        """Predict (charge over dt at mean current i_dt) and correct (block means v, i) the companion
+        filter: this filter's equations with kappa and rho fixed at 1 (the configured pack) and
+        its own V_d process noise (``health_nominal_q_vd``).
+
+        It gives the model predictor the SoC under its "pack as configured" hypothesis.  Reading
+        that SoC off the 4-state posterior by conditioning on kappa = 1 is exact only while the
+        model is: where the pack differs from the model in ways it cannot express (a second,
+        slower RC pair, a resistance that rises near empty) the free rho and kappa take up the
+        mismatch -- on ProgPy's BatteryCircuit cell rho reads 1-2 % low from the fast dV/dI and
+        kappa 1-2 % high -- and both pull the SoC low, -0.02 near empty (FE -2 % of the flight),
+        which the conditioning undoes only in part.  One 2-state step per block: no cost per sample.
+        """
+        if dt > 0.0:
+            if dt != self._n_dt:  # blocks of a steady input all have the same dt
+                self._n_dt, self._n_a = dt, math.exp(-dt / self.tau0)
+            a = self._n_a
+            self.n_s -= i_dt * dt / self.capacity_as
+            self.n_vd = a * self.n_vd + (1.0 - a) * self.r_d0 * i_dt
+            self.n_p00 += self._qs * dt
+            self.n_p01 *= a
+            self.n_p11 = a * a * self.n_p11 + self._qv_n * dt
+        e, c0 = self._ocv(self.n_s)
+        p00, p01, p11 = self.n_p00, self.n_p01, self.n_p11
+        pc0 = p00 * c0 - p01
+        pc1 = p01 * c0 - p11
+        S = c0 * pc0 - pc1 + r
+        y = v - (e - self.n_vd - self.r_int0 * i)
+        k0, k1 = pc0 / S, pc1 / S
+        s = self.n_s + k0 * y
+        self.n_vd += k1 * y
+        self.n_p00 = max(p00 - k0 * k0 * S, 1e-14)
+        self.n_p01 = p01 - k0 * k1 * S
+        self.n_p11 = max(p11 - k1 * k1 * S, 1e-14)
+        self.n_s = 0.0 if s < 0.0 else (1.0 if s > 1.0 else s)  # clamped, as the plain EKF
+
+    def soc_nominal(self) -> float:
+        """The companion filter's SoC now (counted on from its last block), clamped to [0, 1]."""
+        s = self.n_s - (self._q - self._q_state) / self.capacity_as
+        return 0.0 if s < 0.0 else (1.0 if s > 1.0 else s)
 
     # -- health read-out ---------------------------------------------------------------------
     def health_state(self) -> HealthState:
@@ -325,7 +382,7 @@ class HealthEKF(_Base):
         cov = ((self.p00, self.p02, self.p03), (self.p02, self.p22, self.p23), (self.p03, self.p23, self.p33))
         return HealthState(self.soc, self.v_d, self.rho, k, cov, cap, cap_std, self.rho * self.r_int0,
                            math.sqrt(self.p22) * self.r_int0, self.rho * self.r_d0,
-                           cap / self.battery.capacity_ah)
+                           cap / self.battery.capacity_ah, self.soc_nominal(), self.n_p00)
 
 
 #: health-filter tuning, used unless EstimatorParams carries its own ``health_*`` fields
@@ -335,7 +392,12 @@ HEALTH_DEFAULTS = {
     "q_capacity": 1e-9,  # 1/s random walk of kappa
     "initial_r_scale_std": 0.3,  # prior: resistance within about +-30 % of the configured one
     "initial_capacity_std": 0.1,  # prior: capacity within about +-10 %
-    "block_s": 0.5,  # s: the filter runs on block means of V and I over this long (see below)
+    "block_s": 0.5,
+    # V^2 per q_ref_dt_s, V_d of the "as configured" companion: it learns no capacity, so its V_d may
+    # take up a few mV of slow mismatch (stationary std ~6 mV); with q_vd it meets the full-charge
+    # clamp stiff at the start (nominal FE 7 % off at minute 2 in one seed), with the plain EKF's
+    # 1e-6 it lags a wrong initial SoC (wrong_initial_soc 1.9 % from the midpoint vs 0.9 %)
+    "nominal_q_vd": 1e-7,  # s: the filter runs on block means of V and I over this long (see below)
 }
 
 

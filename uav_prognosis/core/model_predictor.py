@@ -42,7 +42,8 @@ at once -- so a prediction with its bounds costs a few hundred microseconds
 
 Capacity: the health filter's capacity is averaged with the configured one by their
 posterior probabilities (:func:`average_with_nominal`, prior probability ``p_nominal`` = 0.8
-that the pack is as configured): early in a flight a 2 % capacity "change" is noise and the
+that the pack is as configured; the SoC under that hypothesis from the health filter's
+companion that takes the pack as configured): early in a flight a 2 % capacity "change" is noise and the
 configuration is kept; a clearly aged pack is taken as measured.
 
 Bounds: sigma points at +-1 standard deviation along the Cholesky axes of the
@@ -301,13 +302,17 @@ class ModelState:
     rho: float  # resistance scale
     kappa: float  # C_T0 / C_T
     cov: np.ndarray  # 3x3 covariance of (soc, rho, kappa)
+    #: SoC and its variance if the pack is as configured (the health filter's companion), or None
+    soc_nominal: float | None = None
+    soc_nominal_var: float | None = None
 
 
 def state_from_estimator(estimator, soc_now: float, soc_var: float) -> ModelState:
     """The model state of any estimator: health states if it has them, configured values otherwise."""
     h = health_of(estimator) if estimator is not None else None
     if h is not None:
-        return ModelState(soc_now, h.v_d, h.rho, h.kappa, np.array(h.cov, dtype=float))
+        return ModelState(soc_now, h.v_d, h.rho, h.kappa, np.array(h.cov, dtype=float),
+                          getattr(h, "soc_nominal", None), getattr(h, "soc_nominal_var", None))
     v_d = float(getattr(estimator, "v_d", 0.0)) if estimator is not None else 0.0
     cov = np.diag([max(soc_var, 0.0), 0.0, 0.0])
     return ModelState(soc_now, v_d, 1.0, 1.0, cov)
@@ -319,9 +324,11 @@ def average_with_nominal(st: ModelState, prior_std: float | None, p_nominal: flo
     The health filter's Gaussian prior on kappa (std ``prior_std`` about 1) is one hypothesis,
     H1; H0 is kappa = 1 exactly, with prior probability ``p_nominal``.  The Savage-Dickey ratio
     gives the Bayes factor from the filter's posterior alone, BF01 = N(1; kappa, var) / N(1; 1,
-    prior_std^2); the state used is the mixture's mean and covariance (the SoC moves by its
-    regression on kappa).  Early in a flight, while the data cannot tell a 2 % capacity error from
-    noise, the configured capacity is kept; a clearly aged pack (kappa many sigmas from 1) gets
+    prior_std^2); the state used is the mixture's mean and covariance.  H0's SoC is that of the
+    health filter's companion run with kappa = rho = 1 (``soc_nominal``) when the estimator has
+    one, else the posterior's SoC conditioned on kappa = 1 (its regression on kappa).  Early in
+    a flight, while the data cannot tell a 2 % capacity error from noise, the configured capacity
+    is kept; a clearly aged pack (kappa many sigmas from 1) gets
     w = 0 at once.  Returns (state, w = P(H0 | data)).
     """
     var = float(st.cov[2, 2])
@@ -332,10 +339,22 @@ def average_with_nominal(st: ModelState, prior_std: float | None, p_nominal: flo
     bf = prior_std / math.sqrt(var) * math.exp(-0.5 * d * d / var)
     w = 1.0 if p_nominal >= 1.0 else bf * p_nominal / (bf * p_nominal + (1.0 - p_nominal))
     cov = st.cov.copy()
-    soc = st.soc - w * cov[0, 2] / var * d  # E[SoC | kappa = 1] = SoC + P_sk / P_kk (1 - kappa)
-    cov[2, :] *= 1.0 - w
-    cov[:, 2] *= 1.0 - w
-    cov[2, 2] = (1.0 - w) * var + w * (1.0 - w) * d * d
+    if st.soc_nominal is not None and st.soc_nominal_var is not None:
+        # H0's own state: the companion filter that takes the pack as configured (kappa and rho
+        # fixed, so model mismatch cannot pull the SoC through them); the mixture's moments
+        m0 = np.array([st.soc_nominal, st.rho, 1.0])
+        c0 = np.zeros((3, 3))
+        c0[0, 0] = st.soc_nominal_var
+        c0[1, 1] = cov[1, 1]
+        m1 = np.array([st.soc, st.rho, st.kappa])
+        dm = m0 - m1
+        cov = w * c0 + (1.0 - w) * cov + w * (1.0 - w) * np.outer(dm, dm)
+        soc = w * m0[0] + (1.0 - w) * m1[0]
+    else:
+        soc = st.soc - w * cov[0, 2] / var * d  # E[SoC | kappa = 1] = SoC + P_sk / P_kk (1 - kappa)
+        cov[2, :] *= 1.0 - w
+        cov[:, 2] *= 1.0 - w
+        cov[2, 2] = (1.0 - w) * var + w * (1.0 - w) * d * d
     return ModelState(min(max(soc, 0.0), 1.0), st.v_d, st.rho, 1.0 + (1.0 - w) * d, cov), w
 
 
