@@ -53,6 +53,20 @@ battery_estimator:
       q_ref_dt_s: 0.01
       # a gap longer than this is integrated but flagged (counted); unit: s; range: (0, 3600]; default: 5.0
       max_dt_s: 5.0
+      # ekf_health: process noise of V_d (low, so V_d cannot soak up the slow OCV mismatch that makes the capacity observable); unit: V^2 per q_ref_dt_s; range: [0, 1]; default: 1.0e-09
+      health_q_vd: 1.0e-09
+      # ekf_health: random walk of the resistance scale rho; unit: 1/s; range: [0, 1]; default: 1.0e-08
+      health_q_r_scale: 1.0e-08
+      # ekf_health: random walk of kappa = C_T0 / C_T (inverse relative capacity); unit: 1/s; range: [0, 1]; default: 1.0e-09
+      health_q_capacity: 1.0e-09
+      # ekf_health: prior std of the resistance scale (+-30 %); unit: -; range: (0, 5]; default: 0.3
+      health_initial_r_scale_std: 0.3
+      # ekf_health: prior std of kappa (capacity within about +-10 %); unit: -; range: (0, 2]; default: 0.1
+      health_initial_capacity_std: 0.1
+      # ekf_health: the filter runs on block means of V and I over this long (0: every sample is a block); unit: s; range: [0, 60]; default: 0.5
+      health_block_s: 0.5
+      # ekf_health: V_d process noise of the 'pack as configured' companion filter (kappa = rho = 1); unit: V^2 per q_ref_dt_s; range: [0, 1]; default: 1.0e-07
+      health_nominal_q_vd: 1.0e-07
     # treat present = false as present (for drivers that leave the field unset); unit: -; default: false
     ignore_present: false
     # a stamp this much older than the last one (a bag restarted) resets the estimator; smaller steps back and duplicates are skipped; unit: s; range: (0.0, 86400.0]; default: 1.0

@@ -113,6 +113,20 @@ estimator:
   q_ref_dt_s: 0.01
   # a gap longer than this is integrated but flagged (counted) [s]; range (0, 3600]
   max_dt_s: 5.0
+  # ekf_health: process noise of V_d (low, so V_d cannot soak up the slow OCV mismatch that makes the capacity observable) [V^2 per q_ref_dt_s]; range [0, 1]
+  health_q_vd: 1e-09
+  # ekf_health: random walk of the resistance scale rho [1/s]; range [0, 1]
+  health_q_r_scale: 1e-08
+  # ekf_health: random walk of kappa = C_T0 / C_T (inverse relative capacity) [1/s]; range [0, 1]
+  health_q_capacity: 1e-09
+  # ekf_health: prior std of the resistance scale (+-30 %); range (0, 5]
+  health_initial_r_scale_std: 0.3
+  # ekf_health: prior std of kappa (capacity within about +-10 %); range (0, 2]
+  health_initial_capacity_std: 0.1
+  # ekf_health: the filter runs on block means of V and I over this long (0: every sample is a block) [s]; range [0, 60]
+  health_block_s: 0.5
+  # ekf_health: V_d process noise of the 'pack as configured' companion filter (kappa = rho = 1) [V^2 per q_ref_dt_s]; range [0, 1]
+  health_nominal_q_vd: 1e-07
 
 # --- WLS polynomial prognosis (eqs. 12-13, Algorithm 2) and thresholds.
 prognosis:

@@ -64,3 +64,35 @@ def test_shipped_example_config_loads():
     root = pathlib.Path(__file__).resolve().parents[1]
     c = load_config(root / "config" / "uav_prognosis.yaml")
     assert c.to_dict() == Config().to_dict(), "the documented example must state the defaults"
+
+
+HEALTH_FIELDS = {  # EstimatorParams field -> HealthEKF attribute that must follow it
+    "health_q_vd": "_qv", "health_q_r_scale": "_qr", "health_q_capacity": "_qk",
+    "health_initial_r_scale_std": "p22", "health_initial_capacity_std": "p33",
+    "health_block_s": "block_s", "health_nominal_q_vd": "_qv_n",
+}
+
+
+@pytest.mark.parametrize("name, attr", sorted(HEALTH_FIELDS.items()))
+def test_health_tuning_is_a_real_validated_field(name, attr):
+    """Each health-filter value is a validated EstimatorParams field the filter actually reads,
+    and it is documented in config/uav_prognosis.yaml and the battery_estimator descriptors."""
+    import dataclasses
+    import pathlib
+
+    from uav_prognosis.core.health import HealthEKF
+    from uav_prognosis.nodes.specs import NODES
+    assert name in {f.name for f in dataclasses.fields(EstimatorParams)}
+    with pytest.raises(ParameterError, match=f"estimator.{name}"):
+        EstimatorParams(**{name: -1.0})
+    with pytest.raises(ParameterError, match=f"estimator.{name}"):
+        EstimatorParams(**{name: float("nan")})
+    base = EstimatorParams(kind="ekf_health")
+    changed = base.replace(**{name: getattr(base, name) * 0.5})
+    a = getattr(HealthEKF(BatteryParams(), base), attr)
+    b = getattr(HealthEKF(BatteryParams(), changed), attr)
+    assert a != b, f"HealthEKF ignores estimator.{name}"
+    root = pathlib.Path(__file__).resolve().parents[1]
+    assert f"\n  {name}: " in (root / "config" / "uav_prognosis.yaml").read_text()
+    assert f"estimator.{name}" in {s.name for s in NODES["battery_estimator"].specs()}
+    assert f"\n      {name}: " in (root / "config" / "battery_estimator.yaml").read_text()

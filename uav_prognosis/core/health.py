@@ -96,18 +96,17 @@ class HealthEKF(_Base):
         self.v_d = 0.0
         self.rho = 1.0
         self.kappa = 1.0
-        h = _health_params(est)
         self.p00 = est.initial_soc_std ** 2
         self.p11 = est.initial_vd_std_v ** 2
-        self.p22 = h["initial_r_scale_std"] ** 2
-        self.p33 = h["initial_capacity_std"] ** 2
-        self.kappa_prior_std = h["initial_capacity_std"]  # read by the model predictor's model averaging
+        self.p22 = est.health_initial_r_scale_std ** 2
+        self.p33 = est.health_initial_capacity_std ** 2
+        self.kappa_prior_std = est.health_initial_capacity_std  # read by the model predictor's model averaging
         self.p01 = self.p02 = self.p03 = self.p12 = self.p13 = self.p23 = 0.0
         q_soc, _q_vd, r = est.effective_covariances()
         self._qs = q_soc / est.q_ref_dt_s
-        self._qv = h["q_vd"] / est.q_ref_dt_s
-        self._qr = h["q_r_scale"]  # per second
-        self._qk = h["q_capacity"]
+        self._qv = est.health_q_vd / est.q_ref_dt_s
+        self._qr = est.health_q_r_scale  # per second
+        self._qk = est.health_q_capacity
         self.r = r
         self.r_int0 = battery.r_int_ohm
         self.r_d0 = battery.r_d_ohm
@@ -115,7 +114,7 @@ class HealthEKF(_Base):
         self.last_innovation = 0.0
         self._v1 = self.ocv.voltage(1.0)
         self._slope1 = self.ocv.slope(1.0)
-        self.block_s = h["block_s"]
+        self.block_s = est.health_block_s
         self.updates = 0
         self._sv = self._si = self._sii = self._st = self._sq = 0.0  # block sums
         self._n = 0
@@ -130,7 +129,7 @@ class HealthEKF(_Base):
         self.n_vd = 0.0
         self.n_p00, self.n_p01, self.n_p11 = self.p00, 0.0, self.p11
         self._n_dt = self._n_a = 0.0
-        self._qv_n = h["nominal_q_vd"] / est.q_ref_dt_s
+        self._qv_n = est.health_nominal_q_vd / est.q_ref_dt_s
 
     @property
     def soc(self) -> float:
@@ -383,26 +382,6 @@ class HealthEKF(_Base):
         return HealthState(self.soc, self.v_d, self.rho, k, cov, cap, cap_std, self.rho * self.r_int0,
                            math.sqrt(self.p22) * self.r_int0, self.rho * self.r_d0,
                            cap / self.battery.capacity_ah, self.soc_nominal(), self.n_p00)
-
-
-#: health-filter tuning, used unless EstimatorParams carries its own ``health_*`` fields
-HEALTH_DEFAULTS = {
-    "q_vd": 1e-9,  # V^2 per q_ref_dt_s (plain EKF default: 1e-6)
-    "q_r_scale": 1e-8,  # 1/s random walk of rho
-    "q_capacity": 1e-9,  # 1/s random walk of kappa
-    "initial_r_scale_std": 0.3,  # prior: resistance within about +-30 % of the configured one
-    "initial_capacity_std": 0.1,  # prior: capacity within about +-10 %
-    "block_s": 0.5,
-    # V^2 per q_ref_dt_s, V_d of the "as configured" companion: it learns no capacity, so its V_d may
-    # take up a few mV of slow mismatch (stationary std ~6 mV); with q_vd it meets the full-charge
-    # clamp stiff at the start (nominal FE 7 % off at minute 2 in one seed), with the plain EKF's
-    # 1e-6 it lags a wrong initial SoC (wrong_initial_soc 1.9 % from the midpoint vs 0.9 %)
-    "nominal_q_vd": 1e-7,  # s: the filter runs on block means of V and I over this long (see below)
-}
-
-
-def _health_params(est: EstimatorParams) -> dict:
-    return {k: getattr(est, "health_" + k, d) for k, d in HEALTH_DEFAULTS.items()}
 
 
 def health_of(estimator) -> HealthState | None:

@@ -248,6 +248,27 @@ class EstimatorParams(_Validated):
     q_ref_dt_s: float = _p(0.01, "s", 0, 10, lo_open=True, doc="sample time Q is specified for")
     max_dt_s: float = _p(5.0, "s", 0, 3600, lo_open=True,
                          doc="a gap longer than this is integrated but flagged (counted)")
+    # tuning of the health filter (kind ekf_health, core/health.py); unused by ekf and coulomb
+    health_q_vd: float = _p(1e-9, "V^2 per q_ref_dt_s", 0, 1,
+                            doc="ekf_health: process noise of V_d (low, so V_d cannot soak up the slow "
+                                "OCV mismatch that makes the capacity observable)")
+    health_q_r_scale: float = _p(1e-8, "1/s", 0, 1, doc="ekf_health: random walk of the resistance scale rho")
+    health_q_capacity: float = _p(1e-9, "1/s", 0, 1,
+                                  doc="ekf_health: random walk of kappa = C_T0 / C_T (inverse relative capacity)")
+    health_initial_r_scale_std: float = _p(0.3, "1", 0, 5, lo_open=True,
+                                           doc="ekf_health: prior std of the resistance scale (+-30 %)")
+    health_initial_capacity_std: float = _p(0.1, "1", 0, 2, lo_open=True,
+                                            doc="ekf_health: prior std of kappa (capacity within about +-10 %)")
+    health_block_s: float = _p(0.5, "s", 0, 60,
+                               doc="ekf_health: the filter runs on block means of V and I over this long "
+                                   "(0: every sample is a block)")
+    # the companion learns no capacity, so its V_d may take up a few mV of slow mismatch (stationary
+    # std ~6 mV); with health_q_vd it meets the full-charge clamp stiff at the start (nominal FE 7 %
+    # off at minute 2 in one seed), with the plain EKF's 1e-6 it lags a wrong initial SoC
+    # (wrong_initial_soc 1.9 % from the midpoint vs 0.9 %)
+    health_nominal_q_vd: float = _p(1e-7, "V^2 per q_ref_dt_s", 0, 1,
+                                    doc="ekf_health: V_d process noise of the 'pack as configured' companion "
+                                        "filter (kappa = rho = 1)")
 
     PROFILES = {
         "paper": {"q_soc": 1e-2, "q_vd": 1e-2, "r_v2": 0.1},
