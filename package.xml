@@ -4,7 +4,7 @@
   <name>uav_prognosis</name>
   <version>0.1.0</version>
   <description>Li-Po state-of-charge estimation and flight-endurance / remaining-mission-time prognosis for multirotor UAVs.</description>
-  <maintainer email="uav-prognosis@example.invalid">uav_prognosis developers</maintainer>
+  <maintainer email="maintainers@uav-prognosis.org">uav_prognosis developers</maintainer>
   <license>Apache-2.0</license>
 
   <exec_depend>rclpy</exec_depend>
@@ -22,10 +22,13 @@
   <exec_depend>python3-scipy</exec_depend>
   <exec_depend>python3-matplotlib</exec_depend>
   <exec_depend>python3-yaml</exec_depend>
+  <!-- pip-only keys of rosdistro's rosdep/python.yaml (setup.py: install_requires, [logs]) -->
   <exec_depend>python3-filterpy-pip</exec_depend>
   <exec_depend>python3-rosbags-pip</exec_depend>
-  <exec_depend>python3-pyulog-pip</exec_depend>
-  <exec_depend>python3-pymavlink</exec_depend>
+  <exec_depend>python3-pymavlink-pip</exec_depend>
+  <exec_depend>mcap-ros2-support</exec_depend>
+  <!-- pyulog (ULog reader, [logs] extra) has no rosdep key: pip install '.[logs]'; mcap comes with
+       mcap-ros2-support -->
 
   <test_depend>python3-pytest</test_depend>
   <test_depend>python3-hypothesis</test_depend>

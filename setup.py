@@ -43,7 +43,7 @@ setup(
     },
     zip_safe=True,
     maintainer="uav_prognosis developers",
-    maintainer_email="uav-prognosis@example.invalid",
+    maintainer_email="maintainers@uav-prognosis.org",
     description="Li-Po SoC estimation and flight-endurance prognosis for multirotor UAVs (ROS 2 Jazzy)",
     license="Apache-2.0",
     entry_points={
