@@ -32,6 +32,8 @@ setup(
         ],
         # log formats and bags
         "logs": ["rosbags", "pyulog", "pymavlink", "mcap", "mcap-ros2-support"],
+        # uav-prognosis batch (Dask distributed), its parquet tables and the HTML reports
+        "fleet": ["dask[distributed]", "pyarrow", "plotly"],
         "test": [
             "pytest",
             "hypothesis",

@@ -1,0 +1,156 @@
+"""``uav-prognosis batch``: inputs, a real Dask cluster (local and an external scheduler + worker), reruns."""
+from __future__ import annotations
+
+import json
+import os
+import pathlib
+import shutil
+import subprocess
+import sys
+import time
+
+import pytest
+
+from uav_prognosis import batch as B
+from uav_prognosis.cli import main
+from uav_prognosis.logs.rosbag import write_battery_bag
+from uav_prognosis.logs.synthetic import synthetic_flight, write_plain_csv
+
+REPO = pathlib.Path(__file__).resolve().parents[1]
+
+
+@pytest.fixture(scope="module")
+def fleet(tmp_path_factory):
+    """A folder of mixed logs: plain CSVs (one in a sub-folder), a rosbag2, a corrupt file, a non-log."""
+    d = tmp_path_factory.mktemp("fleet")
+    (d / "sub").mkdir()
+    write_plain_csv(d / "a.csv", synthetic_flight(300, 10, seed=1))
+    write_plain_csv(d / "sub" / "b.csv", synthetic_flight(300, 10, seed=2))
+    write_battery_bag(d / "sub" / "bag", synthetic_flight(300, 10, seed=3))
+    (d / "corrupt.ulg").write_bytes(b"ULog\x01\x12\x35\x01" + os.urandom(200))
+    (d / "notes.md").write_text("not a log\n")
+    return d
+
+
+def test_discover_files_directories_globs(fleet):
+    got = B.discover([fleet])
+    names = sorted(p.name for p in got)
+    assert names == ["a.csv", "b.csv", "bag", "corrupt.ulg"]  # the bag directory is one log, notes.md none
+    assert [p.name for p in B.discover([str(fleet / "**" / "*.csv")])] == ["a.csv", "b.csv"]
+    # the same file named twice is one input
+    assert len(B.discover([fleet / "a.csv", str(fleet / "*.csv"), fleet])) == 4
+    with pytest.raises(B.BatchError, match="no file matches"):
+        B.discover([str(fleet / "*.nothing")])
+
+
+def test_content_hash_is_the_content(tmp_path, fleet):
+    shutil.copy(fleet / "a.csv", tmp_path / "copy.csv")
+    assert B.content_hash(tmp_path / "copy.csv") == B.content_hash(fleet / "a.csv")
+    assert B.content_hash(fleet / "a.csv") != B.content_hash(fleet / "sub" / "b.csv")
+    assert len(B.content_hash(fleet / "sub" / "bag")) == 64
+
+
+def _batch_json(capsys, *args, status=0) -> dict:
+    assert main(["batch", *map(str, args), "--json"]) == status
+    return json.loads(capsys.readouterr().out)
+
+
+def test_local_cluster_listens_on_loopback_only():
+    psutil = pytest.importorskip("psutil")
+    from distributed import Client
+    with B.local_cluster(1) as cluster, Client(cluster) as c:
+        c.wait_for_workers(1, timeout=60)
+        pids = {os.getpid(), *c.run(os.getpid).values()}
+        pids |= {p.pid for p in psutil.Process().children(recursive=True)}
+        listening = [x for x in psutil.net_connections("inet") if x.status == psutil.CONN_LISTEN and x.pid in pids]
+        assert listening and all(x.laddr.ip == "127.0.0.1" for x in listening), listening
+        assert 8787 not in {x.laddr.port for x in listening} and "dashboard" not in str(cluster.dashboard_link or "")
+
+
+def test_batch_local_cluster_rerun_and_force(fleet, tmp_path, capsys):
+    out = tmp_path / "out"
+    s = _batch_json(capsys, fleet, "--out", out, "--workers", "2", "--capacity-ah", "11", "--cells", "4")
+    assert s["flights"] == 3 and s["skipped"] == 0 and s["wall_s"] > 0
+    assert [f["path"] for f in s["failed"]] == [str(fleet / "corrupt.ulg")]
+    assert "\n" not in s["failed"][0]["error"] and s["failed"][0]["error"]
+    # every flight is exactly what replay gives for that log with the same options
+    assert main(["replay", str(fleet / "sub" / "b.csv"), "--capacity-ah", "11", "--cells", "4", "--json"]) == 0
+    ref = json.loads(capsys.readouterr().out)
+    digest = B.content_hash(fleet / "sub" / "b.csv")
+    got = json.loads((B.flight_dir(out, digest) / "summary.json").read_text())
+    assert got["predictions"] == ref["predictions"] and got["final_soc"] == ref["final_soc"]
+    # rerun: done logs are skipped, the corrupt one is tried again
+    s2 = _batch_json(capsys, fleet, "--out", out, "--workers", "1", "--capacity-ah", "11", "--cells", "4")
+    assert (s2["flights"], s2["skipped"], len(s2["failed"])) == (0, 3, 1)
+    # other options redo them, and so does --force
+    s3 = _batch_json(capsys, fleet, "--out", out, "--workers", "1", "--capacity-ah", "10", "--cells", "4")
+    assert (s3["flights"], s3["skipped"]) == (3, 0)
+    s4 = _batch_json(capsys, fleet / "a.csv", "--out", out, "--workers", "1", "--capacity-ah", "10",
+                     "--cells", "4", "--force")
+    assert (s4["flights"], s4["skipped"]) == (1, 0)
+
+
+def test_batch_no_capacity_is_a_recorded_failure(fleet, tmp_path, capsys):
+    s = _batch_json(capsys, fleet / "a.csv", fleet / "corrupt.ulg", "--out", tmp_path / "o", "--workers", "1",
+                    status=1)
+    errs = {pathlib.Path(f["path"]).name: f["error"] for f in s["failed"]}
+    assert s["flights"] == 0 and "capacity" in errs["a.csv"] and "corrupt.ulg" in errs
+
+
+def _wait_for(cond, timeout, what):
+    end = time.monotonic() + timeout
+    while time.monotonic() < end:
+        r = cond()
+        if r:
+            return r
+        time.sleep(0.1)
+    raise AssertionError(f"timed out waiting for {what}")
+
+
+def test_batch_against_an_external_scheduler_and_worker(fleet, tmp_path, capsys):
+    """A real ``dask scheduler`` and ``dask worker`` as separate processes, loopback only, no dashboard."""
+    dask = pathlib.Path(sys.executable).with_name("dask")
+    if not dask.exists():
+        pytest.skip("the dask command line (distributed) is not installed")
+    sched_file = tmp_path / "scheduler.json"
+    env = dict(os.environ, PYTHONPATH=os.pathsep.join([str(REPO), os.environ.get("PYTHONPATH", "")]))
+    procs = []
+    try:
+        procs.append(subprocess.Popen([str(dask), "scheduler", "--host", "127.0.0.1", "--port", "0",
+                                       "--no-dashboard", "--scheduler-file", str(sched_file)],
+                                      env=env, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL))
+        _wait_for(lambda: sched_file.exists() and sched_file.stat().st_size > 0, 60, "the scheduler file")
+        addr = json.loads(sched_file.read_text())["address"]
+        assert addr.startswith("tcp://127.0.0.1:")
+        procs.append(subprocess.Popen([str(dask), "worker", addr, "--host", "127.0.0.1", "--nthreads", "1",
+                                       "--nworkers", "1", "--no-dashboard"],
+                                      env=env, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL))
+        from distributed import Client
+        with Client(addr, timeout="30s") as c:
+            c.wait_for_workers(1, timeout=60)
+            workers = c.scheduler_info()["workers"]
+            assert all(w.startswith("tcp://127.0.0.1:") for w in workers)
+            pids = set(c.run(os.getpid).values())
+        assert os.getpid() not in pids  # the work runs in the separate worker process
+        s = _batch_json(capsys, fleet, "--out", tmp_path / "out", "--scheduler", addr,
+                        "--capacity-ah", "11", "--cells", "4")
+        assert s["flights"] == 3 and len(s["failed"]) == 1
+        assert len(list((tmp_path / "out" / B.FLIGHTS_DIR).glob("*/summary.json"))) == 3
+        for p in procs:
+            assert p.poll() is None, "a dask process died"
+    finally:
+        for p in reversed(procs):
+            p.terminate()
+        for p in reversed(procs):
+            try:
+                p.wait(timeout=20)
+            except subprocess.TimeoutExpired:
+                p.kill()
+                p.wait()
+
+
+def test_bad_scheduler_address_is_one_error_line(fleet, tmp_path, capsys):
+    assert main(["batch", str(fleet / "a.csv"), "--out", str(tmp_path / "o"), "--scheduler",
+                 "tcp://127.0.0.1:9", "--capacity-ah", "11"]) == 2
+    err = capsys.readouterr().err
+    assert err.startswith("error: --scheduler tcp://127.0.0.1:9: cannot connect") and err.count("\n") == 1

@@ -1,0 +1,68 @@
+"""``uav-prognosis batch INPUT... --out DIR``: replay a fleet's logs on a Dask cluster.
+
+INPUT: log files, directories (searched recursively for every format ``replay`` reads;
+a rosbag2 directory is one log) or globs (quote them: ``'logs/**/*.ulg'``).  Each log
+is replayed with the same defaults and options as ``replay``.  A local cluster of
+``--workers`` processes on 127.0.0.1 (no dashboard) unless ``--scheduler ADDRESS``
+names a running one (its workers must see the logs and DIR under the same paths).
+
+A log that fails is recorded with its one-line error in ``DIR/failed.json`` and the
+batch goes on; the exit status is 0 unless nothing could be replayed.  Rerunning with
+the same DIR skips the logs already done (same content hash and same options) unless
+``--force``.
+"""
+from __future__ import annotations
+
+import argparse
+import sys
+
+from .replay import add_pack_args
+
+
+def register(sub) -> None:
+    p = sub.add_parser("batch", help="replay many flight logs on a Dask cluster into one output folder",
+                       description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    p.add_argument("inputs", nargs="+", metavar="INPUT", help="log file, directory or glob")
+    p.add_argument("--out", required=True, metavar="DIR", help="output folder (per-flight results, tables)")
+    p.add_argument("--format", help="read every input as this format (default: detected per log)")
+    p.add_argument("--topic", help="rosbag2: the BatteryState topic (default: the only one)")
+    p.add_argument("--instance", type=int, metavar="N", help="ulog/dataflash: battery instance (default: first)")
+    add_pack_args(p)
+    p.add_argument("--initial-soc", type=float, metavar="X", help="SoC at the first sample of every log "
+                   "(default: first resting voltage through the OCV)")
+    g = p.add_mutually_exclusive_group()
+    g.add_argument("--svt-v-per-cell", type=float, metavar="V", help="safety voltage threshold per cell (OCV)")
+    g.add_argument("--threshold-soc", type=float, metavar="X", help="predict the time to this SoC instead of the SVT")
+    p.add_argument("--model", action="store_true", help="also the model-based predictor (as replay --model)")
+    p.add_argument("--power-profile", metavar="FILE", help="mission power profile (as replay --power-profile)")
+    c = p.add_mutually_exclusive_group()
+    c.add_argument("--workers", type=int, metavar="N", help="local cluster worker processes (default: CPU count)")
+    c.add_argument("--scheduler", metavar="ADDRESS", help="use a running Dask scheduler, e.g. tcp://127.0.0.1:8786")
+    p.add_argument("--force", action="store_true", help="redo logs already done in DIR")
+    p.add_argument("--json", action="store_true",
+                   help='print {"flights", "failed": [{"path", "error"}], "skipped", "wall_s"} as JSON')
+    p.add_argument("--no-progress", action="store_true", help="no progress bar even on a terminal")
+    p.set_defaults(func=run)
+
+
+def run(a) -> int:
+    from ..batch import replay_options, run_batch
+    from ..cli import UserError
+    if a.workers is not None and a.workers < 1:
+        raise UserError(f"--workers {a.workers}: need at least 1")
+    if a.format is not None:
+        from ..logs import FORMATS
+        if a.format not in FORMATS:
+            raise UserError(f"--format {a.format!r}: allowed {', '.join(FORMATS)}")
+    res = run_batch(a.inputs, a.out, replay_options(a), workers=a.workers, scheduler=a.scheduler,
+                    force=a.force, progress=not a.no_progress and not a.json and sys.stderr.isatty())
+    s = res.summary()
+    if a.json:
+        import json
+        sys.stdout.write(json.dumps(s, indent=2) + "\n")
+    else:
+        print(f"{s['flights']} flights replayed, {len(s['failed'])} failed, {s['skipped']} skipped "
+              f"(already done) in {s['wall_s']:.1f} s; results in {a.out}")
+        for f in s["failed"]:
+            print(f"failed: {f['error'] if f['error'].startswith(f['path']) else f['path'] + ': ' + f['error']}")
+    return 0 if (s["flights"] or s["skipped"] or not s["failed"]) else 1
