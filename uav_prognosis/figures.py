@@ -105,14 +105,14 @@ def fig14_soc(path, t_s, curves: dict[str, np.ndarray], truth_key="true SoC"):
         (line,) = ax.plot(t, yy, lw=1.0, label=name)
         if ax2 is not None and name != truth_key:
             _, e = _dec(t_s, np.asarray(y) - truth)
-            ax2.plot(t, e, lw=0.8, color=line.get_color(), label=f"{name} - truth")
+            ax2.plot(t, e, lw=0.8, color=line.get_color(), label=f"{name} - {truth_key}")
     ax.set_ylabel("SoC")
     names = [k for k in curves if k != truth_key]
     ax.set_title("Fig. 14: SoC, " + " vs ".join(names) if len(names) > 1 else "Fig. 14: estimated SoC")
     ax.grid(alpha=0.3)
     ax.legend()
     if ax2 is not None:
-        ax2.set_ylabel("SoC error")
+        ax2.set_ylabel("SoC error" if truth_key == "true SoC" else f"SoC - {truth_key}")
         ax2.grid(alpha=0.3)
         ax2.legend()
     (ax2 or ax).set_xlabel("time [min]")
@@ -196,8 +196,9 @@ def fig18_rmt(path, predictions: list[dict], true_fe_s=None, decision_t_s=None):
 
 def write_all(out: pathlib.Path, *, ocv, soc_svt, svt_v, eod_v, t_s, current_a, voltage_v, voltage_est_v,
               soc_curves: dict, soc_for_fig8, predictions: list[dict], soc_est_primary, true_fe_s=None,
-              pos_m=None, decision_t_s=None) -> list[str]:
-    """The paper's figure set; returns the file names written."""
+              pos_m=None, decision_t_s=None, soc_truth_key: str = "true SoC") -> list[str]:
+    """The paper's figure set; returns the file names written.  ``soc_truth_key`` names the
+    reference curve of Fig. 14 (the simulator's truth, or a log's own gauge)."""
     out = pathlib.Path(out)
     names = []
 
@@ -210,7 +211,7 @@ def write_all(out: pathlib.Path, *, ocv, soc_svt, svt_v, eod_v, t_s, current_a, 
     if pos_m is not None:
         fig12_path(n("fig12_path.png"), pos_m)
     fig13_current_voltage(n("fig13_current_voltage.png"), t_s, current_a, voltage_v, voltage_est_v)
-    fig14_soc(n("fig14_soc.png"), t_s, soc_curves)
+    fig14_soc(n("fig14_soc.png"), t_s, soc_curves, truth_key=soc_truth_key)
     fig15_fe(n("fig15_fe_predictions.png"), predictions, true_fe_s)
     fig16_17_curves(n("fig16_prediction_order1.png"), t_s, soc_est_primary, predictions, 1, soc_svt=soc_svt,
                     fig_no=16)

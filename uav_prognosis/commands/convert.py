@@ -30,7 +30,7 @@ def register(sub) -> None:
 
 
 def run(a) -> int:
-    log = read_log(a.input, a.format, a.topic, a.instance)
+    log = read_log(a.input, a.format, a.topic, a.instance, getattr(a, "columns", None))
     if a.cells is not None:
         if not 1 <= a.cells <= 24:
             raise ValueError(f"--cells = {a.cells} is out of range: allowed [1, 24]")

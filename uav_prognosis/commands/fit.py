@@ -68,7 +68,7 @@ def _write_atomic(path: pathlib.Path, text: str) -> None:
 
 
 def run(a) -> int:
-    log = read_log(a.input, a.format, a.topic, a.instance)
+    log = read_log(a.input, a.format, a.topic, a.instance, getattr(a, "columns", None))
     cells = a.cells or log.cells or 1
     pack = a.pack_cells or cells
     for n, name in ((cells, "--cells"), (pack, "--pack-cells")):

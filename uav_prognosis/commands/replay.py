@@ -32,11 +32,14 @@ from ..cli import UserError
 from ..core import chemistry
 from ..core.battery import OCV
 from ..core.params import BatteryParams, Config, ParameterError, load_config
+from ..core.metrics import gauge_step_times, soc_vs_gauge_steps
 from ..core.pipeline import run_offline
 from ..core.prognosis import EV_DECISION, svt_soc
 from ..logs import FORMATS, BatteryLog, read_log
 from ..report import dumps, staged_output, write_timeseries
 
+#: the log's own gauge in the figures (Fig. 14's reference panel: estimate - gauge)
+GAUGE_LABEL = "log's gauge"
 #: a sample is "at rest" when |I| is below this many amperes per Ah of capacity, or 0.5 A
 REST_C_RATE = 0.05
 REST_MIN_A = 0.5
@@ -48,6 +51,11 @@ def add_input_args(p) -> None:
     p.add_argument("--format", choices=FORMATS, help="input format (default: detected)")
     p.add_argument("--topic", help="rosbag2: the BatteryState topic (default: the only one)")
     p.add_argument("--instance", type=int, metavar="N", help="ulog/dataflash: battery instance (default: first)")
+    p.add_argument("--columns", metavar="MAP",
+                   help="CSV column mapping KEY=[-]COLUMN[*FACTOR],... with KEY time [s], voltage [V], current "
+                        "[A, discharge positive; '-' flips], gauge [%%], temperature [degC] or temperature_f, "
+                        "e.g. time=t_s,voltage=voltage_v,current=-current_a,gauge=percent (default: the "
+                        "detected dialect's columns)")
 
 
 def add_pack_args(p) -> None:
@@ -262,24 +270,49 @@ def replay_log(log: BatteryLog, cfg: Config, initial_soc: float, progress=None, 
         "warnings": list(log.warnings),
         "parameters": cfg.to_dict(),
     }
+    if log.gauge_soc is not None:
+        s["gauge"] = gauge_summary(log.t_s, run.soc, log.gauge_soc, log.gauge_source)
+    if log.temperature_c is not None:
+        tc = log.temperature_c[np.isfinite(log.temperature_c)]
+        s["temperature_c"] = {"first": float(tc[0]), "min": float(tc.min()), "max": float(tc.max())}
     return run, s
+
+
+def gauge_summary(t_s, soc, gauge, source: str | None) -> dict:
+    """The estimate against the log's own gauge at the gauge's 5 % steps (a reference, not a truth)."""
+    steps = gauge_step_times(t_s, gauge)
+    err = soc_vs_gauge_steps(t_s, soc, steps)
+    e = np.array([x for x in err.values() if x is not None])
+    g = gauge[np.isfinite(gauge)]
+    return {"source": source, "first": float(g[0]), "last": float(g[-1]),
+            "steps_pct": {str(k): round(v, 3) for k, v in steps.items()},
+            "soc_error_at_steps": {str(k): (None if v is None else round(v, 4)) for k, v in err.items()},
+            "worst_abs_error": float(np.max(np.abs(e))) if e.size else None,
+            "rms_error": float(np.sqrt(np.mean(e * e))) if e.size else None}
 
 
 def write_report(out, log: BatteryLog, cfg: Config, run, s: dict, figures: bool = True) -> None:
     with staged_output(out) as d:
         (d / "summary.json").write_text(dumps(s) + "\n")
-        write_timeseries(d / "timeseries.csv", {
-            "t_s": log.t_s, "current_a": log.current_a, "voltage_v": log.voltage_v,
-            "voltage_est_v": run.v_est, "soc_est": run.soc, "soc_est_std": np.sqrt(run.soc_var)})
+        cols = {"t_s": log.t_s, "current_a": log.current_a, "voltage_v": log.voltage_v,
+                "voltage_est_v": run.v_est, "soc_est": run.soc, "soc_est_std": np.sqrt(run.soc_var)}
+        if log.gauge_soc is not None:
+            cols["soc_gauge"] = log.gauge_soc  # the log's own battery gauge (reference)
+        if log.temperature_c is not None:
+            cols["temperature_c"] = log.temperature_c
+        write_timeseries(d / "timeseries.csv", cols)
         if figures:
             from .. import figures as F
             bp = cfg.battery
             preds = [p.to_dict() | {"_alpha": p.extra.get("_alpha")} for p in run.predictions]
             dec = next((e["t_s"] for e in s["events"] if e["name"] == EV_DECISION), None)
+            curves = {f"{run.kind.upper()} estimate": run.soc}
+            if log.gauge_soc is not None:
+                curves[GAUGE_LABEL] = log.gauge_soc
             F.write_all(d, ocv=OCV(bp), soc_svt=s["soc_svt"], svt_v=cfg.prognosis.svt_v_per_cell * bp.cells,
                         eod_v=bp.v_eod_per_cell * bp.cells, t_s=log.t_s, current_a=log.current_a,
                         voltage_v=log.voltage_v, voltage_est_v=run.v_est,
-                        soc_curves={f"{run.kind.upper()} estimate": run.soc}, soc_for_fig8=run.soc,
+                        soc_curves=curves, soc_for_fig8=run.soc, soc_truth_key=GAUGE_LABEL,
                         predictions=preds, soc_est_primary=run.soc, decision_t_s=dec)
 
 
@@ -295,7 +328,7 @@ def format_predictions(s: dict) -> str:
 
 
 def run(a) -> int:
-    log = read_log(a.input, a.format, a.topic, a.instance)
+    log = read_log(a.input, a.format, a.topic, a.instance, getattr(a, "columns", None))
     cfg, soc0, notes, src = prepare(log, a)
     log.warnings.extend(notes)
     for w in log.warnings:
@@ -320,6 +353,10 @@ def run(a) -> int:
               f"{b.cells}S {b.capacity_ah:g} Ah, initial SoC {soc0:.3f} ({src['initial_soc']})")
         print(format_predictions(s))
         print(f"final SoC {s['final_soc']:.3f}" if s["final_soc"] is not None else "no estimate")
+        g = s.get("gauge")
+        if g and g["worst_abs_error"] is not None:
+            print(f"against the log's gauge ({g['source']}, {100 * g['first']:.0f} -> {100 * g['last']:.0f} %) "
+                  f"at its 5 % steps: worst {g['worst_abs_error']:.3f}, RMS {g['rms_error']:.3f}")
         for e in s["events"]:
             print(f"event at {e['t_s']:7.1f} s: {e['name']}")
         if a.out:

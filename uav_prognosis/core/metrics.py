@@ -15,6 +15,38 @@ def relative_error(predicted, true) -> float:
     return (predicted - true) / true
 
 
+def gauge_step_times(t_s, gauge, step_pct: int = 5) -> dict[int, float]:
+    """{percent: first time the gauge (fraction 0..1) is at or below it} for the multiples of
+    ``step_pct`` from the first gauge reading down to the lowest (a DJI-style ``first_at_or_below``)."""
+    t = np.asarray(t_s, dtype=float)
+    g = np.asarray(gauge, dtype=float)
+    ok = np.isfinite(g) & np.isfinite(t)
+    t, g = t[ok], np.round(100.0 * g[ok], 6)
+    if not g.size:
+        return {}
+    out = {}
+    top = int(np.floor(g[0] / step_pct)) * step_pct
+    for p in range(top, -1, -step_pct):
+        hit = np.nonzero(g <= p)[0]
+        if not hit.size:
+            break
+        out[p] = float(t[hit[0]])
+    return out
+
+
+def soc_vs_gauge_steps(t_s, soc, steps: dict[int, float]) -> dict[int, float | None]:
+    """Estimate minus gauge at each gauge step time ({percent: error}, None before the first estimate)."""
+    t = np.asarray(t_s, dtype=float)
+    s = np.asarray(soc, dtype=float)
+    ok = np.isfinite(t) & np.isfinite(s)
+    t, s = t[ok], s[ok]
+    out = {}
+    for p, ts in steps.items():
+        k = int(np.searchsorted(t, ts, side="right")) - 1
+        out[p] = None if k < 0 else float(s[k] - p / 100.0)
+    return out
+
+
 # -- prognostics metrics (Saxena, Celaya, Saha, Saha, Goebel: "Metrics for offline evaluation of
 # prognostic performance", Int. J. of PHM 1(1), 2010) ------------------------------------------
 #

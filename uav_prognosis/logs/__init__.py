@@ -13,9 +13,14 @@ rosbag2       bag directory (sqlite3 or mcap) of BatteryState     negative disch
 ulog          PX4 ULog ``battery_status`` (pyulog)                positive discharging
 dataflash     ArduPilot ``.bin`` / text ``.log``, BAT or CURR      positive discharging
 airdata       DJI record exported by Airdata (CSV)                positive discharging
+dji           DJI battery records ``t_s,voltage_v,current_a,...``  negative discharging
+txtlog        TXTlogToCSVtool export (``CENTER_BATTERY.*``)        positive discharging
 csv           ``time_s,voltage_v,current_a``                      positive discharging
 lab           cycler CSV ``Time(s),Voltage(V),Current(A)``        negative discharging
 ============  ==================================================  ===================
+
+``columns`` (``--columns``, see :func:`uav_prognosis.logs.csvlog.parse_columns`) maps the
+columns of any CSV: ``time=t_s,voltage=voltage_v,current=-current_a,gauge=percent``.
 """
 from __future__ import annotations
 
@@ -23,7 +28,8 @@ import pathlib
 
 from .base import BatteryLog, LogError, finalize
 
-FORMATS = ("rosbag2", "ulog", "dataflash", "airdata", "csv", "lab")
+FORMATS = ("rosbag2", "ulog", "dataflash", "airdata", "dji", "txtlog", "csv", "lab")
+CSV_FORMATS = ("airdata", "dji", "txtlog", "csv", "lab")
 
 
 def detect_format(path) -> str:
@@ -57,12 +63,22 @@ def detect_format(path) -> str:
     if kind:
         return kind
     raise LogError(f"{p}: unknown log format (not a rosbag2, ULog, DataFlash log, or a CSV with "
-                   f"time_s,voltage_v,current_a / Airdata / cycler columns); name it with --format")
+                   f"time_s,voltage_v,current_a / Airdata / DJI / TXTlogToCSVtool / cycler columns); name it with "
+                   f"--format, or map the columns with --columns time=...,voltage=...,current=...")
 
 
-def read_log(path, fmt: str | None = None, topic: str | None = None, instance: int | None = None) -> BatteryLog:
+def read_log(path, fmt: str | None = None, topic: str | None = None, instance: int | None = None,
+             columns=None) -> BatteryLog:
     """Read any supported log; raises :class:`LogError` (a ValueError) with one clear line."""
     p = pathlib.Path(path)
+    if fmt is None and columns:
+        # a column mapping reads any CSV: the detected dialect if there is one, else plain
+        try:
+            fmt = detect_format(p)
+        except LogError as e:
+            if not p.is_file() or "unknown log format" not in str(e):
+                raise
+            fmt = "csv"
     if fmt is None:
         fmt = detect_format(p)
     elif not p.exists():
@@ -73,6 +89,8 @@ def read_log(path, fmt: str | None = None, topic: str | None = None, instance: i
         raise LogError(f"--topic applies to rosbag2 input, not {fmt}")
     if instance is not None and fmt not in ("ulog", "dataflash"):
         raise LogError(f"--instance applies to ulog and dataflash input, not {fmt}")
+    if columns and fmt not in CSV_FORMATS:
+        raise LogError(f"--columns applies to CSV input ({', '.join(CSV_FORMATS)}), not {fmt}")
     if fmt == "rosbag2":
         from .rosbag import read_bag
         return read_bag(p, topic)
@@ -85,7 +103,7 @@ def read_log(path, fmt: str | None = None, topic: str | None = None, instance: i
     from . import csvlog
     if p.is_dir():
         raise LogError(f"{p}: a directory, not a {fmt} file")
-    return {"airdata": csvlog.read_airdata, "csv": csvlog.read_plain_csv, "lab": csvlog.read_lab_csv}[fmt](p)
+    return csvlog.READERS[fmt](p, columns)
 
 
-__all__ = ["BatteryLog", "LogError", "FORMATS", "detect_format", "read_log", "finalize"]
+__all__ = ["BatteryLog", "LogError", "FORMATS", "CSV_FORMATS", "detect_format", "read_log", "finalize"]

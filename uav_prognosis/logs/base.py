@@ -4,7 +4,12 @@ Every reader returns a :class:`BatteryLog`: float arrays ``t_s`` (seconds since 
 first kept sample, strictly increasing), ``voltage_v`` (pack voltage) and
 ``current_a`` (**discharge positive**, the core's convention, whatever the file
 uses), plus what the log says about the pack (cells, capacity, chemistry) and the
-warnings raised while reading it.  Rows that cannot be used (non-finite values,
+warnings raised while reading it.  Where the log has them, ``gauge_soc`` (the
+log's own battery gauge as a fraction 0..1: Airdata ``battery_percent``, DJI
+``percent`` / ``relativeCapacity``, PX4 ``remaining``, ArduPilot ``RemPct``,
+BatteryState ``percentage``; NaN where unknown) is carried as a *reference* drawn
+beside the estimate, never fed to it, and ``temperature_c`` (battery temperature
+[°C], NaN where unknown) is what the estimator's temperature-dependent resistance uses.  Rows that cannot be used (non-finite values,
 time not increasing, a sensor reporting "unknown") are dropped and *counted*;
 a log with nothing usable left raises :class:`LogError` with one clear sentence.
 """
@@ -44,6 +49,9 @@ class BatteryLog:
     soh: float | None = None  # full-charge / design capacity, if the log states both
     chemistry: str | None = None  # "lipo", "lihv", "liion" if the log says
     cell_voltage_v: np.ndarray | None = None  # (n, cells), if the log has per-cell voltages
+    gauge_soc: np.ndarray | None = None  # the log's own battery gauge, fraction 0..1 (NaN unknown)
+    gauge_source: str | None = None  # the field it came from
+    temperature_c: np.ndarray | None = None  # battery temperature [degC] (NaN unknown)
     warnings: list[str] = field(default_factory=list)
     dropped: Counter = field(default_factory=Counter)
     info: dict = field(default_factory=dict)  # format-specific details (topic, instance, ...)
@@ -64,11 +72,13 @@ class BatteryLog:
         return {"format": self.format, "source": self.source, "samples": len(self),
                 "duration_s": self.duration_s, "t0_s": self.t0_s, "cells": self.cells,
                 "capacity_ah": self.capacity_ah, "soh": self.soh, "chemistry": self.chemistry,
-                "dropped": dict(self.dropped), "warnings": list(self.warnings), **self.info}
+                "dropped": dict(self.dropped), "warnings": list(self.warnings),
+                "gauge": self.gauge_source, "temperature": self.temperature_c is not None, **self.info}
 
 
 def finalize(t, v, i, *, fmt: str, source: str, sign: float = 1.0, valid=None,
-             drop_reason: str = "bad_current", warnings=None, cell_voltage=None, **meta) -> BatteryLog:
+             drop_reason: str = "bad_current", warnings=None, cell_voltage=None, gauge=None,
+             gauge_source: str | None = None, temperature_c=None, **meta) -> BatteryLog:
     """Clean raw arrays into a :class:`BatteryLog`.
 
     ``sign`` converts the file's current to discharge positive (-1 for files that
@@ -76,6 +86,9 @@ def finalize(t, v, i, *, fmt: str, source: str, sign: float = 1.0, valid=None,
     format itself flags as unusable, counted under ``drop_reason``.  Rows are kept in
     file order; a row whose time is not after the last kept one is dropped (time
     going backwards), never reordered: sorting would silently splice two recordings.
+    ``gauge`` (fraction 0..1) and ``temperature_c`` are optional per-row arrays; values
+    outside [0, 1] (resp. [-60, 150] degC) are unknown markers and become NaN; an
+    array with no known value at all is left out.
     """
     t = np.asarray(t, dtype=float).ravel()
     v = np.asarray(v, dtype=float).ravel()
@@ -130,6 +143,21 @@ def finalize(t, v, i, *, fmt: str, source: str, sign: float = 1.0, valid=None,
     cv = None
     if cell_voltage is not None:
         cv = np.asarray(cell_voltage, dtype=float)[keep]
+    g = _optional(gauge, keep, 0.0, 1.0)
+    tc = _optional(temperature_c, keep, -60.0, 150.0)
     t0 = float(t[0])
     return BatteryLog(t - t0, v, i, fmt, source, t0_s=t0, warnings=warns, dropped=dropped,
-                      cell_voltage_v=cv, **meta)
+                      cell_voltage_v=cv, gauge_soc=g, gauge_source=gauge_source if g is not None else None,
+                      temperature_c=tc, **meta)
+
+
+def _optional(x, keep, lo: float, hi: float) -> np.ndarray | None:
+    """A per-row optional signal on the kept rows, out-of-range values as NaN; None if all unknown."""
+    if x is None:
+        return None
+    a = np.asarray(x, dtype=float).ravel()
+    if len(a) != len(keep):
+        raise LogError(f"an optional column has {len(a)} rows, the log {len(keep)}")
+    a = a[keep].copy()
+    a[~np.isfinite(a) | (a < lo) | (a > hi)] = np.nan
+    return a if np.isfinite(a).any() else None

@@ -133,7 +133,12 @@ def read_dataflash(path, instance: int | None = None) -> BatteryLog:
         kind = "BAT" if typ.startswith("BAT") else "CURR"
         tot = getattr(m, "CurrTot", None)
         tot = float(tot) if isinstance(tot, (int, float)) else np.nan
-        rows.setdefault((kind, inst), []).append((pos, t, volt, curr, tot))
+        # BAT.RemPct: the autopilot's remaining-capacity gauge [%]; BAT.Temp [degC] (0 = no sensor)
+        rem = getattr(m, "RemPct", None)
+        rem = float(rem) if isinstance(rem, (int, float)) else np.nan
+        tmp = getattr(m, "Temp", None)
+        tmp = float(tmp) if isinstance(tmp, (int, float)) and tmp != 0 else np.nan
+        rows.setdefault((kind, inst), []).append((pos, t, volt, curr, tot, rem, tmp))
     if not rows:
         raise LogError(f"{path}: the DataFlash log has no BAT or CURR messages")
     kinds = {k for k, _ in rows}
@@ -152,7 +157,7 @@ def read_dataflash(path, instance: int | None = None) -> BatteryLog:
     else:
         raise LogError(f"{path}: no {kind} instance {instance} (the log has {insts})")
     a = np.array(rows[(kind, inst)], dtype=float)
-    p, t, v, i, tot = a[:, 0], a[:, 1], a[:, 2], a[:, 3], a[:, 4]
+    p, t, v, i, tot, rem, tmp = (a[:, k] for k in range(7))
     time_source = "TimeUS/TimeMS of the battery rows"
     if np.all(np.isnan(t)):
         t, note = derive_time(p, timed, path, i, tot)
@@ -160,6 +165,7 @@ def read_dataflash(path, instance: int | None = None) -> BatteryLog:
         time_source = "derived from GPS Time"
     cap = params.get("BATT_CAPACITY" if inst == 0 else f"BATT{inst + 1}_CAPACITY")
     return finalize(t, v, i, fmt="dataflash", source=str(path), warnings=warnings,
+                    gauge=rem / 100.0, gauge_source="BAT.RemPct", temperature_c=tmp,
                     capacity_ah=float(cap) / 1000.0 if cap and cap > 0 else None,
                     info={"message": kind, "instance": inst, "time_source": time_source})
 

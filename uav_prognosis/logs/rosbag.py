@@ -66,6 +66,19 @@ def fast_decode_ns(raw) -> tuple[int, float, float]:
     return sec * 1_000_000_000 + nsec, v, i
 
 
+def fast_decode_extra(raw) -> tuple[float, float]:
+    """(temperature, percentage) of a little-endian CDR BatteryState.
+
+    After the header the message is voltage, temperature, current, charge, capacity,
+    design_capacity, percentage (float32 each)."""
+    _sec, _nsec, slen = _HEAD.unpack_from(raw, 4)
+    off = 16 + slen
+    off += (-(off - 4)) & 3
+    temp, = struct.unpack_from("<f", raw, off + 4)
+    pct, = struct.unpack_from("<f", raw, off + 24)
+    return temp, pct
+
+
 def fast_decode(raw) -> tuple[float, float, float]:
     """(stamp_s, voltage, current): :func:`fast_decode_ns` with the stamp in seconds."""
     ns, v, i = fast_decode_ns(raw)
@@ -179,6 +192,8 @@ def _read_messages(stream, n: int, d, topic, storage) -> BatteryLog:
     recv = np.empty(n, dtype=np.int64)
     volt = np.empty(n)
     curr = np.empty(n)
+    temp = np.empty(n)
+    pct = np.empty(n)
     k = 0
     first = None
     use_fast = True
@@ -187,7 +202,8 @@ def _read_messages(stream, n: int, d, topic, storage) -> BatteryLog:
     try:
         for t_ns, raw in stream:
             if k >= n:  # msgcount in the metadata was short: grow
-                stamp, recv, volt, curr = (np.resize(a, 2 * n + 16) for a in (stamp, recv, volt, curr))
+                stamp, recv, volt, curr, temp, pct = (np.resize(a, 2 * n + 16)
+                                                      for a in (stamp, recv, volt, curr, temp, pct))
                 n = len(stamp)
             if first is None:
                 first = deser(raw, BATTERY_STATE)
@@ -195,15 +211,17 @@ def _read_messages(stream, n: int, d, topic, storage) -> BatteryLog:
             if use_fast and k < 16:
                 m = deser(raw, BATTERY_STATE) if k else first
                 ref = (m.header.stamp.sec * 1_000_000_000 + m.header.stamp.nanosec, m.voltage, m.current)
-                got = fast_decode_ns(raw)
+                ref += (m.temperature, m.percentage)
+                got = fast_decode_ns(raw) + fast_decode_extra(raw)
                 if not all(a == b or (math.isnan(a) and math.isnan(b)) for a, b in zip(got, ref)):
                     use_fast = False
             if use_fast:
                 stamp[k], volt[k], curr[k] = fast_decode_ns(raw)
+                temp[k], pct[k] = fast_decode_extra(raw)
             else:
                 m = deser(raw, BATTERY_STATE)
                 stamp[k] = m.header.stamp.sec * 1_000_000_000 + m.header.stamp.nanosec
-                volt[k], curr[k] = m.voltage, m.current
+                volt[k], curr[k], temp[k], pct[k] = m.voltage, m.current, m.temperature, m.percentage
             recv[k] = t_ns
             k += 1
     except LogError:
@@ -213,7 +231,7 @@ def _read_messages(stream, n: int, d, topic, storage) -> BatteryLog:
             raise LogError(f"{d}: cannot read messages of {topic} ({type(e).__name__}: {str(e)[:160]})") from None
         warnings.append(f"the bag is damaged after {k} messages of {topic} ({type(e).__name__}); "
                         f"using those {k}")
-    stamp, recv, volt, curr = stamp[:k], recv[:k], volt[:k], curr[:k]
+    stamp, recv, volt, curr, temp, pct = stamp[:k], recv[:k], volt[:k], curr[:k], temp[:k], pct[:k]
     if k == 0:
         raise LogError(f"{d}: the topic {topic} has no messages")
     if np.all(stamp == 0):
@@ -234,7 +252,8 @@ def _read_messages(stream, n: int, d, topic, storage) -> BatteryLog:
             meta["chemistry"] = chem
     # seconds from the first stamp, divided as the nodes do (ros_conversions.rel_s): same floats
     log = finalize((stamp - ns0) / 1e9, volt, curr, fmt="rosbag2", source=str(d), sign=-1.0,
-                   warnings=warnings, info={"topic": topic, "storage": storage}, **meta)
+                   warnings=warnings, info={"topic": topic, "storage": storage},
+                   gauge=pct, gauge_source="BatteryState.percentage", temperature_c=temp, **meta)
     log.t0_s += ns0 * 1e-9
     log.t0_is_epoch = bool(log.t0_s > 1e8)
     return log
@@ -261,6 +280,9 @@ def battery_messages(log: BatteryLog, frame_id: str = "battery", chemistry: str 
     cap = log.capacity_ah if log.capacity_ah else nan
     full = cap * log.soh if (log.capacity_ah and log.soh) else nan
     tech = TECHNOLOGY.get(chemistry or log.chemistry or "", 0)
+    # the log's own gauge and temperature go out as percentage / temperature (NaN: unknown)
+    temp = log.temperature_c if log.temperature_c is not None else np.full(len(log), nan)
+    pct = log.gauge_soc if log.gauge_soc is not None else np.full(len(log), nan)
     stamps_ns = np.round(log.stamps_s * 1e9).astype(np.int64)
     if len(stamps_ns) and stamps_ns[0] < 0:
         raise LogError(f"{log.source}: the first sample is at {log.stamps_s[0]:.3f} s, before time 0; "
@@ -274,8 +296,8 @@ def battery_messages(log: BatteryLog, frame_id: str = "battery", chemistry: str 
         i = float(log.current_a[k])
         status = 2 if i > 0 else (1 if i < 0 else 3)  # DISCHARGING / CHARGING / NOT_CHARGING
         msg = B(header=H(stamp=T(sec=ns // 1_000_000_000, nanosec=ns % 1_000_000_000), frame_id=frame_id),
-                voltage=float(log.voltage_v[k]), temperature=nan, current=-i, charge=nan, capacity=full,
-                design_capacity=cap, percentage=nan, power_supply_status=status, power_supply_health=0,
+                voltage=float(log.voltage_v[k]), temperature=float(temp[k]), current=-i, charge=nan,
+                capacity=full, design_capacity=cap, percentage=float(pct[k]), power_supply_status=status, power_supply_health=0,
                 power_supply_technology=tech, present=True,
                 cell_voltage=_float32_array(cv[k]) if cv is not None else nan_cells,
                 cell_temperature=empty, location="", serial_number="")

@@ -5,7 +5,8 @@ discharge positive; PX4 marks an unknown current with -1 and an unknown voltage
 with 0, and ``connected`` is false before a pack is detected: such rows are dropped
 and counted.  Each battery is one ``multi_id`` instance (``--instance N``);
 ``cell_count`` and ``capacity`` (mAh) come from the messages, or from the
-``BATn_N_CELLS`` / ``BATn_CAPACITY`` parameters.
+``BATn_N_CELLS`` / ``BATn_CAPACITY`` parameters; ``remaining`` is the gauge and
+``temperature`` the battery temperature.
 """
 from __future__ import annotations
 
@@ -71,7 +72,11 @@ def read_ulog(path, instance: int | None = None) -> BatteryLog:
     keys = [k for k in (f"voltage_cell_v[{j}]" for j in range(32)) if k in f]
     if keys and n_cells:
         cell_v = np.column_stack([f[k].astype(float) for k in keys[:n_cells]])
+    # remaining: PX4's own gauge 0..1 (-1 unknown); temperature [degC] (NaN unknown)
+    rem = f["remaining"].astype(float) if "remaining" in f else None
+    tmp = f["temperature"].astype(float) if "temperature" in f else None
     log = finalize(t, v, i, fmt="ulog", source=str(path), valid=valid, drop_reason="bad_current",
+                   gauge=rem, gauge_source="battery_status.remaining", temperature_c=tmp,
                    warnings=warnings, cell_voltage=cell_v, cells=n_cells,
                    capacity_ah=cap_mah / 1000.0 if cap_mah else None,
                    info={"instance": int(d.multi_id), "instances": ids})
