@@ -69,8 +69,28 @@ def detect_format(path) -> str:
 
 def read_log(path, fmt: str | None = None, topic: str | None = None, instance: int | None = None,
              columns=None) -> BatteryLog:
-    """Read any supported log; raises :class:`LogError` (a ValueError) with one clear line."""
-    p = pathlib.Path(path)
+    """Read any supported log; raises :class:`LogError` (a ValueError) with one clear line.
+
+    ``path`` may also be ``-`` (standard input), a pipe or a FIFO: such a stream is read
+    once into a temporary file (:mod:`.source`), so detection loses nothing.
+    """
+    from .source import display_name, local_path
+    if fmt is not None and fmt not in FORMATS:
+        raise LogError(f"--format {fmt!r}: allowed {', '.join(FORMATS)}")
+    name = display_name(path)
+    with local_path(path) as p:
+        try:
+            log = _read_local(p, fmt, topic, instance, columns)
+        except LogError as e:
+            if str(p) != name:  # a stream's temporary copy: name what the user gave
+                raise LogError(str(e).replace(str(p), name)) from None
+            raise
+        if str(p) != name:
+            log.source = name
+        return log
+
+
+def _read_local(p: pathlib.Path, fmt, topic, instance, columns) -> BatteryLog:
     if fmt is None and columns:
         # a column mapping reads any CSV: the detected dialect if there is one, else plain
         try:
@@ -81,10 +101,6 @@ def read_log(path, fmt: str | None = None, topic: str | None = None, instance: i
             fmt = "csv"
     if fmt is None:
         fmt = detect_format(p)
-    elif not p.exists():
-        raise LogError(f"{p}: no such file or directory")
-    if fmt not in FORMATS:
-        raise LogError(f"--format {fmt!r}: allowed {', '.join(FORMATS)}")
     if topic is not None and fmt != "rosbag2":
         raise LogError(f"--topic applies to rosbag2 input, not {fmt}")
     if instance is not None and fmt not in ("ulog", "dataflash"):

@@ -78,7 +78,8 @@ class BatteryLog:
 
 def finalize(t, v, i, *, fmt: str, source: str, sign: float = 1.0, valid=None,
              drop_reason: str = "bad_current", warnings=None, cell_voltage=None, gauge=None,
-             gauge_source: str | None = None, temperature_c=None, **meta) -> BatteryLog:
+             gauge_source: str | None = None, temperature_c=None, owned: bool = False,
+             **meta) -> BatteryLog:
     """Clean raw arrays into a :class:`BatteryLog`.
 
     ``sign`` converts the file's current to discharge positive (-1 for files that
@@ -89,10 +90,16 @@ def finalize(t, v, i, *, fmt: str, source: str, sign: float = 1.0, valid=None,
     ``gauge`` (fraction 0..1) and ``temperature_c`` are optional per-row arrays; values
     outside [0, 1] (resp. [-60, 150] degC) are unknown markers and become NaN; an
     array with no known value at all is left out.
+    ``owned``: the arrays are the reader's own scratch and may be modified in place (saves
+    a copy of each on logs of millions of rows).
     """
-    t = np.asarray(t, dtype=float).ravel()
-    v = np.asarray(v, dtype=float).ravel()
-    i = np.asarray(i, dtype=float).ravel() * sign
+    # contiguous float64 copies only where needed (a reader's fresh column is used as is)
+    t_in = t
+    t = np.ascontiguousarray(t, dtype=float).ravel()
+    v = np.ascontiguousarray(v, dtype=float).ravel()
+    i = np.ascontiguousarray(i, dtype=float).ravel()
+    if sign != 1.0:
+        i = i * sign
     if not (len(t) == len(v) == len(i)):
         raise LogError(f"{source}: time, voltage and current have different lengths "
                        f"({len(t)}, {len(v)}, {len(i)})")
@@ -114,13 +121,21 @@ def finalize(t, v, i, *, fmt: str, source: str, sign: float = 1.0, valid=None,
     drop(~np.isfinite(t), "bad_time")
     drop(~np.isfinite(v) | (v <= 0.0), "bad_voltage")
     if not np.any(np.isfinite(i) & keep):
+        if not np.any(keep):
+            why = ", ".join(f"{c} {DROP_REASONS.get(k, k)}" for k, c in dropped.items())
+            raise LogError(f"{source}: no usable battery samples ({why})")
         raise LogError(f"{source}: the current has no finite values in {n_in} rows; "
                        f"the estimator needs the battery current")
     drop(~np.isfinite(i), "bad_current")
-    # time going backwards: keep only rows after the running maximum of kept times
-    tk = np.where(keep, t, -np.inf)
-    prev_max = np.maximum.accumulate(np.concatenate(([-np.inf], tk[:-1])))
-    drop(t <= prev_max, "time_backwards")
+    # time going backwards: keep only rows after the running maximum of the kept times before
+    # them (one scratch array, no concatenation: this runs on logs of tens of millions of rows)
+    run_max = np.where(keep, t, -np.inf)
+    np.maximum.accumulate(run_max, out=run_max)
+    back = np.zeros(n_in, dtype=bool)
+    np.less_equal(t[1:], run_max[:-1], out=back[1:])
+    del run_max
+    drop(back, "time_backwards")
+    del back
     n_keep = int(np.count_nonzero(keep))
     if n_keep == 0:
         why = ", ".join(f"{c} {DROP_REASONS.get(k, k)}" for k, c in dropped.items())
@@ -134,7 +149,10 @@ def finalize(t, v, i, *, fmt: str, source: str, sign: float = 1.0, valid=None,
     if dropped:
         why = ", ".join(f"{c} {DROP_REASONS.get(k, k)}" for k, c in sorted(dropped.items()))
         warns.append(f"dropped {sum(dropped.values())} of {n_in} rows: {why}")
-    t, v, i = t[keep], v[keep], i[keep]
+    own_t = owned or (t is not t_in and t.base is None)  # not the caller's: shift in place
+    if n_keep < n_in:
+        t, v, i = t[keep], v[keep], i[keep]
+        own_t = True
     frac_neg = float(np.mean(i < -0.05 * max(1.0, float(np.max(np.abs(i))))))
     if frac_neg > 0.5:
         warns.append(f"the current is negative (charging) in {100 * frac_neg:.0f}% of the samples; "
@@ -142,11 +160,14 @@ def finalize(t, v, i, *, fmt: str, source: str, sign: float = 1.0, valid=None,
                      f"check the sign convention of this file")
     cv = None
     if cell_voltage is not None:
-        cv = np.asarray(cell_voltage, dtype=float)[keep]
+        cv = np.asarray(cell_voltage, dtype=float)
+        if n_keep < n_in:
+            cv = cv[keep]
     g = _optional(gauge, keep, 0.0, 1.0)
     tc = _optional(temperature_c, keep, -60.0, 150.0)
     t0 = float(t[0])
-    return BatteryLog(t - t0, v, i, fmt, source, t0_s=t0, warnings=warns, dropped=dropped,
+    t = np.subtract(t, t0, out=t) if own_t else t - t0
+    return BatteryLog(t, v, i, fmt, source, t0_s=t0, warnings=warns, dropped=dropped,
                       cell_voltage_v=cv, gauge_soc=g, gauge_source=gauge_source if g is not None else None,
                       temperature_c=tc, **meta)
 

@@ -19,9 +19,10 @@
 - ``lab``: battery-cycler exports (Arbin style, e.g. the Nissan Leaf HPPC data):
   ``Time(s)``, ``Voltage(V)``, ``Current(A)`` with discharge **negative**.
 
-The fast path is ``numpy.loadtxt`` on the needed columns; a file it cannot parse
-(a truncated last line, text in a number column) is re-read row by row with the
-``csv`` module, and the rows that do not parse are dropped and counted.
+The file is read in one pass, in blocks of about a million rows (``numpy.loadtxt`` on
+the needed columns), so memory stays bounded; a block it cannot parse (a truncated last
+line, text in a number column) is re-read row by row with the ``csv`` module, and the
+rows that do not parse are dropped and counted.
 
 Any other CSV reads with a column mapping (``--columns``, :func:`parse_columns`):
 ``time=t_s,voltage=voltage_v,current=-current_a,gauge=percent,temperature=temp_c``;
@@ -30,7 +31,9 @@ a mapping also overrides single columns of a detected dialect.
 from __future__ import annotations
 
 import csv
+import itertools
 import math
+import os
 import pathlib
 import warnings
 
@@ -110,12 +113,21 @@ def parse_columns(spec: str) -> dict[str, tuple[str, float]]:
     return out
 
 
+#: a header line longer than this is not a CSV header (and would overflow the csv module's field limit)
+MAX_HEADER_BYTES = 64 * 1024
+#: rows parsed per block: memory stays bounded however long the file is
+CHUNK_ROWS = 1 << 20
+
+
 def read_header(path: pathlib.Path) -> list[str]:
     try:
         with open(path, newline="", encoding="utf-8-sig", errors="replace") as f:
-            line = f.readline()
+            line = f.readline(MAX_HEADER_BYTES + 1)
     except OSError as e:
         raise LogError(f"{path}: {e.strerror or e}") from None
+    if len(line) > MAX_HEADER_BYTES and not line.endswith("\n"):
+        raise LogError(f"{path}: the first line is longer than {MAX_HEADER_BYTES // 1024} KiB; "
+                       f"not a CSV header")
     return [c.strip() for c in next(csv.reader([line]), [])]
 
 
@@ -144,33 +156,62 @@ def _to_float(s: str) -> float:
 
 
 def load_columns(path: pathlib.Path, cols: list[int], ncols: int) -> tuple[np.ndarray, int]:
-    """The given columns as an (n, len(cols)) float array, and the number of malformed rows dropped."""
+    """The given columns as an (n, len(cols)) float array, and the number of malformed rows dropped.
+
+    The file is parsed in blocks of :data:`CHUNK_ROWS` lines (``numpy.loadtxt``, fast); a
+    block it cannot parse (a truncated line, text in a number column) is re-read row by
+    row with the ``csv`` module and its bad rows are dropped and counted.  Peak memory is
+    the result plus one block.
+    """
+    out, n, bad = None, 0, 0
     try:
-        with warnings.catch_warnings():
-            warnings.simplefilter("ignore", UserWarning)  # "input contained no data": reported below
-            # the header (and a BOM) is on the skipped first line; numpy's own decoding is 3x
-            # faster than an explicit encoding
-            data = np.loadtxt(path, delimiter=",", skiprows=1, usecols=cols, ndmin=2, dtype=float)
-        return data, 0
-    except ValueError:
-        pass  # malformed rows somewhere: slow path below
+        size = os.path.getsize(path)
+        with open(path, newline="", encoding="utf-8-sig", errors="replace") as f:
+            f.readline(MAX_HEADER_BYTES + 1)  # the header (checked by read_header)
+            while True:
+                lines = list(itertools.islice(f, CHUNK_ROWS))
+                if not lines:
+                    break
+                if out is None:  # size the result from the first block's bytes per row
+                    per_row = max(1.0, sum(map(len, lines)) / len(lines))
+                    out = np.empty((int(size / per_row * 1.05) + len(lines), len(cols)), order="F")
+                block, b = _parse_block(lines, cols, ncols)
+                del lines
+                bad += b
+                m = block.shape[0]
+                if n + m > out.shape[0]:  # longer rows later on: grow (rare)
+                    grown = np.empty((max(2 * out.shape[0], n + m), len(cols)), order="F")
+                    grown[:n] = out[:n]
+                    out = grown
+                out[n:n + m] = block
+                n += m
     except OSError as e:
         raise LogError(f"{path}: {e.strerror or e}") from None
+    if out is None:
+        return np.empty((0, len(cols))), bad
+    return out[:n], bad  # each column of the F-ordered result stays contiguous
+
+
+def _parse_block(lines: list[str], cols: list[int], ncols: int) -> tuple[np.ndarray, int]:
+    try:
+        with warnings.catch_warnings():
+            warnings.simplefilter("ignore", UserWarning)  # "input contained no data": blank lines
+            return np.loadtxt(lines, delimiter=",", usecols=cols, ndmin=2, dtype=float), 0
+    except ValueError:
+        pass  # malformed rows somewhere in this block: row by row
     rows, bad = [], 0
-    with open(path, newline="", encoding="utf-8-sig", errors="replace") as f:
-        r = csv.reader(f)
-        next(r, None)
-        for rec in r:
-            if not rec or (len(rec) == 1 and not rec[0].strip()):
-                continue
-            if len(rec) < ncols and max(cols) >= len(rec):
-                bad += 1
-                continue
-            try:
-                rows.append([_to_float(rec[c]) for c in cols])
-            except ValueError:
-                bad += 1
-    return (np.array(rows, dtype=float).reshape(-1, len(cols)), bad)
+    csv.field_size_limit(max(csv.field_size_limit(), 1 << 24))
+    for rec in csv.reader(lines):
+        if not rec or (len(rec) == 1 and not rec[0].strip()):
+            continue
+        if len(rec) < ncols and max(cols) >= len(rec):
+            bad += 1
+            continue
+        try:
+            rows.append([_to_float(rec[c]) for c in cols])
+        except (ValueError, IndexError):
+            bad += 1
+    return np.array(rows, dtype=float).reshape(-1, len(cols)), bad
 
 
 def read_csv_log(path, fmt: str, columns: dict | str | None = None) -> BatteryLog:
@@ -215,7 +256,11 @@ def read_csv_log(path, fmt: str, columns: dict | str | None = None) -> BatteryLo
     data, bad = load_columns(path, cols, len(header))
     if data.shape[0] == 0:
         raise LogError(f"{path}: no data rows in the {fmt} CSV")
-    col = {k: data[:, n] * want[k][1] for n, k in enumerate(keys)}
+    col = {}
+    for n, k in enumerate(keys):  # scaled in place: columns of a big log are not copied
+        if want[k][1] != 1.0:
+            data[:, n] *= want[k][1]
+        col[k] = data[:, n]
     warnings = []
     if bad:
         warnings.append(f"skipped {bad} malformed row(s) (wrong number of fields or not a number)")
@@ -239,7 +284,7 @@ def read_csv_log(path, fmt: str, columns: dict | str | None = None) -> BatteryLo
                    sign=1.0 if "current" in columns else sign,
                    warnings=warnings, cell_voltage=cv,
                    gauge=col["gauge"] / 100.0 if "gauge" in col else None, gauge_source=gauge_src,
-                   temperature_c=temp, **meta)
+                   temperature_c=temp, owned=True, **meta)
     if columns:
         log.info["columns"] = {k: (("-" if f < 0 else "") + c + (f"*{abs(f):g}" if abs(f) != 1 else ""))
                                for k, (c, f) in columns.items()}

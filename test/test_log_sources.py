@@ -1,0 +1,123 @@
+"""Logs from streams and big files: one pass, nothing lost, bounded memory, clear refusals."""
+from __future__ import annotations
+
+import os
+import pathlib
+import subprocess
+import sys
+import threading
+
+import numpy as np
+import pytest
+
+from uav_prognosis.logs import LogError, csvlog, read_log
+
+REPO = pathlib.Path(__file__).resolve().parents[1]
+
+
+def _write_csv(path: pathlib.Path, n: int = 5000, bad_rows=()) -> None:
+    t = np.arange(n) * 0.1
+    v = 16.8 - 2.0 * t / t[-1]
+    i = 10.0 + np.sin(t)
+    with open(path, "w") as f:
+        f.write("time_s,voltage_v,current_a\n")
+        for k in range(n):
+            if k in bad_rows:
+                f.write(f"{t[k]:.1f},oops,{i[k]:.4f}\n")
+            else:
+                f.write(f"{t[k]:.1f},{v[k]:.4f},{i[k]:.4f}\n")
+
+
+def _cli(args, stdin=None, env=None, timeout=60):
+    e = dict(os.environ, PYTHONPATH=str(REPO), **(env or {}))
+    return subprocess.run([sys.executable, "-m", "uav_prognosis.cli", *args], input=stdin,
+                          capture_output=True, timeout=timeout, env=e)
+
+
+def test_blocks_give_the_same_log_as_one_read(tmp_path, monkeypatch):
+    p = tmp_path / "f.csv"
+    _write_csv(p, 5000, bad_rows={17, 4000})
+    whole = read_log(p)
+    monkeypatch.setattr(csvlog, "CHUNK_ROWS", 7)  # 715 blocks, two of them with a bad row
+    blocks = read_log(p)
+    assert len(whole) == len(blocks) == 4998
+    np.testing.assert_array_equal(whole.t_s, blocks.t_s)
+    np.testing.assert_array_equal(whole.voltage_v, blocks.voltage_v)
+    np.testing.assert_array_equal(whole.current_a, blocks.current_a)
+    assert any("skipped 2 malformed" in w for w in blocks.warnings)
+
+
+def test_stdin_and_pipes_lose_nothing(tmp_path):
+    p = tmp_path / "f.csv"
+    _write_csv(p, 3000)
+    data = p.read_bytes()
+    assert len(data) > 8192 * 4  # more than any detection peek
+    args = ["--capacity-ah", "5", "--cells", "4", "--json"]
+    ref = _cli(["replay", str(p), *args])
+    assert ref.returncode == 0, ref.stderr
+    for spec in (["-"], ["/dev/stdin"], ["/dev/stdin", "--format", "csv"]):
+        r = _cli(["replay", *spec, *args], stdin=data)
+        assert r.returncode == 0, r.stderr
+        import json
+        a, b = json.loads(ref.stdout), json.loads(r.stdout)
+        assert a["samples"] == b["samples"] == 3000
+        assert a["predictions"] == b["predictions"]
+        assert a["events"] == b["events"]
+
+
+def test_fifo_with_a_writer_is_read_whole(tmp_path):
+    p = tmp_path / "f.csv"
+    _write_csv(p, 2000)
+    fifo = tmp_path / "fifo"
+    os.mkfifo(fifo)
+
+    def writer():
+        with open(fifo, "wb") as f:
+            f.write(p.read_bytes())
+
+    th = threading.Thread(target=writer)
+    th.start()
+    log = read_log(fifo)
+    th.join(10)
+    assert len(log) == 2000 and log.source == str(fifo)
+
+
+def test_fifo_without_writer_times_out(tmp_path):
+    fifo = tmp_path / "fifo"
+    os.mkfifo(fifo)
+    r = _cli(["replay", str(fifo), "--capacity-ah", "5"], env={"UAV_PROGNOSIS_STREAM_TIMEOUT_S": "1"},
+             timeout=30)
+    assert r.returncode == 2
+    err = r.stderr.decode().strip().splitlines()
+    assert len(err) == 1 and "no data arrived for 1 s" in err[0]
+
+
+def test_devices_and_empty_streams_are_refused():
+    r = _cli(["replay", "/dev/zero", "--capacity-ah", "5"], timeout=30)
+    assert r.returncode == 2 and b"a device, not a log" in r.stderr
+    r = _cli(["replay", "-", "--capacity-ah", "5"], stdin=b"")
+    assert r.returncode == 2 and b"the stream is empty" in r.stderr
+
+
+def test_stream_size_cap(tmp_path):
+    r = _cli(["replay", "-", "--capacity-ah", "5"], stdin=b"time_s,voltage_v,current_a\n" + b"1,2,3\n" * 1000,
+             env={"UAV_PROGNOSIS_MAX_STREAM_BYTES": "1000"})
+    assert r.returncode == 2 and b"longer than" in r.stderr
+
+
+def test_long_first_line_is_an_error_not_a_traceback(tmp_path):
+    p = tmp_path / "long.csv"
+    p.write_text("time_s,voltage_v,current_a," + "x" * 200_000 + "\n1,16,10,\n")
+    with pytest.raises(LogError, match="first line is longer"):
+        read_log(p)
+    r = _cli(["replay", str(p), "--capacity-ah", "5"])
+    assert r.returncode == 2 and b"Traceback" not in r.stderr
+
+
+def test_reader_leaves_callers_arrays_alone():
+    from uav_prognosis.logs import finalize
+    t = np.arange(10.0) + 100.0
+    v = np.full(10, 16.0)
+    i = np.full(10, 5.0)
+    log = finalize(t, v, i, fmt="csv", source="x")
+    assert t[0] == 100.0 and log.t_s[0] == 0.0 and log.t0_s == 100.0
