@@ -137,35 +137,55 @@ def flight_dir(out, digest: str) -> pathlib.Path:
     return pathlib.Path(out) / FLIGHTS_DIR / digest[:16]
 
 
-def replay_flight(path: str, digest: str, opts: dict, out: str, key: str) -> dict:
-    """Replay one log and write its files; returns its record (``ok`` False with ``error`` if it failed).
+def _replay_pack(log, opts: dict):
+    """(cfg, OfflineRun, summary) of one pack's log with replay's defaults and options."""
+    from types import SimpleNamespace
 
-    Runs on a worker.  Never raises for a bad log: the batch goes on.
+    from .commands.replay import prepare, replay_log
+    cfg, soc0, notes, src = prepare(log, SimpleNamespace(**opts))
+    log.warnings.extend(notes)
+    predictors = None
+    if opts.get("model") or opts.get("power_profile"):
+        from .core.model_predictor import PowerProfile, make_predictors
+        prof = PowerProfile.from_csv(opts["power_profile"]) if opts.get("power_profile") else None
+        predictors = make_predictors(cfg, None, bool(opts.get("model")), prof)
+    run, s = replay_log(log, cfg, soc0, None, predictors)
+    s["sources"] = src
+    return cfg, run, s
+
+
+def replay_flight(path: str, digest: str, opts: dict, out: str, key: str, mapping=None) -> dict:
+    """Replay one log (every battery instance it has, unless ``instance`` is given) and write its files.
+
+    Runs on a worker; returns the log's record: ``ok``, ``rows`` (one flights.parquet row per
+    pack) or ``error`` (one line).  Never raises for a bad log: the batch goes on.
     """
     t_cpu = time.process_time()
     rec = {"path": str(path), "sha256": digest, "options_key": key}
     try:
-        from types import SimpleNamespace
-
-        from .commands.replay import prepare, replay_log
+        from .fleet import flight_row
         from .logs import read_log
         from .report import dumps, staged_output
-        a = SimpleNamespace(**opts)
-        log = read_log(path, opts.get("format"), opts.get("topic"), opts.get("instance"))
-        cfg, soc0, notes, src = prepare(log, a)
-        log.warnings.extend(notes)
-        predictors = None
-        if opts.get("model") or opts.get("power_profile"):
-            from .core.model_predictor import PowerProfile, make_predictors
-            prof = PowerProfile.from_csv(opts["power_profile"]) if opts.get("power_profile") else None
-            predictors = make_predictors(cfg, None, bool(opts.get("model")), prof)
-        run, s = replay_log(log, cfg, soc0, None, predictors)
-        s["sources"] = src
-        rec.update(ok=True, format=log.format, samples=len(log), duration_s=log.duration_s,
-                   t0_s=log.t0_s, t0_is_epoch=log.t0_is_epoch, warnings=list(log.warnings))
+        first = read_log(path, opts.get("format"), opts.get("topic"), opts.get("instance"))
+        logs = [first]
+        if opts.get("instance") is None:
+            for inst in first.info.get("instances", [])[1:]:
+                logs.append(read_log(path, opts.get("format"), opts.get("topic"), inst))
+        multi = len(logs) > 1
+        rows, done = [], []
+        for log in logs:
+            if multi:  # the note about the other instances is answered by replaying them all
+                log.warnings[:] = [w for w in log.warnings if "(choose with --instance)" not in w]
+            cfg, run, s = _replay_pack(log, opts)
+            rows.append(flight_row(log, cfg, run, s, path=str(path), sha256=digest, mapping=mapping,
+                                   health=run.health))
+            done.append((log, s))
+        rec.update(ok=True, rows=rows)
         rec["cpu_s"] = time.process_time() - t_cpu
         with staged_output(flight_dir(out, digest)) as d:
-            (d / "summary.json").write_text(dumps(s) + "\n")
+            for log, s in done:
+                suffix = f"_i{log.info.get('instance')}" if multi else ""
+                (d / f"summary{suffix}.json").write_text(dumps(s) + "\n")
             (d / "record.json").write_text(dumps(rec) + "\n")
     except Exception as e:  # noqa: BLE001 - one bad log must not stop the batch
         rec.update(ok=False, error=one_line(e))
@@ -238,15 +258,21 @@ def _load_record(out, digest: str) -> dict | None:
 
 
 def run_batch(inputs, out, opts: dict | None = None, workers: int | None = None, scheduler: str | None = None,
-              force: bool = False, progress: bool = False, client=None) -> BatchResult:
-    """Replay every log of ``inputs`` into ``out``; see the module docstring."""
+              force: bool = False, progress: bool = False, client=None, packs=None) -> BatchResult:
+    """Replay every log of ``inputs`` into ``out``; see the module docstring.
+
+    ``packs``: the user's pack mapping file (:func:`uav_prognosis.fleet.load_mapping`) for logs
+    that do not name their pack.
+    """
+    from .fleet import load_mapping
     t_wall = time.perf_counter()
     opts = {k: None for k in REPLAY_OPTIONS} | dict(opts or {})
     out = pathlib.Path(out).resolve()
+    mapping = load_mapping(packs)
     paths = discover(inputs, exclude=out)
     if not paths:
         raise BatchError("no logs found in " + ", ".join(map(str, inputs)))
-    key = options_key(opts)
+    key = options_key(opts | {"packs": packs})
     res = BatchResult()
     todo: list[tuple[str, str]] = []
     seen_digest: set[str] = set()
@@ -268,7 +294,7 @@ def run_batch(inputs, out, opts: dict | None = None, workers: int | None = None,
     out.mkdir(parents=True, exist_ok=True)
     if todo:
         bar = Bar(len(todo)) if progress else None
-        for rec in _map(todo, opts, out, key, workers, scheduler, client, bar):
+        for rec in _map(todo, opts, out, key, mapping, workers, scheduler, client, bar):
             res.records.append(rec)
             if rec["ok"]:
                 res.flights += 1
@@ -278,11 +304,31 @@ def run_batch(inputs, out, opts: dict | None = None, workers: int | None = None,
             bar.done()
     res.failed.sort(key=lambda r: r["path"])
     (out / "failed.json").write_text(json.dumps(res.summary()["failed"], indent=2) + "\n")
+    write_outputs(out)
     res.wall_s = time.perf_counter() - t_wall
     return res
 
 
-def _map(todo, opts, out, key, workers, scheduler, client, bar):
+def done_records(out) -> list[dict]:
+    """The records of every flight done in ``out`` (this run and earlier ones)."""
+    recs = []
+    for p in sorted((pathlib.Path(out) / FLIGHTS_DIR).glob("*/record.json")):
+        try:
+            r = json.loads(p.read_text())
+        except (OSError, ValueError):
+            continue
+        if r.get("ok"):
+            recs.append(r)
+    return recs
+
+
+def write_outputs(out) -> None:
+    """The tables over every flight done in ``out``."""
+    from .fleet import write_tables
+    write_tables(out, [row for r in done_records(out) for row in r.get("rows", [])])
+
+
+def _map(todo, opts, out, key, mapping, workers, scheduler, client, bar):
     """Yield the record of every log as it completes, on the cluster asked for."""
     from distributed import Client, as_completed
     own_cluster = own_client = None
@@ -296,7 +342,7 @@ def _map(todo, opts, out, key, workers, scheduler, client, bar):
             else:
                 own_cluster = local_cluster(workers or default_workers())
                 client = own_client = Client(own_cluster)
-        futs = {client.submit(replay_flight, p, d, opts, str(out), key, key=f"replay-{d[:16]}-{key}",
+        futs = {client.submit(replay_flight, p, d, opts, str(out), key, mapping, key=f"replay-{d[:16]}-{key}",
                               pure=False): (p, d) for p, d in todo}
         for f in as_completed(futs):
             try:

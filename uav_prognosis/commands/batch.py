@@ -38,6 +38,8 @@ def register(sub) -> None:
     c = p.add_mutually_exclusive_group()
     c.add_argument("--workers", type=int, metavar="N", help="local cluster worker processes (default: CPU count)")
     c.add_argument("--scheduler", metavar="ADDRESS", help="use a running Dask scheduler, e.g. tcp://127.0.0.1:8786")
+    p.add_argument("--packs", metavar="FILE", help="pack mapping for logs that do not name their pack: YAML "
+                   "PATTERN: PACK or PATTERN: {pack: P, aircraft: A} (glob on the path or name, or a SHA-256 prefix)")
     p.add_argument("--force", action="store_true", help="redo logs already done in DIR")
     p.add_argument("--json", action="store_true",
                    help='print {"flights", "failed": [{"path", "error"}], "skipped", "wall_s"} as JSON')
@@ -55,7 +57,7 @@ def run(a) -> int:
         if a.format not in FORMATS:
             raise UserError(f"--format {a.format!r}: allowed {', '.join(FORMATS)}")
     res = run_batch(a.inputs, a.out, replay_options(a), workers=a.workers, scheduler=a.scheduler,
-                    force=a.force, progress=not a.no_progress and not a.json and sys.stderr.isatty())
+                    force=a.force, packs=a.packs, progress=not a.no_progress and not a.json and sys.stderr.isatty())
     s = res.summary()
     if a.json:
         import json

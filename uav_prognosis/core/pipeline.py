@@ -15,6 +15,7 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from .estimators import Estimate, make_estimator
+from .health import health_of
 from .model_predictor import LoadTracker
 from .params import Config
 from .prognosis import Event, Prediction, PrognosisEngine
@@ -76,6 +77,7 @@ class OfflineRun:
     events: list[Event] = field(default_factory=list)
     skipped: dict = field(default_factory=dict)
     gaps: int = 0
+    health: object = None  # HealthState at the end (estimator kind ekf_health), else None
 
 
 def run_offline(cfg: Config, t_s, v, i, estimator_kind: str | None = None, orders=None,
@@ -112,7 +114,7 @@ def run_offline(cfg: Config, t_s, v, i, estimator_kind: str | None = None, order
         if progress is not None and (k & 0x3FFF) == 0:
             progress(k, n)
     return OfflineRun(pipe.kind, trel, soc, var, vest, pipe.engine.predictions, pipe.engine.events,
-                      dict(pipe.skipped), pipe.estimator.gaps)
+                      dict(pipe.skipped), pipe.estimator.gaps, health_of(pipe.estimator))
 
 
 def _run_batched(pipe: OnlinePipeline, t_s, v, i, progress=None) -> OfflineRun:
@@ -190,4 +192,4 @@ def _run_batched(pipe: OnlinePipeline, t_s, v, i, progress=None) -> OfflineRun:
         for out, vals in ((soc, k_soc), (var, k_var), (vest, k_vest)):
             out[ok] = np.asarray(vals)[fill[ok]]
     return OfflineRun(pipe.kind, trel, soc, var, vest, engine.predictions, engine.events,
-                      dict(pipe.skipped), est_obj.gaps)
+                      dict(pipe.skipped), est_obj.gaps, health_of(est_obj))

@@ -163,11 +163,18 @@ def read_dataflash(path, instance: int | None = None) -> BatteryLog:
         t, note = derive_time(p, timed, path, i, tot)
         warnings.append(note)
         time_source = "derived from GPS Time"
-    cap = params.get("BATT_CAPACITY" if inst == 0 else f"BATT{inst + 1}_CAPACITY")
+    pre = "BATT_" if inst == 0 else f"BATT{inst + 1}_"
+    cap = params.get(pre + "CAPACITY")
+    info = {"message": kind, "instance": inst, "instances": insts, "time_source": time_source}
+    # identity: BATTn_SERIAL_NUM (-1 = unset), the board's user-set BRD_SERIAL_NUM (0 = unset)
+    serial, board = params.get(pre + "SERIAL_NUM"), params.get("BRD_SERIAL_NUM")
+    if serial is not None and serial > 0:
+        info["pack_id"] = f"ardupilot:{int(serial)}"
+    if board is not None and board > 0:
+        info["aircraft_id"] = f"ardupilot:{int(board)}"
     return finalize(t, v, i, fmt="dataflash", source=str(path), warnings=warnings,
                     gauge=rem / 100.0, gauge_source="BAT.RemPct", temperature_c=tmp,
-                    capacity_ah=float(cap) / 1000.0 if cap and cap > 0 else None,
-                    info={"message": kind, "instance": inst, "time_source": time_source})
+                    capacity_ah=float(cap) / 1000.0 if cap and cap > 0 else None, info=info)
 
 
 def derive_time(pos: np.ndarray, timed: list[tuple[int, float]], path, current_a=None,

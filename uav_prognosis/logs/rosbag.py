@@ -250,9 +250,12 @@ def _read_messages(stream, n: int, d, topic, storage) -> BatteryLog:
         chem = TECH_TO_CHEM.get(int(first.power_supply_technology))
         if chem:
             meta["chemistry"] = chem
+    info = {"topic": topic, "storage": storage}
+    if first is not None and str(first.serial_number).strip():
+        info["pack_id"] = str(first.serial_number).strip()
     # seconds from the first stamp, divided as the nodes do (ros_conversions.rel_s): same floats
     log = finalize((stamp - ns0) / 1e9, volt, curr, fmt="rosbag2", source=str(d), sign=-1.0,
-                   warnings=warnings, info={"topic": topic, "storage": storage},
+                   warnings=warnings, info=info,
                    gauge=pct, gauge_source="BatteryState.percentage", temperature_c=temp, **meta)
     log.t0_s += ns0 * 1e-9
     log.t0_is_epoch = bool(log.t0_s > 1e8)
@@ -300,7 +303,7 @@ def battery_messages(log: BatteryLog, frame_id: str = "battery", chemistry: str 
                 capacity=full, design_capacity=cap, percentage=float(pct[k]), power_supply_status=status, power_supply_health=0,
                 power_supply_technology=tech, present=True,
                 cell_voltage=_float32_array(cv[k]) if cv is not None else nan_cells,
-                cell_temperature=empty, location="", serial_number="")
+                cell_temperature=empty, location="", serial_number=str(log.info.get("pack_id") or ""))
         yield ns, msg
 
 

@@ -75,9 +75,17 @@ def read_ulog(path, instance: int | None = None) -> BatteryLog:
     # remaining: PX4's own gauge 0..1 (-1 unknown); temperature [degC] (NaN unknown)
     rem = f["remaining"].astype(float) if "remaining" in f else None
     tmp = f["temperature"].astype(float) if "temperature" in f else None
+    info = {"instance": int(d.multi_id), "instances": ids}
+    # identity: the smart battery's serial_number (0 = unknown), the autopilot's sys_uuid
+    if "serial_number" in f:
+        sn = f["serial_number"][f["serial_number"] > 0]
+        if sn.size:
+            info["pack_id"] = f"px4:{int(np.bincount(sn.astype(int)).argmax())}"
+    uuid = u.msg_info_dict.get("sys_uuid")
+    if uuid:
+        info["aircraft_id"] = f"px4:{uuid}"
     log = finalize(t, v, i, fmt="ulog", source=str(path), valid=valid, drop_reason="bad_current",
                    gauge=rem, gauge_source="battery_status.remaining", temperature_c=tmp,
                    warnings=warnings, cell_voltage=cell_v, cells=n_cells,
-                   capacity_ah=cap_mah / 1000.0 if cap_mah else None,
-                   info={"instance": int(d.multi_id), "instances": ids})
+                   capacity_ah=cap_mah / 1000.0 if cap_mah else None, info=info)
     return log
