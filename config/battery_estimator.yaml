@@ -75,7 +75,33 @@ battery_estimator:
     pack_swap_v_per_cell: 0.3
     # consecutive samples above pack_swap_v_per_cell before the SoC is re-initialised from the voltage; unit: samples; range: [1, 1000]; default: 3
     pack_swap_samples: 3
+    # a stamp this much later than the last one is a clock-source switch (ArduPilot: boot time -> GPS time): the time base continues, the gap is not integrated; unit: s; range: [1.0, 10000000000.0]; default: 1000000.0
+    clock_switch_s: 1000000.0
+    # wall-clock period of the input status on /diagnostics; 0 = none; unit: s; range: [0.0, 3600.0]; default: 1.0; read-only at run time
+    diagnostics_period_s: 1.0
     # depth of the best-effort battery_state subscription; unit: messages; range: [1, 100000]; default: 100; read-only at run time
     input_queue_depth: 100
     # history of the reliable, TRANSIENT_LOCAL battery_estimate publisher: a subscriber that connects late and asks for TRANSIENT_LOCAL gets this many recent estimates; unit: messages; range: [1, 100000]; default: 1000; read-only at run time
     output_qos_depth: 1000
+    input:
+      # battery_state: sensor_msgs/BatteryState on battery_state (sim, MAVROS mavros/battery, ArduPilot ap/battery: remap); px4_battery_status: px4_msgs/BatteryStatus on fmu/out/battery_status and fmu/out/battery_status_v1 (needs px4_msgs); unit: -; range: one of 'battery_state', 'px4_battery_status'; default: "battery_state"; read-only at run time
+      type: "battery_state"
+    pack:
+      # what tells packs apart on a shared topic: auto = MAVROS location 'id<N>' -> N, else header.frame_id (ArduPilot instance '0', '1'; PX4 id); none = one pack; unit: -; range: one of 'auto', 'frame_id', 'location', 'none'; default: "auto"; read-only at run time
+      key: "auto"
+      # the pack id to estimate ('' = the first pack seen); other packs are ignored unless pack.mode is per_pack; unit: -; default: ""; read-only at run time
+      select: ""
+      # select: one estimator for the selected pack; per_pack: one estimator per pack id, published on pack_<id>/battery_estimate (the selected one also on battery_estimate); unit: -; range: one of 'select', 'per_pack'; default: "select"; read-only at run time
+      mode: "select"
+    pack_check:
+      # check volts per cell, the reported cell count and design_capacity against battery.*; a mismatch is a diagnostics ERROR; unit: -; default: true
+      enabled: true
+      # relative difference of the message's design_capacity from battery.capacity_ah that is a mismatch; unit: -; range: (0.0, 10.0]; default: 0.25
+      capacity_tolerance: 0.25
+      # publish no estimate while the pack does not match the configuration; unit: -; default: true
+      withhold: true
+    diagnostics:
+      # /diagnostics STALE when the selected pack's last sample is older than this; unit: s; range: (0.0, 3600.0]; default: 5.0
+      stale_s: 5.0
+      # /diagnostics WARN when the input rate (last 10 s) falls below this; unit: Hz; range: [0.0, 10000.0]; default: 0.5
+      min_rate_hz: 0.5

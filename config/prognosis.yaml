@@ -59,6 +59,8 @@ prognosis:
       capacity_std_rel: 0.03
     # a stamp this much older than the last one restarts the prognosis; unit: s; range: (0.0, 86400.0]; default: 1.0
     time_jump_reset_s: 1.0
+    # a stamp this much later than the last one is a clock-source switch (ArduPilot: boot time -> GPS time): the prognosis time line continues across it; unit: s; range: [1.0, 10000000000.0]; default: 1000000.0
+    clock_switch_s: 1000000.0
     # an SoC rise this large between estimates (a new pack) restarts the prognosis; unit: -; range: (0.0, 1.0]; default: 0.1
     soc_jump_reset: 0.1
     # diagnostics level WARN when the RMT falls below this; unit: s; range: [0.0, 86400.0]; default: 120.0

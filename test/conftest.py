@@ -80,3 +80,38 @@ def ros():
 @pytest.fixture
 def node_test_domain() -> int:
     return NODE_TEST_DOMAIN
+
+
+def _build_msgs_module():
+    import importlib.util
+    import pathlib
+    path = pathlib.Path(__file__).resolve().parents[1] / "scripts" / "build_msgs.py"
+    spec = importlib.util.spec_from_file_location("uavp_build_msgs", path)
+    mod = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(mod)
+    return mod
+
+
+@pytest.fixture(scope="session")
+def msg_packages():
+    """Builds message packages once per session (cached in build/msgs while the sources are unchanged).
+
+    ``msg_packages(*names)`` returns the install prefix, with the packages importable in this
+    process; skips only when the build tools are absent (``make install`` installs them).
+    """
+    mod = _build_msgs_module()
+    built = {}
+
+    def get(*names):
+        key = tuple(sorted(names))
+        if key not in built:
+            missing = mod.missing_tools()
+            if missing:
+                pytest.skip("cannot build ROS message packages here, missing: " + ", ".join(missing))
+            install = mod.build(key, out=mod.DEFAULT_OUT)
+            mod.load_in_process(install)
+            built[key] = install
+        return built[key]
+
+    get.env_for = mod.env_for
+    return get

@@ -21,6 +21,8 @@ from __future__ import annotations
 
 import json
 import math
+import re
+from collections import Counter
 from dataclasses import dataclass
 
 from builtin_interfaces.msg import Time
@@ -35,6 +37,7 @@ NS_PER_S = 1_000_000_000
 DIAG_OK = DiagnosticStatus.OK
 DIAG_WARN = DiagnosticStatus.WARN
 DIAG_ERROR = DiagnosticStatus.ERROR
+DIAG_STALE = DiagnosticStatus.STALE
 
 
 # --------------------------------------------------------------------------- stamps
@@ -65,24 +68,205 @@ def rel_s(ns: int, t0_ns: int) -> float:
 
 
 # --------------------------------------------------------------------------- BatteryState in
+# MAVROS (sys_status plugin) publishes SYS_STATUS's "unknown" markers as numbers until
+# BATTERY_STATUS arrives: voltage UINT16_MAX mV -> 65.535 V, current -1 cA -> +0.01 A
+# (BatteryState: negative while discharging), battery_remaining -1 % -> percentage -0.01.
+MAVROS_UNKNOWN_VOLTAGE_V = 65.535
+MAVROS_UNKNOWN_CURRENT_A = 0.01
+MAVROS_UNKNOWN_PERCENTAGE = -0.01
+_ID_LOCATION = re.compile(r"id(\d+)")
+PACK_KEYS = ("auto", "frame_id", "location", "none")
+
+
 @dataclass(frozen=True)
 class BatterySample:
     """A BatteryState in the core's terms."""
     stamp_ns: int | None  # None: the header stamp was not set
     voltage_v: float  # may be non-finite or <= 0: the core refuses it
-    i_draw_a: float  # discharge-positive; NaN = unmeasured (the message spec)
+    i_draw_a: float  # discharge-positive; NaN = unmeasured (the message spec) or a sentinel
     present: bool
+    cells: int | None = None  # cells the message reports (None: unknown, or one fake "cell" = the pack)
+    design_capacity_ah: float | None = None  # None: not reported
+    sentinels: tuple[str, ...] = ()  # fields that carried a driver's "unknown" number (now NaN)
 
     @property
     def current_measured(self) -> bool:
         return not math.isnan(self.i_draw_a)
 
 
+def _close(x: float, ref: float, tol: float) -> bool:
+    return math.isfinite(x) and abs(x - ref) <= tol
+
+
+def reported_cells(voltage_v: float, cell_voltage) -> int | None:
+    """Cells in series the message reports; None when it does not say.
+
+    ArduPilot without cell monitoring (through MAVROS) sends one "cell" equal to the pack
+    voltage: that is no cell count.
+    """
+    n = len(cell_voltage)
+    if n == 0:
+        return None
+    if n == 1 and (not math.isfinite(float(cell_voltage[0])) or
+                   _close(float(cell_voltage[0]), float(voltage_v), max(0.05, 0.02 * abs(float(voltage_v))))):
+        return None
+    return n
+
+
 def battery_state_to_sample(msg: BatteryState) -> BatterySample:
-    """BatteryState -> core sample: the sign flip (BatteryState: negative while discharging)."""
-    cur = float(msg.current)
-    return BatterySample(stamp_to_ns(msg.header.stamp), float(msg.voltage),
-                         -cur if not math.isnan(cur) else math.nan, bool(msg.present))
+    """BatteryState -> core sample: the sign flip (BatteryState: negative while discharging).
+
+    MAVROS' unknown markers (65.535 V, +0.01 A) become NaN (the message's "unmeasured"),
+    so they are skipped like any unknown, never folded in.
+    """
+    v, cur = float(msg.voltage), float(msg.current)
+    sentinels = []
+    if _close(v, MAVROS_UNKNOWN_VOLTAGE_V, 5e-4):
+        v = math.nan
+        sentinels.append("voltage")
+    if _close(cur, MAVROS_UNKNOWN_CURRENT_A, 1e-6):
+        cur = math.nan
+        sentinels.append("current")
+    dc = float(msg.design_capacity)
+    return BatterySample(stamp_to_ns(msg.header.stamp), v, -cur if not math.isnan(cur) else math.nan,
+                         bool(msg.present), reported_cells(msg.voltage, msg.cell_voltage),
+                         dc if math.isfinite(dc) and dc > 0.0 else None, tuple(sentinels))
+
+
+def pack_key(msg: BatteryState, key: str = "auto") -> str:
+    """Which pack a BatteryState is about, as the battery id string ("0", "1", ...).
+
+    ``auto``: MAVROS' ``location = "id<N>"`` gives N; else ``header.frame_id`` (ArduPilot
+    AP_DDS: the instance "0", "1", ...; PX4 through :func:`px4_to_battery_state`: its ``id``).
+    ``none``: every message is the same pack ("").
+    """
+    if key == "none":
+        return ""
+    loc = str(msg.location)
+    if key in ("auto", "location"):
+        m = _ID_LOCATION.fullmatch(loc)
+        if m:
+            return m.group(1)
+        if key == "location":
+            return loc
+    return str(msg.header.frame_id)
+
+
+def pack_topic_token(key: str) -> str:
+    """A pack id as a ROS name token (per-pack output topics ``pack_<id>/battery_estimate``)."""
+    return "pack_" + (re.sub(r"[^A-Za-z0-9_]", "_", key) or "default")
+
+
+class PackSelector:
+    """One pack out of a topic that several share: the configured id, else the first one seen."""
+
+    def __init__(self, select: str = ""):
+        self.select = str(select)
+        self.chosen: str | None = self.select or None
+        self.seen: Counter = Counter()
+
+    def __call__(self, key: str) -> bool:
+        self.seen[key] += 1
+        if self.chosen is None:
+            self.chosen = key
+        return key == self.chosen
+
+
+# --------------------------------------------------------------------------- PX4 BatteryStatus in
+PX4_TOPICS = ("fmu/out/battery_status", "fmu/out/battery_status_v1")  # without / with message versioning
+PX4_TYPE = "px4_msgs/msg/BatteryStatus"
+
+
+def px4_battery_status_type():
+    """``px4_msgs.msg.BatteryStatus``, imported only when a PX4 input is asked for."""
+    try:
+        from px4_msgs.msg import BatteryStatus
+    except ImportError as e:
+        raise ImportError("px4_msgs is not installed: build PX4's px4_msgs (e.g. python scripts/build_msgs.py "
+                          "px4_msgs) and source/add its install prefix") from e
+    return BatteryStatus
+
+
+def px4_to_battery_state(msg) -> BatteryState:
+    """PX4 ``BatteryStatus`` (uXRCE-DDS) as the ``sensor_msgs/BatteryState`` the rest of the package reads.
+
+    PX4: ``timestamp`` in microseconds since boot (no header), current positive while
+    discharging, unknowns as ``voltage_v`` 0, ``current_a`` -1, ``remaining`` -1,
+    ``time_remaining_s``/``temperature`` NaN, ``cell_count`` 0, ``capacity`` 0 (mAh);
+    several packs told apart by ``id``.  Here: stamp = timestamp (µs -> ns), voltage NaN when
+    unknown, current negated (NaN when unknown), percentage NaN when unknown,
+    ``cell_voltage`` the first ``cell_count`` cells (NaN for 0), ``design_capacity`` in Ah,
+    ``present`` = ``connected``, ``header.frame_id`` = str(id), ``location`` = "id<id>".
+    """
+    m = BatteryState()
+    m.header.stamp = ns_to_stamp(int(msg.timestamp) * 1000)
+    m.header.frame_id = str(int(msg.id))
+    v = float(msg.voltage_v)
+    m.voltage = v if math.isfinite(v) and v > 0.0 else math.nan
+    i = float(msg.current_a)
+    m.current = -i if math.isfinite(i) and not _close(i, -1.0, 1e-6) else math.nan
+    m.temperature = _finite_or_nan(msg.temperature)
+    r = float(msg.remaining)
+    m.percentage = r if math.isfinite(r) and 0.0 <= r <= 1.0 else math.nan
+    cap = int(msg.capacity)
+    m.design_capacity = cap / 1000.0 if cap > 0 else math.nan
+    m.charge = math.nan
+    m.capacity = math.nan
+    n = int(msg.cell_count)
+    m.cell_voltage = [float(x) if math.isfinite(float(x)) and float(x) > 0.0 else math.nan
+                      for x in list(msg.voltage_cell_v)[:n]]
+    m.cell_temperature = [math.nan] * len(m.cell_voltage)
+    m.power_supply_status = (BatteryState.POWER_SUPPLY_STATUS_DISCHARGING if math.isfinite(i) and i > 0.0
+                             else BatteryState.POWER_SUPPLY_STATUS_UNKNOWN)
+    m.power_supply_technology = BatteryState.POWER_SUPPLY_TECHNOLOGY_UNKNOWN
+    m.power_supply_health = BatteryState.POWER_SUPPLY_HEALTH_UNKNOWN
+    m.present = bool(msg.connected)
+    m.location = f"id{int(msg.id)}"
+    return m
+
+
+# --------------------------------------------------------------------------- clock-source switch
+class ClockSwitch:
+    """One source's stamps on a continuous time line across a clock-source switch.
+
+    ArduPilot's AP_DDS stamps are microseconds since boot until GPS time is known, then
+    UTC: one forward jump of about 1.7e9 s.  A forward step of ``switch_ns`` or more is taken
+    as such a switch: later stamps are shifted back so that the gap becomes the last sample
+    period, and nothing integrates it.  :meth:`map` gives the continuous stamp of a raw one,
+    :meth:`commit` records a raw stamp that was used.
+    """
+
+    def __init__(self, switch_ns: int, default_dt_ns: int = NS_PER_S):
+        self.switch_ns = int(switch_ns)
+        self.default_dt_ns = int(default_dt_ns)
+        self.offset_ns = 0
+        self.switches = 0
+        self.last_raw: int | None = None
+        self.last_dt_ns: int | None = None
+
+    def is_switch(self, raw_ns: int) -> bool:
+        return self.last_raw is not None and raw_ns - self.last_raw >= self.switch_ns
+
+    def map(self, raw_ns: int) -> int:
+        if self.is_switch(raw_ns):
+            dt = self.last_dt_ns if self.last_dt_ns else self.default_dt_ns
+            return self.last_raw - self.offset_ns + dt
+        return raw_ns - self.offset_ns
+
+    def commit(self, raw_ns: int) -> bool:
+        """Record a used raw stamp; True if it was a clock switch (the offset moved)."""
+        switched = self.is_switch(raw_ns)
+        if switched:
+            dt = self.last_dt_ns if self.last_dt_ns else self.default_dt_ns
+            self.offset_ns += raw_ns - self.last_raw - dt
+            self.switches += 1
+        elif self.last_raw is not None and raw_ns > self.last_raw:
+            self.last_dt_ns = raw_ns - self.last_raw
+        self.last_raw = raw_ns
+        return switched
+
+    def reset(self) -> None:
+        self.offset_ns, self.last_raw, self.last_dt_ns = 0, None, None
 
 
 def _finite_or_nan(x: float) -> float:
@@ -233,3 +417,30 @@ def diagnostic_array(stamp_ns: int, name: str, hardware_id: str, level: bytes, m
 
 def diagnostic_values(arr: DiagnosticArray) -> dict[str, str]:
     return {kv.key: kv.value for st in arr.status for kv in st.values}
+
+
+# --------------------------------------------------------------------------- recorded / generated streams
+def fields_to_battery_state(f: dict) -> BatteryState:
+    """A BatteryState from plain fields (``uav_prognosis.logs.autopilot.battery_state_fields``)."""
+    m = BatteryState()
+    m.header.stamp = ns_to_stamp(f["stamp_ns"]) if f["stamp_ns"] else Time()
+    m.header.frame_id = f["frame_id"]
+    for k in ("voltage", "current", "temperature", "charge", "capacity", "design_capacity", "percentage"):
+        setattr(m, k, float(f[k]))
+    for k in ("power_supply_status", "power_supply_health", "power_supply_technology"):
+        setattr(m, k, int(f[k]))
+    m.present = bool(f["present"])
+    m.cell_voltage = [float(x) for x in f["cell_voltage"]]
+    m.cell_temperature = [float(x) for x in f["cell_temperature"]]
+    m.location, m.serial_number = f["location"], f["serial_number"]
+    return m
+
+
+def record_to_msg(rec):
+    """One :class:`uav_prognosis.logs.autopilot.StreamRecord` as the rclpy message it stands for."""
+    if rec.msgtype == PX4_TYPE:
+        msg = px4_battery_status_type()()
+        for k, x in rec.fields.items():
+            setattr(msg, k, x)
+        return msg
+    return fields_to_battery_state(rec.fields)

@@ -3,7 +3,7 @@ from __future__ import annotations
 
 import sys
 import time
-from collections import Counter
+from collections import Counter, deque
 from typing import Any, Callable
 
 import rclpy
@@ -69,6 +69,35 @@ class ThrottledWarnings:
         self.counts[key] += 1
         if self.counts[key] == 1:
             self.log(text)
+
+
+class RateMonitor:
+    """Rate and age of the last sample per input key, as diagnostic_updater's frequency status does.
+
+    Receive times (a monotonic wall clock) of the last ``window_s``; the rate is the count over
+    the span; the age is the time since the last one.
+    """
+
+    def __init__(self, window_s: float = 10.0):
+        self.window_s = window_s
+        self._t: dict[str, deque] = {}
+
+    def tick(self, key, now_s: float) -> None:
+        q = self._t.setdefault(key, deque())
+        q.append(now_s)
+        while q and now_s - q[0] > self.window_s:
+            q.popleft()
+
+    def age_s(self, key, now_s: float) -> float | None:
+        q = self._t.get(key)
+        return now_s - q[-1] if q else None
+
+    def rate_hz(self, key, now_s: float) -> float | None:
+        q = self._t.get(key)
+        if not q or len(q) < 2:
+            return None
+        span = max(now_s, q[-1]) - q[0]
+        return (len(q) - 1) / span if span > 0 else None
 
 
 class AdapterNode(Node):

@@ -28,10 +28,12 @@ from __future__ import annotations
 
 import json
 import math
+import time
 from collections import Counter
 from dataclasses import dataclass
 from typing import Any, Callable
 
+from diagnostic_msgs.msg import DiagnosticArray
 from sensor_msgs.msg import BatteryState
 from std_msgs.msg import Float64, String
 
@@ -39,8 +41,9 @@ from .. import ros_conversions as conv
 from ..core.battery import OCV
 from ..core.estimators import make_estimator
 from ..core.health import health_of
+from ..core.packcheck import PackCheck, PackCheckSettings
 from ..core.params import Config
-from .base import AdapterNode, ThrottledWarnings, best_effort_qos, latched_qos, reliable_qos, run_node
+from .base import AdapterNode, RateMonitor, ThrottledWarnings, best_effort_qos, latched_qos, reliable_qos, run_node
 from .params import config_from_values
 from .specs import NODES
 
@@ -51,11 +54,15 @@ class EstimatorSettings:
     time_jump_reset_s: float = 1.0
     pack_swap_v_per_cell: float = 0.3
     pack_swap_samples: int = 3
+    clock_switch_s: float = 1.0e6
+    pack_check: PackCheckSettings = PackCheckSettings()
+    pack_check_withhold: bool = True
 
     @classmethod
     def from_values(cls, v: dict[str, Any]) -> "EstimatorSettings":
+        pc = PackCheckSettings(bool(v["pack_check.enabled"]), float(v["pack_check.capacity_tolerance"]))
         return cls(bool(v["ignore_present"]), float(v["time_jump_reset_s"]), float(v["pack_swap_v_per_cell"]),
-                   int(v["pack_swap_samples"]))
+                   int(v["pack_swap_samples"]), float(v["clock_switch_s"]), pc, bool(v["pack_check.withhold"]))
 
 
 @dataclass
@@ -78,8 +85,9 @@ class EstimatorLogic:
     """BatteryState in, battery_estimate out: conversions + core estimator + bad-input policy."""
 
     def __init__(self, cfg: Config, settings: EstimatorSettings, warn: ThrottledWarnings,
-                 info: Callable[[str], Any] = lambda s: None):
+                 info: Callable[[str], Any] = lambda s: None, error: ThrottledWarnings | None = None):
         self.warn = warn
+        self.error = error if error is not None else warn  # the pack check: loud (ERROR level)
         self.info = info
         self.resets: Counter = Counter()
         self.received = 0
@@ -96,6 +104,11 @@ class EstimatorLogic:
         self.capacity_total_ah = cfg.battery.capacity_total_ah
         self.jump_ns = conv.s_to_ns(settings.time_jump_reset_s)
         self.swap_v = settings.pack_swap_v_per_cell * cfg.battery.cells
+        self.pack_check = PackCheck(cfg.battery, settings.pack_check)
+        old, self.clock = getattr(self, "clock", None), conv.ClockSwitch(conv.s_to_ns(settings.clock_switch_s))
+        if old is not None:  # a run-time change keeps the time line
+            self.clock.offset_ns, self.clock.last_raw, self.clock.last_dt_ns = old.offset_ns, old.last_raw, old.last_dt_ns
+            self.clock.switches = old.switches
 
     def _restart_clock(self) -> None:
         self.t0_ns: int | None = None
@@ -173,6 +186,11 @@ class EstimatorLogic:
                                           "(said once)")
             stamp = now_ns()
         v, i = s.voltage_v, s.i_draw_a
+        if s.sentinels:
+            self.warn("unknown_marker", f"battery_state: {' and '.join(s.sentinels)} carry the driver's 'unknown' "
+                                        "number (MAVROS before BATTERY_STATUS: 65.535 V, +0.01 A): skipped")
+            self.estimator.skipped["unknown_marker"] += 1
+            return None
         if not (math.isfinite(v) and v > 0.0):
             self.warn("bad_voltage", f"battery_state: voltage {v!r} V is not a positive finite number: skipped")
             self.estimator.skipped["bad_voltage"] += 1
@@ -186,11 +204,23 @@ class EstimatorLogic:
             self.warn("bad_current", f"battery_state: current {msg.current!r} A is not finite: skipped")
             self.estimator.skipped["bad_current"] += 1
             return None
+        problems = self.pack_check.update(v + self.r_int * i, s.cells, s.design_capacity_ah)
+        if problems:
+            self.error("pack_mismatch", "battery_state does not look like the configured pack: " + "; ".join(problems)
+                       + (" -- no estimate until it does (pack_check.withhold)" if self.settings.pack_check_withhold
+                          else ""))
+            if self.settings.pack_check_withhold:
+                self.estimator.skipped["pack_mismatch"] += 1
+                return None
+        raw = stamp
+        stamp = self.clock.map(raw)  # continuous across a clock-source switch (ArduPilot boot -> GPS time)
         if self.last_ns is not None and stamp <= self.last_ns:
             if self.last_ns - stamp >= self.jump_ns:
                 self.warn("time_jump", f"battery_state: stamp jumped back {(self.last_ns - stamp) / 1e9:.3f} s "
                                        "(bag restarted?): estimator restarted")
                 self.reset("time_jump")
+                self.clock.reset()
+                stamp = raw
             else:
                 self.warn("stale_stamp", "battery_state: duplicate or out-of-order stamp: skipped")
                 self.estimator.skipped["non_increasing_time"] += 1
@@ -206,11 +236,17 @@ class EstimatorLogic:
         est = self.estimator.update(conv.rel_s(stamp, self.t0_ns), v, i)
         if est is None:  # the core refused it (counted in estimator.skipped)
             return None
+        jump_ns = raw - self.clock.last_raw if self.clock.last_raw is not None else 0
+        if self.clock.commit(raw):
+            self.resets["clock_switch"] += 1
+            self.warn("clock_switch", f"battery_state: stamp jumped {jump_ns / 1e9:.6g} s forward "
+                                      "(clock source switched, e.g. boot time -> GPS time): time base continued, "
+                                      "the gap is not integrated")
         self.last_ns = stamp
         cap = est.capacity_ah  # estimated in flight by ekf_health; else the configured C_T
         if cap is None or not (math.isfinite(cap) and cap > 0.0):
             cap = self.capacity_total_ah
-        out = conv.estimate_to_battery_state(msg, stamp, est.soc, cap, self.cfg.battery.capacity_ah)
+        out = conv.estimate_to_battery_state(msg, raw, est.soc, cap, self.cfg.battery.capacity_ah)
         self.published += 1
         return EstimateOutput(out, est.soc, est.v_est_v)
 
@@ -220,35 +256,132 @@ class BatteryEstimatorNode(AdapterNode):
 
     def __init__(self, **kwargs):
         self.logic: EstimatorLogic | None = None
+        self.logics: dict[str, EstimatorLogic] = {}  # pack.mode per_pack: one estimator per pack id
+        self._values: dict[str, Any] = {}
         super().__init__(**kwargs)
         v = self.param_values()
+        self.errors = ThrottledWarnings(self.get_logger().error)
+        self.logic.error = self.errors
+        self.selector = conv.PackSelector(v["pack.select"])
+        self.pack_keying = v["pack.key"]
+        self.per_pack = v["pack.mode"] == "per_pack"
+        self.input_type = v["input.type"]
+        self._out_depth = int(v["output_qos_depth"])
         # TRANSIENT_LOCAL: a subscriber that matches late (another process still discovering
         # this one, a restarted prognosis) can still get the estimates it missed
-        self.pub_estimate = self.create_publisher(BatteryState, "battery_estimate",
-                                                  latched_qos(v["output_qos_depth"]))
+        self.pub_estimate = self.create_publisher(BatteryState, "battery_estimate", latched_qos(self._out_depth))
         self.pubs = {"battery_estimate": self.pub_estimate,
                      "~/health": self.create_publisher(String, "~/health", reliable_qos(10)),
                      "~/soc": self.create_publisher(Float64, "~/soc", reliable_qos(100)),
                      "~/voltage_model": self.create_publisher(Float64, "~/voltage_model", reliable_qos(100))}
-        self.sub = self.create_subscription(BatteryState, "battery_state", self._on_battery_state,
-                                            best_effort_qos(v["input_queue_depth"]))
+        self.pack_pubs: dict[str, dict[str, Any]] = {}
+        self.pub_diag = self.create_publisher(DiagnosticArray, "/diagnostics", reliable_qos(10))
+        self.rate = RateMonitor()
+        depth = best_effort_qos(v["input_queue_depth"])
+        if self.input_type == "px4_battery_status":
+            px4_type = conv.px4_battery_status_type()  # imported here only: the package runs without px4_msgs
+            self.subs = [self.create_subscription(px4_type, t, self._on_px4, depth) for t in conv.PX4_TOPICS]
+        else:
+            self.subs = [self.create_subscription(BatteryState, "battery_state", self._on_battery_state, depth)]
+        self.stale_s = float(v["diagnostics.stale_s"])
+        self.min_rate_hz = float(v["diagnostics.min_rate_hz"])
+        period = float(v["diagnostics_period_s"])
+        self.diag_timer = self.create_timer(period, self._publish_diagnostics) if period > 0 else None
+        self.diag_name = f"{self.get_fully_qualified_name().lstrip('/')}: input"
         self.get_logger().info(f"estimating with {self.logic.cfg.estimator.kind} "
-                               f"({self.logic.cfg.estimator.profile} profile)")
+                               f"({self.logic.cfg.estimator.profile} profile) from "
+                               f"{', '.join(s.topic_name for s in self.subs)} ({self.input_type}), "
+                               f"pack {self.selector.select or 'first seen'} ({v['pack.mode']})")
 
     def _configure(self, values, changed) -> None:
         cfg = config_from_values(values)
         settings = EstimatorSettings.from_values(values)
+        self._values = dict(values)
         if self.logic is None:
             self.logic = EstimatorLogic(cfg, settings, self.warn, self.get_logger().info)
         else:
-            self.logic.reconfigure(cfg, settings)
+            for lg in {id(x): x for x in (self.logic, *self.logics.values())}.values():
+                lg.reconfigure(cfg, settings)
+
+    def _logic_for(self, key: str) -> EstimatorLogic:
+        lg = self.logics.get(key)
+        if lg is None:
+            if not self.logics:
+                lg = self.logic  # the first pack keeps the node's estimator
+            else:
+                lg = EstimatorLogic(config_from_values(self._values), EstimatorSettings.from_values(self._values),
+                                    self.warn, self.get_logger().info, self.errors)
+            self.logics[key] = lg
+            tok = conv.pack_topic_token(key)
+            self.pack_pubs[key] = {
+                "battery_estimate": self.create_publisher(BatteryState, f"{tok}/battery_estimate",
+                                                          latched_qos(self._out_depth)),
+                "~/soc": self.create_publisher(Float64, f"{tok}/soc", reliable_qos(100)),
+                "~/voltage_model": self.create_publisher(Float64, f"{tok}/voltage_model", reliable_qos(100)),
+                "~/health": self.create_publisher(String, f"{tok}/health", reliable_qos(10))}
+            self.get_logger().info(f"pack {key!r}: estimates on {self.pack_pubs[key]['battery_estimate'].topic_name}")
+        return lg
+
+    def _handle(self, msg: BatteryState) -> None:
+        key = conv.pack_key(msg, self.pack_keying)
+        selected = self.selector(key)
+        if not selected and not self.per_pack:
+            self.logic.skipped_other_pack = getattr(self.logic, "skipped_other_pack", 0) + 1
+            return
+        self.rate.tick(key, time.monotonic())
+        if self.per_pack:
+            lg = self._logic_for(key)
+            outs = lg.messages(msg, self.now_ns)
+            for topic, m in outs:
+                self.pack_pubs[key][topic].publish(m)
+            if selected:  # the selected pack also on the plain topics (one prognosis per vehicle)
+                for topic, m in outs:
+                    self.pubs[topic].publish(m)
+        else:
+            for topic, m in self.logic.messages(msg, self.now_ns):
+                self.pubs[topic].publish(m)
 
     def _on_battery_state(self, msg: BatteryState) -> None:
         try:
-            for topic, m in self.logic.messages(msg, self.now_ns):
-                self.pubs[topic].publish(m)
+            self._handle(msg)
         except Exception as e:  # the boundary: never let one message stop the node
             self.warn("internal", f"battery_state callback failed: {e!r}")
+
+    def _on_px4(self, msg) -> None:
+        try:
+            self._handle(conv.px4_to_battery_state(msg))
+        except Exception as e:
+            self.warn("internal", f"battery_status callback failed: {e!r}")
+
+    def diagnostic(self, now_s: float) -> tuple[bytes, str, dict]:
+        """Level, message and values of the input status (also used by the tests)."""
+        key = self.selector.chosen
+        lg = self.logics.get(key, self.logic) if key is not None else self.logic
+        rate, age = self.rate.rate_hz(key, now_s), self.rate.age_s(key, now_s)
+        pc = lg.pack_check
+        vals = {"pack": key or "", "packs_seen": ",".join(sorted(self.selector.seen)),
+                "rate_hz": rate, "age_s": age, "received": lg.received, "published": lg.published,
+                "v_per_cell": pc.v_per_cell, "cells_configured": lg.cfg.battery.cells,
+                "cells_reported": pc.cells_reported, "design_capacity_ah": pc.design_capacity_ah,
+                "capacity_configured_ah": lg.cfg.battery.capacity_ah, "soc": lg.soc if lg.published else None,
+                "clock_switches": lg.clock.switches,
+                **{f"skipped_{k}": n for k, n in sorted(lg.estimator.skipped.items()) if n}}
+        if not pc.ok:
+            return conv.DIAG_ERROR, "pack does not match the configuration: " + "; ".join(pc.problems), vals
+        if age is None:
+            return conv.DIAG_STALE, "no battery input yet", vals
+        if age > self.stale_s:
+            return conv.DIAG_STALE, f"no battery input for {age:.1f} s", vals
+        if rate is not None and rate < self.min_rate_hz:
+            return conv.DIAG_WARN, f"battery input slow: {rate:.2f} Hz", vals
+        if lg.published == 0:
+            return conv.DIAG_WARN, "no estimate yet", vals
+        return conv.DIAG_OK, f"SoC {lg.soc:.3f}", vals
+
+    def _publish_diagnostics(self) -> None:
+        level, message, vals = self.diagnostic(time.monotonic())
+        self.pub_diag.publish(conv.diagnostic_array(self.now_ns(), self.diag_name, self.get_namespace(), level,
+                                                    message, vals))
 
 
 def main(argv=None) -> int:

@@ -57,12 +57,13 @@ class PrognosisSettings:
     model_enabled: bool = False  # the model-based predictor beside the WLS orders
     model_soc_std: float = 0.02
     model_capacity_std_rel: float = 0.03
+    clock_switch_s: float = 1.0e6
 
     @classmethod
     def from_values(cls, v: dict[str, Any]) -> "PrognosisSettings":
         return cls(tuple(int(x) for x in v["prognosis.additional_orders"]), float(v["time_jump_reset_s"]),
                    float(v["soc_jump_reset"]), float(v["rmt_warn_s"]), bool(v["model.enabled"]),
-                   float(v["model.soc_std"]), float(v["model.capacity_std_rel"]))
+                   float(v["model.soc_std"]), float(v["model.capacity_std_rel"]), float(v["clock_switch_s"]))
 
 
 @dataclass
@@ -93,6 +94,7 @@ class PrognosisLogic:
         self.cfg = cfg
         self.settings = settings
         self.engine = self._new_engine(cfg, settings)
+        self.clock = conv.ClockSwitch(conv.s_to_ns(settings.clock_switch_s))
         self._restart_clock()
 
     @staticmethod
@@ -141,6 +143,7 @@ class PrognosisLogic:
         if self.last_t_s is not None:
             new.next_update_s = (old.next_update_s if cfg.prognosis.update_period_s == self.cfg.prognosis.update_period_s
                                  else self.last_t_s + cfg.prognosis.update_period_s)
+        self.clock.switch_ns = conv.s_to_ns(settings.clock_switch_s)
         restarted = [p.order for p in new.predictors if p.order not in kept]
         if restarted and self.t0_ns is not None:
             self.warn("fit_restarted", f"prognosis: fit of order(s) {restarted} starts afresh from the next estimate")
@@ -189,11 +192,15 @@ class PrognosisLogic:
             self.warn("bad_soc", f"battery_estimate: percentage {soc!r} is not an SoC in [0, 1]: skipped")
             self.skipped["bad_soc"] += 1
             return None
+        raw = stamp
+        stamp = self.clock.map(raw)  # continuous across a clock-source switch (ArduPilot boot -> GPS time)
         if self.last_ns is not None and stamp <= self.last_ns:
             if self.last_ns - stamp >= conv.s_to_ns(self.settings.time_jump_reset_s):
                 self.warn("time_jump", f"battery_estimate: stamp jumped back {(self.last_ns - stamp) / 1e9:.3f} s: "
                                        "prognosis restarted")
                 self.reset("time_jump")
+                self.clock.reset()
+                stamp = raw
             else:
                 self.warn("stale_stamp", "battery_estimate: duplicate or out-of-order stamp: skipped")
                 self.skipped["non_increasing_time"] += 1
@@ -220,9 +227,14 @@ class PrognosisLogic:
         self.observed.update(t, soc, self.last_capacity_ah, smp.voltage_v, smp.i_draw_a)
         # the SoC variance is the assumed model.soc_std: battery_estimate carries none
         preds, events = eng.add(t, soc, self.observed.p00, load=self.load, estimator=self.observed)
+        if self.clock.commit(raw):
+            self.resets["clock_switch"] += 1
+            self.warn("clock_switch", "battery_estimate: stamp jumped forward (clock source switched, e.g. boot "
+                                      "time -> GPS time): the prognosis time line continues across it")
         self.last_ns, self.last_soc, self.last_t_s = stamp, soc, t
         self.used += 1
-        out = PrognosisOutput(stamp, self.t0_ns, events=list(events))
+        # stamps as received; the flight's start in the current clock (stamp_s - t0_stamp_s = t_s)
+        out = PrognosisOutput(raw, self.t0_ns + self.clock.offset_ns, events=list(events))
         primary_order = self.engine.predictors[0].order
         for p in preds:
             if p.fe_s is not None and not (math.isfinite(p.fe_s) and p.fe_s >= p.t_s):

@@ -102,6 +102,37 @@ def battery_estimator_specs() -> list[ParamSpec]:
         ParamSpec("pack_swap_samples", 3, "integer", "samples", 1, 1000,
                   doc="consecutive samples above pack_swap_v_per_cell before the SoC is re-initialised "
                       "from the voltage"),
+        ParamSpec("input.type", "battery_state", "string", read_only=True,
+                  choices=("battery_state", "px4_battery_status"),
+                  doc="battery_state: sensor_msgs/BatteryState on battery_state (sim, MAVROS mavros/battery, "
+                      "ArduPilot ap/battery: remap); px4_battery_status: px4_msgs/BatteryStatus on "
+                      "fmu/out/battery_status and fmu/out/battery_status_v1 (needs px4_msgs)"),
+        ParamSpec("pack.key", "auto", "string", read_only=True, choices=("auto", "frame_id", "location", "none"),
+                  doc="what tells packs apart on a shared topic: auto = MAVROS location 'id<N>' -> N, else "
+                      "header.frame_id (ArduPilot instance '0', '1'; PX4 id); none = one pack"),
+        ParamSpec("pack.select", "", "string", read_only=True,
+                  doc="the pack id to estimate ('' = the first pack seen); other packs are ignored "
+                      "unless pack.mode is per_pack"),
+        ParamSpec("pack.mode", "select", "string", read_only=True, choices=("select", "per_pack"),
+                  doc="select: one estimator for the selected pack; per_pack: one estimator per pack id, "
+                      "published on pack_<id>/battery_estimate (the selected one also on battery_estimate)"),
+        ParamSpec("pack_check.enabled", True, "bool",
+                  doc="check volts per cell, the reported cell count and design_capacity against battery.*; "
+                      "a mismatch is a diagnostics ERROR"),
+        ParamSpec("pack_check.capacity_tolerance", 0.25, "double", "1", 0.0, 10.0, lo_open=True,
+                  doc="relative difference of the message's design_capacity from battery.capacity_ah "
+                      "that is a mismatch"),
+        ParamSpec("pack_check.withhold", True, "bool",
+                  doc="publish no estimate while the pack does not match the configuration"),
+        ParamSpec("clock_switch_s", 1.0e6, "double", "s", 1.0, 1.0e10,
+                  doc="a stamp this much later than the last one is a clock-source switch (ArduPilot: boot "
+                      "time -> GPS time): the time base continues, the gap is not integrated"),
+        ParamSpec("diagnostics.stale_s", 5.0, "double", "s", 0.0, 3600.0, lo_open=True,
+                  doc="/diagnostics STALE when the selected pack's last sample is older than this"),
+        ParamSpec("diagnostics.min_rate_hz", 0.5, "double", "Hz", 0.0, 10000.0,
+                  doc="/diagnostics WARN when the input rate (last 10 s) falls below this"),
+        ParamSpec("diagnostics_period_s", 1.0, "double", "s", 0.0, 3600.0, read_only=True,
+                  doc="wall-clock period of the input status on /diagnostics; 0 = none"),
         ParamSpec("input_queue_depth", 100, "integer", "messages", 1, 100000, read_only=True,
                   doc="depth of the best-effort battery_state subscription"),
         ParamSpec("output_qos_depth", 1000, "integer", "messages", 1, 100000, read_only=True,
@@ -112,6 +143,7 @@ def battery_estimator_specs() -> list[ParamSpec]:
 
 ESTIMATOR_TOPICS = (
     ("sub", "battery_state", "sensor_msgs/BatteryState", "best effort: receives reliable and best-effort publishers"),
+    ("sub", "fmu/out/battery_status[_v1]", "px4_msgs/BatteryStatus", "instead, with input.type px4_battery_status"),
     ("pub", "battery_estimate", "sensor_msgs/BatteryState",
      "percentage = SoC estimate, charge/capacity [Ah], V and I passed through, input stamp; "
      "TRANSIENT_LOCAL history output_qos_depth"),
@@ -119,6 +151,10 @@ ESTIMATOR_TOPICS = (
     ("pub", "~/voltage_model", "std_msgs/Float64", "model terminal voltage with the posterior state [V]"),
     ("pub", "~/health", "std_msgs/String", "JSON {stamp_s, capacity_ah, capacity_std_ah, soh, r_int_ohm, "
                                            "r_int_std_ohm, r_scale}, at most 1 Hz; estimator.kind ekf_health only"),
+    ("pub", "pack_<id>/battery_estimate", "sensor_msgs/BatteryState", "pack.mode per_pack: each pack's estimate "
+                                                                       "(also pack_<id>/soc, voltage_model, health)"),
+    ("pub", "/diagnostics", "diagnostic_msgs/DiagnosticArray", "input status: OK, WARN (slow), STALE (stopped), "
+                                                               "ERROR (pack does not match battery.*)"),
 )
 
 
@@ -139,6 +175,9 @@ def prognosis_specs() -> list[ParamSpec]:
                   doc="relative standard deviation of battery_estimate.capacity for the model's bounds"),
         ParamSpec("time_jump_reset_s", 1.0, "double", "s", 0.0, 86400.0, lo_open=True,
                   doc="a stamp this much older than the last one restarts the prognosis"),
+        ParamSpec("clock_switch_s", 1.0e6, "double", "s", 1.0, 1.0e10,
+                  doc="a stamp this much later than the last one is a clock-source switch (ArduPilot: boot "
+                      "time -> GPS time): the prognosis time line continues across it"),
         ParamSpec("soc_jump_reset", 0.1, "double", "1", 0.0, 1.0, lo_open=True,
                   doc="an SoC rise this large between estimates (a new pack) restarts the prognosis"),
         ParamSpec("rmt_warn_s", 120.0, "double", "s", 0.0, 86400.0,
