@@ -28,6 +28,8 @@ battery_estimator:
       ocv_lambdas: [2.9664119335059955, -25.36695229871353, 77.26265715652019, -137.03074363261146, 167.97784086046474, -112.43980350790062, 30.802699375251986]
       # per-cell coefficient of SoC*ln(SoC) (eq. 3 has 1.0); unit: V; range: [-1000.0, 1000.0]; default: -11.12154293993541
       ocv_lambda_ln: -11.12154293993541
+      # how far a real pack's OCV may be from this curve, per cell (chemistry presets: lipo/liion fitted 0.01, lihv not fitted 0.04); ekf_health adapts the capacity only once the charge counted carries an OCV change well above it; unit: V; range: [0, 1]; default: 0.01
+      ocv_error_v: 0.01
       # full-charge voltage per cell (Li-Po 4.20 V); unit: V; range: [2.0, 5.0]; default: 4.2
       v_full_per_cell: 4.2
       # end of discharge per cell (paper: 12 V for 4S); unit: V; range: [1.5, 4.5]; default: 3.0
@@ -67,6 +69,12 @@ battery_estimator:
       health_block_s: 0.5
       # ekf_health: V_d process noise of the 'pack as configured' companion filter (kappa = rho = 1); unit: V^2 per q_ref_dt_s; range: [0, 1]; default: 1.0e-07
       health_nominal_q_vd: 1.0e-07
+      # ekf_health: the resistance scale is adapted once the block-mean current has stepped by this C-rate (dV/dI needs a current change); unit: 1/h; range: [0, 10]; default: 0.05
+      health_r_min_step_c: 0.05
+      # ekf_health: largest rise of the SoC during a discharge (noise); a larger rise is projected away; unit: -; range: [0, 1]; default: 0.005
+      health_soc_rise_tol: 0.005
+      # ekf_health: below this C-rate the pack is at rest (the SoC may rise); unit: 1/h; range: [0, 10]; default: 0.05
+      health_rest_c: 0.05
     # treat present = false as present (for drivers that leave the field unset); unit: -; default: false
     ignore_present: false
     # a stamp this much older than the last one (a bag restarted) resets the estimator; smaller steps back and duplicates are skipped; unit: s; range: (0.0, 86400.0]; default: 1.0

@@ -21,6 +21,8 @@ battery:
   ocv_lambdas: [2.9664119335059955, -25.36695229871353, 77.26265715652019, -137.03074363261146, 167.97784086046474, -112.43980350790062, 30.802699375251986]
   # per-cell coefficient of SoC*ln(SoC) (eq. 3 has 1.0) [V]; range [-1000.0, 1000.0]
   ocv_lambda_ln: -11.12154293993541
+  # how far a real pack's OCV may be from this curve, per cell (chemistry presets: lipo/liion fitted 0.01, lihv not fitted 0.04); ekf_health adapts the capacity only once the charge counted carries an OCV change well above it [V]; range [0, 1]
+  ocv_error_v: 0.01
   # full-charge voltage per cell (Li-Po 4.20 V) [V]; range [2.0, 5.0]
   v_full_per_cell: 4.2
   # end of discharge per cell (paper: 12 V for 4S) [V]; range [1.5, 4.5]
@@ -127,6 +129,12 @@ estimator:
   health_block_s: 0.5
   # ekf_health: V_d process noise of the 'pack as configured' companion filter (kappa = rho = 1) [V^2 per q_ref_dt_s]; range [0, 1]
   health_nominal_q_vd: 1e-07
+  # ekf_health: the resistance scale is adapted once the block-mean current has stepped by this C-rate (dV/dI needs a current change) [1/h]; range [0, 10]
+  health_r_min_step_c: 0.05
+  # ekf_health: largest rise of the SoC during a discharge (noise); a larger rise is projected away; range [0, 1]
+  health_soc_rise_tol: 0.005
+  # ekf_health: below this C-rate the pack is at rest (the SoC may rise) [1/h]; range [0, 10]
+  health_rest_c: 0.05
 
 # --- WLS polynomial prognosis (eqs. 12-13, Algorithm 2) and thresholds.
 prognosis:

@@ -94,9 +94,9 @@ def test_companion_is_the_plain_ekf_on_the_configured_pack():
                                    [plain.soc, plain.v_d, plain.p00, plain.p01, plain.p11], rtol=1e-9)
 
 
-def _run(truth, seed=0, est=None):
+def _run(truth, seed=0, est=None, battery=None):
     m = simulate_mission(CFG, truth, seed=seed)
-    e = make_estimator(CFG.battery, est or CFG.estimator, "ekf_health")
+    e = make_estimator(battery or CFG.battery, est or CFG.estimator, "ekf_health")
     marks = {}
     for t, v, i, s in zip(m.t_s.tolist(), m.voltage_v.tolist(), m.current_a.tolist(), m.soc_true.tolist()):
         out = e.update(t, v, i)
@@ -106,8 +106,13 @@ def _run(truth, seed=0, est=None):
     return m, e, marks
 
 
+#: the simulator's OCV is the model's own: an OCV error of 5 mV per cell (not the 10 mV of the lipo
+#: preset or the 40 mV of the unfitted lihv one) lets the capacity gate open after a few minutes
+SIM_BAT = CFG.battery.replace(ocv_error_v=0.005)
+
+
 def test_aged_pack_is_recognised_within_minutes():
-    m, e, marks = _run(Truth(soh=0.85, resistance_scale=1.3))
+    m, e, marks = _run(Truth(soh=0.85, resistance_scale=1.3), battery=SIM_BAT)
     r_true = 1.3 * CFG.battery.r_int_ohm
     h2, est2, _ = marks[120]
     assert abs(h2.r_int_ohm - r_true) < 0.05 * r_true  # resistance within 2 minutes

@@ -169,7 +169,9 @@ def test_prognosis_node_logic_runs_the_model_predictor_on_an_aged_pack():
     from uav_prognosis.nodes.battery_estimator import EstimatorLogic, EstimatorSettings
     from uav_prognosis.nodes.prognosis import PrognosisLogic, PrognosisSettings
 
-    cfg = CFG.with_overrides({"estimator": {"kind": "ekf_health"}})
+    # the simulated pack's OCV is the model's own (OCV error 5 mV rather than the lipo preset's 10 mV):
+    # the capacity may be learned within minutes
+    cfg = CFG.with_overrides({"estimator": {"kind": "ekf_health"}, "battery": {"ocv_error_v": 0.005}})
     m = simulate_mission(cfg, Truth(soh=0.85, resistance_scale=1.3), seed=0)
     quiet = ThrottledWarnings(lambda s: None)
     est = EstimatorLogic(cfg, EstimatorSettings(), quiet)

@@ -36,13 +36,13 @@ def preset(name: str) -> dict:
     if name == "lipo":
         d = _load("ocv_default.json")
         return {"ocv_lambdas": tuple(d["lambdas"]), "ocv_lambda_ln": d["lambda_ln"],
-                "v_full_per_cell": 4.20, "v_eod_per_cell": 3.0}
+                "v_full_per_cell": 4.20, "v_eod_per_cell": 3.0, "ocv_error_v": 0.01}
     if name == "lihv":
         d = _load("ocv_default.json")
         lam = list(d["lambdas"])
         lam[1] += LIHV_STRETCH_V
         return {"ocv_lambdas": tuple(lam), "ocv_lambda_ln": d["lambda_ln"],
-                "v_full_per_cell": 4.35, "v_eod_per_cell": 3.0}
+                "v_full_per_cell": 4.35, "v_eod_per_cell": 3.0, "ocv_error_v": 0.04}
     if name == "liion":
         p = _HERE / "ocv_liion.json"
         if not p.exists():
@@ -50,7 +50,8 @@ def preset(name: str) -> dict:
                                  "(run scripts/fit_liion_ocv.py)")
         d = json.loads(p.read_text())
         return {"ocv_lambdas": tuple(d["lambdas"]), "ocv_lambda_ln": d["lambda_ln"],
-                "v_full_per_cell": d["v_full_per_cell"], "v_eod_per_cell": d["v_eod_per_cell"]}
+                "v_full_per_cell": d["v_full_per_cell"], "v_eod_per_cell": d["v_eod_per_cell"],
+                "ocv_error_v": 0.01}
     raise ParameterError(f"chemistry = {name!r} is not allowed: one of {', '.join(map(repr, CHEMISTRIES))}")
 
 

@@ -123,6 +123,21 @@ class HealthEKF(_Base):
         self._q = 0.0  # charge counted since the first sample [A s]
         self._q_state = 0.0  # ... up to the time of the filter state
         self._t_state = 0.0
+        # observability gating (see _close_block)
+        self.rho_free = False
+        self.kappa_free = False
+        self.rise_clips = 0
+        self._i_prev = None
+        self._di_min = est.health_r_min_step_c * battery.capacity_ah
+        self._i_rest = est.health_rest_c * battery.capacity_ah
+        self._k_gate = True
+        self._k_err = math.sqrt(2.0) * battery.ocv_error_v * battery.cells
+        self._q_kappa0 = 0.0
+        self._k_sig = 0.0  # largest OCV signature [V] of the charge counted since _q_kappa0
+        # no SoC rise during a discharge: not above the lowest SoC so far, nor above where Coulomb
+        # counting from any earlier estimate's +2 sigma bound puts it (see _close_block)
+        self._s_low = self._s_rel = math.inf
+        self._rise_tol = est.health_soc_rise_tol
         # companion filter on [SoC, V_d]: the same equations with kappa = rho = 1, i.e. the SoC
         # under the hypothesis "the pack is as configured" (see _nominal_step)
         self.n_s = self.s
@@ -171,7 +186,8 @@ class HealthEKF(_Base):
             return self.ocv.voltage(s), self.ocv.slope(s)
         return self._v1 + self._slope1 * (s - 1.0), self._slope1
 
-    def correct(self, v: float, i: float, r: float | None = None, var_i: float = 0.0) -> None:
+    def correct(self, v: float, i: float, r: float | None = None, var_i: float = 0.0,
+                free_rho: bool = True, free_kappa: bool = True, s_max: float | None = None) -> None:
         """Measurement update with terminal voltage v, current i and (optionally) the variance
         var_i of the current's noise.
 
@@ -207,8 +223,8 @@ class HealthEKF(_Base):
             f = yi / S
             s_new = s0 + u0 * f
             v_d = vd0 + u1 * f
-            rho = rho0 + u2 * f
-            kap = self.kappa + u3 * f
+            rho = rho0 + u2 * f if free_rho else rho0
+            kap = self.kappa + u3 * f if free_kappa else self.kappa
             if it == 0 and y * y < _IEKF_GATE2 * S:
                 s = s_new
                 break
@@ -221,8 +237,10 @@ class HealthEKF(_Base):
             comp = rho0 * self.r_int0 * self.r_int0 * var_i / S
             s += comp * p02
             v_d += comp * p12
-            rho += comp * p22
-            kap += comp * p23
+            if free_rho:
+                rho += comp * p22
+            if free_kappa:
+                kap += comp * p23
         # P - K S K^T = P - u u^T / S (symmetric by construction, as in BatteryEKF)
         iS = 1.0 / S
         self.p00 = max(p00 - u0 * u0 * iS, 1e-14)
@@ -232,25 +250,43 @@ class HealthEKF(_Base):
         self.p11 = max(p11 - u1 * u1 * iS, 1e-14)
         self.p12 = p12 - u1 * u2 * iS
         self.p13 = p13 - u1 * u3 * iS
-        self.p22 = max(p22 - u2 * u2 * iS, 1e-14)
-        self.p23 = p23 - u2 * u3 * iS
-        self.p33 = max(p33 - u3 * u3 * iS, 1e-14)
+        # a parameter the data do not constrain yet is a "consider" state (Schmidt-Kalman): its
+        # estimate and variance stay, its cross-covariances update, so the SoC's variance keeps
+        # the parameter's uncertainty
+        if free_rho:
+            self.p22 = max(p22 - u2 * u2 * iS, 1e-14)
+        self.p23 = p23 - u2 * u3 * iS if (free_rho or free_kappa) else p23
+        if free_kappa:
+            self.p33 = max(p33 - u3 * u3 * iS, 1e-14)
         # The internal SoC may pass 1 a little (the OCV is extended linearly there; the
         # reported SoC is clamped).  Clamping the state at 1 would bias the health states: a
         # full pack sits at the bound, noise pushes the update above it half the time, and each
         # clamp leaves rho and kappa where an SoC that was then taken back had put them.
+        if s_max is not None and s > s_max:
+            # no SoC rise during a discharge: project the estimate onto s = s_max along the
+            # posterior covariance (the states correlated with the SoC move with it; the
+            # covariance stays, the constraint adds no information)
+            d = (s - s_max) / self.p00
+            s = s_max
+            v_d -= self.p01 * d
+            if free_rho:
+                rho -= self.p02 * d
+            if free_kappa:
+                kap -= self.p03 * d
+            self.rise_clips += 1
         lo, hi = SOC_RANGE
         s = lo if s < lo else (hi if s > hi else s)
         self.s = s
         self.v_d = v_d
         if s > 1.0 and SOC_SOFT_STD > 0.0:
-            rho, kap = self._soft_full(rho, kap)
+            rho, kap = self._soft_full(rho, kap, free_rho, free_kappa)
         lo, hi = RHO_RANGE
         self.rho = lo if rho < lo else (hi if rho > hi else rho)
         lo, hi = KAPPA_RANGE
         self.kappa = lo if kap < lo else (hi if kap > hi else kap)
 
-    def _soft_full(self, rho: float, kap: float) -> tuple[float, float]:
+    def _soft_full(self, rho: float, kap: float, free_rho: bool = True, free_kappa: bool = True
+                   ) -> tuple[float, float]:
         """Pseudo-measurement SoC = 1 (std SOC_SOFT_STD) when the state passed full charge.
 
         A soft constraint: a proper Kalman update, so the states correlated with the SoC move
@@ -263,8 +299,10 @@ class HealthEKF(_Base):
         f = (1.0 - self.s) / S
         self.s += u0 * f
         self.v_d += u1 * f
-        rho += u2 * f
-        kap += u3 * f
+        if free_rho:
+            rho += u2 * f
+        if free_kappa:
+            kap += u3 * f
         iS = 1.0 / S
         self.p00 = max(self.p00 - u0 * u0 * iS, 1e-14)
         self.p01 -= u0 * u1 * iS
@@ -273,9 +311,12 @@ class HealthEKF(_Base):
         self.p11 = max(self.p11 - u1 * u1 * iS, 1e-14)
         self.p12 -= u1 * u2 * iS
         self.p13 -= u1 * u3 * iS
-        self.p22 = max(self.p22 - u2 * u2 * iS, 1e-14)
-        self.p23 -= u2 * u3 * iS
-        self.p33 = max(self.p33 - u3 * u3 * iS, 1e-14)
+        if free_rho:
+            self.p22 = max(self.p22 - u2 * u2 * iS, 1e-14)
+        if free_rho or free_kappa:
+            self.p23 -= u2 * u3 * iS
+        if free_kappa:
+            self.p33 = max(self.p33 - u3 * u3 * iS, 1e-14)
         return rho, kap
 
     def update(self, t_s: float, v: float, i: float) -> Estimate | None:
@@ -320,10 +361,33 @@ class HealthEKF(_Base):
         i_m = self._si / n
         dt = t_m - self._t_state
         if dt > 0.0:
+            s_before = self.s
             self.predict(dt, (q_m - self._q_state) / dt)
+            self._s_rel += self.s - s_before  # the Coulomb-counting bound moves down with the count
         # variance of the block's mean current from its own spread (white sensor noise)
         var_i = max(self._sii / n - i_m * i_m, 0.0) / (n - 1) if n > 1 else 0.0
-        self.correct(self._sv / n, i_m, self.r / n, var_i)
+        # observability gates: rho from the current's steps (dV/dI), kappa once the charge counted
+        # since the start carries an OCV signature above the OCV model's own error
+        if not self.rho_free and self._i_prev is not None and abs(i_m - self._i_prev) >= self._di_min:
+            self.rho_free = True
+        self._i_prev = i_m
+        k_floor = 0.0
+        if self._k_gate:
+            c0 = abs(self._ocv(self.s)[1])
+            sig = self._k_sig = max(self._k_sig, c0 * abs(q_m - self._q_kappa0) / self.capacity_as)
+            k_floor = (self._k_err / sig) ** 2 if sig > 0.0 else math.inf
+            if not self.kappa_free and k_floor <= self.p33:
+                self.kappa_free = True
+        discharging = i_m > self._i_rest
+        if discharging:
+            self._s_low = min(self._s_low, self.s)  # the reported SoC counted down to this block
+        self.correct(self._sv / n, i_m, self.r / n, var_i, self.rho_free, self.kappa_free,
+                     min(self._s_low, self._s_rel) + self._rise_tol if discharging else None)
+        if discharging:
+            self._s_low = min(self._s_low, self.s)
+            self._s_rel = min(self._s_rel, self.s + 2.0 * math.sqrt(self.p00))
+        else:
+            self._s_low, self._s_rel = self.s, self.s + 2.0 * math.sqrt(self.p00)
         self._nominal_step(dt, (q_m - self._q_state) / dt if dt > 0.0 else 0.0, self._sv / n, i_m, self.r / n)
         self._t_state = t_m
         self._q_state = q_m

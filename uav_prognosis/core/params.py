@@ -141,6 +141,10 @@ class BatteryParams(_Validated):
                             factory=lambda: tuple(_OCV_DEFAULT["lambdas"]))
     ocv_lambda_ln: float = _p(_OCV_DEFAULT["lambda_ln"], "V", -1e3, 1e3,
                               doc="per-cell coefficient of SoC*ln(SoC) (eq. 3 has 1.0)")
+    ocv_error_v: float = _p(0.01, "V", 0, 1,
+                            doc="how far a real pack's OCV may be from this curve, per cell (chemistry presets: "
+                                "lipo/liion fitted 0.01, lihv not fitted 0.04); ekf_health adapts the capacity "
+                                "only once the charge counted carries an OCV change well above it")
     v_full_per_cell: float = _p(4.2, "V", 2.0, 5.0, doc="full-charge voltage per cell (Li-Po 4.20 V)")
     v_eod_per_cell: float = _p(3.0, "V", 1.5, 4.5, doc="end of discharge per cell (paper: 12 V for 4S)")
 
@@ -269,6 +273,15 @@ class EstimatorParams(_Validated):
     health_nominal_q_vd: float = _p(1e-7, "V^2 per q_ref_dt_s", 0, 1,
                                     doc="ekf_health: V_d process noise of the 'pack as configured' companion "
                                         "filter (kappa = rho = 1)")
+
+    health_r_min_step_c: float = _p(0.05, "1/h", 0, 10,
+                                    doc="ekf_health: the resistance scale is adapted once the block-mean current "
+                                        "has stepped by this C-rate (dV/dI needs a current change)")
+    health_soc_rise_tol: float = _p(0.005, "1", 0, 1,
+                                    doc="ekf_health: largest rise of the SoC during a discharge (noise); a "
+                                        "larger rise is projected away")
+    health_rest_c: float = _p(0.05, "1/h", 0, 10,
+                              doc="ekf_health: below this C-rate the pack is at rest (the SoC may rise)")
 
     PROFILES = {
         "paper": {"q_soc": 1e-2, "q_vd": 1e-2, "r_v2": 0.1},

@@ -1,0 +1,263 @@
+"""Health filter (``ekf_health``) against the plain EKF on the real DJI flights and the scenarios.
+
+``python bench/bench_health.py [--flights-only | --scenarios-only] [--seeds N] [--json]``
+
+Real flights (``../shared/data/flights/``; skipped when absent), read as a user would
+(pack from the log or the spec sheet, initial SoC from the first voltage through the OCV,
+``core``'s default tuning): per flight the SoC error against the aircraft's own gauge
+(worst / RMS over every gauge row, the Mini 2 at its 5 % steps) for ``ekf`` and
+``ekf_health``, the share of gauge rows inside the estimate's +-2 sigma, whether the SoC
+rises during the discharge (largest rise of the estimate over any stretch, while the
+gauge does not rise), and the final capacity estimate against the gauge's learned
+``full_mah``.  The Phantom 3 chains (3 -> 1 -> 0 and 7 -> 4 -> 2, one pack each) are run
+twice: each flight alone, and with the health state carried from flight to flight
+(``HealthEKF.save_state`` / ``load_state``, the files ``replay --health-in/--health-out`` use).
+
+Scenarios (the simulator, ``evaluate``'s set): SoC RMSE / worst against the true SoC, the
++-2 sigma coverage and the final capacity / SoH, plus CPU microseconds per sample.
+"""
+from __future__ import annotations
+
+import argparse
+import json
+import pathlib
+import sys
+import time
+from types import SimpleNamespace
+
+import numpy as np
+
+ROOT = pathlib.Path(__file__).resolve().parents[1]
+sys.path.insert(0, str(ROOT))
+
+from uav_prognosis.core.estimators import make_estimator
+from uav_prognosis.core.params import load_config
+from uav_prognosis.logs.base import BatteryLog, finalize
+
+FLIGHTS = ROOT.parent / "shared" / "data" / "flights"
+#: Phantom 3 Standard and Phantom 4 Pro packs: 4S LiHV (17.4 V charge), spec capacities
+P3_SPEC_AH = 4.48
+P4P_SPEC_AH = 5.87
+P3_CHAINS = ((3, 1, 0), (7, 4, 2))
+
+
+# -- reading the flights -----------------------------------------------------------------------
+def _p3(k: int) -> dict:
+    import pandas as pd
+    d = pd.read_csv(FLIGHTS / "dji_phantom3" / f"phantom3_{k}.csv")
+    log = finalize(d.t_s, d.voltage_v, d.current_a, fmt="csv", source=f"phantom3_{k}", sign=-1.0,
+                   cells=4, capacity_ah=P3_SPEC_AH, chemistry="lihv")
+    return {"name": f"phantom3_{k}", "log": log, "g_t": d.t_s.to_numpy() - d.t_s.iloc[0],
+            "g_soc": d.percent.to_numpy() / 100.0, "full_ah": float(d.full_mah.iloc[-1]) / 1000.0,
+            "utc": (str(d.utc.iloc[0]), str(d.utc.iloc[-1]))}
+
+
+def _mini2() -> dict:
+    import pandas as pd
+    d = pd.read_csv(FLIGHTS / "dji_mini2" / "flight.csv")
+    truth = json.loads((FLIGHTS / "dji_mini2" / "truth.json").read_text())
+    steps = truth["bms_percent_first_at_or_below_s"]
+    log = finalize(d.time_s, d.voltage_v, d.current_a, fmt="csv", source="dji_mini2", cells=2,
+                   capacity_ah=truth["capacity_ah_spec"], chemistry="lihv")
+    return {"name": "dji_mini2", "log": log, "g_t": np.array([float(s) for s in steps.values()]),
+            "g_soc": np.array([float(k) / 100.0 for k in steps]), "full_ah": None}
+
+
+def _p4p() -> dict:
+    import pandas as pd
+    d = pd.read_csv(FLIGHTS / "dji_phantom4pro" / "flight.csv", low_memory=False)
+    ts = pd.to_datetime(d["CUSTOM.updateTime"], format="mixed")
+    t = (ts - ts.iloc[0]).dt.total_seconds().to_numpy()
+    v, i = d["CENTER_BATTERY.currentPV [V]"].to_numpy(), d["CENTER_BATTERY.current [A]"].to_numpy()
+    # rows repeat the stamp of the 10 Hz record they belong to: keep the first row per stamp
+    log = finalize(t, v, i, fmt="csv", source="dji_phantom4pro", cells=4, capacity_ah=P4P_SPEC_AH,
+                   chemistry="lihv")
+    ok = np.isfinite(v) & np.isfinite(i)
+    g = d["CENTER_BATTERY.relativeCapacity"].to_numpy()
+    gt, gs = t[ok & np.isfinite(g)], g[ok & np.isfinite(g)] / 100.0
+    return {"name": "dji_phantom4pro", "log": log, "g_t": gt - log.t0_s, "g_soc": gs,
+            "full_ah": float(np.nanmax(d["CENTER_BATTERY.fullCapacity [mAh]"])) / 1000.0}
+
+
+def load_flights() -> list[dict]:
+    if not FLIGHTS.is_dir():
+        return []
+    return [_mini2()] + [_p3(k) for k in range(8)] + [_p4p()]
+
+
+CONFIG = None  # --config FILE: estimator tuning for every run
+
+
+def pack_config(log: BatteryLog):
+    """(cfg, initial SoC) for a log as ``replay`` sets it up (spec capacity, cells, chemistry)."""
+    from uav_prognosis.commands.replay import prepare
+    a = SimpleNamespace(config=CONFIG, capacity_ah=None, cells=None, chemistry=None, initial_soc=None,
+                        svt_v_per_cell=None, threshold_soc=None)
+    cfg, soc0, _notes, _src = prepare(log, a)
+    return cfg, soc0
+
+
+# -- scoring -----------------------------------------------------------------------------------
+def run_estimator(cfg, kind, t, v, i, soc0, health_in=None):
+    est = make_estimator(cfg.battery, cfg.estimator, kind, soc0)
+    if health_in is not None:
+        est.load_state(health_in, t0_stamp_s=0.0)
+    n = len(t)
+    soc, var = np.full(n, np.nan), np.full(n, np.nan)
+    tl, vl, il = t.tolist(), v.tolist(), i.tolist()
+    c0 = time.process_time()
+    for k in range(n):
+        e = est.update(tl[k], vl[k], il[k])
+        if e is not None:
+            soc[k], var[k] = e.soc, e.soc_var
+    cpu = time.process_time() - c0
+    return est, soc, var, cpu / max(n, 1) * 1e6
+
+
+def score_flight(t, soc, var, g_t, g_soc) -> dict:
+    """SoC error against the gauge at the gauge's rows (estimate held from the last sample)."""
+    k = np.clip(np.searchsorted(t, g_t, side="right") - 1, 0, len(t) - 1)
+    e = soc[k] - g_soc
+    sd = np.sqrt(np.maximum(var[k], 0.0))
+    ok = np.isfinite(e)
+    # a rise of the estimate while the gauge keeps falling: the largest climb over any stretch
+    s = soc[np.isfinite(soc)]
+    rise = float(np.max(s - np.minimum.accumulate(s))) if len(s) else 0.0
+    return {"worst": float(np.max(np.abs(e[ok]))), "rms": float(np.sqrt(np.mean(e[ok] ** 2))),
+            "cov": float(np.mean(np.abs(e[ok]) <= 2.0 * sd[ok] + 0.01)),  # +-1 % gauge resolution
+            "rise": rise, "final": float(s[-1])}
+
+
+def flight_rows(flights, chain=None) -> list[dict]:
+    from uav_prognosis.core.health import HealthEKF
+    chain = hasattr(HealthEKF, "save_state") if chain is None else chain
+    rows = []
+    by = {f["name"]: f for f in flights}
+    carried = {}
+    if chain:
+        for ch in P3_CHAINS:
+            state = None
+            for k in ch:
+                f = by.get(f"phantom3_{k}")
+                if f is None:
+                    continue
+                log = f["log"]
+                cfg, soc0 = pack_config(log)
+                est, soc, var, _ = run_estimator(cfg, "ekf_health", log.t_s, log.voltage_v, log.current_a,
+                                                 soc0, state)
+                carried[f["name"]] = (score_flight(log.t_s, soc, var, f["g_t"], f["g_soc"]),
+                                      est.health_state().capacity_ah, state is not None)
+                state = est.save_state(stamp_s=float(log.t_s[-1]))
+    for f in flights:
+        log = f["log"]
+        cfg, soc0 = pack_config(log)
+        row = {"flight": f["name"], "cap_cfg": cfg.battery.capacity_total_ah, "full_ah": f["full_ah"],
+               "samples": len(log), "soc0": soc0}
+        for kind in ("ekf", "ekf_health"):
+            est, soc, var, us = run_estimator(cfg, kind, log.t_s, log.voltage_v, log.current_a, soc0)
+            row[kind] = score_flight(log.t_s, soc, var, f["g_t"], f["g_soc"])
+            row[kind]["us"] = us
+            if kind == "ekf_health":
+                h = est.health_state()
+                row["cap_est"], row["cap_std"], row["rho"] = h.capacity_ah, h.capacity_std_ah, h.rho
+        if f["name"] in carried:
+            sc, cap, _ = carried[f["name"]]
+            row["chained"] = sc | {"cap_est": cap}
+        rows.append(row)
+    return rows
+
+
+def print_flights(rows) -> None:
+    print("real flights: SoC - gauge (worst / RMS), share of gauge rows within +-2 sigma (+1 % gauge step), "
+          "largest SoC rise; ekf_health capacity vs the gauge's learned capacity")
+    print(f"{'flight':<16} {'ekf worst/rms':>14} {'cov':>5} {'rise':>5} | {'health worst/rms':>16} {'cov':>5} "
+          f"{'rise':>5} | {'cap est':>8} {'+-1sd':>6} {'gauge':>6} {'err%':>6} | {'chained w/rms, cap':>20}")
+    for r in rows:
+        a, b = r["ekf"], r["ekf_health"]
+        full = r["full_ah"]
+        err = f"{100 * (r['cap_est'] / full - 1):+6.1f}" if full else "     -"
+        ch = r.get("chained")
+        chs = f"{ch['worst']:.3f}/{ch['rms']:.3f} {ch['cap_est']:.3f}" if ch else ""
+        print(f"{r['flight']:<16} {a['worst']:6.3f}/{a['rms']:.3f} {a['cov']:5.2f} {a['rise']:5.3f} | "
+              f"{b['worst']:8.3f}/{b['rms']:.3f} {b['cov']:5.2f} {b['rise']:5.3f} | {r['cap_est']:8.3f} "
+              f"{r['cap_std']:6.3f} {full or 0:6.3f} {err} | {chs:>20}")
+
+
+# -- scenarios -----------------------------------------------------------------------------------
+def scenario_rows(seeds: int) -> list[dict]:
+    from uav_prognosis.commands.evaluate import SCENARIOS, decimate, scenario_setup
+    from uav_prognosis.core.mission import simulate_mission
+    cfg = load_config(CONFIG)
+    rows = []
+    for name in SCENARIOS:
+        acc = {k: {"rmse": [], "worst": [], "cov": [], "rise": [], "us": []} for k in ("ekf", "ekf_health")}
+        soh = []
+        for seed in range(seeds):
+            cfg_s, truth, dist, rate = scenario_setup(name, cfg, seed)
+            m = simulate_mission(cfg_s, truth, seed=seed, noise=True, disturbance_w=dist)
+            t, v, i, st = m.t_s, m.voltage_v, m.current_a, m.soc_true
+            if rate is not None:
+                idx = np.searchsorted(m.t_s, decimate(t, v, i, rate, seed)[0] - 1e-9)
+                t, v, i = decimate(t, v, i, rate, seed)
+                st = m.soc_true[np.clip(idx, 0, len(st) - 1)]
+            t = t - t[0]
+            for kind in acc:
+                est, soc, var, us = run_estimator(cfg, kind, t, v, i, None)
+                e = soc - st
+                a = acc[kind]
+                a["rmse"].append(float(np.sqrt(np.mean(e ** 2))))
+                a["worst"].append(float(np.max(np.abs(e))))
+                a["cov"].append(float(np.mean(np.abs(e) <= 2.0 * np.sqrt(var))))
+                a["rise"].append(float(np.max(soc - np.minimum.accumulate(soc))))
+                a["us"].append(us)
+                if kind == "ekf_health":
+                    soh.append(est.health_state().soh)
+        rows.append({"scenario": name, "true_soh": truth.soh if hasattr(truth, "soh") else None,
+                     "soh_est": float(np.mean(soh)),
+                     **{k: {m: float(np.mean(x)) if m != "worst" else float(np.max(x)) for m, x in a.items()}
+                        for k, a in acc.items()}})
+    return rows
+
+
+def print_scenarios(rows, seeds) -> None:
+    print(f"\nscenarios ({seeds} seeds): SoC - truth RMSE (mean) / worst (max), share within +-2 sigma, "
+          f"largest SoC rise, CPU us/sample; ekf_health SoH")
+    print(f"{'scenario':<18} {'ekf rmse/worst':>15} {'cov':>5} {'us':>4} | {'health rmse/worst':>17} {'cov':>5} "
+          f"{'rise':>6} {'us':>4} | {'SoH est':>7} {'true':>5}")
+    for r in rows:
+        a, b = r["ekf"], r["ekf_health"]
+        print(f"{r['scenario']:<18} {a['rmse']:7.4f}/{a['worst']:.4f} {a['cov']:5.2f} {a['us']:4.1f} | "
+              f"{b['rmse']:9.4f}/{b['worst']:.4f} {b['cov']:5.2f} {b['rise']:6.4f} {b['us']:4.1f} | "
+              f"{r['soh_est']:7.3f} {r['true_soh'] or 1.0:5.2f}")
+
+
+def main(argv=None) -> int:
+    p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    p.add_argument("--flights-only", action="store_true")
+    p.add_argument("--scenarios-only", action="store_true")
+    p.add_argument("--seeds", type=int, default=2)
+    p.add_argument("--json", action="store_true")
+    p.add_argument("--config", metavar="FILE", help="YAML configuration (e.g. estimator.health_* tuning)")
+    a = p.parse_args(argv)
+    global CONFIG
+    CONFIG = a.config
+    out = {}
+    if not a.scenarios_only:
+        flights = load_flights()
+        if not flights:
+            print(f"no flights in {FLIGHTS}: skipped")
+        else:
+            out["flights"] = flight_rows(flights)
+            if not a.json:
+                print_flights(out["flights"])
+    if not a.flights_only:
+        out["scenarios"] = scenario_rows(a.seeds)
+        if not a.json:
+            print_scenarios(out["scenarios"], a.seeds)
+    if a.json:
+        print(json.dumps(out, indent=1))
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())

@@ -1,0 +1,63 @@
+"""ekf_health on the real DJI flights and the scenarios: never worse than the plain EKF, no SoC
+rise during a discharge, an honest sigma (issue 9 item 4).  Uses bench/bench_health.py's readers
+and scoring, so the test pins what the bench prints."""
+import importlib.util
+import pathlib
+
+import numpy as np
+import pytest
+
+ROOT = pathlib.Path(__file__).resolve().parents[1]
+_spec = importlib.util.spec_from_file_location("bench_health", ROOT / "bench" / "bench_health.py")
+B = importlib.util.module_from_spec(_spec)
+_spec.loader.exec_module(B)
+
+#: SoC points (of 1) ekf_health may lose against ekf: noise between two filters, not a trend
+TOL = 0.005
+
+
+@pytest.fixture(scope="module")
+def rows():
+    flights = B.load_flights()
+    if not flights:
+        pytest.skip(f"real flights not present ({B.FLIGHTS}; ../shared is absent)")
+    return {r["flight"]: r for r in B.flight_rows(flights)}
+
+
+#: where ekf_health alone loses, and why.  phantom3_0 starts under load mid-flight (seconds after
+#: phantom3_1): both filters start 0.10 below the gauge from the voltage; the plain EKF then climbs
+#: back 0.017 during the discharge, which ekf_health refuses to do (no SoC rise); carried over from
+#: phantom3_1 (--health-in) it starts right.
+KNOWN_RMS_LOSS = {"phantom3_0": 0.015}
+
+
+def test_never_worse_than_the_plain_ekf_on_a_real_flight(rows):
+    assert len(rows) == 10
+    for name, r in rows.items():
+        a, b = r["ekf"], r["ekf_health"]
+        assert b["worst"] <= a["worst"] + TOL, (name, a["worst"], b["worst"])
+        assert b["rms"] <= a["rms"] + KNOWN_RMS_LOSS.get(name, TOL), (name, a["rms"], b["rms"])
+    # and clearly better where the configured resistance is far off (the Phantom 3 packs)
+    assert rows["phantom3_5"]["ekf_health"]["worst"] < 0.5 * rows["phantom3_5"]["ekf"]["worst"]
+
+
+def test_no_soc_rise_during_a_discharge_and_capacity_only_where_constrained(rows):
+    for name, r in rows.items():
+        assert r["ekf_health"]["rise"] <= 0.005 + 1e-3, (name, r["ekf_health"]["rise"])
+        if r["full_ah"]:
+            # the spec capacity is kept (or learned) within 5 % of the gauge's learned capacity
+            assert abs(r["cap_est"] / r["full_ah"] - 1.0) < 0.05, (name, r["cap_est"], r["full_ah"])
+
+
+@pytest.mark.parametrize("scenario", ["nominal", "aged", "low_rate"])
+def test_scenarios_never_worse_and_honest_sigma(scenario, monkeypatch):
+    from uav_prognosis.commands import evaluate
+    monkeypatch.setattr(evaluate, "SCENARIOS", (scenario,))
+    (r,) = B.scenario_rows(1)
+    a, b = r["ekf"], r["ekf_health"]
+    assert b["rmse"] <= a["rmse"] + TOL, (a["rmse"], b["rmse"])
+    assert b["cov"] >= 0.90, b["cov"]
+    assert b["rise"] <= 0.005 + 1e-3
+    if scenario == "aged":
+        assert b["rmse"] < 0.25 * a["rmse"]  # the simulated aged pack: still far better than ekf
+    assert np.isfinite(b["us"])
