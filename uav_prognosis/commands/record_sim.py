@@ -17,7 +17,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from ..core.mission import simulate_mission
+from ..truth import fly, spec_from_args
 from ..core.params import load_config
 from ..logs.base import finalize
 from ..logs.rosbag import BATTERY_STATE, STORAGES, battery_messages, typestore, write_bag
@@ -56,12 +56,14 @@ def run(a) -> int:
         raise ValueError(f"--start-stamp-s = {a.start_stamp_s}: must be a finite time >= 0")
     cfg = load_config(a.config)
     truth = truth_from_args(a)
-    m = simulate_mission(cfg, truth, seed=a.seed, noise=a.noise)
+    spec = spec_from_args(a, truth)
+    m = fly(cfg, spec, seed=a.seed, noise=a.noise)
     meas, true, soc = mission_logs(cfg, m, a.start_stamp_s, a.duration_s)
     ts = typestore()
     F64 = ts.types["std_msgs/msg/Float64"]
     stamps = np.round(meas.stamps_s * 1e9).astype(np.int64)
-    cap_as = cfg.battery.capacity_ah * truth.soh
+    cap_as = (cfg.battery.capacity_ah * truth.soh if spec.model == "ecm" else
+                       m.extra["pybamm"]["cell_capacity_ah"] * m.extra["pybamm"]["parallel"])
 
     def truth_states():
         for (ns, msg), s in zip(battery_messages(true, "battery"), soc):

@@ -12,6 +12,7 @@ from ..core.mission import Truth
 from ..core.params import load_config
 from ..core.prognosis import EV_DECISION
 from ..report import dumps, staged_output, write_timeseries
+from ..truth import add_truth_args, estimator_config, fly, spec_from_args
 
 
 def add_common_sim_args(p: argparse.ArgumentParser) -> None:
@@ -29,6 +30,7 @@ def add_common_sim_args(p: argparse.ArgumentParser) -> None:
     p.add_argument("--noise", dest="noise", action="store_true", default=None,
                    help="add measurement noise (default: noise.enabled of the config, true)")
     p.add_argument("--no-noise", dest="noise", action="store_false", help="no measurement noise")
+    add_truth_args(p)
 
 
 def truth_from_args(a) -> Truth:
@@ -93,6 +95,7 @@ def write_report(out, res, figures: bool = True) -> dict:
             "voltage_est_v": res.primary.v_est, "soc_true": m.soc_true, "soc_ekf": ekf.soc,
             "soc_cc": cc.soc, "soc_ekf_std": np.sqrt(ekf.soc_var), "current_true_a": m.current_true_a,
             "voltage_true_v": m.voltage_true_v, "speed_mps": m.speed_mps, "duty": m.duty,
+            **({"temperature_c": m.extra["temperature_c"]} if "temperature_c" in m.extra else {}),
         })
         if figures:
             from .. import figures as F
@@ -115,7 +118,13 @@ def run(a) -> int:
     if a.power_profile:
         from ..core.model_predictor import PowerProfile
         profile = PowerProfile.from_csv(a.power_profile)
-    res = run_experiment(cfg, truth, seed=a.seed, noise=a.noise, model=not a.no_model, power_profile=profile)
+    spec = spec_from_args(a, truth)
+    mission = None
+    if spec.model != "ecm":  # the estimator believes the characterised new pack (uav_prognosis.truth)
+        mission = fly(cfg, spec, seed=a.seed, noise=a.noise)
+        cfg = estimator_config(cfg, spec)
+    res = run_experiment(cfg, truth, seed=a.seed, noise=a.noise, model=not a.no_model, power_profile=profile,
+                         mission=mission)
     if a.out:
         s = write_report(a.out, res, figures=not a.no_figures)
     else:

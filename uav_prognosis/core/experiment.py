@@ -46,20 +46,23 @@ class ExperimentResult:
             "events_by_estimator": {k: [e.to_dict() for e in r.events] for k, r in self.runs.items()},
             "saturated_samples": m.saturated_samples,
             "parameters": {**self.cfg.to_dict(),
-                           "truth": {"soh": m.truth.soh, "resistance_scale": m.truth.resistance_scale,
-                                     "initial_soc": m.truth.initial_soc},
+                           "truth": {"model": m.extra.get("truth_model", "ecm"), "soh": m.truth.soh,
+                                     "resistance_scale": m.truth.resistance_scale,
+                                     "initial_soc": m.truth.initial_soc,
+                                     **({"pybamm": m.extra["pybamm"]} if "pybamm" in m.extra else {})},
                            "seed": self.seed, "noise": self.noise},
         }
 
 
 def run_experiment(cfg: Config, truth: Truth | None = None, seed: int = 0, noise: bool | None = None,
                    estimators=ESTIMATORS, orders=ORDERS, model: bool = True,
-                   power_profile=None) -> ExperimentResult:
+                   power_profile=None, mission: MissionResult | None = None) -> ExperimentResult:
     """The mission through each estimator.  Beside the WLS orders, ``model`` adds the model-based
     predictor under the recent average power (method "model", forecast "average") and a
     ``power_profile`` (core.model_predictor.PowerProfile) one under that plan (forecast "profile")."""
     noise_on = cfg.noise.enabled if noise is None else noise
-    m = simulate_mission(cfg, truth, seed=seed, noise=noise_on)
+    # ``mission``: an already flown mission (another truth model, uav_prognosis.truth)
+    m = mission if mission is not None else simulate_mission(cfg, truth, seed=seed, noise=noise_on)
     if cfg.estimator.kind not in estimators:
         estimators = tuple(estimators) + (cfg.estimator.kind,)
 

@@ -12,7 +12,7 @@ Truth-only options model a reality the estimator does not know: ``true_soh``,
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 
 import numpy as np
 
@@ -57,6 +57,8 @@ class MissionResult:
     soc_eod: float
     saturated_samples: int
     truth: Truth
+    #: what else the truth model reports (e.g. the PyBaMM pack's temperature and parameter set)
+    extra: dict = field(default_factory=dict)
 
     def __len__(self):
         return len(self.t_s)
@@ -175,14 +177,63 @@ def simulate_mission(cfg: Config, truth: Truth | None = None, seed: int = 0,
     for k in cols:
         cols[k] = cols[k][:n]
     pos = pos[:n]
-    noise_on = cfg.noise.enabled if noise is None else noise
-    rng = np.random.default_rng(seed)
-    if noise_on:
-        v_meas = cols["v"] + rng.normal(0.0, cfg.noise.voltage_std_v, n)
-        i_meas = cols["i"] + cfg.noise.current_bias_a + rng.normal(0.0, cfg.noise.current_std_a, n)
-    else:
-        v_meas = cols["v"].copy()
-        i_meas = cols["i"] + cfg.noise.current_bias_a
+    v_meas, i_meas = measure(cfg, cols["v"], cols["i"], seed, noise)
     return MissionResult(cols["t"], i_meas, v_meas, cols["i"], cols["v"], cols["soc"], pos,
                          cols["speed"], cols["omega"], cols["duty"], true_fe, true_eod,
                          soc_svt, soc_eod, saturated, truth)
+
+
+def measure(cfg: Config, v_true, i_true, seed: int = 0, noise: bool | None = None):
+    """The sensors' view of the true pack voltage and current: seeded white noise
+    (``noise.voltage_std_v``, ``noise.current_std_a``) and the current bias.  Shared by every
+    truth model (this simulator, the PyBaMM pack) so that one seed gives the same noise."""
+    noise_on = cfg.noise.enabled if noise is None else noise
+    n = len(v_true)
+    rng = np.random.default_rng(seed)
+    if noise_on:
+        v_meas = v_true + rng.normal(0.0, cfg.noise.voltage_std_v, n)
+        i_meas = i_true + cfg.noise.current_bias_a + rng.normal(0.0, cfg.noise.current_std_a, n)
+    else:
+        v_meas = np.array(v_true, dtype=float)
+        i_meas = i_true + cfg.noise.current_bias_a
+    return v_meas, i_meas
+
+
+@dataclass
+class PowerDemand:
+    """What the propulsion model asks of the pack along the mission, whatever the pack is."""
+    t_s: np.ndarray
+    power_w: np.ndarray  # electrical power at the pack terminals (ESCs + avionics)
+    motor_voltage_v: np.ndarray  # averaged winding voltage of one motor (duty = v / V_batt)
+    pos_m: np.ndarray
+    speed_mps: np.ndarray
+    omega_rad_s: np.ndarray
+
+
+def power_demand(cfg: Config, duration_s: float, disturbance_w=None) -> PowerDemand:
+    """The mission's electrical power demand at the sample rate, up to ``duration_s``.
+
+    The ESCs draw V * I = n v i / eta + avionics (eq. 6 with D = v / V_batt), so the power does not
+    depend on the pack as long as the duty cycle is below 1: this is the load a pack model in
+    power mode (e.g. PyBaMM) is driven with.  Same trajectory and motor chain as
+    :func:`simulate_mission` (which solves the current against its own pack)."""
+    vehicle = Hexarotor(cfg.vehicle)
+    traj = Trajectory(cfg)
+    p_v = cfg.vehicle
+    dt = 1.0 / cfg.mission.sample_rate_hz
+    n = int(duration_s * cfg.mission.sample_rate_hz) + 1
+    t = np.arange(n) * dt
+    pw, vm, sp, om = (np.empty(n) for _ in range(4))
+    pos = np.empty((n, 3))
+    for k in range(n):
+        tk = float(t[k])
+        p, vel, acc, speed = traj.step(tk, dt if k else 0.0)
+        thrust = vehicle.thrust_needed(*acc, *vel)
+        extra_w = vehicle.parasite_power(*vel)
+        if disturbance_w is not None:
+            extra_w += disturbance_w(tk)
+        w, i_m, v_m = vehicle.motor_point(thrust, dt, extra_w)
+        pw[k] = p_v.rotors * v_m * i_m / p_v.esc_efficiency + p_v.avionics_w
+        vm[k], sp[k], om[k] = v_m, speed, w
+        pos[k] = p
+    return PowerDemand(t, pw, vm, pos, sp, om)
