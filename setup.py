@@ -60,6 +60,8 @@ setup(
         ],
         # log formats and bags
         "logs": ["rosbags", "pyulog", "pymavlink", "mcap", "mcap-ros2-support"],
+        # --truth pybamm: a PyBaMM electrochemical pack instead of the built-in simulator
+        "pybamm": ["pybamm"],
         # uav-prognosis batch (Dask distributed), its parquet tables and the HTML reports
         "fleet": ["dask[distributed]", "pyarrow", "plotly"],
         "test": [

@@ -58,7 +58,7 @@ from ..core.params import BatteryParams, Config, ParameterError
 
 PARAMETER_SETS = ("Ai2020", "Marquis2019", "Chen2020")
 MODELS = ("SPMe", "DFN")
-CACHE_VERSION = 1
+CACHE_VERSION = 2
 CUTOFF_V = 2.5  # PyBaMM's lower cut-off for the flights (below every set's own end of discharge)
 _T0 = 273.15
 
@@ -299,9 +299,13 @@ def _truth_flight(cfg: Config, pack: PybammPack, demand_t, demand_p, dt: float) 
     def compute():
         pb = _pybamm()
         pv = _parameters(pack, contact)
-        # the interpolant at 10 Hz (the speed changes are ramps of seconds)
+        # the interpolant at 10 Hz (the speed changes are ramps of seconds): 0.1 s block means at the
+        # blocks' centres, so short spikes (rotor inertia at a ramp's start) keep their energy
         step = max(1, int(round(0.1 / dt)))
-        tk, pk = demand_t[::step], demand_p[::step] / (n_s * n_p)
+        nb = len(demand_p) // step
+        pk = np.asarray(demand_p[:nb * step]).reshape(nb, step).mean(axis=1) / (n_s * n_p)
+        tk = np.asarray(demand_t[:nb * step]).reshape(nb, step).mean(axis=1)
+        tk[0] = 0.0
         pv.update({"Power function [W]": pb.Interpolant(np.asarray(tk), np.asarray(pk), pb.t)},
                   check_already_exists=False)
         sim = pb.Simulation(_model(pack, power=True), parameter_values=pv, solver=_solver())
