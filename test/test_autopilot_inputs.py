@@ -138,7 +138,12 @@ def graph(ros, remap: str | None = None, prognosis: bool = True, **params):
         Parameter(k, value=v) for k, v in PROG.items()])) if prognosis else None
     probe = ros.node()
     socs, fes = [], []
-    probe.create_subscription(BatteryState, "battery_estimate", lambda m: socs.append(m.percentage), RELIABLE)
+    probe.stamps = []
+
+    def on_estimate(m):
+        socs.append(m.percentage)
+        probe.stamps.append(conv.stamp_to_ns(m.header.stamp))
+    probe.create_subscription(BatteryState, "battery_estimate", on_estimate, RELIABLE)
     probe.create_subscription(Float64, "flight_endurance", lambda m: fes.append(m.data), RELIABLE)
     return est, pro, probe, socs, fes
 
@@ -250,14 +255,5 @@ def test_px4_battery_status_gives_the_clean_flights_answers(ros, msg_packages, f
     check_same_as_clean(ros, est, pro, socs, fes, reference)
     assert sorted(est.selector.seen) == ["1", "2"] and est.selector.chosen == "1"
     assert est.logic.estimator.skipped["bad_voltage"] == 3  # voltage_v 0 = unknown before the data
-    stamp = conv.stamp_to_ns(probe_last_estimate_stamp(ros, probe))
-    assert stamp == recs[-2].fields["timestamp"] * 1000  # PX4 µs since boot -> the estimate's stamp
-
-
-def probe_last_estimate_stamp(ros, probe):
-    got = []
-    probe.create_subscription(BatteryState, "battery_estimate", got.append,
-                              QoSProfile(depth=1, reliability=ReliabilityPolicy.RELIABLE,
-                                         durability=rclpy.qos.DurabilityPolicy.TRANSIENT_LOCAL))
-    assert ros.spin_until(lambda: got, 5.0)
-    return got[-1].header.stamp
+    # PX4's µs since boot are the estimates' stamps
+    assert probe.stamps == [r.fields["timestamp"] * 1000 for r in recs if r.pack == "1" and r.clean_index is not None]

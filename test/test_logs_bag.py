@@ -83,7 +83,7 @@ def test_bag_without_batterystate(tmp_path):
     ts = typestore()
     F64 = ts.types["std_msgs/msg/Float64"]
     write_bag(tmp_path / "x", [("soc", "std_msgs/msg/Float64", [(1, F64(data=1.0))])])
-    with pytest.raises(LogError, match="no sensor_msgs/msg/BatteryState topic.*soc"):
+    with pytest.raises(LogError, match="no sensor_msgs/msg/BatteryState or px4_msgs/msg/BatteryStatus topic.*soc"):
         read_log(tmp_path / "x")
 
 

@@ -31,6 +31,9 @@ from rosgraph_msgs.msg import Clock
 from sensor_msgs.msg import BatteryState
 from std_msgs.msg import Float64, String
 
+from .core.timeline import ClockSwitch  # noqa: F401 (re-exported: the nodes' time line)
+from .logs.autopilot import is_close, is_mavros_unknown, pack_id, reported_cells
+
 NS_PER_S = 1_000_000_000
 
 # DiagnosticStatus levels (bytes in rclpy)
@@ -68,16 +71,6 @@ def rel_s(ns: int, t0_ns: int) -> float:
 
 
 # --------------------------------------------------------------------------- BatteryState in
-# MAVROS (sys_status plugin) publishes SYS_STATUS's "unknown" markers as numbers until
-# BATTERY_STATUS arrives: voltage UINT16_MAX mV -> 65.535 V, current -1 cA -> +0.01 A
-# (BatteryState: negative while discharging), battery_remaining -1 % -> percentage -0.01.
-MAVROS_UNKNOWN_VOLTAGE_V = 65.535
-MAVROS_UNKNOWN_CURRENT_A = 0.01
-MAVROS_UNKNOWN_PERCENTAGE = -0.01
-_ID_LOCATION = re.compile(r"id(\d+)")
-PACK_KEYS = ("auto", "frame_id", "location", "none")
-
-
 @dataclass(frozen=True)
 class BatterySample:
     """A BatteryState in the core's terms."""
@@ -94,25 +87,6 @@ class BatterySample:
         return not math.isnan(self.i_draw_a)
 
 
-def _close(x: float, ref: float, tol: float) -> bool:
-    return math.isfinite(x) and abs(x - ref) <= tol
-
-
-def reported_cells(voltage_v: float, cell_voltage) -> int | None:
-    """Cells in series the message reports; None when it does not say.
-
-    ArduPilot without cell monitoring (through MAVROS) sends one "cell" equal to the pack
-    voltage: that is no cell count.
-    """
-    n = len(cell_voltage)
-    if n == 0:
-        return None
-    if n == 1 and (not math.isfinite(float(cell_voltage[0])) or
-                   _close(float(cell_voltage[0]), float(voltage_v), max(0.05, 0.02 * abs(float(voltage_v))))):
-        return None
-    return n
-
-
 def battery_state_to_sample(msg: BatteryState) -> BatterySample:
     """BatteryState -> core sample: the sign flip (BatteryState: negative while discharging).
 
@@ -120,13 +94,10 @@ def battery_state_to_sample(msg: BatteryState) -> BatterySample:
     so they are skipped like any unknown, never folded in.
     """
     v, cur = float(msg.voltage), float(msg.current)
-    sentinels = []
-    if _close(v, MAVROS_UNKNOWN_VOLTAGE_V, 5e-4):
-        v = math.nan
-        sentinels.append("voltage")
-    if _close(cur, MAVROS_UNKNOWN_CURRENT_A, 1e-6):
-        cur = math.nan
-        sentinels.append("current")
+    unknown_v, unknown_i = is_mavros_unknown(v, cur)
+    sentinels = [name for name, u in (("voltage", unknown_v), ("current", unknown_i)) if u]
+    v = math.nan if unknown_v else v
+    cur = math.nan if unknown_i else cur
     dc = float(msg.design_capacity)
     return BatterySample(stamp_to_ns(msg.header.stamp), v, -cur if not math.isnan(cur) else math.nan,
                          bool(msg.present), reported_cells(msg.voltage, msg.cell_voltage),
@@ -134,22 +105,8 @@ def battery_state_to_sample(msg: BatteryState) -> BatterySample:
 
 
 def pack_key(msg: BatteryState, key: str = "auto") -> str:
-    """Which pack a BatteryState is about, as the battery id string ("0", "1", ...).
-
-    ``auto``: MAVROS' ``location = "id<N>"`` gives N; else ``header.frame_id`` (ArduPilot
-    AP_DDS: the instance "0", "1", ...; PX4 through :func:`px4_to_battery_state`: its ``id``).
-    ``none``: every message is the same pack ("").
-    """
-    if key == "none":
-        return ""
-    loc = str(msg.location)
-    if key in ("auto", "location"):
-        m = _ID_LOCATION.fullmatch(loc)
-        if m:
-            return m.group(1)
-        if key == "location":
-            return loc
-    return str(msg.header.frame_id)
+    """Which pack a BatteryState is about (:func:`uav_prognosis.logs.autopilot.pack_id`)."""
+    return pack_id(str(msg.header.frame_id), str(msg.location), key)
 
 
 def pack_topic_token(key: str) -> str:
@@ -204,7 +161,7 @@ def px4_to_battery_state(msg) -> BatteryState:
     v = float(msg.voltage_v)
     m.voltage = v if math.isfinite(v) and v > 0.0 else math.nan
     i = float(msg.current_a)
-    m.current = -i if math.isfinite(i) and not _close(i, -1.0, 1e-6) else math.nan
+    m.current = -i if math.isfinite(i) and not is_close(i, -1.0, 1e-6) else math.nan
     m.temperature = _finite_or_nan(msg.temperature)
     r = float(msg.remaining)
     m.percentage = r if math.isfinite(r) and 0.0 <= r <= 1.0 else math.nan
@@ -223,50 +180,6 @@ def px4_to_battery_state(msg) -> BatteryState:
     m.present = bool(msg.connected)
     m.location = f"id{int(msg.id)}"
     return m
-
-
-# --------------------------------------------------------------------------- clock-source switch
-class ClockSwitch:
-    """One source's stamps on a continuous time line across a clock-source switch.
-
-    ArduPilot's AP_DDS stamps are microseconds since boot until GPS time is known, then
-    UTC: one forward jump of about 1.7e9 s.  A forward step of ``switch_ns`` or more is taken
-    as such a switch: later stamps are shifted back so that the gap becomes the last sample
-    period, and nothing integrates it.  :meth:`map` gives the continuous stamp of a raw one,
-    :meth:`commit` records a raw stamp that was used.
-    """
-
-    def __init__(self, switch_ns: int, default_dt_ns: int = NS_PER_S):
-        self.switch_ns = int(switch_ns)
-        self.default_dt_ns = int(default_dt_ns)
-        self.offset_ns = 0
-        self.switches = 0
-        self.last_raw: int | None = None
-        self.last_dt_ns: int | None = None
-
-    def is_switch(self, raw_ns: int) -> bool:
-        return self.last_raw is not None and raw_ns - self.last_raw >= self.switch_ns
-
-    def map(self, raw_ns: int) -> int:
-        if self.is_switch(raw_ns):
-            dt = self.last_dt_ns if self.last_dt_ns else self.default_dt_ns
-            return self.last_raw - self.offset_ns + dt
-        return raw_ns - self.offset_ns
-
-    def commit(self, raw_ns: int) -> bool:
-        """Record a used raw stamp; True if it was a clock switch (the offset moved)."""
-        switched = self.is_switch(raw_ns)
-        if switched:
-            dt = self.last_dt_ns if self.last_dt_ns else self.default_dt_ns
-            self.offset_ns += raw_ns - self.last_raw - dt
-            self.switches += 1
-        elif self.last_raw is not None and raw_ns > self.last_raw:
-            self.last_dt_ns = raw_ns - self.last_raw
-        self.last_raw = raw_ns
-        return switched
-
-    def reset(self) -> None:
-        self.offset_ns, self.last_raw, self.last_dt_ns = 0, None, None
 
 
 def _finite_or_nan(x: float) -> float:

@@ -21,7 +21,7 @@ def register(sub) -> None:
                        description=__doc__)
     add_input_args(p)
     p.add_argument("output", metavar="OUTPUT_BAG", help="bag directory to create (must not exist)")
-    p.add_argument("--storage", choices=STORAGES, default="sqlite3", help="rosbag2 storage (default sqlite3)")
+    p.add_argument("--storage", choices=STORAGES, default="mcap", help="rosbag2 storage (default mcap, as Jazzy's ros2 bag)")
     p.add_argument("--topic-out", default="battery_state", help="topic to write (default battery_state)")
     p.add_argument("--cells", type=int, metavar="N", help="cell count to record (default: from the log)")
     p.add_argument("--capacity-ah", type=float, metavar="X", help="design capacity to record (default: from the log)")

@@ -31,7 +31,7 @@ def register(sub) -> None:
                        description=__doc__, formatter_class=__import__("argparse").RawDescriptionHelpFormatter)
     add_common_sim_args(p)
     p.add_argument("output", metavar="OUTPUT_BAG", help="bag directory to create (must not exist)")
-    p.add_argument("--storage", choices=STORAGES, default="sqlite3", help="rosbag2 storage (default sqlite3)")
+    p.add_argument("--storage", choices=STORAGES, default="mcap", help="rosbag2 storage (default mcap, as Jazzy's ros2 bag)")
     p.add_argument("--start-stamp-s", type=float, default=DEFAULT_START_STAMP_S, metavar="T",
                    help=f"stamp of the first sample [s] (default {DEFAULT_START_STAMP_S:.0f})")
     p.add_argument("--duration-s", type=float, metavar="T", help="keep only the first T seconds of the mission")

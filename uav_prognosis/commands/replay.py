@@ -51,6 +51,9 @@ def add_input_args(p) -> None:
     p.add_argument("--format", choices=FORMATS, help="input format (default: detected)")
     p.add_argument("--topic", help="rosbag2: the BatteryState topic (default: the only one)")
     p.add_argument("--instance", type=int, metavar="N", help="ulog/dataflash: battery instance (default: first)")
+    p.add_argument("--battery", metavar="ID",
+                   help="the pack of a log with several (rosbag2: MAVROS location id<N> -> N, ArduPilot frame_id, "
+                        "PX4 id; ulog/dataflash: the instance); default the first; the summary lists the packs")
     p.add_argument("--columns", metavar="MAP",
                    help="CSV column mapping KEY=[-]COLUMN[*FACTOR],... with KEY time [s], voltage [V], current "
                         "[A, discharge positive; '-' flips], gauge [%%], temperature [degC] or temperature_f, "
@@ -328,7 +331,7 @@ def format_predictions(s: dict) -> str:
 
 
 def run(a) -> int:
-    log = read_log(a.input, a.format, a.topic, a.instance, getattr(a, "columns", None))
+    log = read_log(a.input, a.format, a.topic, a.instance, getattr(a, "columns", None), getattr(a, "battery", None))
     cfg, soc0, notes, src = prepare(log, a)
     log.warnings.extend(notes)
     for w in log.warnings:
@@ -351,6 +354,9 @@ def run(a) -> int:
         b = cfg.battery
         print(f"{log.format} {log.source}: {len(log)} samples over {log.duration_s:.1f} s; "
               f"{b.cells}S {b.capacity_ah:g} Ah, initial SoC {soc0:.3f} ({src['initial_soc']})")
+        packs = log.info.get("packs") or log.info.get("instances")
+        if packs and len(packs) > 1:
+            print(f"packs found: {', '.join(map(str, packs))}; this is {log.info.get('pack', log.info.get('instance'))}")
         print(format_predictions(s))
         print(f"final SoC {s['final_soc']:.3f}" if s["final_soc"] is not None else "no estimate")
         g = s.get("gauge")

@@ -68,7 +68,7 @@ def detect_format(path) -> str:
 
 
 def read_log(path, fmt: str | None = None, topic: str | None = None, instance: int | None = None,
-             columns=None) -> BatteryLog:
+             columns=None, battery: str | None = None) -> BatteryLog:
     """Read any supported log; raises :class:`LogError` (a ValueError) with one clear line.
 
     ``path`` may also be ``-`` (standard input), a pipe or a FIFO: such a stream is read
@@ -80,7 +80,7 @@ def read_log(path, fmt: str | None = None, topic: str | None = None, instance: i
     name = display_name(path)
     with local_path(path) as p:
         try:
-            log = _read_local(p, fmt, topic, instance, columns)
+            log = _read_local(p, fmt, topic, instance, columns, battery)
         except LogError as e:
             if str(p) != name:  # a stream's temporary copy: name what the user gave
                 raise LogError(str(e).replace(str(p), name)) from None
@@ -90,7 +90,7 @@ def read_log(path, fmt: str | None = None, topic: str | None = None, instance: i
         return log
 
 
-def _read_local(p: pathlib.Path, fmt, topic, instance, columns) -> BatteryLog:
+def _read_local(p: pathlib.Path, fmt, topic, instance, columns, battery=None) -> BatteryLog:
     if fmt is None and columns:
         # a column mapping reads any CSV: the detected dialect if there is one, else plain
         try:
@@ -107,9 +107,18 @@ def _read_local(p: pathlib.Path, fmt, topic, instance, columns) -> BatteryLog:
         raise LogError(f"--instance applies to ulog and dataflash input, not {fmt}")
     if columns and fmt not in CSV_FORMATS:
         raise LogError(f"--columns applies to CSV input ({', '.join(CSV_FORMATS)}), not {fmt}")
+    if battery is not None and fmt in ("ulog", "dataflash"):
+        if instance is not None:
+            raise LogError("give --battery or --instance, not both")
+        try:
+            instance = int(battery)
+        except ValueError:
+            raise LogError(f"--battery {battery!r}: {fmt} battery instances are numbers") from None
+    elif battery is not None and fmt != "rosbag2":
+        raise LogError(f"--battery applies to rosbag2, ulog and dataflash input, not {fmt}")
     if fmt == "rosbag2":
         from .rosbag import read_bag
-        return read_bag(p, topic)
+        return read_bag(p, topic, battery)
     if fmt == "ulog":
         from .ulog import read_ulog
         return read_ulog(p, instance)

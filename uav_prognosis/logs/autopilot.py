@@ -17,9 +17,64 @@ publisher offers it (:data:`QOS`), for a bag's metadata.
 from __future__ import annotations
 
 import math
+import os
+import pathlib
+import re
 from dataclasses import dataclass, field
 
 import numpy as np
+
+# MAVROS (sys_status plugin) publishes SYS_STATUS's "unknown" markers as numbers until
+# BATTERY_STATUS arrives: voltage UINT16_MAX mV -> 65.535 V, current -1 cA -> +0.01 A
+# (BatteryState: negative while discharging), battery_remaining -1 % -> percentage -0.01.
+MAVROS_UNKNOWN_VOLTAGE_V = 65.535
+MAVROS_UNKNOWN_CURRENT_A = 0.01
+MAVROS_UNKNOWN_PERCENTAGE = -0.01
+PACK_KEYS = ("auto", "frame_id", "location", "none")
+_ID_LOCATION = re.compile(r"id(\d+)")
+
+
+def is_close(x: float, ref: float, tol: float) -> bool:
+    return math.isfinite(x) and abs(x - ref) <= tol
+
+
+def is_mavros_unknown(voltage: float, current: float) -> tuple[bool, bool]:
+    """(voltage, current) carry MAVROS' "unknown" numbers (BatteryState convention)."""
+    return is_close(voltage, MAVROS_UNKNOWN_VOLTAGE_V, 5e-4), is_close(current, MAVROS_UNKNOWN_CURRENT_A, 1e-6)
+
+
+def pack_id(frame_id: str, location: str, key: str = "auto") -> str:
+    """Which pack a BatteryState is about, as the battery id string ("0", "1", ...).
+
+    ``auto``: MAVROS' ``location = "id<N>"`` gives N; else ``header.frame_id`` (ArduPilot
+    AP_DDS: the instance "0", "1", ...; PX4 as converted by the nodes: its ``id``).
+    ``none``: every message is the same pack ("").
+    """
+    if key == "none":
+        return ""
+    if key in ("auto", "location"):
+        m = _ID_LOCATION.fullmatch(location)
+        if m:
+            return m.group(1)
+        if key == "location":
+            return location
+    return frame_id
+
+
+def reported_cells(voltage_v: float, cell_voltage) -> int | None:
+    """Cells in series a BatteryState reports; None when it does not say.
+
+    ArduPilot without cell monitoring (through MAVROS) sends one "cell" equal to the pack
+    voltage: that is no cell count.
+    """
+    n = len(cell_voltage)
+    if n == 0:
+        return None
+    c0, v = float(cell_voltage[0]), float(voltage_v)
+    if n == 1 and (not math.isfinite(c0) or is_close(c0, v, max(0.05, 0.02 * abs(v)))):
+        return None
+    return n
+
 
 STYLES = ("px4", "px4_v1", "mavros", "ardupilot")
 PX4_TYPE = "px4_msgs/msg/BatteryStatus"
@@ -45,18 +100,11 @@ class StreamRecord:
     clean_index: int | None = None  # the flight sample it carries (None: an "unknown" message)
 
 
-def _qos_yaml(reliability: str, durability: str, depth: int) -> str:
-    rel = {"reliable": 1, "best_effort": 2}[reliability]
-    dur = {"transient_local": 1, "volatile": 2}[durability]
-    inf = "{sec: 2147483647, nsec: 4294967295}"
-    return (f"- history: 1\n  depth: {depth}\n  reliability: {rel}\n  durability: {dur}\n"
-            f"  deadline: {inf}\n  lifespan: {inf}\n  liveliness: 1\n  liveliness_lease_duration: {inf}\n"
-            "  avoid_ros_namespace_conventions: false\n")
-
-
-def offered_qos_yaml(style: str) -> str:
-    """The publisher's QoS as rosbag2 writes it into metadata.yaml (``offered_qos_profiles``)."""
-    return _qos_yaml(*QOS[style])
+def px4_msg_file() -> pathlib.Path:
+    """PX4's ``BatteryStatus.msg`` (BSD-3): ``$PX4_MSGS_DIR/msg``, else ``../shared/data/px4/px4_msgs/msg``."""
+    env = os.environ.get("PX4_MSGS_DIR")
+    base = pathlib.Path(env) if env else pathlib.Path(__file__).resolve().parents[3] / "shared/data/px4/px4_msgs"
+    return base / "msg" / "BatteryStatus.msg"
 
 
 def _px4_fields(t_us: int, v: float, i: float, pack_id: str, cells: int, capacity_mah: int, remaining: float,
@@ -131,7 +179,7 @@ def autopilot_records(t_s, v, i, style: str, *, second_pack: bool = True, unknow
         return receive_t0_ns + int(round(t * 1e9))
 
     def record(t: float, pid: str, vv: float, ii: float, k: int | None, unknown: bool) -> StreamRecord:
-        recv = receive_t0_ns + int(round(t * 1e9)) + (int(pid) % 2) * 1000
+        recv = receive_t0_ns + int(round(t * 1e9)) + ids.index(pid) * 1000
         if style in ("px4", "px4_v1"):
             f = _px4_fields(stamp_ns(t) // 1000, vv, ii, pid, cells, int(round(capacity_ah * 1000)),
                             pct(k) if k is not None else -1.0, unknown)

@@ -29,10 +29,15 @@ from typing import Iterable
 
 import numpy as np
 
+from ..core.timeline import DEFAULT_SWITCH_S, continue_across_switches
+from .autopilot import (MAVROS_UNKNOWN_CURRENT_A, MAVROS_UNKNOWN_VOLTAGE_V, is_mavros_unknown, pack_id,
+                        reported_cells)
 from .base import BatteryLog, LogError, finalize
 
 BATTERY_STATE = "sensor_msgs/msg/BatteryState"
-STORAGES = ("sqlite3", "mcap")
+PX4_BATTERY_STATUS = "px4_msgs/msg/BatteryStatus"
+STORAGES = ("mcap", "sqlite3")  # mcap first: the Jazzy default, and the default of the bag-writing commands
+DEFAULT_STORAGE = "mcap"
 DEFAULT_TOPIC = "battery_state"  # the nodes' input topic (relative, so namespaces work)
 TECHNOLOGY = {"lipo": 3, "lihv": 3, "liion": 2}  # POWER_SUPPLY_TECHNOLOGY_LIPO / _LION
 TECH_TO_CHEM = {3: "lipo", 2: "liion"}
@@ -96,8 +101,13 @@ def _open_reader(d: pathlib.Path):
     return r
 
 
+def is_px4_battery_status(msgtype: str) -> bool:
+    return msgtype == PX4_BATTERY_STATUS
+
+
 def battery_topics(r) -> list[str]:
-    return sorted({c.topic for c in r.connections if c.msgtype == BATTERY_STATE})
+    """Topics of BatteryState or PX4 BatteryStatus."""
+    return sorted({c.topic for c in r.connections if c.msgtype == BATTERY_STATE or is_px4_battery_status(c.msgtype)})
 
 
 def _recover_mcap(d: pathlib.Path):
@@ -129,7 +139,12 @@ def _recover_mcap(d: pathlib.Path):
     return types, msgs, err
 
 
-def read_bag(path, topic: str | None = None) -> BatteryLog:
+def read_bag(path, topic: str | None = None, battery: str | None = None) -> BatteryLog:
+    """One pack's samples from a bag of BatteryState or PX4 BatteryStatus.
+
+    ``battery``: the pack id (MAVROS ``location`` "id<N>" -> "N", ArduPilot ``header.frame_id``,
+    PX4 ``id``; default the first pack seen); ``info["packs"]`` lists the packs found.
+    """
     path = pathlib.Path(path)
     d = _bag_dir(path)
     notes: list[str] = []
@@ -146,7 +161,9 @@ def read_bag(path, topic: str | None = None) -> BatteryLog:
         notes.append(f"the mcap bag is damaged ({str(e).split('(', 1)[-1].rstrip(')')}): recovered "
                      f"{len(got)} messages of {topic} by reading it front to back"
                      + (f", up to the damage ({err})" if err else ""))
-        log = _read_messages(got, len(got), d, topic, "mcap")
+        if is_px4_battery_status(types.get(topic, "")):
+            raise LogError(f"{d}: the damaged mcap bag holds PX4 BatteryStatus; only BatteryState is recovered")
+        log = _read_messages(got, len(got), d, topic, "mcap", battery)
         log.warnings[:0] = notes
         return log
     try:
@@ -155,8 +172,12 @@ def read_bag(path, topic: str | None = None) -> BatteryLog:
         topic = _choose_topic(d, topics, others, topic, notes)
         conns = [c for c in r.connections if c.topic == topic]
         storage = "mcap" if any(p.suffix == ".mcap" for p in d.iterdir()) else "sqlite3"
-        stream = ((t_ns, raw) for _c, t_ns, raw in r.messages(connections=conns))
-        log = _read_messages(stream, sum(c.msgcount for c in conns), d, topic, storage)
+        if any(is_px4_battery_status(c.msgtype) for c in conns):
+            r.close()
+            log = _read_px4(d, topic, storage, battery)
+        else:
+            stream = ((t_ns, raw) for _c, t_ns, raw in r.messages(connections=conns))
+            log = _read_messages(stream, sum(c.msgcount for c in conns), d, topic, storage, battery)
         log.warnings[:0] = notes
         return log
     finally:
@@ -168,7 +189,8 @@ def read_bag(path, topic: str | None = None) -> BatteryLog:
 
 def _choose_topic(d, topics: list[str], others: list[str], topic: str | None, notes: list[str]) -> str:
     if not topics:
-        raise LogError(f"{d}: no {BATTERY_STATE} topic in the bag (topics: {', '.join(others) or 'none'})")
+        raise LogError(f"{d}: no {BATTERY_STATE} or {PX4_BATTERY_STATUS} topic in the bag "
+                       f"(topics: {', '.join(others) or 'none'})")
     if topic is None:
         if len(topics) == 1:
             return topics[0]
@@ -185,7 +207,7 @@ def _choose_topic(d, topics: list[str], others: list[str], topic: str | None, no
     return match[0]
 
 
-def _read_messages(stream, n: int, d, topic, storage) -> BatteryLog:
+def _read_messages(stream, n: int, d, topic, storage, battery: str | None = None) -> BatteryLog:
     """Decode (receive time ns, raw CDR) pairs of one BatteryState topic into a BatteryLog."""
     ts = typestore()
     stamp = np.empty(n, dtype=np.int64)  # ns: float seconds since 1970 would lose 0.2 us
@@ -194,9 +216,12 @@ def _read_messages(stream, n: int, d, topic, storage) -> BatteryLog:
     curr = np.empty(n)
     temp = np.empty(n)
     pct = np.empty(n)
+    keys: list = []  # per message: the pack (frame_id bytes on the fast path, else the pack id)
+    firsts: dict = {}  # pack -> its first message with known values (what the pack info comes from)
     k = 0
     first = None
     use_fast = True
+    by_location = False
     warnings = []
     deser = ts.deserialize_cdr
     try:
@@ -208,6 +233,9 @@ def _read_messages(stream, n: int, d, topic, storage) -> BatteryLog:
             if first is None:
                 first = deser(raw, BATTERY_STATE)
                 use_fast = len(raw) > 20 and raw[1] == 1  # CDR_LE
+                # MAVROS tells packs apart by location "id<N>" (at the end of the message): full decode
+                by_location = pack_id(first.header.frame_id, first.location) != first.header.frame_id
+                use_fast = use_fast and not by_location
             if use_fast and k < 16:
                 m = deser(raw, BATTERY_STATE) if k else first
                 ref = (m.header.stamp.sec * 1_000_000_000 + m.header.stamp.nanosec, m.voltage, m.current)
@@ -218,10 +246,15 @@ def _read_messages(stream, n: int, d, topic, storage) -> BatteryLog:
             if use_fast:
                 stamp[k], volt[k], curr[k] = fast_decode_ns(raw)
                 temp[k], pct[k] = fast_decode_extra(raw)
+                key = bytes(raw[16:15 + _HEAD.unpack_from(raw, 4)[2]])
             else:
                 m = deser(raw, BATTERY_STATE)
                 stamp[k] = m.header.stamp.sec * 1_000_000_000 + m.header.stamp.nanosec
                 volt[k], curr[k], temp[k], pct[k] = m.voltage, m.current, m.temperature, m.percentage
+                key = pack_id(m.header.frame_id, m.location)
+            if key not in firsts and not any(is_mavros_unknown(volt[k], curr[k])) and volt[k] > 0:
+                firsts[key] = deser(raw, BATTERY_STATE)
+            keys.append(key)
             recv[k] = t_ns
             k += 1
     except LogError:
@@ -234,32 +267,120 @@ def _read_messages(stream, n: int, d, topic, storage) -> BatteryLog:
     stamp, recv, volt, curr, temp, pct = stamp[:k], recv[:k], volt[:k], curr[:k], temp[:k], pct[:k]
     if k == 0:
         raise LogError(f"{d}: the topic {topic} has no messages")
+    if use_fast and not by_location:  # frame_id bytes -> pack ids
+        keys = [x.decode("utf-8", "replace") if isinstance(x, (bytes, memoryview)) else x for x in keys]
+        firsts = {(x.decode("utf-8", "replace") if isinstance(x, (bytes, memoryview)) else x): m
+                  for x, m in firsts.items()}
+    sel, pack, packs = _select_pack(keys, battery, d, topic, warnings)
+    if sel is not None:
+        stamp, recv, volt, curr, temp, pct = (a[sel] for a in (stamp, recv, volt, curr, temp, pct))
+    unk_v = np.abs(volt - MAVROS_UNKNOWN_VOLTAGE_V) <= 5e-4
+    unk_i = np.abs(curr - MAVROS_UNKNOWN_CURRENT_A) <= 1e-6
+    if unk_v.any() or unk_i.any():
+        warnings.append(f"{int((unk_v | unk_i).sum())} messages carry MAVROS' 'unknown' numbers (65.535 V / "
+                        "+0.01 A, before BATTERY_STATUS): dropped")
+        volt = np.where(unk_v, np.nan, volt)
+        curr = np.where(unk_i, np.nan, curr)
     if np.all(stamp == 0):
         warnings.append("all header stamps are zero: using the bag's receive times")
         stamp = recv
-    ns0 = int(stamp[0])
     meta = {}
-    if first is not None:
-        dc, cap = float(first.design_capacity), float(first.capacity)
+    m0 = firsts.get(pack) or first
+    if m0 is not None:
+        dc, cap = float(m0.design_capacity), float(m0.capacity)
         if math.isfinite(dc) and dc > 0:
             meta["capacity_ah"] = dc
             if math.isfinite(cap) and 0 < cap <= dc:
                 meta["soh"] = cap / dc
-        if len(first.cell_voltage):
-            meta["cells"] = int(len(first.cell_voltage))
-        chem = TECH_TO_CHEM.get(int(first.power_supply_technology))
+        cells = reported_cells(m0.voltage, m0.cell_voltage)
+        if cells:
+            meta["cells"] = cells
+        chem = TECH_TO_CHEM.get(int(m0.power_supply_technology))
         if chem:
             meta["chemistry"] = chem
-    info = {"topic": topic, "storage": storage}
-    if first is not None and str(first.serial_number).strip():
-        info["pack_id"] = str(first.serial_number).strip()
+    info = {"topic": topic, "storage": storage, "packs": packs, "pack": pack}
+    if m0 is not None and str(m0.serial_number).strip():
+        info["pack_id"] = str(m0.serial_number).strip()
+    return _finish(stamp, volt, curr, temp, pct, d, warnings, info, meta, sign=-1.0,
+                   gauge_source="BatteryState.percentage")
+
+
+def _select_pack(keys: list, battery: str | None, d, topic, warnings: list):
+    """(row mask or None for all, chosen pack, packs in order of appearance)."""
+    packs = list(dict.fromkeys(keys))
+    if battery is not None:
+        battery = str(battery)
+        if battery not in packs:
+            raise LogError(f"{d}: no battery {battery!r} on {topic} (packs found: "
+                           f"{', '.join(repr(p) for p in packs)})")
+        pack = battery
+    else:
+        pack = packs[0]
+    if len(packs) == 1:
+        return None, pack, packs
+    if battery is None:
+        warnings.append(f"{len(packs)} packs on {topic} ({', '.join(repr(p) for p in packs)}); using {pack!r} "
+                        "(choose with --battery)")
+    return np.fromiter((x == pack for x in keys), dtype=bool, count=len(keys)), pack, packs
+
+
+def _finish(stamp, volt, curr, temp, pct, d, warnings, info, meta, sign, gauge_source) -> BatteryLog:
+    """Stamps on one time line (a clock-source switch continued), then the shared clean-up."""
+    stamp, switches = continue_across_switches(stamp)
+    if switches:
+        warnings.append(f"the stamps jumped forward {switches} time(s) by more than "
+                        f"{DEFAULT_SWITCH_S:g} s (clock source switched, e.g. ArduPilot boot time -> GPS time): "
+                        "the time line continues with the previous sample period")
+        info["clock_switches"] = switches
+    ns0 = int(stamp[0])
     # seconds from the first stamp, divided as the nodes do (ros_conversions.rel_s): same floats
-    log = finalize((stamp - ns0) / 1e9, volt, curr, fmt="rosbag2", source=str(d), sign=-1.0,
+    log = finalize((stamp - ns0) / 1e9, volt, curr, fmt="rosbag2", source=str(d), sign=sign,
                    warnings=warnings, info=info,
-                   gauge=pct, gauge_source="BatteryState.percentage", temperature_c=temp, **meta)
+                   gauge=pct, gauge_source=gauge_source, temperature_c=temp, **meta)
     log.t0_s += ns0 * 1e-9
     log.t0_is_epoch = bool(log.t0_s > 1e8)
     return log
+
+
+def _read_px4(d, topic, storage, battery: str | None) -> BatteryLog:
+    """PX4 ``BatteryStatus`` (uXRCE-DDS) from the bag's own message definition (no px4_msgs needed)."""
+    from rosbags.highlevel import AnyReader
+    try:
+        with AnyReader([d], default_typestore=typestore()) as r:
+            conns = [c for c in r.connections if c.topic == topic]
+            rows = [(r.deserialize(raw, c.msgtype), t_ns) for c, t_ns, raw in r.messages(connections=conns)]
+    except Exception as e:
+        raise LogError(f"{d}: cannot read {topic} as {PX4_BATTERY_STATUS} from the bag's message definition "
+                       f"({type(e).__name__}: {str(e)[:160]})") from None
+    if not rows:
+        raise LogError(f"{d}: the topic {topic} has no messages")
+    warnings: list[str] = []
+    keys = [str(int(m.id)) for m, _ in rows]
+    sel, pack, packs = _select_pack(keys, battery, d, topic, warnings)
+    if sel is not None:
+        rows = [x for x, keep in zip(rows, sel) if keep]
+    stamp = np.array([int(m.timestamp) * 1000 for m, _ in rows], dtype=np.int64)  # µs since boot
+    volt = np.array([float(m.voltage_v) for m, _ in rows])
+    curr = np.array([float(m.current_a) for m, _ in rows])
+    temp = np.array([float(m.temperature) for m, _ in rows])
+    pct = np.array([float(m.remaining) for m, _ in rows])
+    connected = np.array([bool(m.connected) for m, _ in rows])
+    unknown = (volt <= 0) | (np.abs(curr + 1.0) <= 1e-6) | ~connected
+    if unknown.any():
+        warnings.append(f"{int(unknown.sum())} messages with PX4's 'unknown' values (voltage_v 0, current_a -1) "
+                        "or not connected: dropped")
+    volt = np.where(unknown, np.nan, volt)
+    curr = np.where(unknown, np.nan, curr)
+    meta = {}
+    good = [m for (m, _), u in zip(rows, unknown) if not u]
+    if good:
+        if int(good[0].cell_count) > 0:
+            meta["cells"] = int(good[0].cell_count)
+        if int(good[0].capacity) > 0:
+            meta["capacity_ah"] = int(good[0].capacity) / 1000.0
+    info = {"topic": topic, "storage": storage, "packs": packs, "pack": pack, "msgtype": PX4_BATTERY_STATUS}
+    return _finish(stamp, volt, curr, temp, pct, d, warnings, info, meta, sign=1.0,
+                   gauge_source="BatteryStatus.remaining")
 
 
 # --------------------------------------------------------------------------- writing
@@ -307,9 +428,12 @@ def battery_messages(log: BatteryLog, frame_id: str = "battery", chemistry: str 
         yield ns, msg
 
 
-def write_bag(path, streams: Iterable[tuple[str, str, Iterable]], storage: str = "sqlite3") -> int:
+def write_bag(path, streams: Iterable[tuple[str, str, Iterable]], storage: str = DEFAULT_STORAGE,
+              store=None, qos: dict | None = None) -> int:
     """Write ``streams`` of (topic, msgtype, iterable of (stamp_ns, msg)) merged in time order.
 
+    ``store``: the typestore (default Jazzy's; one with PX4's types for BatteryStatus);
+    ``qos``: {topic: (reliability, durability, depth)} offered QoS for the metadata.
     Returns the number of messages written.  Refuses to overwrite an existing path.
     """
     import heapq
@@ -320,7 +444,7 @@ def write_bag(path, streams: Iterable[tuple[str, str, Iterable]], storage: str =
     path = pathlib.Path(path)
     if path.exists():
         raise LogError(f"{path}: exists; rosbag2 writes a new directory (remove it or choose another name)")
-    ts = typestore()
+    ts = store if store is not None else typestore()
     plugin = StoragePlugin.MCAP if storage == "mcap" else StoragePlugin.SQLITE3
     def tagged(j, msgs):
         for ns, msg in msgs:
@@ -334,7 +458,9 @@ def write_bag(path, streams: Iterable[tuple[str, str, Iterable]], storage: str =
             conns = []
             iters = []
             for j, (topic, msgtype, msgs) in enumerate(streams):
-                conns.append(writer.add_connection(topic, msgtype, typestore=ts))
+                q = (qos or {}).get(topic)
+                conns.append(writer.add_connection(topic, msgtype, typestore=ts,
+                                                   offered_qos_profiles=[_qos(*q)] if q else ()))
                 iters.append(tagged(j, msgs))
             ser = ts.serialize_cdr
             for ns, j, msg in heapq.merge(*iters, key=lambda x: (x[0], x[1])):
@@ -348,7 +474,65 @@ def write_bag(path, streams: Iterable[tuple[str, str, Iterable]], storage: str =
     return count
 
 
-def write_battery_bag(path, log: BatteryLog, storage: str = "sqlite3", topic: str = DEFAULT_TOPIC,
+def write_battery_bag(path, log: BatteryLog, storage: str = DEFAULT_STORAGE, topic: str = DEFAULT_TOPIC,
                       extra_streams=(), frame_id: str = "battery", chemistry: str | None = None) -> int:
     return write_bag(path, [(topic, BATTERY_STATE, battery_messages(log, frame_id, chemistry)),
                             *extra_streams], storage)
+
+
+def _qos(reliability: str, durability: str, depth: int):
+    from rosbags.interfaces import Qos, QosDurability, QosHistory, QosLiveliness, QosReliability, QosTime
+    inf = QosTime(sec=2147483647, nsec=4294967295)
+    return Qos(history=QosHistory.KEEP_LAST, depth=depth,
+               reliability={"reliable": QosReliability.RELIABLE, "best_effort": QosReliability.BEST_EFFORT}[reliability],
+               durability={"transient_local": QosDurability.TRANSIENT_LOCAL, "volatile": QosDurability.VOLATILE}[durability],
+               deadline=inf, lifespan=inf, liveliness=QosLiveliness.AUTOMATIC, liveliness_lease_duration=inf,
+               avoid_ros_namespace_conventions=False)
+
+
+def px4_typestore(msg_file=None):
+    """Jazzy's typestore plus PX4's ``px4_msgs/msg/BatteryStatus`` from its ``.msg`` definition."""
+    from rosbags.typesys import get_types_from_msg
+
+    from .autopilot import px4_msg_file
+    ts = typestore()
+    path = pathlib.Path(msg_file) if msg_file else px4_msg_file()
+    if not path.exists():
+        raise LogError(f"{path}: PX4's BatteryStatus.msg not found (set PX4_MSGS_DIR to a px4_msgs folder)")
+    ts.register(get_types_from_msg(path.read_text(), PX4_BATTERY_STATUS))
+    return ts
+
+
+def _record_msg(rec, ts):
+    """A StreamRecord (logs/autopilot.py) as a rosbags message."""
+    f = rec.fields
+    if rec.msgtype == PX4_BATTERY_STATUS:
+        cls = ts.types[PX4_BATTERY_STATUS]
+        kw = dict(f)
+        kw["voltage_cell_v"] = _float32_array(f["voltage_cell_v"])
+        return cls(**kw)
+    B = ts.types[BATTERY_STATE]
+    H = ts.types["std_msgs/msg/Header"]
+    T = ts.types["builtin_interfaces/msg/Time"]
+    ns = int(f["stamp_ns"])
+    kw = {k: f[k] for k in ("voltage", "temperature", "current", "charge", "capacity", "design_capacity",
+                            "percentage", "power_supply_status", "power_supply_health", "power_supply_technology",
+                            "present", "location", "serial_number")}
+    return B(header=H(stamp=T(sec=ns // 1_000_000_000, nanosec=ns % 1_000_000_000), frame_id=f["frame_id"]),
+             cell_voltage=_float32_array(f["cell_voltage"]), cell_temperature=_float32_array(f["cell_temperature"]),
+             **kw)
+
+
+def write_autopilot_bag(path, records, storage: str = DEFAULT_STORAGE, px4_msg_file=None, extra_streams=()) -> int:
+    """A bag of :func:`uav_prognosis.logs.autopilot.autopilot_records`: topic, type and offered QoS as
+    the autopilot publishes them, receive times as the bag's times."""
+    from .autopilot import QOS, TOPICS
+    records = list(records)
+    if not records:
+        raise LogError("no messages to write")
+    r0 = records[0]
+    ts = px4_typestore(px4_msg_file) if r0.msgtype == PX4_BATTERY_STATUS else typestore()
+    style = next((k for k, t in TOPICS.items() if t == r0.topic), None)
+    qos = {r0.topic: QOS[style]} if style else None
+    msgs = ((rec.recv_ns, _record_msg(rec, ts)) for rec in records)
+    return write_bag(path, [(r0.topic, r0.msgtype, msgs), *extra_streams], storage, store=ts, qos=qos)
