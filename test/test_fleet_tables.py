@@ -65,7 +65,7 @@ def test_flights_table_one_row_per_flight(fleet_out):
     assert by.loc["worn2", "r_int_est_ohm"] > 1.6 * by.loc["worn0", "r_int_est_ohm"]
     # the same numbers as the flight's summary.json
     rec = json.loads(next((out / "flights").glob(f"{row['sha256'][:16]}/record.json")).read_text())
-    assert rec["rows"][0]["capacity_est_ah"] == pytest.approx(row["capacity_est_ah"])
+    assert rec["units"][0]["row"]["capacity_est_ah"] == pytest.approx(row["capacity_est_ah"])
 
 
 def test_packs_table_trends_and_attention(fleet_out):

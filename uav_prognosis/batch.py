@@ -137,60 +137,123 @@ def flight_dir(out, digest: str) -> pathlib.Path:
     return pathlib.Path(out) / FLIGHTS_DIR / digest[:16]
 
 
-def _replay_pack(log, opts: dict):
-    """(cfg, OfflineRun, summary) of one pack's log with replay's defaults and options."""
+def _atomic_write(path: pathlib.Path, text: str) -> None:
+    tmp = path.with_name(f".{path.name}.tmp")
+    tmp.write_text(text)
+    os.replace(tmp, path)
+
+
+def _read_packs(path: str, opts: dict) -> tuple[list, bool]:
+    """The log's battery instances (every one unless ``instance`` is given), and whether there are several."""
+    from .logs import read_log
+    first = read_log(path, opts.get("format"), opts.get("topic"), opts.get("instance"))
+    logs = [first]
+    if opts.get("instance") is None:
+        for inst in first.info.get("instances", [])[1:]:
+            logs.append(read_log(path, opts.get("format"), opts.get("topic"), inst))
+    multi = len(logs) > 1
+    if multi:  # the note about the other instances is answered by replaying them all
+        for log in logs:
+            log.warnings[:] = [w for w in log.warnings if "(choose with --instance)" not in w]
+    return logs, multi
+
+
+def _unit_info(log, path, digest, mapping) -> dict:
+    from .fleet import identity
+    aircraft, pack, src = identity(log, path, digest, mapping)
+    return {"instance": log.info.get("instance"), "pack_id": pack, "aircraft_id": aircraft,
+            "t_start": float(log.t0_s), "epoch": bool(log.t0_is_epoch)}
+
+
+def _process(log, multi: bool, path: str, digest: str, opts: dict, out: str, mapping, state) -> dict:
+    """Replay one pack of one log from the pack's health state ``state``; write its files; its unit result."""
     from types import SimpleNamespace
 
     from .commands.replay import prepare, replay_log
-    cfg, soc0, notes, src = prepare(log, SimpleNamespace(**opts))
-    log.warnings.extend(notes)
-    predictors = None
-    if opts.get("model") or opts.get("power_profile"):
-        from .core.model_predictor import PowerProfile, make_predictors
-        prof = PowerProfile.from_csv(opts["power_profile"]) if opts.get("power_profile") else None
-        predictors = make_predictors(cfg, None, bool(opts.get("model")), prof)
-    run, s = replay_log(log, cfg, soc0, None, predictors)
-    s["sources"] = src
-    return cfg, run, s
+    from .fleet import flight_row
+    from .logbook import apply_state, state_digest, state_from_run
+    from .report import dumps
+    unit = _unit_info(log, path, digest, mapping) | {"health_in_digest": state_digest(state), "health_out": state}
+    try:
+        cfg0, soc0, notes, src = prepare(log, SimpleNamespace(**opts))
+        at_rest = str(src.get("initial_soc", "")).startswith("first resting")
+        cfg, soc0, lnotes = apply_state(cfg0, soc0, state, log.t0_s, log.t0_is_epoch, soc0 if at_rest else None)
+        log.warnings.extend(notes + lnotes)
+        predictors = None
+        if opts.get("model") or opts.get("power_profile"):
+            from .core.model_predictor import PowerProfile, make_predictors
+            prof = PowerProfile.from_csv(opts["power_profile"]) if opts.get("power_profile") else None
+            predictors = make_predictors(cfg, None, bool(opts.get("model")), prof)
+        run, s = replay_log(log, cfg, soc0, None, predictors)
+        s["sources"] = src
+        out_state = state_from_run(run, log, unit["pack_id"], state) if unit["pack_id"] else None
+        s["logbook"] = {"pack_id": unit["pack_id"], "health_in": state, "health_out": out_state}
+        row = flight_row(log, cfg, run, s, path=path, sha256=digest, mapping=mapping, health=run.health,
+                         nominal=cfg0)
+        d = flight_dir(out, digest)
+        d.mkdir(parents=True, exist_ok=True)
+        sfx = f"_i{unit['instance']}" if multi else ""
+        _atomic_write(d / f"summary{sfx}.json", dumps(s) + "\n")
+        unit.update(ok=True, row=row, health_out=out_state if out_state is not None else state)
+    except Exception as e:  # noqa: BLE001 - one bad log must not stop the batch
+        unit.update(ok=False, error=(f"instance {unit['instance']}: " if multi else "") + one_line(e))
+    return unit
 
 
-def replay_flight(path: str, digest: str, opts: dict, out: str, key: str, mapping=None) -> dict:
-    """Replay one log (every battery instance it has, unless ``instance`` is given) and write its files.
+def _record(path, digest, key, units, error=None) -> dict:
+    rec = {"path": str(path), "sha256": digest, "options_key": key, "units": units}
+    errs = [u["error"] for u in units if not u.get("ok")] + ([error] if error else [])
+    rec["ok"] = any(u.get("ok") for u in units)
+    if errs:
+        rec["error"] = "; ".join(errs)
+    return rec
 
-    Runs on a worker; returns the log's record: ``ok``, ``rows`` (one flights.parquet row per
-    pack) or ``error`` (one line).  Never raises for a bad log: the batch goes on.
+
+def scan_flight(path: str, digest: str, opts: dict, out: str, key: str, mapping=None, logbook: bool = True) -> dict:
+    """First look at a log on a worker: read it; a log without a pack identity is replayed at once.
+
+    Returns ``{"record": ...}`` for a log done here (its record.json written), or
+    ``{"units": [...], "multi": bool}`` for the packs that join a logbook chain.
     """
     t_cpu = time.process_time()
-    rec = {"path": str(path), "sha256": digest, "options_key": key}
     try:
-        from .fleet import flight_row
+        logs, multi = _read_packs(path, opts)
+        infos = [_unit_info(log, path, digest, mapping) for log in logs]
+        if logbook and any(u["pack_id"] for u in infos):
+            return {"units": infos, "multi": multi, "cpu_s": time.process_time() - t_cpu}
+        units = [_process(log, multi, path, digest, opts, out, mapping, None) for log in logs]
+        rec = _record(path, digest, key, units)
+    except Exception as e:  # noqa: BLE001 - unreadable: recorded, the batch goes on
+        rec = _record(path, digest, key, [], one_line(e))
+    rec["cpu_s"] = time.process_time() - t_cpu
+    if rec["ok"]:
+        write_record(out, rec)
+    return {"record": rec}
+
+
+def replay_unit(path: str, digest: str, instance, multi: bool, opts: dict, out: str, mapping, prev) -> dict:
+    """One pack of one log in a logbook chain; ``prev`` is the previous flight's unit result, or a state, or None."""
+    t_cpu = time.process_time()
+    state = prev.get("health_out") if isinstance(prev, dict) and "health_in_digest" in prev else prev
+    try:
         from .logs import read_log
-        from .report import dumps, staged_output
-        first = read_log(path, opts.get("format"), opts.get("topic"), opts.get("instance"))
-        logs = [first]
-        if opts.get("instance") is None:
-            for inst in first.info.get("instances", [])[1:]:
-                logs.append(read_log(path, opts.get("format"), opts.get("topic"), inst))
-        multi = len(logs) > 1
-        rows, done = [], []
-        for log in logs:
-            if multi:  # the note about the other instances is answered by replaying them all
-                log.warnings[:] = [w for w in log.warnings if "(choose with --instance)" not in w]
-            cfg, run, s = _replay_pack(log, opts)
-            rows.append(flight_row(log, cfg, run, s, path=str(path), sha256=digest, mapping=mapping,
-                                   health=run.health))
-            done.append((log, s))
-        rec.update(ok=True, rows=rows)
-        rec["cpu_s"] = time.process_time() - t_cpu
-        with staged_output(flight_dir(out, digest)) as d:
-            for log, s in done:
-                suffix = f"_i{log.info.get('instance')}" if multi else ""
-                (d / f"summary{suffix}.json").write_text(dumps(s) + "\n")
-            (d / "record.json").write_text(dumps(rec) + "\n")
-    except Exception as e:  # noqa: BLE001 - one bad log must not stop the batch
-        rec.update(ok=False, error=one_line(e))
-        rec["cpu_s"] = time.process_time() - t_cpu
-    return rec
+        log = read_log(path, opts.get("format"), opts.get("topic"), instance if multi else opts.get("instance"))
+        if multi:
+            log.warnings[:] = [w for w in log.warnings if "(choose with --instance)" not in w]
+    except Exception as e:  # noqa: BLE001
+        from .logbook import state_digest
+        return {"instance": instance, "ok": False, "error": one_line(e), "health_in_digest": state_digest(state),
+                "health_out": state, "cpu_s": time.process_time() - t_cpu}
+    unit = _process(log, multi, path, digest, opts, out, mapping, state)
+    unit["cpu_s"] = time.process_time() - t_cpu
+    return unit
+
+
+def write_record(out, rec: dict) -> None:
+    d = flight_dir(out, rec["sha256"])
+    d.mkdir(parents=True, exist_ok=True)
+    from .report import dumps
+    _atomic_write(d / "record.json", dumps(rec) + "\n")
 
 
 # ------------------------------------------------------------------ the cluster
@@ -242,7 +305,8 @@ class BatchResult:
     failed: list = field(default_factory=list)
     skipped: int = 0
     wall_s: float = 0.0
-    records: list = field(default_factory=list)  # every record of this run (ok and failed)
+    records: list = field(default_factory=list)  # the records of the logs replayed in this run
+    cpu_s: float = 0.0  # CPU time of the work per log, summed over the workers
 
     def summary(self) -> dict:
         return {"flights": self.flights, "failed": [{"path": f["path"], "error": f["error"]} for f in self.failed],
@@ -258,11 +322,13 @@ def _load_record(out, digest: str) -> dict | None:
 
 
 def run_batch(inputs, out, opts: dict | None = None, workers: int | None = None, scheduler: str | None = None,
-              force: bool = False, progress: bool = False, client=None, packs=None) -> BatchResult:
+              force: bool = False, progress: bool = False, client=None, packs=None,
+              logbook: bool = True) -> BatchResult:
     """Replay every log of ``inputs`` into ``out``; see the module docstring.
 
     ``packs``: the user's pack mapping file (:func:`uav_prognosis.fleet.load_mapping`) for logs
-    that do not name their pack.
+    that do not name their pack.  ``logbook``: carry each pack's health state from flight to
+    flight in time order (:mod:`uav_prognosis.logbook`); off, every flight starts as configured.
     """
     from .fleet import load_mapping
     t_wall = time.perf_counter()
@@ -272,9 +338,10 @@ def run_batch(inputs, out, opts: dict | None = None, workers: int | None = None,
     paths = discover(inputs, exclude=out)
     if not paths:
         raise BatchError("no logs found in " + ", ".join(map(str, inputs)))
-    key = options_key(opts | {"packs": packs})
+    key = options_key(opts | {"packs": packs, "logbook": logbook})
     res = BatchResult()
     todo: list[tuple[str, str]] = []
+    done: dict[str, dict] = {}  # digest -> record of a log done before with these options
     seen_digest: set[str] = set()
     for p in paths:
         try:
@@ -288,25 +355,148 @@ def run_batch(inputs, out, opts: dict | None = None, workers: int | None = None,
         seen_digest.add(digest)
         old = None if force else _load_record(out, digest)
         if old is not None and old.get("ok") and old.get("options_key") == key:
-            res.skipped += 1
-            continue
-        todo.append((str(p), digest))
+            done[digest] = dict(old, path=str(p))
+        else:
+            todo.append((str(p), digest))
     out.mkdir(parents=True, exist_ok=True)
+    redone: set[str] = set()
     if todo:
         bar = Bar(len(todo)) if progress else None
-        for rec in _map(todo, opts, out, key, mapping, workers, scheduler, client, bar):
-            res.records.append(rec)
-            if rec["ok"]:
-                res.flights += 1
-            else:
-                res.failed.append(rec)
+        with _cluster(workers, scheduler, client) as cl:
+            redone = _run(cl, todo, done, res, opts, out, key, mapping, logbook, bar)
         if bar:
             bar.done()
+    res.skipped += sum(1 for d in done if d not in redone)
     res.failed.sort(key=lambda r: r["path"])
     (out / "failed.json").write_text(json.dumps(res.summary()["failed"], indent=2) + "\n")
     write_outputs(out)
     res.wall_s = time.perf_counter() - t_wall
     return res
+
+
+def _order_key(u: dict):
+    # flights with UNIX time first in time order, then those on their own clock, then by path
+    return (0 if u["epoch"] else 1, u["t_start"], u["path"], u["instance"] if u["instance"] is not None else -1)
+
+
+def _run(client, todo, done, res, opts, out, key, mapping, logbook, bar) -> set:
+    """Phase 1: scan (and replay the logs without a pack); phase 2: the logbook chains per pack."""
+    from distributed import as_completed
+
+    from .logbook import state_digest
+
+    def finish(rec):
+        res.records.append(rec)
+        res.cpu_s += rec.get("cpu_s", 0.0)
+        if rec["ok"]:
+            res.flights += 1
+        if rec.get("error"):
+            res.failed.append(rec)
+
+    chained: dict[str, dict] = {}  # digest -> {"path", "multi", "units": {instance: unit}}
+    if todo:
+        futs = {client.submit(scan_flight, p, d, opts, str(out), key, mapping, logbook, key=f"scan-{d[:16]}-{key}",
+                              pure=False): (p, d) for p, d in todo}
+        for f in as_completed(futs):
+            p, d = futs[f]
+            r = _result(f, {"record": _record(p, d, key, [], None)})
+            if "record" in r:
+                if bar:
+                    bar.step(r["record"]["ok"])
+                finish(r["record"])
+            else:
+                res.cpu_s += r.get("cpu_s", 0.0)
+                chained[d] = {"path": p, "multi": r["multi"], "new": True,
+                              "units": {u["instance"]: u | {"path": p} for u in r["units"]}}
+    if not logbook:
+        return set()
+    for d, rec in done.items():
+        if any(u.get("pack_id") for u in rec.get("units", [])):
+            chained[d] = {"path": rec["path"], "multi": len(rec["units"]) > 1, "new": False, "old": rec,
+                          "units": {u["instance"]: dict(u, path=rec["path"]) for u in rec["units"]}}
+    # the chains: every pack's flights in time order, each starting from the one before
+    by_pack: dict[str, list] = {}
+    jobs = {}
+    for d, c in chained.items():
+        for inst, u in c["units"].items():
+            if u.get("pack_id"):
+                by_pack.setdefault(u["pack_id"], []).append((d, inst, u))
+            elif c["new"]:  # an instance without identity in a log with one: on its own
+                jobs[(d, inst)] = (None, True)
+    for pack, lst in by_pack.items():
+        lst.sort(key=lambda x: _order_key(x[2]))
+        state, state_is_future = None, False
+        for d, inst, u in lst:
+            c = chained[d]
+            if not c["new"] and not state_is_future and u.get("ok") and u.get("health_in_digest") == state_digest(state):
+                state = u.get("health_out")  # done before from this very state: skip
+                continue
+            jobs[(d, inst)] = (state, False)
+            state_is_future = True
+            state = (d, inst)  # resolved to the future below, in chain order
+    futs = {}
+    fut_of = {}
+    for pack, lst in by_pack.items():  # submit in chain order so every prev future exists
+        for d, inst, u in lst:
+            if (d, inst) in jobs:
+                prev, _ = jobs[(d, inst)]
+                prev = fut_of[prev] if isinstance(prev, tuple) else prev
+                c = chained[d]
+                f = client.submit(replay_unit, c["path"], d, inst, c["multi"], opts, str(out), mapping, prev,
+                                  key=f"unit-{d[:16]}-{inst}-{key}", pure=False)
+                fut_of[(d, inst)] = f
+                futs[f] = (d, inst)
+    for (d, inst), (prev, alone) in jobs.items():
+        if alone:
+            c = chained[d]
+            f = client.submit(replay_unit, c["path"], d, inst, c["multi"], opts, str(out), mapping, None,
+                              key=f"unit-{d[:16]}-{inst}-{key}", pure=False)
+            futs[f] = (d, inst)
+    if bar:
+        bar.n += len(futs)
+    pending = {}
+    for d, inst in futs.values():
+        pending[d] = pending.get(d, 0) + 1
+    for f in as_completed(list(futs)):
+        d, inst = futs[f]
+        c = chained[d]
+        u = _result(f, {"instance": inst, "ok": False, "health_in_digest": None, "health_out": None})
+        res.cpu_s += u.pop("cpu_s", 0.0)
+        c["units"][inst] = u | {"path": c["path"]}
+        if bar:
+            bar.step(u.get("ok", False))
+        pending[d] -= 1
+        if pending[d] == 0:  # every unit of this log is back: its record
+            units = [{k: v for k, v in x.items() if k != "path"} for _, x in sorted(
+                c["units"].items(), key=lambda kv: -1 if kv[0] is None else kv[0])]
+            rec = _record(c["path"], d, key, units)
+            if rec["ok"]:
+                write_record(out, rec)
+            finish(rec)
+    _write_logbook(out, by_pack, chained)
+    return {d for d in pending}
+
+
+def _result(f, fallback: dict) -> dict:
+    try:
+        return f.result()
+    except Exception as e:  # noqa: BLE001 - the worker died (out of memory, killed)
+        return fallback | {"error": one_line(e)}
+    finally:
+        f.release()
+
+
+def _write_logbook(out, by_pack, chained) -> None:
+    """``DIR/logbook/<pack>.json``: every pack's last health state (what a live flight can start from)."""
+    from .logbook import pack_file_name, write_state
+    for pack, lst in by_pack.items():
+        last = None
+        for d, inst, _ in sorted(lst, key=lambda x: _order_key(chained[x[0]]["units"][x[1]])):
+            u = chained[d]["units"][inst]
+            if u.get("health_out"):
+                last = u["health_out"]
+        if last:
+            write_state(pathlib.Path(out) / "logbook" / pack_file_name(pack), last)
 
 
 def done_records(out) -> list[dict]:
@@ -325,37 +515,33 @@ def done_records(out) -> list[dict]:
 def write_outputs(out) -> None:
     """The tables over every flight done in ``out``."""
     from .fleet import write_tables
-    write_tables(out, [row for r in done_records(out) for row in r.get("rows", [])])
+    write_tables(out, [u["row"] for r in done_records(out) for u in r.get("units", []) if u.get("ok")])
 
 
-def _map(todo, opts, out, key, mapping, workers, scheduler, client, bar):
-    """Yield the record of every log as it completes, on the cluster asked for."""
-    from distributed import Client, as_completed
-    own_cluster = own_client = None
-    try:
-        if client is None:
-            if scheduler:
-                try:
-                    client = own_client = Client(scheduler, timeout="10s")
-                except (OSError, TimeoutError, ValueError) as e:
-                    raise BatchError(f"--scheduler {scheduler}: cannot connect ({one_line(e)})") from None
-            else:
-                own_cluster = local_cluster(workers or default_workers())
-                client = own_client = Client(own_cluster)
-        futs = {client.submit(replay_flight, p, d, opts, str(out), key, mapping, key=f"replay-{d[:16]}-{key}",
-                              pure=False): (p, d) for p, d in todo}
-        for f in as_completed(futs):
+class _cluster:
+    """The client to use: the given one, a running scheduler's, or a LocalCluster made (and closed) here."""
+
+    def __init__(self, workers, scheduler, client):
+        self.workers, self.scheduler, self.client = workers, scheduler, client
+        self.own_cluster = self.own_client = None
+
+    def __enter__(self):
+        from distributed import Client
+        if self.client is not None:
+            return self.client
+        if self.scheduler:
             try:
-                rec = f.result()
-            except Exception as e:  # noqa: BLE001 - the worker died (out of memory, killed)
-                p, d = futs[f]
-                rec = {"path": p, "sha256": d, "options_key": key, "ok": False, "error": one_line(e)}
-            f.release()
-            if bar:
-                bar.step(rec["ok"])
-            yield rec
-    finally:
-        if own_client is not None:
-            own_client.close()
-        if own_cluster is not None:
-            own_cluster.close()
+                self.own_client = Client(self.scheduler, timeout="10s")
+            except (OSError, TimeoutError, ValueError) as e:
+                raise BatchError(f"--scheduler {self.scheduler}: cannot connect ({one_line(e)})") from None
+        else:
+            self.own_cluster = local_cluster(self.workers or default_workers())
+            self.own_client = Client(self.own_cluster)
+        return self.own_client
+
+    def __exit__(self, *exc):
+        if self.own_client is not None:
+            self.own_client.close()
+        if self.own_cluster is not None:
+            self.own_cluster.close()
+        return False

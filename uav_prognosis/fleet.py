@@ -37,12 +37,12 @@ FLIGHT_COLUMNS = (
     "path", "sha256", "format", "instance", "aircraft_id", "pack_id", "identity_source", "start_utc",
     "start_s", "duration_s", "samples", "cells", "capacity_ah", "used_ah", "soc_start", "soc_end",
     "estimator", "capacity_est_ah", "capacity_std_ah", "r_int_est_ohm", "r_int_std_ohm", "soh_est",
-    "r_int_cfg_ohm", "cycle_count", "n_predictions", "n_accepted", "truth_source", "truth_soc", "truth_t_s", "fe_n_scored",
+    "r_int_cfg_ohm", "capacity_nominal_ah", "cycle_count", "n_predictions", "n_accepted", "truth_source", "truth_soc", "truth_t_s", "fe_n_scored",
     "fe_mean_abs_err_rel", "fe_err_mid_rel", "gauge_rmse", "autopilot_n_scored", "autopilot_mean_abs_err_s",
     "warnings")
 NUMERIC_COLUMNS = (
     "start_s", "duration_s", "capacity_ah", "used_ah", "soc_start", "soc_end", "capacity_est_ah", "capacity_std_ah",
-    "r_int_est_ohm", "r_int_std_ohm", "soh_est", "r_int_cfg_ohm", "cycle_count", "truth_soc", "truth_t_s",
+    "r_int_est_ohm", "r_int_std_ohm", "soh_est", "r_int_cfg_ohm", "capacity_nominal_ah", "cycle_count", "truth_soc", "truth_t_s",
     "fe_mean_abs_err_rel", "fe_err_mid_rel", "gauge_rmse", "autopilot_mean_abs_err_s")
 PACK_COLUMNS = (
     "pack_id", "aircraft_ids", "flights", "first_utc", "last_utc", "cycles", "cycle_count_log",
@@ -182,8 +182,14 @@ def start_utc(log) -> str | None:
     return None
 
 
-def flight_row(log, cfg, run, summary: dict, *, path: str, sha256: str, mapping=None, health=None) -> dict:
-    """One row of flights.parquet (see ``FLIGHT_COLUMNS``)."""
+def flight_row(log, cfg, run, summary: dict, *, path: str, sha256: str, mapping=None, health=None,
+               nominal=None) -> dict:
+    """One row of flights.parquet (see ``FLIGHT_COLUMNS``).
+
+    ``cfg`` is the configuration the flight ran with (seeded from the logbook), ``nominal`` the
+    one of the new pack as configured (default ``cfg``).
+    """
+    nominal = nominal or cfg
     aircraft, pack, id_src = identity(log, path, sha256, mapping)
     ok = np.isfinite(run.soc)
     soc_ok = run.soc[ok]
@@ -207,7 +213,8 @@ def flight_row(log, cfg, run, summary: dict, *, path: str, sha256: str, mapping=
         "estimator": run.kind,
         "capacity_est_ah": h.capacity_ah if h else math.nan, "capacity_std_ah": h.capacity_std_ah if h else math.nan,
         "r_int_est_ohm": h.r_int_ohm if h else math.nan, "r_int_std_ohm": h.r_int_std_ohm if h else math.nan,
-        "soh_est": h.soh if h else math.nan, "r_int_cfg_ohm": cfg.battery.r_int_ohm,
+        "soh_est": h.capacity_ah / nominal.battery.capacity_total_ah if h else math.nan,
+        "r_int_cfg_ohm": nominal.battery.r_int_ohm, "capacity_nominal_ah": nominal.battery.capacity_total_ah,
         "cycle_count": log.info.get("cycle_count"),
         "n_predictions": len(preds), "n_accepted": sum(1 for p in preds if p.get("accepted")),
         **acc, "gauge_rmse": gauge_rmse, "autopilot_n_scored": n_ap, "autopilot_mean_abs_err_s": e_ap,
@@ -241,8 +248,9 @@ def pack_rows(flights) -> list[dict]:
         return out
     for pack, g in df[df["pack_id"].notna()].groupby("pack_id", sort=True):
         g = sort_in_time(g)
-        c0 = float(g["capacity_ah"].iloc[-1])
-        cyc = np.cumsum(g["used_ah"].to_numpy(dtype=float) / np.where(g["capacity_ah"] > 0, g["capacity_ah"], np.nan))
+        c0 = float(g["capacity_nominal_ah"].iloc[-1])
+        cn = g["capacity_nominal_ah"].to_numpy(dtype=float)
+        cyc = np.cumsum(g["used_ah"].to_numpy(dtype=float) / np.where(cn > 0, cn, np.nan))
         cap, cap_s = g["capacity_est_ah"].to_numpy(dtype=float), g["capacity_std_ah"].to_numpy(dtype=float)
         r, r_s = g["r_int_est_ohm"].to_numpy(dtype=float), g["r_int_std_ohm"].to_numpy(dtype=float)
         slope, slope_s = wls_slope(cyc, cap, cap_s)

@@ -40,6 +40,9 @@ def register(sub) -> None:
     c.add_argument("--scheduler", metavar="ADDRESS", help="use a running Dask scheduler, e.g. tcp://127.0.0.1:8786")
     p.add_argument("--packs", metavar="FILE", help="pack mapping for logs that do not name their pack: YAML "
                    "PATTERN: PACK or PATTERN: {pack: P, aircraft: A} (glob on the path or name, or a SHA-256 prefix)")
+    p.add_argument("--no-logbook", action="store_true",
+                   help="every flight starts from the pack as configured (default: a pack's health state is carried "
+                        "from one flight to the next in time order; needs estimator.kind ekf_health)")
     p.add_argument("--force", action="store_true", help="redo logs already done in DIR")
     p.add_argument("--json", action="store_true",
                    help='print {"flights", "failed": [{"path", "error"}], "skipped", "wall_s"} as JSON')
@@ -57,7 +60,7 @@ def run(a) -> int:
         if a.format not in FORMATS:
             raise UserError(f"--format {a.format!r}: allowed {', '.join(FORMATS)}")
     res = run_batch(a.inputs, a.out, replay_options(a), workers=a.workers, scheduler=a.scheduler,
-                    force=a.force, packs=a.packs, progress=not a.no_progress and not a.json and sys.stderr.isatty())
+                    force=a.force, packs=a.packs, logbook=not a.no_logbook, progress=not a.no_progress and not a.json and sys.stderr.isatty())
     s = res.summary()
     if a.json:
         import json

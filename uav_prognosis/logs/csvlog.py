@@ -308,8 +308,24 @@ def read_lab_csv(path, columns=None) -> BatteryLog:
 
 def read_dji_records(path, columns=None) -> BatteryLog:
     """DJI battery records (Phantom 3 style): ``t_s, voltage_v, current_a`` (discharge negative),
-    ``percent`` (the battery's gauge), ``temp_c``, ``cellN_v``, ``full_mah`` (learned capacity)."""
-    return read_csv_log(path, "dji", columns)
+    ``percent`` (the battery's gauge), ``temp_c``, ``cellN_v``, ``full_mah`` (learned capacity);
+    ``utc`` puts the stamps on UNIX time, ``discharges`` is the battery's cycle count."""
+    path = pathlib.Path(path)
+    log = read_csv_log(path, "dji", columns)
+    header = read_header(path)
+    j = _find(header, ("utc",))
+    k = _find(header, ("t_s",))
+    if j is not None and k is not None:
+        t0 = _first_datetime(path, j)
+        if t0 is not None:
+            log.t0_s = t0 + (log.t0_s - _first_value(path, k))
+            log.t0_is_epoch = True
+    j = _find(header, ("discharges",))
+    if j is not None:
+        n = _first_value(path, j, None)
+        if n is not None and n >= 0:
+            log.info["cycle_count"] = int(n)
+    return log
 
 
 def read_txtlog(path, columns=None) -> BatteryLog:
@@ -334,7 +350,7 @@ def read_airdata(path, columns=None) -> BatteryLog:
     return log
 
 
-def _first_value(path, col) -> float:
+def _first_value(path, col, default=0.0):
     with open(path, newline="", encoding="utf-8-sig", errors="replace") as f:
         r = csv.reader(f)
         next(r, None)
@@ -342,7 +358,7 @@ def _first_value(path, col) -> float:
     try:
         return float(rec[col])
     except (TypeError, ValueError, IndexError):
-        return 0.0
+        return default
 
 
 def _first_datetime(path, col) -> float | None:
@@ -359,7 +375,11 @@ def _first_datetime(path, col) -> float | None:
             return dt.datetime.strptime(s, fmt).replace(tzinfo=dt.timezone.utc).timestamp()
         except ValueError:
             continue
-    return None
+    try:  # ISO 8601, e.g. 2018-01-12T20:43:26.899000+00:00
+        d = dt.datetime.fromisoformat(s)
+    except ValueError:
+        return None
+    return (d if d.tzinfo else d.replace(tzinfo=dt.timezone.utc)).timestamp()
 
 
 def sniff_csv(path: pathlib.Path) -> str | None:
