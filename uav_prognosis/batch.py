@@ -186,10 +186,10 @@ def _process(log, multi: bool, path: str, digest: str, opts: dict, out: str, map
             predictors = make_predictors(cfg, None, bool(opts.get("model")), prof)
         run, s = replay_log(log, cfg, soc0, None, predictors)
         s["sources"] = src
-        out_state = state_from_run(run, log, unit["pack_id"], state) if unit["pack_id"] else None
+        out_state = state_from_run(run, log, unit["pack_id"], state, cfg) if unit["pack_id"] else None
         s["logbook"] = {"pack_id": unit["pack_id"], "health_in": state, "health_out": out_state}
         row = flight_row(log, cfg, run, s, path=path, sha256=digest, mapping=mapping, health=run.health,
-                         nominal=cfg0)
+                         nominal=cfg0, logbook=out_state)
         d = flight_dir(out, digest)
         d.mkdir(parents=True, exist_ok=True)
         sfx = f"_i{unit['instance']}" if multi else ""

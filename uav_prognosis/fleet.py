@@ -39,11 +39,12 @@ FLIGHT_COLUMNS = (
     "estimator", "capacity_est_ah", "capacity_std_ah", "r_int_est_ohm", "r_int_std_ohm", "soh_est",
     "r_int_cfg_ohm", "capacity_nominal_ah", "cycle_count", "n_predictions", "n_accepted", "truth_source", "truth_soc", "truth_t_s", "fe_n_scored",
     "fe_mean_abs_err_rel", "fe_err_mid_rel", "gauge_rmse", "autopilot_n_scored", "autopilot_mean_abs_err_s",
-    "warnings")
+    "capacity_logbook_ah", "capacity_logbook_std_ah", "r_int_logbook_ohm", "r_int_logbook_std_ohm", "warnings")
 NUMERIC_COLUMNS = (
     "start_s", "duration_s", "capacity_ah", "used_ah", "soc_start", "soc_end", "capacity_est_ah", "capacity_std_ah",
     "r_int_est_ohm", "r_int_std_ohm", "soh_est", "r_int_cfg_ohm", "capacity_nominal_ah", "cycle_count", "truth_soc", "truth_t_s",
-    "fe_mean_abs_err_rel", "fe_err_mid_rel", "gauge_rmse", "autopilot_mean_abs_err_s")
+    "fe_mean_abs_err_rel", "fe_err_mid_rel", "gauge_rmse", "autopilot_mean_abs_err_s",
+    "capacity_logbook_ah", "capacity_logbook_std_ah", "r_int_logbook_ohm", "r_int_logbook_std_ohm")
 PACK_COLUMNS = (
     "pack_id", "aircraft_ids", "flights", "first_utc", "last_utc", "cycles", "cycle_count_log",
     "capacity_ah", "capacity_est_ah", "capacity_std_ah", "capacity_trend_ah_per_cycle",
@@ -183,11 +184,12 @@ def start_utc(log) -> str | None:
 
 
 def flight_row(log, cfg, run, summary: dict, *, path: str, sha256: str, mapping=None, health=None,
-               nominal=None) -> dict:
+               nominal=None, logbook: dict | None = None) -> dict:
     """One row of flights.parquet (see ``FLIGHT_COLUMNS``).
 
     ``cfg`` is the configuration the flight ran with (seeded from the logbook), ``nominal`` the
-    one of the new pack as configured (default ``cfg``).
+    one of the new pack as configured (default ``cfg``), ``logbook`` the pack's health state
+    after this flight (:mod:`uav_prognosis.logbook`).
     """
     nominal = nominal or cfg
     aircraft, pack, id_src = identity(log, path, sha256, mapping)
@@ -202,6 +204,7 @@ def flight_row(log, cfg, run, summary: dict, *, path: str, sha256: str, mapping=
     acc = score_against_log(log, cfg, run)
     n_ap, e_ap = autopilot_error(log, acc["truth_t_s"])
     h = health
+    lb = logbook or {}
     preds = summary.get("predictions", [])
     row = {
         "path": path, "sha256": sha256, "format": log.format, "instance": log.info.get("instance"),
@@ -218,6 +221,8 @@ def flight_row(log, cfg, run, summary: dict, *, path: str, sha256: str, mapping=
         "cycle_count": log.info.get("cycle_count"),
         "n_predictions": len(preds), "n_accepted": sum(1 for p in preds if p.get("accepted")),
         **acc, "gauge_rmse": gauge_rmse, "autopilot_n_scored": n_ap, "autopilot_mean_abs_err_s": e_ap,
+        "capacity_logbook_ah": lb.get("capacity_ah", math.nan), "capacity_logbook_std_ah": lb.get("capacity_std_ah", math.nan),
+        "r_int_logbook_ohm": lb.get("r_int_ohm", math.nan), "r_int_logbook_std_ohm": lb.get("r_int_std_ohm", math.nan),
         "warnings": "; ".join(log.warnings),
     }
     return row
@@ -255,12 +260,9 @@ def pack_rows(flights) -> list[dict]:
         r, r_s = g["r_int_est_ohm"].to_numpy(dtype=float), g["r_int_std_ohm"].to_numpy(dtype=float)
         slope, slope_s = wls_slope(cyc, cap, cap_s)
         rslope, rslope_s = wls_slope(cyc, r, r_s)
-        k = np.flatnonzero(np.isfinite(cap))
-        cap_now = float(cap[k[-1]]) if k.size else math.nan
-        cap_now_s = float(cap_s[k[-1]]) if k.size else math.nan
-        kr = np.flatnonzero(np.isfinite(r))
-        r_now = float(r[kr[-1]]) if kr.size else math.nan
-        r_now_s = float(r_s[kr[-1]]) if kr.size else math.nan
+        # now: the logbook's last state where there is one, else the last flight's own estimate
+        cap_now, cap_now_s = _last(g, "capacity_logbook_ah", "capacity_logbook_std_ah", cap, cap_s)
+        r_now, r_now_s = _last(g, "r_int_logbook_ohm", "r_int_logbook_std_ohm", r, r_s)
         target = EOL_CAPACITY_FRACTION * c0
         if not math.isfinite(cap_now):
             to80 = math.nan
@@ -295,6 +297,16 @@ def pack_rows(flights) -> list[dict]:
             "attention": bool(reasons), "attention_reason": "; ".join(reasons),
         })
     return out
+
+
+def _last(g, col, col_sd, fallback, fallback_sd) -> tuple[float, float]:
+    if col in g:
+        v, sd = g[col].to_numpy(dtype=float), g[col_sd].to_numpy(dtype=float)
+        k = np.flatnonzero(np.isfinite(v))
+        if k.size:
+            return float(v[k[-1]]), float(sd[k[-1]])
+    k = np.flatnonzero(np.isfinite(fallback))
+    return (float(fallback[k[-1]]), float(fallback_sd[k[-1]])) if k.size else (math.nan, math.nan)
 
 
 def _configured_r_int(g) -> float | None:
