@@ -32,67 +32,49 @@ sys.path.insert(0, str(ROOT))
 
 from uav_prognosis.core.estimators import make_estimator
 from uav_prognosis.core.params import load_config
-from uav_prognosis.logs.base import BatteryLog, finalize
+from uav_prognosis.logs.base import BatteryLog
 
 FLIGHTS = ROOT.parent / "shared" / "data" / "flights"
-#: Phantom 3 Standard and Phantom 4 Pro packs: 4S LiHV (17.4 V charge), spec capacities
-P3_SPEC_AH = 4.48
-P4P_SPEC_AH = 5.87
 P3_CHAINS = ((3, 1, 0), (7, 4, 2))
+CONFIG = None  # --config FILE: tuning for every run
+P3_CAPACITY = None  # --p3-capacity-ah X: the Phantom 3 packs configured with X Ah instead of the log's
 
 
-# -- reading the flights -----------------------------------------------------------------------
-def _p3(k: int) -> dict:
-    import pandas as pd
-    d = pd.read_csv(FLIGHTS / "dji_phantom3" / f"phantom3_{k}.csv")
-    log = finalize(d.t_s, d.voltage_v, d.current_a, fmt="csv", source=f"phantom3_{k}", sign=-1.0,
-                   cells=4, capacity_ah=P3_SPEC_AH, chemistry="lihv")
-    return {"name": f"phantom3_{k}", "log": log, "g_t": d.t_s.to_numpy() - d.t_s.iloc[0],
-            "g_soc": d.percent.to_numpy() / 100.0, "full_ah": float(d.full_mah.iloc[-1]) / 1000.0,
-            "utc": (str(d.utc.iloc[0]), str(d.utc.iloc[-1]))}
-
-
-def _mini2() -> dict:
-    import pandas as pd
-    d = pd.read_csv(FLIGHTS / "dji_mini2" / "flight.csv")
-    truth = json.loads((FLIGHTS / "dji_mini2" / "truth.json").read_text())
-    steps = truth["bms_percent_first_at_or_below_s"]
-    log = finalize(d.time_s, d.voltage_v, d.current_a, fmt="csv", source="dji_mini2", cells=2,
-                   capacity_ah=truth["capacity_ah_spec"], chemistry="lihv")
-    return {"name": "dji_mini2", "log": log, "g_t": np.array([float(s) for s in steps.values()]),
-            "g_soc": np.array([float(k) / 100.0 for k in steps]), "full_ah": None}
-
-
-def _p4p() -> dict:
-    import pandas as pd
-    d = pd.read_csv(FLIGHTS / "dji_phantom4pro" / "flight.csv", low_memory=False)
-    ts = pd.to_datetime(d["CUSTOM.updateTime"], format="mixed")
-    t = (ts - ts.iloc[0]).dt.total_seconds().to_numpy()
-    v, i = d["CENTER_BATTERY.currentPV [V]"].to_numpy(), d["CENTER_BATTERY.current [A]"].to_numpy()
-    # rows repeat the stamp of the 10 Hz record they belong to: keep the first row per stamp
-    log = finalize(t, v, i, fmt="csv", source="dji_phantom4pro", cells=4, capacity_ah=P4P_SPEC_AH,
-                   chemistry="lihv")
-    ok = np.isfinite(v) & np.isfinite(i)
-    g = d["CENTER_BATTERY.relativeCapacity"].to_numpy()
-    gt, gs = t[ok & np.isfinite(g)], g[ok & np.isfinite(g)] / 100.0
-    return {"name": "dji_phantom4pro", "log": log, "g_t": gt - log.t0_s, "g_soc": gs,
-            "full_ah": float(np.nanmax(d["CENTER_BATTERY.fullCapacity [mAh]"])) / 1000.0}
+# -- reading the flights (the package's readers, default options; the Mini 2 as in issue 9) ------
+def _flight(name: str, path, gauge_steps=None, **opts) -> dict:
+    from uav_prognosis.logs import read_log
+    log = read_log(str(path))
+    if gauge_steps is not None:  # the Mini 2's gauge: the first time at or below each 5 % step
+        g_t = np.array([float(t) for t in gauge_steps.values()])
+        g_soc = np.array([float(k) / 100.0 for k in gauge_steps])
+    else:
+        ok = np.isfinite(log.gauge_soc)
+        g_t, g_soc = log.t_s[ok], log.gauge_soc[ok]
+    return {"name": name, "log": log, "g_t": g_t, "g_soc": g_soc, "opts": opts,
+            "full_ah": log.capacity_ah if log.info.get("capacity_source", "").startswith(("full", "CENTER")) else None}
 
 
 def load_flights() -> list[dict]:
     if not FLIGHTS.is_dir():
         return []
-    return [_mini2()] + [_p3(k) for k in range(8)] + [_p4p()]
+    truth = json.loads((FLIGHTS / "dji_mini2" / "truth.json").read_text())
+    out = [_flight("dji_mini2", FLIGHTS / "dji_mini2" / "flight.csv", truth["bms_percent_first_at_or_below_s"],
+                   capacity_ah=truth["capacity_ah_spec"], cells=truth["cells"], chemistry="lihv")]
+    # DJI intelligent flight batteries are LiHV (4.35 V per cell; the Phantom 3 reads 4.32 V per cell
+    # under load at 100 %): --chemistry lihv, as the dji/txtlog readers will default to
+    out += [_flight(f"phantom3_{k}", FLIGHTS / "dji_phantom3" / f"phantom3_{k}.csv", capacity_ah=P3_CAPACITY,
+                    chemistry="lihv") for k in range(8)]
+    out.append(_flight("dji_phantom4pro", FLIGHTS / "dji_phantom4pro" / "flight.csv", chemistry="lihv"))
+    return out
 
 
-CONFIG = None  # --config FILE: estimator tuning for every run
-
-
-def pack_config(log: BatteryLog):
-    """(cfg, initial SoC) for a log as ``replay`` sets it up (spec capacity, cells, chemistry)."""
+def pack_config(log: BatteryLog, **opts):
+    """(cfg, initial SoC) for a log as ``replay`` sets it up (options as replay's flags)."""
     from uav_prognosis.commands.replay import prepare
     a = SimpleNamespace(config=CONFIG, capacity_ah=None, cells=None, chemistry=None, initial_soc=None,
                         svt_v_per_cell=None, threshold_soc=None)
+    for k, v in opts.items():
+        setattr(a, k, v)
     cfg, soc0, _notes, _src = prepare(log, a)
     return cfg, soc0
 
@@ -101,7 +83,7 @@ def pack_config(log: BatteryLog):
 def run_estimator(cfg, kind, t, v, i, soc0, health_in=None):
     est = make_estimator(cfg.battery, cfg.estimator, kind, soc0)
     if health_in is not None:
-        est.load_state(health_in, t0_stamp_s=0.0)
+        est.load_state(health_in)
     n = len(t)
     soc, var = np.full(n, np.nan), np.full(n, np.nan)
     tl, vl, il = t.tolist(), v.tolist(), i.tolist()
@@ -142,15 +124,15 @@ def flight_rows(flights, chain=None) -> list[dict]:
                 if f is None:
                     continue
                 log = f["log"]
-                cfg, soc0 = pack_config(log)
+                cfg, soc0 = pack_config(log, **f["opts"])
                 est, soc, var, _ = run_estimator(cfg, "ekf_health", log.t_s, log.voltage_v, log.current_a,
                                                  soc0, state)
                 carried[f["name"]] = (score_flight(log.t_s, soc, var, f["g_t"], f["g_soc"]),
                                       est.health_state().capacity_ah, state is not None)
-                state = est.save_state(stamp_s=float(log.t_s[-1]))
+                state = est.save_state(t_end_s=log.t0_s + float(log.t_s[-1]))
     for f in flights:
         log = f["log"]
-        cfg, soc0 = pack_config(log)
+        cfg, soc0 = pack_config(log, **f["opts"])
         row = {"flight": f["name"], "cap_cfg": cfg.battery.capacity_total_ah, "full_ah": f["full_ah"],
                "samples": len(log), "soc0": soc0}
         for kind in ("ekf", "ekf_health"):
@@ -238,9 +220,11 @@ def main(argv=None) -> int:
     p.add_argument("--seeds", type=int, default=2)
     p.add_argument("--json", action="store_true")
     p.add_argument("--config", metavar="FILE", help="YAML configuration (e.g. estimator.health_* tuning)")
+    p.add_argument("--p3-capacity-ah", type=float, metavar="X",
+                   help="configure the Phantom 3 packs with X Ah (default: the log's learned full_mah)")
     a = p.parse_args(argv)
-    global CONFIG
-    CONFIG = a.config
+    global CONFIG, P3_CAPACITY
+    CONFIG, P3_CAPACITY = a.config, a.p3_capacity_ah
     out = {}
     if not a.scenarios_only:
         flights = load_flights()

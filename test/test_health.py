@@ -72,26 +72,29 @@ def test_correct_matches_numpy_kalman_update():
 
 
 def test_companion_is_the_plain_ekf_on_the_configured_pack():
-    """The "pack as configured" companion: eq. 14's EKF (BatteryEKF) with kappa = rho = 1 and its
-    own V_d process noise, step for step."""
+    """The "pack as configured" companion is eq. 14's EKF (BatteryEKF itself, not a copy) with
+    kappa = rho = 1 and its own V_d process noise, fed the block means, step for step."""
+    from uav_prognosis.core.estimators import BatteryEKF
     hp = CFG.estimator
     e = HealthEKF(CFG.battery, hp)
+    assert type(e.nominal) is BatteryEKF
     q_soc, _q_vd, r = hp.effective_covariances()
     plain = make_estimator(CFG.battery, EstimatorParams(profile="custom", q_soc=q_soc, r_v2=r,
-                                                        q_vd=e._qv_n * hp.q_ref_dt_s), "ekf")
+                                                        q_vd=hp.health_nominal_q_vd), "ekf")
     e.rho, e.kappa = 1.3, 1.2  # the health states must not enter the companion
-    e.n_s = plain.soc = 0.8
-    e.n_vd = plain.v_d = 0.1
-    e.n_p00, e.n_p01, e.n_p11 = plain.p00, plain.p01, plain.p11 = 1e-4, 2e-6, 1e-5
+    n = e.nominal
+    n.soc = plain.soc = 0.8
+    n.v_d = plain.v_d = 0.1
+    n.p00, n.p01, n.p11 = plain.p00, plain.p01, plain.p11 = 1e-4, 2e-6, 1e-5
     rng = np.random.default_rng(2)
     for _ in range(20):
         i = 25.0 + 5.0 * rng.normal()
         v = plain.ocv.voltage(plain.soc) - plain.v_d - plain.r_int * i + 0.02 * rng.normal()
-        e._nominal_step(0.5, i, v, i, r)
+        e._nominal_step(0.5, i, v, i, r / 5)
         plain.predict(0.5, i)
-        plain.correct(v, i)
-        np.testing.assert_allclose([e.n_s, e.n_vd, e.n_p00, e.n_p01, e.n_p11],
-                                   [plain.soc, plain.v_d, plain.p00, plain.p01, plain.p11], rtol=1e-9)
+        plain.correct(v, i, r / 5)
+        np.testing.assert_allclose([n.soc, n.v_d, n.p00, n.p01, n.p11],
+                                   [plain.soc, plain.v_d, plain.p00, plain.p01, plain.p11], rtol=1e-12)
 
 
 def _run(truth, seed=0, est=None, battery=None):
@@ -154,3 +157,91 @@ def test_kind_is_a_documented_choice():
         EstimatorParams(kind="ekf_healthy")
     with pytest.raises(ValueError, match="ekf_health"):
         make_estimator(CFG.battery, CFG.estimator, "nope")
+
+
+# -- whole state (run-time rebuild) and the health state file ---------------------------------------
+def _aged_flight(seed=0):
+    return simulate_mission(CFG, Truth(soh=0.85, resistance_scale=1.3), seed=seed)
+
+
+def test_state_restore_continues_exactly():
+    """state() / restore(): a HealthEKF rebuilt mid-flight (mid-block, gates open) gives the same
+    estimates, health and covariance as the one never rebuilt."""
+    m = _aged_flight()
+    t, v, i = m.t_s.tolist(), m.voltage_v.tolist(), m.current_a.tolist()
+    a = HealthEKF(SIM_BAT, CFG.estimator)
+    cut = 30_003  # 300 s at 100 Hz, not on a block boundary
+    for k in range(cut):
+        a.update(t[k], v[k], i[k])
+    assert a.rho_free and a.kappa_free and a._n > 0
+    b = HealthEKF(SIM_BAT, CFG.estimator)
+    b.restore(a.state())
+    for k in range(cut, cut + 20_000):
+        ea, eb = a.update(t[k], v[k], i[k]), b.update(t[k], v[k], i[k])
+        assert (ea.soc, ea.soc_var, ea.capacity_ah, ea.r_int_ohm) == (eb.soc, eb.soc_var, eb.capacity_ah, eb.r_int_ohm)
+    assert a.state()["values"] == b.state()["values"]
+    assert abs(b.health_state().soh - 0.85) < 0.03
+
+
+def test_runtime_reconfigure_of_the_node_logic_keeps_health():
+    """battery_estimator's run-time parameter change (issue 8's bug: SoH 0.86 -> 1.00, resistance
+    scale 1.30 -> 1.00): ekf_health on an aged pack, ignore_present changed mid-flight: the
+    estimates after the change equal those without it, SoH and resistance are kept."""
+    pytest.importorskip("rclpy")
+    from uav_prognosis import ros_conversions as conv
+    from uav_prognosis.nodes.base import ThrottledWarnings
+    from uav_prognosis.nodes.battery_estimator import EstimatorLogic, EstimatorSettings
+
+    cfg = CFG.with_overrides({"estimator": {"kind": "ekf_health"}, "battery": {"ocv_error_v": 0.005}})
+    m = _aged_flight(seed=2)
+    quiet = ThrottledWarnings(lambda s: None)
+    ref = EstimatorLogic(cfg, EstimatorSettings(), quiet)
+    live = EstimatorLogic(cfg, EstimatorSettings(), quiet)
+    t0 = 1_700_000_000 * conv.NS_PER_S
+    soh_before = None
+    for n, k in enumerate(range(0, len(m), 10)):  # 10 Hz
+        msg = conv.sim_battery_state(t0 + int(m.t_s[k] * 1e9), m.voltage_v[k], m.current_a[k], 4, "b", 11.0)
+        if m.t_s[k] >= 600.0 and soh_before is None:
+            soh_before = health_of(live.estimator)
+            live.reconfigure(cfg, EstimatorSettings(ignore_present=True))
+        a, b = ref.on_battery_state(msg, lambda: t0), live.on_battery_state(msg, lambda: t0)
+        assert (a.soc, a.msg.capacity) == (b.soc, b.msg.capacity)
+    h = health_of(live.estimator)
+    assert soh_before.soh < 0.9 and abs(h.soh - 0.85) < 0.03 and abs(h.rho - 1.3) < 0.05
+    assert live.settings.ignore_present
+
+
+def test_health_state_file_round_trip_and_a_charged_pack(tmp_path):
+    """save_state -> file -> load_state: capacity, resistance and their std carried as absolute
+    values (a different configured capacity rescales kappa); the SoC is carried when the next
+    flight's first voltage agrees with it, not when the pack was charged in between."""
+    from uav_prognosis.core.health import read_state_file, write_state_file
+    m = _aged_flight()
+    a = HealthEKF(SIM_BAT, CFG.estimator)
+    n_end = int(np.searchsorted(m.t_s, 700.0))
+    for k in range(n_end):
+        a.update(m.t_s[k], m.voltage_v[k], m.current_a[k])
+    st = a.save_state(t_end_s=1.7e9 + 700.0, t_end_is_epoch=True, pack_id="p1")
+    f = tmp_path / "pack.json"
+    write_state_file(f, st)
+    d = read_state_file(f)
+    assert d == st and d["flights"] == 1 and d["capacity_learned"] and d["pack_id"] == "p1"
+    assert abs(d["capacity_ah"] - 0.85 * 11.0) < 0.3 and abs(d["r_int_ohm"] / CFG.battery.r_int_ohm - 1.3) < 0.05
+    # the next flight, configured with another capacity: the absolute capacity is what carries
+    b = HealthEKF(SIM_BAT.replace(capacity_ah=10.0), CFG.estimator, initial_soc=0.9)
+    b.load_state(d, t_start_s=1.7e9 + 700.0, t_start_is_epoch=True)
+    assert b.v_d == pytest.approx(d["v_d"])
+    assert b.health_state().capacity_ah == pytest.approx(d["capacity_ah"])
+    assert b.health_state().capacity_std_ah == pytest.approx(d["capacity_std_ah"])
+    assert b.health_state().r_int_ohm == pytest.approx(d["r_int_ohm"])
+    k = n_end  # continues seconds later: the voltage agrees, the SoC is carried
+    b.update(0.0, m.voltage_v[k], m.current_a[k])
+    assert b.carried_soc and abs(b.soc - d["soc"]) < 0.01
+    c = HealthEKF(SIM_BAT, CFG.estimator, initial_soc=1.0)
+    c.load_state(d)
+    c.update(0.0, m.voltage_v[0], m.current_a[0])  # a full pack's voltage: it was charged
+    assert c.carried_soc is False and c.soc > 0.9
+    assert c.health_state().capacity_ah == pytest.approx(d["capacity_ah"])
+    (tmp_path / "bad.json").write_text('{"version": 7}')
+    with pytest.raises(ValueError, match="version 1"):
+        read_state_file(tmp_path / "bad.json")

@@ -61,3 +61,42 @@ def test_scenarios_never_worse_and_honest_sigma(scenario, monkeypatch):
     if scenario == "aged":
         assert b["rmse"] < 0.25 * a["rmse"]  # the simulated aged pack: still far better than ekf
     assert np.isfinite(b["us"])
+
+
+def test_chained_flights_carry_the_health_state(rows):
+    # phantom3_0 starts seconds after phantom3_1 ended: the carried SoC beats the voltage read under load
+    ch = rows["phantom3_0"]["chained"]
+    assert ch["worst"] < 0.5 * rows["phantom3_0"]["ekf"]["worst"]
+    assert ch["worst"] < 0.5 * rows["phantom3_0"]["ekf_health"]["worst"]
+    for name in ("phantom3_1", "phantom3_4", "phantom3_2"):
+        assert rows[name]["chained"]["worst"] <= rows[name]["ekf"]["worst"] + TOL, name
+
+
+def test_replay_health_in_and_out(tmp_path, capsys):
+    """replay --health-out then --health-in along the chain 3 -> 1 -> 0 of one Phantom 3 pack."""
+    import json
+
+    from uav_prognosis.cli import main
+    if not B.FLIGHTS.is_dir():
+        pytest.skip("real flights not present")
+    f = tmp_path / "pack.json"
+    finals = {}
+    for k in (3, 1, 0):
+        argv = ["replay", str(B.FLIGHTS / "dji_phantom3" / f"phantom3_{k}.csv"), "--chemistry", "lihv",
+                "--health-out", str(f), "--json", "--no-figures"]
+        if f.exists():
+            argv += ["--health-in", str(f)]
+        assert main(argv) == 0
+        s = json.loads(capsys.readouterr().out)
+        assert s["estimator"] == "ekf_health"
+        finals[k] = s
+    d = json.loads(f.read_text())
+    assert d["version"] == 1 and d["flights"] == 3
+    assert d["soc"] == pytest.approx(finals[0]["final_soc"], abs=1e-9)
+    assert finals[0]["health_state_in"]["soc_carried"] is True
+    gauge_end = 0.37  # phantom3_0 ends at 37 % of the pack's own gauge
+    assert abs(finals[0]["final_soc"] - gauge_end) < 0.05
+    (tmp_path / "junk.json").write_text("[]")
+    assert main(["replay", str(B.FLIGHTS / "dji_phantom3" / "phantom3_0.csv"), "--health-in",
+                 str(tmp_path / "junk.json")]) == 2
+    assert "not a version 1 health state file" in capsys.readouterr().err

@@ -112,7 +112,7 @@ def test_as_configured_hypothesis_takes_the_companion_soc():
     est.soc, est.kappa, est.p33 = 0.7, 1.0, 0.05 ** 2  # H1 says nothing against H0
     same = mp.predict(60.0, est.soc, estimator=est, load=tr)
     assert same.soc == pytest.approx(0.7)
-    est.n_s = 0.6  # the companion reads the pack 0.1 lower
+    est.nominal.soc = 0.6  # the companion reads the pack 0.1 lower
     low = mp.predict(60.0, est.soc, estimator=est, load=tr)
     w = low.extra["p_as_configured"]
     assert w > 0.5

@@ -69,7 +69,8 @@ def test_shipped_example_config_loads():
 HEALTH_FIELDS = {  # EstimatorParams field -> HealthEKF attribute that must follow it
     "health_q_vd": "_qv", "health_q_r_scale": "_qr", "health_q_capacity": "_qk",
     "health_initial_r_scale_std": "p22", "health_initial_capacity_std": "p33",
-    "health_block_s": "block_s", "health_nominal_q_vd": "_qv_n",
+    "health_block_s": "block_s", "health_nominal_q_vd": "nominal._qv",
+    "health_r_min_step_c": "_di_min", "health_soc_rise_tol": "_rise_tol", "health_rest_c": "_i_rest",
 }
 
 
@@ -89,8 +90,9 @@ def test_health_tuning_is_a_real_validated_field(name, attr):
         EstimatorParams(**{name: float("nan")})
     base = EstimatorParams(kind="ekf_health")
     changed = base.replace(**{name: getattr(base, name) * 0.5})
-    a = getattr(HealthEKF(BatteryParams(), base), attr)
-    b = getattr(HealthEKF(BatteryParams(), changed), attr)
+    from operator import attrgetter
+    a = attrgetter(attr)(HealthEKF(BatteryParams(), base))
+    b = attrgetter(attr)(HealthEKF(BatteryParams(), changed))
     assert a != b, f"HealthEKF ignores estimator.{name}"
     root = pathlib.Path(__file__).resolve().parents[1]
     assert f"\n  {name}: " in (root / "config" / "uav_prognosis.yaml").read_text()

@@ -79,6 +79,11 @@ def register(sub) -> None:
     g = p.add_mutually_exclusive_group()
     g.add_argument("--svt-v-per-cell", type=float, metavar="V", help="safety voltage threshold per cell (OCV)")
     g.add_argument("--threshold-soc", type=float, metavar="X", help="predict the time to this SoC instead of the SVT")
+    p.add_argument("--health-in", metavar="FILE",
+                   help="health state file of the pack's last flight (JSON: capacity, resistance, SoC at its "
+                        "end): start from it (implies estimator ekf_health)")
+    p.add_argument("--health-out", metavar="FILE",
+                   help="write the pack's health state after this flight (same format; may equal --health-in)")
     p.add_argument("--out", metavar="DIR", help="write summary.json, timeseries.csv and figures here")
     p.add_argument("--json", action="store_true", help="print the summary as JSON to stdout")
     p.add_argument("--no-figures", action="store_true", help="skip the PNG figures")
@@ -193,6 +198,8 @@ def prepare(log: BatteryLog, a) -> tuple[Config, float, list[str], dict]:
     if cells is not None:
         b = b.replace(cells=cells)
     b = scale_default_resistances(b, bexp, src)
+    if "ocv_error_v" in bexp:  # the config's word on how well the OCV fits this pack beats the preset's
+        b = b.replace(ocv_error_v=cfg.battery.ocv_error_v)
     if v_rest / b.cells > b.v_full_per_cell + 0.1:
         notes.append(f"the first voltage {v_rest / b.cells:.2f} V/cell is above the full-charge "
                      f"{b.v_full_per_cell:.2f} V/cell of the OCV: wrong --cells or --chemistry?")
@@ -252,10 +259,13 @@ class ProgressBar:
             self.stream.flush()
 
 
-def replay_log(log: BatteryLog, cfg: Config, initial_soc: float, progress=None, predictors=None):
-    """Run the pipeline over the log; returns (OfflineRun, summary dict)."""
+def replay_log(log: BatteryLog, cfg: Config, initial_soc: float, progress=None, predictors=None,
+               health_in: dict | None = None):
+    """Run the pipeline over the log; returns (OfflineRun, summary dict).  ``health_in``: a health
+    state file's object (ekf_health) to start from."""
     run = run_offline(cfg, log.t_s, log.voltage_v, log.current_a, initial_soc=initial_soc, progress=progress,
-                      predictors=predictors)
+                      predictors=predictors, health_in=health_in, t_start_s=log.t0_s,
+                      t_start_is_epoch=log.t0_is_epoch)
     ok = np.isfinite(run.soc)
     final = float(run.soc[ok][-1]) if ok.any() else None
     s = {
@@ -330,9 +340,21 @@ def format_predictions(s: dict) -> str:
     return "\n".join(lines)
 
 
+def read_health_state(path) -> dict:
+    """A health state file (JSON, schema in the README) or a UserError saying why not."""
+    from ..core.health import read_state_file
+    try:
+        return read_state_file(path)
+    except ValueError as e:
+        raise UserError(f"--health-in {e}") from None
+
+
 def run(a) -> int:
     log = read_log(a.input, a.format, a.topic, a.instance, getattr(a, "columns", None), getattr(a, "battery", None))
     cfg, soc0, notes, src = prepare(log, a)
+    if (a.health_in or a.health_out) and cfg.estimator.kind != "ekf_health":
+        cfg = cfg.with_overrides({"estimator": {"kind": "ekf_health"}})
+        notes.append("--health-in/--health-out: estimator ekf_health (the health filter)")
     log.warnings.extend(notes)
     for w in log.warnings:
         print(f"warning: {w}", file=sys.stderr)
@@ -342,10 +364,20 @@ def run(a) -> int:
         from ..core.model_predictor import PowerProfile, make_predictors
         profile = PowerProfile.from_csv(a.power_profile) if a.power_profile else None
         predictors = make_predictors(cfg, None, a.model, profile)
-    runres, s = replay_log(log, cfg, soc0, bar, predictors)
+    from ..core.health import write_state_file
+    health_in = read_health_state(a.health_in) if a.health_in else None
+    runres, s = replay_log(log, cfg, soc0, bar, predictors, health_in)
     if bar:
         bar.done()
     s["sources"] = src
+    if a.health_in or a.health_out:
+        est = runres.estimator
+        s["health_state_in"] = {"file": a.health_in, "soc_carried": est.carried_soc} if a.health_in else None
+        if a.health_out:
+            st = est.save_state(t_end_s=log.t0_s + log.duration_s, t_end_is_epoch=log.t0_is_epoch,
+                                pack_id=log.info.get("pack_id"))
+            write_state_file(a.health_out, st)
+            s["health_state_out"] = st
     if a.out:
         write_report(a.out, log, cfg, runres, s, figures=not a.no_figures)
     if a.json:

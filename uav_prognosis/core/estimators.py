@@ -140,14 +140,16 @@ class BatteryEKF(_Base):
         self.p01 *= a
         self.p11 = a * a * self.p11 + self._qv * dt
 
-    def correct(self, v: float, i: float) -> None:
+    def correct(self, v: float, i: float, r: float | None = None) -> None:
+        """Measurement update with terminal voltage v and current i (r: this measurement's
+        noise variance, default the configured R; a mean of n samples has R / n)."""
         s = self.soc
         c0 = self.ocv.slope(s)  # C = [dOCV/dSoC, -1]
         h = self.ocv.voltage(s) - self.v_d - self.r_int * i
         p00, p01, p11 = self.p00, self.p01, self.p11
         pc0 = p00 * c0 - p01  # P C^T
         pc1 = p01 * c0 - p11
-        S = c0 * pc0 - pc1 + self.r  # C P C^T + R
+        S = c0 * pc0 - pc1 + (self.r if r is None else r)  # C P C^T + R
         k0 = pc0 / S
         k1 = pc1 / S
         y = v - h

@@ -51,7 +51,7 @@ from __future__ import annotations
 import math
 from dataclasses import dataclass
 
-from .estimators import Estimate, _Base
+from .estimators import BatteryEKF, Estimate, _Base
 from .params import BatteryParams, EstimatorParams
 
 #: clamps keeping a bad stretch of data from driving the health states to nonsense
@@ -60,6 +60,12 @@ KAPPA_RANGE = (0.5, 3.0)
 SOC_RANGE = (0.0, 1.2)
 #: std of the "SoC = 1" pseudo-measurement applied when the state passes full charge
 SOC_SOFT_STD = 0.005
+#: a carried SoC (health state file) is used only if the first voltage of the next flight puts the
+#: SoC within this of it; further off, the pack was charged or swapped in between
+CARRY_SOC_MAX_DIFF = 0.15
+#: SoC std added to a carried SoC (relaxation, self-discharge, the gauge's own error between flights)
+CARRY_SOC_STD = 0.02
+STATE_FILE_VERSION = 1
 #: iterate the update (IEKF) when the innovation exceeds this many standard deviations (squared)
 _IEKF_GATE2 = 3.0 ** 2
 _IEKF_MAX_ITER = 8
@@ -89,6 +95,14 @@ class HealthEKF(_Base):
     """Augmented EKF on x = [SoC, V_d, rho, kappa] (see the module docstring)."""
 
     kind = "ekf_health"
+    #: every dynamic attribute (what a rebuild must carry: state() / restore()); the companion
+    #: filter's own state goes under "nominal"
+    STATE_FIELDS = ("s", "v_d", "rho", "kappa", "p00", "p01", "p02", "p03", "p11", "p12", "p13", "p22", "p23",
+                    "p33", "last_innovation", "updates", "_sv", "_si", "_sii", "_st", "_sq", "_n", "_t_blk0",
+                    "_dt_last", "_q", "_q_state", "_t_state", "rho_free", "kappa_free", "rise_clips", "_i_prev",
+                    "_q_kappa0", "_k_sig", "_s_low", "_s_rel", "_carried", "carried_soc", "_flights")
+    _BASE_STATE = ("t_last", "i_last", "samples", "gaps", "skipped")
+    _NOMINAL_STATE = ("soc", "v_d", "p00", "p01", "p11", "last_innovation")
 
     def __init__(self, battery: BatteryParams, est: EstimatorParams, initial_soc: float | None = None):
         super().__init__(battery, est)
@@ -130,7 +144,6 @@ class HealthEKF(_Base):
         self._i_prev = None
         self._di_min = est.health_r_min_step_c * battery.capacity_ah
         self._i_rest = est.health_rest_c * battery.capacity_ah
-        self._k_gate = True
         self._k_err = math.sqrt(2.0) * battery.ocv_error_v * battery.cells
         self._q_kappa0 = 0.0
         self._k_sig = 0.0  # largest OCV signature [V] of the charge counted since _q_kappa0
@@ -140,11 +153,12 @@ class HealthEKF(_Base):
         self._rise_tol = est.health_soc_rise_tol
         # companion filter on [SoC, V_d]: the same equations with kappa = rho = 1, i.e. the SoC
         # under the hypothesis "the pack is as configured" (see _nominal_step)
-        self.n_s = self.s
-        self.n_vd = 0.0
-        self.n_p00, self.n_p01, self.n_p11 = self.p00, 0.0, self.p11
-        self._n_dt = self._n_a = 0.0
-        self._qv_n = est.health_nominal_q_vd / est.q_ref_dt_s
+        self._carried = None  # (soc, var, ...) of a health state file, checked at the first sample
+        self.carried_soc = None  # after the first sample: whether the carried SoC was taken
+        self._flights = 0
+        # (eq. 14's plain EKF, fed the same block means, with its own V_d process noise)
+        self.nominal = BatteryEKF(battery, est.replace(profile="custom", q_soc=q_soc, q_vd=est.health_nominal_q_vd,
+                                                       r_v2=r), self.s)
 
     @property
     def soc(self) -> float:
@@ -154,7 +168,7 @@ class HealthEKF(_Base):
 
     @soc.setter
     def soc(self, value: float) -> None:
-        self.s = self.n_s = float(value)  # the companion filter continues from it as well
+        self.s = self.nominal.soc = float(value)  # the companion filter continues from it as well
 
     # -- filter ------------------------------------------------------------------------------
     def predict(self, dt: float, i: float) -> None:
@@ -323,6 +337,8 @@ class HealthEKF(_Base):
         dt = self._admit(t_s, v, i)
         if dt is None:
             return None
+        if self._carried is not None:
+            self._take_carried_soc(v, i)
         if dt:
             self._q += self.i_last * dt  # counted charge (ZOH, as eq. 1)
             self._dt_last = dt
@@ -371,12 +387,10 @@ class HealthEKF(_Base):
         if not self.rho_free and self._i_prev is not None and abs(i_m - self._i_prev) >= self._di_min:
             self.rho_free = True
         self._i_prev = i_m
-        k_floor = 0.0
-        if self._k_gate:
+        if not self.kappa_free:
             c0 = abs(self._ocv(self.s)[1])
             sig = self._k_sig = max(self._k_sig, c0 * abs(q_m - self._q_kappa0) / self.capacity_as)
-            k_floor = (self._k_err / sig) ** 2 if sig > 0.0 else math.inf
-            if not self.kappa_free and k_floor <= self.p33:
+            if sig > 0.0 and (self._k_err / sig) ** 2 <= self.p33:
                 self.kappa_free = True
         discharging = i_m > self._i_rest
         if discharging:
@@ -409,32 +423,116 @@ class HealthEKF(_Base):
         which the conditioning undoes only in part.  One 2-state step per block: no cost per sample.
         """
         if dt > 0.0:
-            if dt != self._n_dt:  # blocks of a steady input all have the same dt
-                self._n_dt, self._n_a = dt, math.exp(-dt / self.tau0)
-            a = self._n_a
-            self.n_s -= i_dt * dt / self.capacity_as
-            self.n_vd = a * self.n_vd + (1.0 - a) * self.r_d0 * i_dt
-            self.n_p00 += self._qs * dt
-            self.n_p01 *= a
-            self.n_p11 = a * a * self.n_p11 + self._qv_n * dt
-        e, c0 = self._ocv(self.n_s)
-        p00, p01, p11 = self.n_p00, self.n_p01, self.n_p11
-        pc0 = p00 * c0 - p01
-        pc1 = p01 * c0 - p11
-        S = c0 * pc0 - pc1 + r
-        y = v - (e - self.n_vd - self.r_int0 * i)
-        k0, k1 = pc0 / S, pc1 / S
-        s = self.n_s + k0 * y
-        self.n_vd += k1 * y
-        self.n_p00 = max(p00 - k0 * k0 * S, 1e-14)
-        self.n_p01 = p01 - k0 * k1 * S
-        self.n_p11 = max(p11 - k1 * k1 * S, 1e-14)
-        self.n_s = 0.0 if s < 0.0 else (1.0 if s > 1.0 else s)  # clamped, as the plain EKF
+            self.nominal.predict(dt, i_dt)
+        self.nominal.correct(v, i, r)
+
+    def reported_soc(self) -> float:
+        """The SoC as :meth:`update` reports it: the filter state counted on since its last block."""
+        soc = self.s - self.kappa * (self._q - self._q_state) / self.capacity_as
+        return 0.0 if soc < 0.0 else (1.0 if soc > 1.0 else soc)
 
     def soc_nominal(self) -> float:
         """The companion filter's SoC now (counted on from its last block), clamped to [0, 1]."""
-        s = self.n_s - (self._q - self._q_state) / self.capacity_as
+        s = self.nominal.soc - (self._q - self._q_state) / self.capacity_as
         return 0.0 if s < 0.0 else (1.0 if s > 1.0 else s)
+
+    # -- whole state: a rebuild with new parameters continues exactly -----------------------
+    def state(self) -> dict:
+        """The whole dynamic state (filter, covariance, gates, block sums, clock, counters and the
+        companion filter), a copy: :meth:`restore` on a new HealthEKF continues exactly."""
+        import copy
+        vals = {k: copy.deepcopy(getattr(self, k)) for k in self._BASE_STATE + self.STATE_FIELDS}
+        vals["nominal"] = {k: getattr(self.nominal, k) for k in self._NOMINAL_STATE}
+        return {"kind": self.kind, "values": vals}
+
+    def restore(self, state: dict) -> None:
+        """Continue from :meth:`state` of a HealthEKF (the parameters are this one's)."""
+        import copy
+        if state.get("kind") != self.kind:
+            raise ValueError(f"restore: a {state.get('kind')!r} state into {self.kind!r}")
+        vals = dict(state["values"])
+        for k, v in vals.pop("nominal").items():
+            setattr(self.nominal, k, v)
+        for k, v in vals.items():
+            setattr(self, k, copy.deepcopy(v))
+        self.nominal.t_last, self.nominal.i_last = self.t_last, self.i_last
+
+    # -- health state file: carried from one flight of a pack to the next -------------------
+    def save_state(self, t_end_s: float | None = None, t_end_is_epoch: bool = False,
+                   pack_id: str | None = None) -> dict:
+        """The pack's health after this flight as the JSON object of the health state file
+        (schema in the README, "Health state file"): absolute capacity and resistance with their
+        standard deviations, the SoC at ``t_end_s`` (the stamp of the last sample), the gates."""
+        h = self.health_state()
+        return {"version": STATE_FILE_VERSION, "pack_id": pack_id,
+                "t_end_s": None if t_end_s is None else float(t_end_s), "t_end_is_epoch": bool(t_end_is_epoch),
+                "capacity_ah": h.capacity_ah, "capacity_std_ah": h.capacity_std_ah,
+                "r_int_ohm": h.r_int_ohm, "r_int_std_ohm": h.r_int_std_ohm, "r_d_ohm": h.r_d_ohm,
+                "soc": self.reported_soc(), "soc_std": math.sqrt(self.p00), "v_d": self.v_d,
+                "flights": self._flights + 1,
+                "r_scale": self.rho, "r_scale_std": math.sqrt(self.p22),
+                "configured_capacity_ah": self.battery.capacity_total_ah,
+                "capacity_learned": self.kappa_free, "resistance_learned": self.rho_free,
+                "capacity_signature_v": self._k_sig,
+                "capacity_throughput_ah": abs(self._q - self._q_kappa0) / 3600.0}
+
+    def load_state(self, d: dict, t_start_s: float | None = None, t_start_is_epoch: bool = False) -> None:
+        """Start from a health state file's object (:meth:`save_state`), before the first sample.
+
+        ``t_start_s``: the stamp of this flight's first sample on the same clock as the file's
+        ``t_end_s``; with it the carried V_d relaxes over the gap, without it the pack is taken
+        as rested (V_d = 0).
+
+        Capacity and resistance are carried as absolute values (a changed configuration rescales
+        kappa and rho), with their variances and gates; the SoC is carried only if the first
+        sample's voltage agrees with it (see ``CARRY_SOC_MAX_DIFF``), and with it the charge
+        counted towards the capacity gate.
+        """
+        if int(d.get("version", 0)) != STATE_FILE_VERSION:
+            raise ValueError(f"health state file version {d.get('version')!r}: expected {STATE_FILE_VERSION}")
+        if self.t_last is not None:
+            raise ValueError("load_state: the estimator has already taken samples")
+        cap, cap_std = float(d["capacity_ah"]), float(d["capacity_std_ah"])
+        r, r_std = float(d["r_int_ohm"]), float(d["r_int_std_ohm"])
+        if not (cap > 0.0 and r > 0.0 and cap_std >= 0.0 and r_std >= 0.0):
+            raise ValueError("health state file: capacity_ah and r_int_ohm must be > 0, their std >= 0")
+        lo, hi = KAPPA_RANGE
+        self.kappa = min(max(self.battery.capacity_total_ah / cap, lo), hi)
+        self.p33 = max((self.kappa * cap_std / cap) ** 2, 1e-14)
+        if self.r_int0 > 0.0:
+            lo, hi = RHO_RANGE
+            self.rho = min(max(r / self.r_int0, lo), hi)
+            self.p22 = max((r_std / self.r_int0) ** 2, 1e-14)
+        self.p02 = self.p03 = self.p12 = self.p13 = self.p23 = 0.0
+        self.kappa_free = bool(d.get("capacity_learned", False))
+        self.rho_free = bool(d.get("resistance_learned", False))
+        self._flights = int(d.get("flights", 0))
+        t_end = d.get("t_end_s")
+        if (t_start_s is not None and t_end is not None and bool(d.get("t_end_is_epoch")) == t_start_is_epoch
+                and t_start_s >= float(t_end)):
+            self.v_d = float(d.get("v_d") or 0.0) * math.exp(-(t_start_s - float(t_end)) / (self.rho * self.tau0))
+        soc = d.get("soc")
+        if soc is not None and math.isfinite(float(soc)):
+            self._carried = (float(soc), float(d.get("soc_std") or 0.0) ** 2 + CARRY_SOC_STD ** 2,
+                             float(d.get("capacity_signature_v") or 0.0),
+                             3600.0 * float(d.get("capacity_throughput_ah") or 0.0))
+
+    def _take_carried_soc(self, v: float, i: float) -> None:
+        """At the first sample: continue from the carried SoC if the voltage agrees with it."""
+        soc, var, sig, q_through = self._carried
+        self._carried = None
+        r = self.rho * (self.r_int0 + (self.r_d0 if abs(i) > self._i_rest and self.v_d == 0.0 else 0.0))
+        soc_v = self.ocv.soc_from_voltage(v + self.v_d + r * i) if self.ocv.monotone else soc
+        self.carried_soc = abs(soc_v - soc) <= CARRY_SOC_MAX_DIFF
+        if self.carried_soc:
+            self.soc = soc
+            self.nominal.v_d = self.v_d
+            self.p00 = self.nominal.p00 = var
+            self.p01 = self.p02 = self.p03 = self.nominal.p01 = 0.0
+            self._k_sig = sig  # the discharge goes on: so does the charge counted for the capacity gate
+            self._q_kappa0 = -q_through
+        else:
+            self.v_d = 0.0
 
     # -- health read-out ---------------------------------------------------------------------
     def health_state(self) -> HealthState:
@@ -445,7 +543,38 @@ class HealthEKF(_Base):
         cov = ((self.p00, self.p02, self.p03), (self.p02, self.p22, self.p23), (self.p03, self.p23, self.p33))
         return HealthState(self.soc, self.v_d, self.rho, k, cov, cap, cap_std, self.rho * self.r_int0,
                            math.sqrt(self.p22) * self.r_int0, self.rho * self.r_d0,
-                           cap / self.battery.capacity_ah, self.soc_nominal(), self.n_p00)
+                           cap / self.battery.capacity_ah, self.soc_nominal(), self.nominal.p00)
+
+
+def read_state_file(path) -> dict:
+    """A health state file (JSON object of :meth:`HealthEKF.save_state`); ValueError says why not."""
+    import json
+    try:
+        with open(path) as f:
+            d = json.load(f)
+    except (OSError, ValueError) as e:
+        raise ValueError(f"{path}: cannot read the health state file ({e})") from None
+    if not isinstance(d, dict) or d.get("version") != STATE_FILE_VERSION or not {"capacity_ah", "r_int_ohm"} <= set(d):
+        raise ValueError(f"{path}: not a version {STATE_FILE_VERSION} health state file")
+    return d
+
+
+def write_state_file(path, d: dict) -> None:
+    """Write a health state file atomically (a crash leaves the previous one)."""
+    import json
+    import os
+    import tempfile
+    path = os.fspath(path)
+    fd, tmp = tempfile.mkstemp(dir=os.path.dirname(os.path.abspath(path)), prefix=".health-", suffix=".json")
+    try:
+        with os.fdopen(fd, "w") as f:
+            json.dump(d, f, indent=1)
+            f.write("\n")
+        os.replace(tmp, path)
+    except BaseException:
+        if os.path.exists(tmp):
+            os.unlink(tmp)
+        raise
 
 
 def health_of(estimator) -> HealthState | None:

@@ -280,6 +280,9 @@ class EstimatorParams(_Validated):
     health_soc_rise_tol: float = _p(0.005, "1", 0, 1,
                                     doc="ekf_health: largest rise of the SoC during a discharge (noise); a "
                                         "larger rise is projected away")
+    health_state_file: str = _p("", "", doc="ekf_health: health state file (JSON: capacity, resistance, SoC and "
+                                            "their std at its stamp) read at start and written as the flight goes "
+                                            "(battery_estimator node; replay: --health-in/--health-out); empty: none")
     health_rest_c: float = _p(0.05, "1/h", 0, 10,
                               doc="ekf_health: below this C-rate the pack is at rest (the SoC may rise)")
 
@@ -287,6 +290,12 @@ class EstimatorParams(_Validated):
         "paper": {"q_soc": 1e-2, "q_vd": 1e-2, "r_v2": 0.1},
         "default": {"q_soc": 1e-9, "q_vd": 1e-6, "r_v2": 0.01},
     }
+
+    def _check(self):
+        if self.health_state_file is None:  # YAML: an empty value
+            object.__setattr__(self, "health_state_file", "")
+        if not isinstance(self.health_state_file, str):
+            raise ParameterError(f"estimator.health_state_file: expected a path (string), got {self.health_state_file!r}")
 
     def effective_covariances(self) -> tuple[float, float, float]:
         if self.profile == "custom":

@@ -78,11 +78,13 @@ class OfflineRun:
     skipped: dict = field(default_factory=dict)
     gaps: int = 0
     health: object = None  # HealthState at the end (estimator kind ekf_health), else None
+    estimator: object = None  # the estimator at the end (e.g. for its health state file)
 
 
 def run_offline(cfg: Config, t_s, v, i, estimator_kind: str | None = None, orders=None,
                 initial_soc: float | None = None, predictors=None, progress=None,
-                batched: bool = True) -> OfflineRun:
+                batched: bool = True, health_in: dict | None = None,
+                t_start_s: float | None = None, t_start_is_epoch: bool = False) -> OfflineRun:
     """Run the pipeline over arrays; rows of skipped samples hold the last estimate (NaN before).
 
     ``batched`` (default) gives the prognosis engine the estimates in blocks between
@@ -92,6 +94,8 @@ def run_offline(cfg: Config, t_s, v, i, estimator_kind: str | None = None, order
     the cost per sample.
     """
     pipe = OnlinePipeline(cfg, estimator_kind, orders, initial_soc, predictors)
+    if health_in is not None:  # a health state file (ekf_health): the pack's state after its last flight
+        pipe.estimator.load_state(health_in, t_start_s, t_start_is_epoch)
     if batched:
         return _run_batched(pipe, t_s, v, i, progress)
     n = len(t_s)
@@ -114,7 +118,7 @@ def run_offline(cfg: Config, t_s, v, i, estimator_kind: str | None = None, order
         if progress is not None and (k & 0x3FFF) == 0:
             progress(k, n)
     return OfflineRun(pipe.kind, trel, soc, var, vest, pipe.engine.predictions, pipe.engine.events,
-                      dict(pipe.skipped), pipe.estimator.gaps, health_of(pipe.estimator))
+                      dict(pipe.skipped), pipe.estimator.gaps, health_of(pipe.estimator), pipe.estimator)
 
 
 def _run_batched(pipe: OnlinePipeline, t_s, v, i, progress=None) -> OfflineRun:
@@ -192,4 +196,4 @@ def _run_batched(pipe: OnlinePipeline, t_s, v, i, progress=None) -> OfflineRun:
         for out, vals in ((soc, k_soc), (var, k_var), (vest, k_vest)):
             out[ok] = np.asarray(vals)[fill[ok]]
     return OfflineRun(pipe.kind, trel, soc, var, vest, engine.predictions, engine.events,
-                      dict(pipe.skipped), est_obj.gaps, health_of(est_obj))
+                      dict(pipe.skipped), est_obj.gaps, health_of(est_obj), est_obj)

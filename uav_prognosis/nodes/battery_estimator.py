@@ -28,6 +28,7 @@ from __future__ import annotations
 
 import json
 import math
+import os
 import time
 from collections import Counter
 from dataclasses import dataclass
@@ -40,12 +41,18 @@ from std_msgs.msg import Float64, String
 from .. import ros_conversions as conv
 from ..core.battery import OCV
 from ..core.estimators import make_estimator
-from ..core.health import health_of
+from ..core.health import health_of, read_state_file, write_state_file
 from ..core.packcheck import PackCheck, PackCheckSettings
 from ..core.params import Config
 from .base import AdapterNode, RateMonitor, ThrottledWarnings, best_effort_qos, latched_qos, reliable_qos, run_node
 from .params import config_from_values
 from .specs import NODES
+
+
+#: estimator.health_state_file is rewritten at most this often (stamps), and when the node stops
+HEALTH_FILE_PERIOD_NS = 10_000_000_000
+#: stamps after this are UNIX time (2001-09-09), earlier ones a clock since boot
+EPOCH_NS = 1_000_000_000 * conv.NS_PER_S
 
 
 @dataclass(frozen=True)
@@ -74,6 +81,9 @@ class EstimateOutput:
 
 def _carry_state(old, new) -> None:
     """Continue a running estimate in a rebuilt estimator (run-time parameter change)."""
+    if type(old) is type(new) and hasattr(old, "state"):  # the whole state (ekf_health: health too)
+        new.restore(old.state())
+        return
     new.soc = old.soc
     new.t_last, new.i_last, new.samples = old.t_last, old.i_last, old.samples
     for k in ("v_d", "p00", "p01", "p11"):
@@ -94,6 +104,7 @@ class EstimatorLogic:
         self.published = 0
         self._apply(cfg, settings)
         self.estimator = make_estimator(cfg.battery, cfg.estimator)
+        self._load_health_file()
         self._restart_clock()
 
     def _apply(self, cfg: Config, settings: EstimatorSettings) -> None:
@@ -124,6 +135,30 @@ class EstimatorLogic:
         new.skipped = self.estimator.skipped
         self.estimator = new
         self._apply(cfg, settings)
+
+    def _load_health_file(self) -> None:
+        """estimator.health_state_file (ekf_health): start from the pack's last flight, if the file is there."""
+        self._health_file_ns: int | None = None
+        self._health_in: dict | None = None
+        path = self.cfg.estimator.health_state_file
+        if not path or not hasattr(self.estimator, "load_state") or not os.path.exists(path):
+            return
+        try:
+            self._health_in = read_state_file(path)  # applied at the first sample (its stamp)
+            self.info(f"health state from {path}")
+        except ValueError as e:
+            self.warn.once("health_file", f"estimator.health_state_file: {e}; starting from the configured pack")
+
+    def save_health_file(self) -> None:
+        """Write estimator.health_state_file (ekf_health, once it has taken samples)."""
+        path = self.cfg.estimator.health_state_file
+        est = self.estimator
+        if not path or not hasattr(est, "save_state") or est.t_last is None or self.last_ns is None:
+            return
+        try:
+            write_state_file(path, est.save_state(t_end_s=self.last_ns / 1e9, t_end_is_epoch=self.last_ns > EPOCH_NS))
+        except OSError as e:
+            self.warn("health_file_write", f"estimator.health_state_file: cannot write {path}: {e}")
 
     def reset(self, why: str, initial_soc: float | None = None) -> None:
         skipped = self.estimator.skipped
@@ -171,6 +206,9 @@ class EstimatorLogic:
                     "r_scale": h.rho}
             if all(math.isfinite(v) for v in vals.values()):
                 pubs.append(("~/health", String(data=json.dumps(vals))))
+            if self._health_file_ns is None or self.last_ns - self._health_file_ns >= HEALTH_FILE_PERIOD_NS:
+                self._health_file_ns = self.last_ns
+                self.save_health_file()
         return pubs
 
     def on_battery_state(self, msg: BatteryState, now_ns: Callable[[], int]) -> EstimateOutput | None:
@@ -233,6 +271,10 @@ class EstimatorLogic:
         self.was_absent = False
         if self.t0_ns is None:
             self.t0_ns = stamp
+        if self._health_in is not None and self.estimator.t_last is None:
+            # the pack's last flight (estimator.health_state_file), from the first sample's stamp on
+            self.estimator.load_state(self._health_in, stamp / 1e9, stamp > EPOCH_NS)
+            self._health_in = None
         est = self.estimator.update(conv.rel_s(stamp, self.t0_ns), v, i)
         if est is None:  # the core refused it (counted in estimator.skipped)
             return None
@@ -292,6 +334,12 @@ class BatteryEstimatorNode(AdapterNode):
                                f"({self.logic.cfg.estimator.profile} profile) from "
                                f"{', '.join(s.topic_name for s in self.subs)} ({self.input_type}), "
                                f"pack {self.selector.select or 'first seen'} ({v['pack.mode']})")
+
+    def destroy_node(self):
+        """Stop: the health state file gets the pack's last state (estimator.health_state_file)."""
+        for lg in {id(x): x for x in (self.logic, *self.logics.values()) if x is not None}.values():
+            lg.save_health_file()
+        return super().destroy_node()
 
     def _configure(self, values, changed) -> None:
         cfg = config_from_values(values)
