@@ -9,7 +9,7 @@ export ROS_AUTOMATIC_DISCOVERY_RANGE := LOCALHOST
 export ROS_DOMAIN_ID ?= 90
 export MPLBACKEND := Agg
 
-.PHONY: demo test bench install clean
+.PHONY: demo test bench install clean msgs
 
 $(STAMP): setup.py setup.cfg package.xml
 	test -x $(PY) || $(PYTHON) -m venv $(VENV)
@@ -18,6 +18,10 @@ $(STAMP): setup.py setup.cfg package.xml
 	touch $(STAMP)
 
 install: $(STAMP)
+
+# px4_msgs (PX4's BatteryStatus.msg from ../shared) and uav_prognosis_msgs, colcon from the wheels, into build/msgs
+msgs: $(STAMP)
+	$(PY) scripts/build_msgs.py px4_msgs uav_prognosis_msgs
 
 demo: $(STAMP)
 	$(VENV)/bin/uav-prognosis demo --out out/demo

@@ -89,6 +89,8 @@ battery_estimator:
     clock_switch_s: 1000000.0
     # wall-clock period of the input status on /diagnostics; 0 = none; unit: s; range: [0.0, 3600.0]; default: 1.0; read-only at run time
     diagnostics_period_s: 1.0
+    # also publish uav_prognosis_msgs types (~/prediction_msg, prognosis_event_msg, ~/health_msg): auto = when the package is importable; unit: -; range: one of 'auto', 'on', 'off'; default: "auto"; read-only at run time
+    typed_outputs: "auto"
     # depth of the best-effort battery_state subscription; unit: messages; range: [1, 100000]; default: 100; read-only at run time
     input_queue_depth: 100
     # history of the reliable, TRANSIENT_LOCAL battery_estimate publisher: a subscriber that connects late and asks for TRANSIENT_LOCAL gets this many recent estimates; unit: messages; range: [1, 100000]; default: 1000; read-only at run time

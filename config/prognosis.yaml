@@ -71,7 +71,14 @@ prognosis:
     diagnostics_period_s: 1.0
     # diagnostics hardware_id; '' = the node's namespace; unit: -; default: ""
     hardware_id: ""
+    # between predictions, remaining_mission_time counts the last FE down this often (seconds of the estimates' time line); 0 = only at predictions; unit: s; range: [0.0, 3600.0]; default: 1.0
+    rmt_period_s: 1.0
+    # also publish uav_prognosis_msgs types (~/prediction_msg, prognosis_event_msg, ~/health_msg): auto = when the package is importable; unit: -; range: one of 'auto', 'on', 'off'; default: "auto"; read-only at run time
+    typed_outputs: "auto"
     # battery_estimate subscription: reliable; best_effort (any publisher, may lose under load); transient_local (also gets battery_estimator's recent history on connecting); unit: -; range: one of 'reliable', 'best_effort', 'transient_local'; default: "reliable"; read-only at run time
     input_qos: "reliable"
     # depth of the battery_estimate subscription; unit: messages; range: [1, 100000]; default: 1000; read-only at run time
     input_queue_depth: 1000
+    diagnostics:
+      # /diagnostics STALE when no battery_estimate arrived for this long (wall clock); unit: s; range: (0.0, 3600.0]; default: 5.0
+      stale_s: 5.0

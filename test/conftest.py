@@ -94,24 +94,24 @@ def _build_msgs_module():
 
 @pytest.fixture(scope="session")
 def msg_packages():
-    """Builds message packages once per session (cached in build/msgs while the sources are unchanged).
+    """Builds the message packages (px4_msgs, uav_prognosis_msgs) once per session, in one colcon run.
 
-    ``msg_packages(*names)`` returns the install prefix, with the packages importable in this
-    process; skips only when the build tools are absent (``make install`` installs them).
+    Cached in build/msgs while the sources are unchanged.  ``msg_packages()`` returns the install
+    prefix with the packages importable in this process; it skips only when the build tools are
+    absent (``make install`` installs them); a failing build is an error.
     """
     mod = _build_msgs_module()
     built = {}
 
-    def get(*names):
-        key = tuple(sorted(names))
-        if key not in built:
+    def get(*_names):
+        if "install" not in built:
             missing = mod.missing_tools()
             if missing:
                 pytest.skip("cannot build ROS message packages here, missing: " + ", ".join(missing))
-            install = mod.build(key, out=mod.DEFAULT_OUT)
+            install = mod.build(("px4_msgs", "uav_prognosis_msgs"), out=mod.DEFAULT_OUT)
             mod.load_in_process(install)
-            built[key] = install
-        return built[key]
+            built["install"] = install
+        return built["install"]
 
     get.env_for = mod.env_for
     return get

@@ -93,7 +93,11 @@ def test_played_bag_gives_the_offline_replay_fe_rmt(graph, bag):
             assert g["rmt_s"] == pytest.approx(r["rmt_s"], abs=0.05)
     accepted = [r for r in ref if r["fe_s"] is not None]
     np.testing.assert_allclose(fe, [r["fe_s"] for r in accepted], atol=0.05)
-    np.testing.assert_allclose(rmt, [r["rmt_s"] for r in accepted], atol=0.05)
+    # remaining_mission_time: each accepted RMT, then counted down every second of the flight until the next
+    step = np.diff(rmt)
+    fresh = [0] + [k + 1 for k, d in enumerate(step) if not -1.2 < d < -0.99]
+    np.testing.assert_allclose([rmt[k] for k in fresh], [r["rmt_s"] for r in accepted], atol=0.05)
+    assert len(rmt) > 5 * len(accepted)
     # /clock carried the bag's time, and the sim-time nodes follow it
     last_ns = int(round((log.t0_s + log.duration_s) * 1e9))
     assert graph.spin_until(lambda: clock and abs(clock[-1] - last_ns) < 1000, 5.0), (clock[-3:], last_ns)

@@ -53,10 +53,12 @@ def test_full_graph_in_process_fe_within_tolerance(node_test_domain):
     true_fe = r.true_fe_s
     assert true_fe and 150 < true_fe < 220
     primary = [p for p in r.predictions if p["primary"] and p["accepted"]]
-    assert r.fe_topic and len(r.fe_topic) == len(primary) == len(r.rmt_topic)
-    for p, fe, rmt in zip(primary, r.fe_topic, r.rmt_topic):
-        assert fe == pytest.approx(p["fe_s"]) and rmt == pytest.approx(fe - p["t_s"])
-        assert fe >= p["t_s"]
+    assert r.fe_topic and len(r.fe_topic) == len(primary)
+    for p, fe in zip(primary, r.fe_topic):
+        assert fe == pytest.approx(p["fe_s"]) and fe >= p["t_s"]
+        # remaining_mission_time carries each accepted RMT, and counts it down in between
+        assert any(rmt == pytest.approx(fe - p["t_s"]) for rmt in r.rmt_topic)
+    assert len(r.rmt_topic) > 2 * len(primary) and min(r.rmt_topic) >= 0.0
     late = [p for p in primary if 0.6 * true_fe <= p["t_s"] < true_fe]
     assert late and all(abs(p["fe_s"] - true_fe) / true_fe < 0.03 for p in late)
     assert [e["name"] for e in r.events][:2] == ["decision_threshold_crossed", "svt_reached"]

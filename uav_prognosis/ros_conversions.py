@@ -357,3 +357,62 @@ def record_to_msg(rec):
             setattr(msg, k, x)
         return msg
     return fields_to_battery_state(rec.fields)
+
+
+# --------------------------------------------------------------------------- typed outputs (uav_prognosis_msgs)
+def typed_types():
+    """(Prediction, PrognosisEvent, Health) of ``uav_prognosis_msgs``, or None when it is not built.
+
+    Imported only here and only when asked: the package runs without it (JSON topics only).
+    """
+    try:
+        from uav_prognosis_msgs.msg import Health, Prediction, PrognosisEvent
+    except ImportError:
+        return None
+    return Prediction, PrognosisEvent, Health
+
+
+def _nan(x) -> float:
+    if x is None:
+        return math.nan
+    x = float(x)
+    return x if math.isfinite(x) else math.nan
+
+
+def prediction_msg(cls, pred, stamp_ns: int, t0_ns: int, primary: bool, frame_id: str = ""):
+    """``uav_prognosis_msgs/Prediction`` of a core Prediction (NaN where not known)."""
+    m = cls()
+    m.header.stamp = ns_to_stamp(stamp_ns)
+    m.header.frame_id = frame_id
+    ex = pred.extra
+    m.t_s = float(pred.t_s)
+    m.predictor = str(ex.get("predictor") or f"{pred.method}{pred.order or ''}")
+    m.method = str(pred.method)
+    m.order = max(0, min(255, int(pred.order or 0)))
+    m.primary, m.accepted, m.actionable = bool(primary), bool(pred.accepted), bool(pred.actionable)
+    m.reason = "" if pred.accepted else str(pred.reason or "")
+    ok = pred.accepted and pred.fe_s is not None
+    m.fe_s = _nan(pred.fe_s) if ok else math.nan
+    m.rmt_s = _nan(pred.rmt_s) if ok else math.nan
+    for k in ("fe_lo_s", "fe_hi_s", "rmt_lo_s", "rmt_hi_s"):
+        setattr(m, k, _nan(ex.get(k)) if ok else math.nan)
+    m.soc, m.r2 = _nan(pred.soc), _nan(pred.r2)
+    if ok and math.isfinite(m.fe_s):
+        m.fe_stamp = ns_to_stamp(t0_ns + s_to_ns(m.fe_s))
+    return m
+
+
+def event_msg(cls, ev, stamp_ns: int, frame_id: str = ""):
+    m = cls()
+    m.header.stamp = ns_to_stamp(stamp_ns)
+    m.header.frame_id = frame_id
+    m.t_s, m.name, m.detail = float(ev.t_s), str(ev.name), str(ev.detail or "")
+    return m
+
+
+def health_msg(cls, stamp_ns: int, h):
+    m = cls()
+    m.header.stamp = ns_to_stamp(stamp_ns)
+    m.capacity_ah, m.capacity_std_ah, m.soh = _nan(h.capacity_ah), _nan(h.capacity_std_ah), _nan(h.soh)
+    m.r_int_ohm, m.r_int_std_ohm, m.r_scale = _nan(h.r_int_ohm), _nan(h.r_int_std_ohm), _nan(h.rho)
+    return m

@@ -71,6 +71,18 @@ class ThrottledWarnings:
             self.log(text)
 
 
+def typed_outputs(mode: str):
+    """The ``uav_prognosis_msgs`` classes for ``typed_outputs`` = auto / on / off (None: JSON only)."""
+    if mode == "off":
+        return None
+    from .. import ros_conversions as conv
+    types = conv.typed_types()
+    if types is None and mode == "on":
+        raise ValueError("typed_outputs = on but uav_prognosis_msgs is not importable: build it "
+                         "(python scripts/build_msgs.py uav_prognosis_msgs) and add its install prefix")
+    return types
+
+
 class RateMonitor:
     """Rate and age of the last sample per input key, as diagnostic_updater's frequency status does.
 

@@ -44,7 +44,8 @@ from ..core.estimators import make_estimator
 from ..core.health import health_of, read_state_file, write_state_file
 from ..core.packcheck import PackCheck, PackCheckSettings
 from ..core.params import Config
-from .base import AdapterNode, RateMonitor, ThrottledWarnings, best_effort_qos, latched_qos, reliable_qos, run_node
+from .base import (AdapterNode, RateMonitor, ThrottledWarnings,
+                   best_effort_qos, latched_qos, reliable_qos, run_node, typed_outputs)
 from .params import config_from_values
 from .specs import NODES
 
@@ -98,6 +99,7 @@ class EstimatorLogic:
                  info: Callable[[str], Any] = lambda s: None, error: ThrottledWarnings | None = None):
         self.warn = warn
         self.error = error if error is not None else warn  # the pack check: loud (ERROR level)
+        self.typed = None  # uav_prognosis_msgs classes when the typed outputs are on
         self.info = info
         self.resets: Counter = Counter()
         self.received = 0
@@ -206,6 +208,8 @@ class EstimatorLogic:
                     "r_scale": h.rho}
             if all(math.isfinite(v) for v in vals.values()):
                 pubs.append(("~/health", String(data=json.dumps(vals))))
+                if self.typed is not None:
+                    pubs.append(("~/health_msg", conv.health_msg(self.typed[2], self.last_ns, h)))
             if self._health_file_ns is None or self.last_ns - self._health_file_ns >= HEALTH_FILE_PERIOD_NS:
                 self._health_file_ns = self.last_ns
                 self.save_health_file()
@@ -317,6 +321,10 @@ class BatteryEstimatorNode(AdapterNode):
                      "~/soc": self.create_publisher(Float64, "~/soc", reliable_qos(100)),
                      "~/voltage_model": self.create_publisher(Float64, "~/voltage_model", reliable_qos(100))}
         self.pack_pubs: dict[str, dict[str, Any]] = {}
+        self.typed = typed_outputs(v["typed_outputs"])
+        self.logic.typed = self.typed
+        if self.typed is not None:
+            self.pubs["~/health_msg"] = self.create_publisher(self.typed[2], "~/health_msg", reliable_qos(10))
         self.pub_diag = self.create_publisher(DiagnosticArray, "/diagnostics", reliable_qos(10))
         self.rate = RateMonitor()
         depth = best_effort_qos(v["input_queue_depth"])
@@ -359,6 +367,7 @@ class BatteryEstimatorNode(AdapterNode):
             else:
                 lg = EstimatorLogic(config_from_values(self._values), EstimatorSettings.from_values(self._values),
                                     self.warn, self.get_logger().info, self.errors)
+                lg.typed = self.typed
             self.logics[key] = lg
             tok = conv.pack_topic_token(key)
             self.pack_pubs[key] = {
@@ -367,6 +376,9 @@ class BatteryEstimatorNode(AdapterNode):
                 "~/soc": self.create_publisher(Float64, f"{tok}/soc", reliable_qos(100)),
                 "~/voltage_model": self.create_publisher(Float64, f"{tok}/voltage_model", reliable_qos(100)),
                 "~/health": self.create_publisher(String, f"{tok}/health", reliable_qos(10))}
+            if self.typed is not None:
+                self.pack_pubs[key]["~/health_msg"] = self.create_publisher(self.typed[2], f"{tok}/health_msg",
+                                                                            reliable_qos(10))
             self.get_logger().info(f"pack {key!r}: estimates on {self.pack_pubs[key]['battery_estimate'].topic_name}")
         return lg
 

@@ -28,6 +28,7 @@ duplicate/older stamp: skipped; older by ``time_jump_reset_s``: restart; SoC ris
 from __future__ import annotations
 
 import math
+import time
 from collections import Counter
 from dataclasses import dataclass, field
 from typing import Any, Callable
@@ -41,7 +42,8 @@ from .. import ros_conversions as conv
 from ..core.model_predictor import AverageForecast, LoadTracker, ModelPredictor, ObservedState
 from ..core.params import Config
 from ..core.prognosis import EV_DECISION, EV_EOD, EV_SVT, Event, Prediction, PrognosisEngine, WlsPrognoser, svt_soc
-from .base import AdapterNode, ThrottledWarnings, best_effort_qos, latched_qos, reliable_qos, run_node
+from .base import (AdapterNode, ThrottledWarnings,
+                   best_effort_qos, latched_qos, reliable_qos, run_node, typed_outputs)
 from .params import config_from_values
 from .specs import NODES
 
@@ -58,12 +60,15 @@ class PrognosisSettings:
     model_soc_std: float = 0.02
     model_capacity_std_rel: float = 0.03
     clock_switch_s: float = 1.0e6
+    rmt_period_s: float = 1.0
+    stale_s: float = 5.0
 
     @classmethod
     def from_values(cls, v: dict[str, Any]) -> "PrognosisSettings":
         return cls(tuple(int(x) for x in v["prognosis.additional_orders"]), float(v["time_jump_reset_s"]),
                    float(v["soc_jump_reset"]), float(v["rmt_warn_s"]), bool(v["model.enabled"]),
-                   float(v["model.soc_std"]), float(v["model.capacity_std_rel"]), float(v["clock_switch_s"]))
+                   float(v["model.soc_std"]), float(v["model.capacity_std_rel"]), float(v["clock_switch_s"]),
+                   float(v["rmt_period_s"]), float(v["diagnostics.stale_s"]))
 
 
 @dataclass
@@ -87,6 +92,8 @@ class PrognosisLogic:
         self.info = info
         self.diag_name = "uav_prognosis: prognosis"  # the node sets its own names
         self.hardware_id = ""
+        self.typed = None  # uav_prognosis_msgs classes when the typed outputs are on
+        self.clock_s: Callable[[], float] = time.monotonic  # input age (stale input)
         self.resets: Counter = Counter()
         self.skipped: Counter = Counter()
         self.received = 0
@@ -123,6 +130,9 @@ class PrognosisLogic:
         self.load = LoadTracker()
         self.last_capacity_ah: float | None = None
         self.design_capacity_ah: float | None = None
+        self.rmt_fe_s: float | None = None  # the last accepted FE, counted down on remaining_mission_time
+        self.rmt_last_t_s = 0.0
+        self.last_rx_s: float | None = None  # monotonic wall time of the last estimate (stale input)
 
     def reconfigure(self, cfg: Config, settings: PrognosisSettings) -> None:
         """Apply new parameters; the running fit is kept when its inputs are unchanged."""
@@ -161,16 +171,27 @@ class PrognosisLogic:
             return []
         pubs: list[tuple[str, Any]] = [("~/prediction", conv.prediction_json(p, out.stamp_ns, out.t0_ns, primary))
                                        for p, primary in out.predictions]
+        if self.typed is not None:
+            pubs += [("~/prediction_msg", conv.prediction_msg(self.typed[0], p, out.stamp_ns, out.t0_ns, primary))
+                     for p, primary in out.predictions]
         if out.fe_s is not None:
             fe, rmt = conv.float64(out.fe_s), conv.float64(out.rmt_s)
             if fe is not None and rmt is not None:
                 pubs += [("flight_endurance", fe), ("remaining_mission_time", rmt)]
+                self.rmt_fe_s, self.rmt_last_t_s = out.fe_s, self.last_t_s
             b = (out.fe_lo_s, out.fe_s, out.fe_hi_s)
             if all(x is not None and math.isfinite(x) for x in b):
                 pubs.append(("~/flight_endurance_bounds", Float64MultiArray(data=[float(x) for x in b])))
+        elif (self.rmt_fe_s is not None and self.settings.rmt_period_s > 0
+              and self.last_t_s - self.rmt_last_t_s >= self.settings.rmt_period_s):
+            # between predictions: the last accepted FE counted down on the estimates' time line
+            self.rmt_last_t_s = self.last_t_s
+            pubs.append(("remaining_mission_time", conv.float64(max(0.0, self.rmt_fe_s - self.last_t_s))))
         for ev in out.events:
             self.info(f"event {ev.name} at t = {ev.t_s:.1f} s: {ev.detail}")
             pubs.append(("prognosis_event", conv.event_json(ev, out.stamp_ns, out.t0_ns)))
+            if self.typed is not None:
+                pubs.append(("prognosis_event_msg", conv.event_msg(self.typed[1], ev, out.stamp_ns)))
         if out.predictions or out.events:
             pubs.append(("/diagnostics", self.diagnostics_msg(now_ns)))
         return pubs
@@ -182,6 +203,7 @@ class PrognosisLogic:
 
     def on_battery_estimate(self, msg: BatteryState, now_ns: Callable[[], int]) -> PrognosisOutput | None:
         self.received += 1
+        self.last_rx_s = self.clock_s()
         s = conv.battery_estimate_to_soc(msg)
         stamp = s.stamp_ns
         if stamp is None:
@@ -273,10 +295,16 @@ class PrognosisLogic:
             "soh": (self.last_capacity_ah / self.design_capacity_ah
                     if self.last_capacity_ah and self.design_capacity_ah else None),
         }
+        age = None if self.last_rx_s is None else self.clock_s() - self.last_rx_s
+        vals["input_age_s"] = age
         if EV_EOD in fired:
             return conv.DIAG_ERROR, "end of discharge reached", vals
         if EV_SVT in fired:
             return conv.DIAG_ERROR, "safety voltage threshold reached: land", vals
+        if age is None:
+            return conv.DIAG_STALE, "no battery_estimate yet", vals
+        if age > self.settings.stale_s:
+            return conv.DIAG_STALE, f"no battery_estimate for {age:.1f} s: FE/RMT are not updated", vals
         if p is None:
             return conv.DIAG_OK, "waiting for the first prediction", vals
         if not p.accepted:
@@ -304,6 +332,12 @@ class PrognosisNode(AdapterNode):
                                                                reliable_qos(10)),
             "/diagnostics": self.pub_diag,
         }
+        self.logic.typed = typed_outputs(v["typed_outputs"])
+        if self.logic.typed is not None:
+            P, E, _ = self.logic.typed
+            self.pubs["~/prediction_msg"] = self.create_publisher(P, "~/prediction_msg", reliable_qos(100))
+            self.pubs["prognosis_event_msg"] = self.create_publisher(E, "prognosis_event_msg",
+                                                                     latched_qos(EVENT_HISTORY))
         qos = {"reliable": reliable_qos, "best_effort": best_effort_qos, "transient_local": latched_qos}
         self.sub = self.create_subscription(BatteryState, "battery_estimate", self._on_estimate,
                                             qos[v["input_qos"]](v["input_queue_depth"]))

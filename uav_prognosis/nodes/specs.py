@@ -133,6 +133,7 @@ def battery_estimator_specs() -> list[ParamSpec]:
                   doc="/diagnostics WARN when the input rate (last 10 s) falls below this"),
         ParamSpec("diagnostics_period_s", 1.0, "double", "s", 0.0, 3600.0, read_only=True,
                   doc="wall-clock period of the input status on /diagnostics; 0 = none"),
+        TYPED_OUTPUTS,
         ParamSpec("input_queue_depth", 100, "integer", "messages", 1, 100000, read_only=True,
                   doc="depth of the best-effort battery_state subscription"),
         ParamSpec("output_qos_depth", 1000, "integer", "messages", 1, 100000, read_only=True,
@@ -151,11 +152,18 @@ ESTIMATOR_TOPICS = (
     ("pub", "~/voltage_model", "std_msgs/Float64", "model terminal voltage with the posterior state [V]"),
     ("pub", "~/health", "std_msgs/String", "JSON {stamp_s, capacity_ah, capacity_std_ah, soh, r_int_ohm, "
                                            "r_int_std_ohm, r_scale}, at most 1 Hz; estimator.kind ekf_health only"),
+    ("pub", "~/health_msg", "uav_prognosis_msgs/Health", "typed ~/health (typed_outputs)"),
     ("pub", "pack_<id>/battery_estimate", "sensor_msgs/BatteryState", "pack.mode per_pack: each pack's estimate "
                                                                        "(also pack_<id>/soc, voltage_model, health)"),
     ("pub", "/diagnostics", "diagnostic_msgs/DiagnosticArray", "input status: OK, WARN (slow), STALE (stopped), "
                                                                "ERROR (pack does not match battery.*)"),
 )
+
+
+TYPED_OUTPUTS = ParamSpec(
+    "typed_outputs", "auto", "string", read_only=True, choices=("auto", "on", "off"),
+    doc="also publish uav_prognosis_msgs types (~/prediction_msg, prognosis_event_msg, ~/health_msg): "
+        "auto = when the package is importable")
 
 
 # --------------------------------------------------------------------------- prognosis
@@ -185,6 +193,12 @@ def prognosis_specs() -> list[ParamSpec]:
         ParamSpec("diagnostics_period_s", 1.0, "double", "s", 0.0, 3600.0,
                   doc="wall-clock period of /diagnostics besides each update; 0 = only at updates"),
         ParamSpec("hardware_id", "", "string", doc="diagnostics hardware_id; '' = the node's namespace"),
+        ParamSpec("rmt_period_s", 1.0, "double", "s", 0.0, 3600.0,
+                  doc="between predictions, remaining_mission_time counts the last FE down this often "
+                      "(seconds of the estimates' time line); 0 = only at predictions"),
+        ParamSpec("diagnostics.stale_s", 5.0, "double", "s", 0.0, 3600.0, lo_open=True,
+                  doc="/diagnostics STALE when no battery_estimate arrived for this long (wall clock)"),
+        TYPED_OUTPUTS,
         ParamSpec("input_qos", "reliable", "string", read_only=True,
                   choices=("reliable", "best_effort", "transient_local"),
                   doc="battery_estimate subscription: reliable; best_effort (any publisher, may lose under "
@@ -198,7 +212,10 @@ PROGNOSIS_TOPICS = (
     ("sub", "battery_estimate", "sensor_msgs/BatteryState",
      "percentage = SoC, header stamp = sample time (QoS: input_qos)"),
     ("pub", "flight_endurance", "std_msgs/Float64", "FE [s since the first estimate], each accepted update"),
-    ("pub", "remaining_mission_time", "std_msgs/Float64", "RMT = FE - now [s], each accepted update"),
+    ("pub", "remaining_mission_time", "std_msgs/Float64", "RMT = FE - now [s], each accepted update and counted "
+                                                          "down every rmt_period_s between them"),
+    ("pub", "~/prediction_msg", "uav_prognosis_msgs/Prediction", "typed: every prediction (typed_outputs)"),
+    ("pub", "prognosis_event_msg", "uav_prognosis_msgs/PrognosisEvent", "typed events, TRANSIENT_LOCAL, last 10"),
     ("pub", "prognosis_event", "std_msgs/String", "JSON {t_s, name, detail, ...}; TRANSIENT_LOCAL, last 10"),
     ("pub", "~/prediction", "std_msgs/String", "JSON {t_s, method, order, fe_s, rmt_s, r2, accepted, "
                                                "fe_lo_s, fe_hi_s, ...}"),

@@ -1,0 +1,53 @@
+<?xml version='1.0' encoding='UTF-8'?>
+<!-- PlotJuggler layout for uav_prognosis (File > Load layout; ROS 2 topic subscriber or a bag):
+     SoC estimate, FE with its 5-95 % bounds, RMT, and the events as a data table. Without a
+     namespace; under -r __ns:=/uav1 the topics are /uav1/... (PlotJuggler asks to remap). -->
+<root>
+ <tabbed_widget name="Main Window" parent="main_window">
+  <Tab containers="1" tab_name="uav_prognosis">
+   <Container>
+    <DockSplitter orientation="-" sizes="0.333;0.333;0.333" count="3">
+     <DockArea name="SoC">
+      <plot mode="TimeSeries" style="Lines" flip_x="false" flip_y="false">
+       <range left="0" right="1" top="1.02" bottom="0"/>
+       <limitY min="0" max="1"/>
+       <curve name="/battery_estimate/percentage" color="#1f77b4"/>
+      </plot>
+     </DockArea>
+     <DockArea name="Flight endurance [s]">
+      <plot mode="TimeSeries" style="Lines" flip_x="false" flip_y="false">
+       <range left="0" right="1" top="1" bottom="0"/>
+       <limitY/>
+       <curve name="/flight_endurance/data" color="#d62728"/>
+       <curve name="/prognosis/prediction_msg/fe_lo_s" color="#ff9896"/>
+       <curve name="/prognosis/prediction_msg/fe_hi_s" color="#ff9896"/>
+      </plot>
+     </DockArea>
+     <DockArea name="Remaining mission time [s]">
+      <plot mode="TimeSeries" style="Lines" flip_x="false" flip_y="false">
+       <range left="0" right="1" top="1" bottom="0"/>
+       <limitY/>
+       <curve name="/remaining_mission_time/data" color="#2ca02c"/>
+      </plot>
+     </DockArea>
+    </DockSplitter>
+   </Container>
+  </Tab>
+  <currentTabIndex index="0"/>
+ </tabbed_widget>
+ <use_relative_time_offset enabled="1"/>
+ <Plugins>
+  <plugin ID="ROS2 Topic Subscriber">
+   <use_header_stamp value="true"/>
+   <discard_large_arrays value="true"/>
+   <max_array_size value="100"/>
+   <selected_topics>
+    <topic name="/battery_estimate"/>
+    <topic name="/flight_endurance"/>
+    <topic name="/remaining_mission_time"/>
+    <topic name="/prognosis/prediction_msg"/>
+    <topic name="/prognosis_event_msg"/>
+   </selected_topics>
+  </plugin>
+ </Plugins>
+</root>

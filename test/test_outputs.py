@@ -1,0 +1,144 @@
+"""Outputs an operator can plot (issue 10, item 3): typed messages, RMT counting down, stale input.
+
+The typed messages come from this repository's interface package ``uav_prognosis_msgs``, built
+with colcon from the PyPI wheels (``msg_packages`` fixture, once per session).
+"""
+from __future__ import annotations
+
+import json
+import math
+import pathlib
+import time
+import xml.etree.ElementTree as ET
+
+import pytest
+import yaml
+
+rclpy = pytest.importorskip("rclpy")
+
+from diagnostic_msgs.msg import DiagnosticArray  # noqa: E402
+from rclpy.parameter import Parameter  # noqa: E402
+from rclpy.qos import DurabilityPolicy, QoSProfile, ReliabilityPolicy  # noqa: E402
+from sensor_msgs.msg import BatteryState  # noqa: E402
+from std_msgs.msg import Float64, String  # noqa: E402
+
+from uav_prognosis import ros_conversions as conv  # noqa: E402
+from uav_prognosis.nodes.prognosis import PrognosisNode  # noqa: E402
+
+ROOT = pathlib.Path(__file__).resolve().parents[1]
+RELIABLE = QoSProfile(depth=1000, reliability=ReliabilityPolicy.RELIABLE)
+T0_NS = 1_700_000_000 * conv.NS_PER_S
+
+
+def soc_msg(t_ns: int, soc: float) -> BatteryState:
+    m = BatteryState(percentage=float(soc), voltage=15.0, current=-20.0, present=True)
+    m.header.stamp = conv.ns_to_stamp(t_ns)
+    return m
+
+
+def prognosis_rig(ros, **params):
+    base = {"prognosis.initial_delay_s": 0.0, "prognosis.update_period_s": 5.0}
+    pro = ros.add(PrognosisNode(context=ros.context, parameter_overrides=[
+        Parameter(k, value=v) for k, v in {**base, **params}.items()]))
+    probe = ros.node()
+    pub = probe.create_publisher(BatteryState, "battery_estimate", RELIABLE)
+    ros.spin_for_matches(pub)
+    return pro, probe, pub
+
+
+def feed_line(ros, pro, pub, n: int, dt_s: float = 0.5):
+    """A straight discharge from 0.705 at 1 %/s (crosses the decision threshold at 10.5 s)."""
+    for k in range(n):
+        pub.publish(soc_msg(T0_NS + int(k * dt_s * 1e9), 0.705 - 0.01 * k * dt_s))
+        assert ros.spin_until(lambda: pro.logic.received == k + 1, 5.0)
+
+
+def test_typed_prediction_and_event_messages(ros, msg_packages):
+    msg_packages()
+    from uav_prognosis_msgs.msg import Prediction, PrognosisEvent
+    pro, probe, pub = prognosis_rig(ros, typed_outputs="on")
+    typed, js, events = [], [], []
+    probe.create_subscription(Prediction, "prognosis/prediction_msg", typed.append, RELIABLE)
+    probe.create_subscription(String, "prognosis/prediction", lambda m: js.append(json.loads(m.data)), RELIABLE)
+    feed_line(ros, pro, pub, 61)
+    assert ros.spin_until(lambda: len(typed) == len(js) >= 12, 5.0), (len(typed), len(js))
+    for m, d in zip(typed, js):
+        assert (m.t_s, m.method, m.order, m.accepted, m.primary) == (d["t_s"], d["method"], d["order"],
+                                                                      d["accepted"], d["primary"])
+        if d["accepted"]:
+            assert m.fe_s == d["fe_s"] and m.rmt_s == d["rmt_s"] and m.fe_lo_s == d["fe_lo_s"]
+            assert conv.stamp_to_ns(m.fe_stamp) == T0_NS + conv.s_to_ns(d["fe_s"])
+        else:
+            assert math.isnan(m.fe_s) and m.reason == d["reason"]
+    late = []  # TRANSIENT_LOCAL: a late subscriber still gets the events
+    probe.create_subscription(PrognosisEvent, "prognosis_event_msg", late.append,
+                              QoSProfile(depth=10, reliability=ReliabilityPolicy.RELIABLE,
+                                         durability=DurabilityPolicy.TRANSIENT_LOCAL))
+    assert ros.spin_until(lambda: late, 5.0)
+    assert late[0].name == PrognosisEvent.DECISION_THRESHOLD_CROSSED and 10.5 <= late[0].t_s <= 11.0
+
+
+def test_health_message_from_the_health_estimate(msg_packages):
+    msg_packages()
+    from uav_prognosis_msgs.msg import Health
+
+    class H:
+        capacity_ah, capacity_std_ah, soh, r_int_ohm, r_int_std_ohm, rho = 9.5, 0.2, 0.86, 0.041, 0.003, 1.28
+    m = conv.health_msg(Health, T0_NS, H)
+    assert (m.capacity_ah, m.soh, m.r_scale) == (9.5, 0.86, 1.28) and conv.stamp_to_ns(m.header.stamp) == T0_NS
+
+
+def test_remaining_mission_time_counts_down_between_predictions(ros):
+    pro, probe, pub = prognosis_rig(ros, **{"prognosis.update_period_s": 20.0, "typed_outputs": "off"})
+    rmt, fe = [], []
+    probe.create_subscription(Float64, "remaining_mission_time", lambda m: rmt.append(m.data), RELIABLE)
+    probe.create_subscription(Float64, "flight_endurance", lambda m: fe.append(m.data), RELIABLE)
+    feed_line(ros, pro, pub, 81)  # 40 s at 2 Hz: predictions at 0, 20, 40 s
+    assert ros.spin_until(lambda: len(fe) >= 2 and len(rmt) >= 20, 5.0), (len(fe), len(rmt))
+    # after the first accepted prediction: one message per second of data, each 1 s lower
+    steps = [b - a for a, b in zip(rmt, rmt[1:])]
+    countdown = [d for d in steps if abs(d + 1.0) < 1e-9]
+    assert len(countdown) >= 0.8 * len(steps) and all(x >= 0 for x in rmt)
+
+
+def test_prognosis_diagnostics_go_stale_when_the_input_stops(ros):
+    pro, probe, pub = prognosis_rig(ros, **{"diagnostics_period_s": 0.05, "diagnostics.stale_s": 0.4,
+                                            "typed_outputs": "off"})
+    diags = []
+    probe.create_subscription(DiagnosticArray, "/diagnostics", diags.append, RELIABLE)
+    levels = lambda: [st.level for a in diags for st in a.status if st.name.endswith("/prognosis")]  # noqa: E731
+    assert ros.spin_until(lambda: conv.DIAG_STALE in levels(), 3.0)  # nothing received yet
+    feed_line(ros, pro, pub, 5)
+    diags.clear()
+    assert ros.spin_until(lambda: levels() and levels()[-1] != conv.DIAG_STALE, 3.0)
+    t_stop = time.monotonic()
+    diags.clear()
+    assert ros.spin_until(lambda: levels() and levels()[-1] == conv.DIAG_STALE, 3.0)
+    assert time.monotonic() - t_stop >= 0.35
+    st = [st for a in diags for st in a.status if st.name.endswith("/prognosis")][-1]
+    assert "no battery_estimate for" in st.message
+
+
+def test_analyzer_and_plot_layouts_name_real_topics():
+    """The diagnostic_aggregator analyzers, the Foxglove and the PlotJuggler layouts in config/."""
+    from uav_prognosis.nodes.specs import NODES
+    an = yaml.safe_load((ROOT / "config" / "diagnostic_aggregator.yaml").read_text())
+    groups = an["/**"]["ros__parameters"]["analyzers"]
+    assert {g["type"] for g in groups.values()} == {"diagnostic_aggregator/AnalyzerGroup"}
+    subs = {k: v for g in groups.values() for k, v in g.items() if isinstance(v, dict)}
+    assert {v["type"] for v in subs.values()} == {"diagnostic_aggregator/GenericAnalyzer"}
+    assert any(v.get("contains") == [": input"] for v in subs.values())
+    topics = {n for info in NODES.values() for _, n, _, _ in info.topics}
+    fox = json.loads((ROOT / "config" / "foxglove_layout.json").read_text())
+    paths = [s["value"] for p in fox["configById"].values() for s in p.get("paths", [])]
+    paths += [p.get("topicPath", "") for p in fox["configById"].values()]
+    used = {x.split(".")[0].split("{")[0].lstrip("/") for x in paths if x}
+    for t in ("battery_estimate", "flight_endurance", "remaining_mission_time", "prognosis/prediction_msg",
+              "prognosis_event_msg"):
+        assert t in used, t
+    xml = ET.parse(ROOT / "config" / "plotjuggler_layout.xml").getroot()
+    curves = {c.get("name") for c in xml.iter("curve")}
+    for c in ("/battery_estimate/percentage", "/flight_endurance/data", "/remaining_mission_time/data",
+              "/prognosis/prediction_msg/fe_lo_s", "/prognosis/prediction_msg/fe_hi_s"):
+        assert c in curves, c
+    assert "prognosis_event_msg" in topics and "~/prediction_msg" in topics
