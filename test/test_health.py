@@ -229,14 +229,14 @@ def test_health_state_file_round_trip_and_a_charged_pack(tmp_path):
     assert abs(d["capacity_ah"] - 0.85 * 11.0) < 0.3 and abs(d["r_int_ohm"] / CFG.battery.r_int_ohm - 1.3) < 0.05
     # the next flight, configured with another capacity: the absolute capacity is what carries
     b = HealthEKF(SIM_BAT.replace(capacity_ah=10.0), CFG.estimator, initial_soc=0.9)
-    b.load_state(d, t_start_s=1.7e9 + 700.0, t_start_is_epoch=True)
-    assert b.v_d == pytest.approx(d["v_d"])
+    b.load_state(d, t_start_s=1.7e9 + 710.0, t_start_is_epoch=True)
     assert b.health_state().capacity_ah == pytest.approx(d["capacity_ah"])
     assert b.health_state().capacity_std_ah == pytest.approx(d["capacity_std_ah"])
     assert b.health_state().r_int_ohm == pytest.approx(d["r_int_ohm"])
     k = n_end  # continues seconds later: the voltage agrees, the SoC is carried
     b.update(0.0, m.voltage_v[k], m.current_a[k])
-    assert b.carried_soc and abs(b.soc - d["soc"]) < 0.01
+    # (V_d is not carried: the first block reads the unrelaxed pack as a little emptier)
+    assert b.carried_soc and abs(b.soc - d["soc"]) < 0.04
     c = HealthEKF(SIM_BAT, CFG.estimator, initial_soc=1.0)
     c.load_state(d)
     c.update(0.0, m.voltage_v[0], m.current_a[0])  # a full pack's voltage: it was charged

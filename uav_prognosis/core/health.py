@@ -468,8 +468,7 @@ class HealthEKF(_Base):
                 "t_end_s": None if t_end_s is None else float(t_end_s), "t_end_is_epoch": bool(t_end_is_epoch),
                 "capacity_ah": h.capacity_ah, "capacity_std_ah": h.capacity_std_ah,
                 "r_int_ohm": h.r_int_ohm, "r_int_std_ohm": h.r_int_std_ohm, "r_d_ohm": h.r_d_ohm,
-                "soc": self.reported_soc(), "soc_std": math.sqrt(self.p00), "v_d": self.v_d,
-                "flights": self._flights + 1,
+                "soc": self.reported_soc(), "soc_std": math.sqrt(self.p00), "flights": self._flights + 1,
                 "r_scale": self.rho, "r_scale_std": math.sqrt(self.p22),
                 "configured_capacity_ah": self.battery.capacity_total_ah,
                 "capacity_learned": self.kappa_free, "resistance_learned": self.rho_free,
@@ -479,9 +478,11 @@ class HealthEKF(_Base):
     def load_state(self, d: dict, t_start_s: float | None = None, t_start_is_epoch: bool = False) -> None:
         """Start from a health state file's object (:meth:`save_state`), before the first sample.
 
-        ``t_start_s``: the stamp of this flight's first sample on the same clock as the file's
-        ``t_end_s``; with it the carried V_d relaxes over the gap, without it the pack is taken
-        as rested (V_d = 0).
+        V_d starts at 0 (a rested pack) whatever the gap: on the real Phantom 3 chains the model's
+        V_d at the end of a flight carried over the 10 s to the next one made the SoC worse (chain
+        3 -> 1 -> 0: worst 0.061 against 0.033), it holds model mismatch, not only polarisation.
+        ``t_start_s`` (the first sample's stamp, on the clock of the file's ``t_end_s``) is kept
+        for the gap checks a caller may want; it does not change the state.
 
         Capacity and resistance are carried as absolute values (a changed configuration rescales
         kappa and rho), with their variances and gates; the SoC is carried only if the first
@@ -507,10 +508,6 @@ class HealthEKF(_Base):
         self.kappa_free = bool(d.get("capacity_learned", False))
         self.rho_free = bool(d.get("resistance_learned", False))
         self._flights = int(d.get("flights", 0))
-        t_end = d.get("t_end_s")
-        if (t_start_s is not None and t_end is not None and bool(d.get("t_end_is_epoch")) == t_start_is_epoch
-                and t_start_s >= float(t_end)):
-            self.v_d = float(d.get("v_d") or 0.0) * math.exp(-(t_start_s - float(t_end)) / (self.rho * self.tau0))
         soc = d.get("soc")
         if soc is not None and math.isfinite(float(soc)):
             self._carried = (float(soc), float(d.get("soc_std") or 0.0) ** 2 + CARRY_SOC_STD ** 2,
@@ -521,18 +518,15 @@ class HealthEKF(_Base):
         """At the first sample: continue from the carried SoC if the voltage agrees with it."""
         soc, var, sig, q_through = self._carried
         self._carried = None
-        r = self.rho * (self.r_int0 + (self.r_d0 if abs(i) > self._i_rest and self.v_d == 0.0 else 0.0))
-        soc_v = self.ocv.soc_from_voltage(v + self.v_d + r * i) if self.ocv.monotone else soc
+        r = self.rho * (self.r_int0 + (self.r_d0 if abs(i) > self._i_rest else 0.0))
+        soc_v = self.ocv.soc_from_voltage(v + r * i) if self.ocv.monotone else soc
         self.carried_soc = abs(soc_v - soc) <= CARRY_SOC_MAX_DIFF
         if self.carried_soc:
             self.soc = soc
-            self.nominal.v_d = self.v_d
             self.p00 = self.nominal.p00 = var
             self.p01 = self.p02 = self.p03 = self.nominal.p01 = 0.0
             self._k_sig = sig  # the discharge goes on: so does the charge counted for the capacity gate
             self._q_kappa0 = -q_through
-        else:
-            self.v_d = 0.0
 
     # -- health read-out ---------------------------------------------------------------------
     def health_state(self) -> HealthState:
