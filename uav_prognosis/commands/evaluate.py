@@ -1,13 +1,13 @@
 """``uav-prognosis evaluate``: every predictor over a set of scenarios and seeds, with PHM metrics.
 
-Scenarios (the estimator always believes the configured, new pack):
-
-* ``nominal``            -- the paper's mission, as configured;
-* ``aged``               -- true SoH 0.85, true resistances x1.3;
-* ``wrong_initial_soc``  -- the pack starts at SoC 0.7, the estimator believes 1.0;
-* ``heavy_payload``      -- 1 kg payload the plan does not include;
-* ``load_steps``         -- wind-like steps of extra rotor power (0-80 W, every 30-90 s, seeded);
-* ``low_rate``           -- 1 Hz input with +-20 ms stamp jitter (as MAVROS delivers), noise on.
+Scenarios: uav_prognosis/truth/scenarios.py (the pack, the load and the sensors of each;
+the estimator always believes the configured, new pack): ``nominal``, ``aged``,
+``wrong_initial_soc``, ``heavy_payload``, ``load_steps``, ``low_rate``, the sensor scenarios
+(``telemetry_1hz``, ``current_offset[_neg]``, ``current_gain[_neg]``, ``held_fields``, ``quantised``,
+``real_sensors``) and ``high_resistance``.  ``--truth pybamm`` flies them on a PyBaMM pack
+(uav_prognosis/truth/pybamm_truth.py) per ``--pybamm-sets`` (results keyed ``NAME`` for the first
+set, ``NAME@SET`` for the others), plus ``cold``, ``hot`` and ``cold_soak``; the estimator then
+believes the characterised new PyBaMM pack.
 
 Predictors: ``wls1``, ``wls2`` (the paper's polynomial), ``model`` (battery model under the
 recent average power), ``model_profile`` (battery model under the mission power profile:
@@ -45,41 +45,18 @@ from ..core.pipeline import OnlinePipeline
 from ..core.prognosis import WlsPrognoser, svt_soc
 from ..report import dumps
 
-SCENARIOS = ("nominal", "aged", "wrong_initial_soc", "heavy_payload", "load_steps", "low_rate")
+from ..truth import scenarios as _sc
+from ..truth.scenarios import ECM_SCENARIOS, BASE as SCENARIOS, decimate, scenario_flight, scenario_names, \
+    wind_steps  # noqa: F401  (decimate, wind_steps: kept importable from here)
 PREDICTORS = ("wls1", "wls2", "model", "model_profile", "px4")
 ALPHA, LAMBDA, ALPHA_PH = 0.2, 0.5, 0.05
 
 
 def scenario_setup(name: str, cfg: Config, seed: int):
-    """(config, truth, disturbance, input rate [Hz] or None) of a scenario."""
-    truth, dist, rate = Truth(), None, None
-    if name == "aged":
-        truth = Truth(soh=0.85, resistance_scale=1.3)
-    elif name == "wrong_initial_soc":
-        truth = Truth(initial_soc=0.7)
-    elif name == "heavy_payload":
-        cfg = cfg.with_overrides({"vehicle": {"payload_kg": cfg.vehicle.payload_kg + 1.0}})
-    elif name == "load_steps":
-        dist = wind_steps(seed)
-    elif name == "low_rate":
-        rate = 1.0
-    elif name != "nominal":
-        raise ValueError(f"scenario {name!r}: allowed {', '.join(SCENARIOS)}")
-    return cfg, truth, dist, rate
-
-
-def wind_steps(seed: int, max_w: float = 80.0, t_end: float = 7200.0):
-    """Piecewise-constant extra rotor power: a new level in [0, max_w] W every 30-90 s."""
-    rng = np.random.default_rng(10_000 + seed)
-    edges = [0.0]
-    while edges[-1] < t_end:
-        edges.append(edges[-1] + rng.uniform(30.0, 90.0))
-    edges = np.array(edges)
-    levels = rng.uniform(0.0, max_w, len(edges))
-
-    def power(t: float) -> float:
-        return float(levels[np.searchsorted(edges, t, side="right") - 1])
-    return power
+    """(truth-side config, Truth, disturbance, input rate [Hz] or None) of a scenario on the built-in
+    simulator (without its sensor faults: truth.scenarios.scenario_flight applies those)."""
+    cfg_s, _, spec, dist, _, rate = _sc.scenario_setup(name, cfg, seed)
+    return cfg_s, spec.truth, dist, rate
 
 
 def planned_profile(cfg: Config, path: pathlib.Path) -> pathlib.Path:
@@ -87,16 +64,6 @@ def planned_profile(cfg: Config, path: pathlib.Path) -> pathlib.Path:
     m = simulate_mission(cfg, Truth(), seed=0, noise=False)
     write_power_profile(path, m.t_s, m.current_true_a * m.voltage_true_v, step_s=1.0)
     return path
-
-
-def decimate(t, v, i, rate_hz: float, seed: int):
-    """Every (f_sim / rate)-th sample, stamps jittered by +-20 ms."""
-    step = max(1, int(round(1.0 / (rate_hz * (t[1] - t[0])))))
-    idx = np.arange(0, len(t), step)
-    rng = np.random.default_rng(20_000 + seed)
-    tj = t[idx] + rng.uniform(-0.02, 0.02, len(idx))
-    tj[0] = t[0]
-    return tj, v[idx], i[idx]
 
 
 def make_predictors(cfg: Config, soc_svt: float, profile: PowerProfile | None):
@@ -111,12 +78,11 @@ def make_predictors(cfg: Config, soc_svt: float, profile: PowerProfile | None):
 
 def run_one(job) -> dict:
     """One scenario and seed: simulate, run every predictor, return its predictions."""
-    name, seed, cfg, estimator, profile_path = job
-    cfg_s, truth, dist, rate = scenario_setup(name, cfg, seed)
-    m = simulate_mission(cfg_s, truth, seed=seed, noise=True, disturbance_w=dist)
-    t, v, i = m.t_s, m.voltage_v, m.current_a
-    if rate is not None:
-        t, v, i = decimate(t, v, i, rate, seed)
+    name, seed, cfg, estimator, profile_path, truth = job[:6]
+    truth = truth or {"model": "ecm"}
+    sf = scenario_flight(name, cfg, seed, truth["model"], truth.get("set", "Ai2020"), truth.get("pybamm_model", "SPMe"))
+    m, cfg = sf.mission, sf.cfg
+    t, v, i = sf.t_s, sf.voltage_v, sf.current_a
     soc_svt = svt_soc(cfg.battery, cfg.prognosis)
     profile = PowerProfile.from_csv(profile_path) if profile_path else None
     preds = make_predictors(cfg, soc_svt, profile)
@@ -144,8 +110,19 @@ def run_one(job) -> dict:
         by[_label_of(p)].append(p)
     by["px4"] = px4.predictions
     out = {k: [_pdict(p) for p in ps] for k, ps in by.items()}
-    return {"scenario": name, "seed": seed, "true_fe_s": m.true_fe_s, "predictions": out, "health": health,
-            "samples": len(t), "cpu_pipeline_s": cpu_pipeline}
+    key = name if not truth.get("suffix") else f"{name}@{truth['set']}"
+    return {"scenario": key, "seed": seed, "true_fe_s": m.true_fe_s, "predictions": out, "health": health,
+            "samples": len(t), "cpu_pipeline_s": cpu_pipeline, "events": _events(pipe, m)}
+
+
+def _events(pipe, m) -> list:
+    """The estimator's threshold events with the true SoC at each (an SVT/EoD event while the pack
+    is still well charged is the sag read as an empty pack)."""
+    out = []
+    for e in getattr(pipe.engine, "events", []):
+        k = min(len(m.t_s) - 1, int(np.searchsorted(m.t_s, e.t_s)))
+        out.append({"t_s": e.t_s, "name": e.name, "soc_true": float(m.soc_true[k])})
+    return out
 
 
 def _label_of(p) -> str:
@@ -225,18 +202,30 @@ def predictor_metrics(runs: list[dict], key: str) -> dict:
 
 
 def evaluate(cfg: Config, scenarios=SCENARIOS, seeds: int = 5, estimator: str = "ekf_health", jobs: int = 2,
-             workdir: pathlib.Path | None = None, progress=None) -> dict:
+             workdir: pathlib.Path | None = None, progress=None, truth: str = "ecm",
+             pybamm_sets=("Ai2020", "Marquis2019"), pybamm_model: str = "SPMe") -> dict:
+    """``truth``: "ecm" (the built-in simulator) or "pybamm" (each scenario on each of ``pybamm_sets``)."""
     if seeds < 1:
         raise ValueError(f"--seeds = {seeds}: must be >= 1")
     for s in scenarios:
-        scenario_setup(s, cfg, 0)  # validates the name
+        if s not in scenario_names(truth):
+            raise ValueError(f"scenario {s!r}: allowed {', '.join(scenario_names(truth))}")
+    if truth == "pybamm":
+        from ..truth.pybamm_truth import PybammPack, estimator_config
+        truths = [{"model": "pybamm", "set": ps, "pybamm_model": pybamm_model, "suffix": k > 0}
+                  for k, ps in enumerate(pybamm_sets)]
+        for tr in truths:  # characterise each set once (cached) before the workers start
+            estimator_config(cfg, PybammPack(tr["set"], pybamm_model))
+    else:
+        truths = [{"model": "ecm"}]
     tmp = None
     if workdir is None:
         tmp = tempfile.TemporaryDirectory(prefix="uav-prognosis-eval-")
         workdir = pathlib.Path(tmp.name)
     try:
         profile = planned_profile(cfg, pathlib.Path(workdir) / "power_profile.csv")
-        job_list = [(s, seed, cfg, estimator, str(profile)) for s in scenarios for seed in range(seeds)]
+        job_list = [(s, seed, cfg, estimator, str(profile), tr) for tr in truths for s in scenarios
+                    for seed in range(seeds)]
         t0 = time.perf_counter()
         results = []
         if jobs > 1 and len(job_list) > 1:
@@ -256,12 +245,17 @@ def evaluate(cfg: Config, scenarios=SCENARIOS, seeds: int = 5, estimator: str = 
         if tmp is not None:
             tmp.cleanup()
     results.sort(key=lambda r: (r["scenario"], r["seed"]))
-    out = {"scenarios": {}, "health": {}}
-    for s in scenarios:
+    out = {"scenarios": {}, "health": {}, "events": {}}
+    keys = list(dict.fromkeys(r["scenario"] for r in sorted(results, key=lambda r: (
+        [tr.get("set") for tr in truths].index(r["scenario"].split("@")[1]) if "@" in r["scenario"] else 0,
+        scenarios.index(r["scenario"].split("@")[0])))))
+    for s in keys:
         runs = [r for r in results if r["scenario"] == s]
         out["scenarios"][s] = {k: predictor_metrics(runs, k) for k in runs[0]["predictions"]}
         out["health"][s] = runs[0]["health"]
-    out["parameters"] = {"seeds": seeds, "estimator": estimator, "alpha": ALPHA, "lambda": LAMBDA,
+        out["events"][s] = [e for r in runs for e in r["events"]]
+    out["parameters"] = {"seeds": seeds, "estimator": estimator, "truth": truth,
+                         **({"pybamm_sets": list(pybamm_sets), "pybamm_model": pybamm_model} if truth == "pybamm" else {}), "alpha": ALPHA, "lambda": LAMBDA,
                          "alpha_prognostic_horizon": ALPHA_PH, "bounds": "5 % and 95 %",
                          "config": cfg.to_dict()}
     out["timing"] = {"wall_s": wall, "jobs": jobs,
@@ -276,8 +270,15 @@ def register(sub) -> None:
                        description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     p.add_argument("--config", metavar="FILE", help="YAML configuration (as for simulate)")
     p.add_argument("--seeds", type=int, default=5, metavar="N", help="seeds per scenario (default 5)")
-    p.add_argument("--scenarios", default=",".join(SCENARIOS), metavar="LIST",
-                   help=f"comma-separated subset of {','.join(SCENARIOS)} (default all)")
+    p.add_argument("--scenarios", default=None, metavar="LIST",
+                   help=f"comma-separated subset of {','.join(ECM_SCENARIOS)} (with --truth pybamm also "
+                        "cold, hot, cold_soak; default: " + ",".join(SCENARIOS) + ", with --truth pybamm "
+                        "also cold,hot)")
+    p.add_argument("--truth", choices=("ecm", "pybamm"), default="ecm",
+                   help="the pack flown: ecm = the built-in simulator, pybamm = a PyBaMM cell model (extra 'pybamm')")
+    p.add_argument("--pybamm-sets", default="Ai2020,Marquis2019", metavar="LIST",
+                   help="--truth pybamm: parameter sets (default Ai2020,Marquis2019)")
+    p.add_argument("--pybamm-model", default="SPMe", choices=("SPMe", "DFN"), help="--truth pybamm: model")
     p.add_argument("--estimator", default="ekf_health", choices=("ekf_health", "ekf", "coulomb"),
                    help="estimator all predictors run on (default ekf_health)")
     p.add_argument("--jobs", type=int, default=min(2, os.cpu_count() or 1), metavar="N",
@@ -330,6 +331,11 @@ def format_tables(res: dict) -> str:
                 e = m.get("mean_abs_error_pct_by_minute", {}).get(str(mi))
                 row.append(f"{e:13.2f}" if e is not None and math.isfinite(e) else f"{'-':>13}")
             lines.append(f"{mi:>4} " + " ".join(row))
+    for s, evs in res.get("events", {}).items():
+        early = [e for e in evs if e["name"] in ("svt_reached", "end_of_discharge_reached") and e["soc_true"] > 0.25]
+        if early or s.startswith("high_resistance"):
+            lines.append(f"threshold events of {s} while the true SoC > 0.25: {len(early)}" +
+                         "".join(f"; {e['name']} at {e['t_s']:.0f} s (true SoC {e['soc_true']:.2f})" for e in early[:3]))
     for s, h in res.get("health", {}).items():
         if h:
             pts = [x for x in h if int(round(x["t_s"])) in (60, 180, 300, 600)]
@@ -343,12 +349,15 @@ def format_tables(res: dict) -> str:
 
 def run(a) -> int:
     cfg = load_config(a.config)
-    scen = tuple(s.strip() for s in a.scenarios.split(",") if s.strip())
+    default = SCENARIOS + (("cold", "hot") if a.truth == "pybamm" else ())
+    scen = tuple(s.strip() for s in a.scenarios.split(",") if s.strip()) if a.scenarios is not None else default
     if not scen:
         raise ValueError("--scenarios: empty list")
     if a.jobs < 1:
         raise ValueError(f"--jobs = {a.jobs}: must be >= 1")
 
+    truth_kw = {"truth": a.truth, "pybamm_model": a.pybamm_model,
+                "pybamm_sets": tuple(x.strip() for x in a.pybamm_sets.split(",") if x.strip())}
     show = not a.json and sys.stderr.isatty()
 
     def progress(k, n):
@@ -357,10 +366,10 @@ def run(a) -> int:
     if a.out:
         from ..report import staged_output
         with staged_output(a.out) as d:
-            res = evaluate(cfg, scen, a.seeds, a.estimator, a.jobs, workdir=d, progress=progress)
+            res = evaluate(cfg, scen, a.seeds, a.estimator, a.jobs, workdir=d, progress=progress, **truth_kw)
             (d / "evaluate.json").write_text(dumps(res) + "\n")
     else:
-        res = evaluate(cfg, scen, a.seeds, a.estimator, a.jobs, progress=progress)
+        res = evaluate(cfg, scen, a.seeds, a.estimator, a.jobs, progress=progress, **truth_kw)
     if show:
         print("", file=sys.stderr)
     if a.json:

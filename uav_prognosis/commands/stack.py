@@ -69,6 +69,9 @@ def run(a) -> int:
 
 def run_with_config(a, cfg) -> int:
     truth = truth_from_args(a)
+    if getattr(a, "truth", "ecm") != "ecm":
+        raise UserError("stack --truth pybamm is not supported yet (the sim_propulsion node flies the built-in "
+                        "simulator only); use simulate or evaluate --truth pybamm")
     if a.real_time_factor < 0 or a.real_time_factor > 1000:
         raise UserError(f"--real-time-factor {a.real_time_factor}: allowed [0, 1000] (0 = as fast as possible)")
     if a.domain_id is not None and not 0 <= a.domain_id <= 232:

@@ -293,6 +293,7 @@ def estimator_config(cfg: Config, pack: PybammPack) -> Config:
 
 # -- the flight --------------------------------------------------------------------------------
 def _truth_flight(cfg: Config, pack: PybammPack, demand_t, demand_p, dt: float) -> dict:
+    stop_ocv_v = cfg.prognosis.svt_v_per_cell if cfg.mission.stop == "svt" else cfg.battery.v_eod_per_cell
     n_s, n_p = cfg.battery.cells, parallel_count(cfg, pack)
     contact = contact_resistance_ohm(pack, 2.0 * cell_capacity_nominal_ah(pack.parameter_set))["contact_ohm"]
 
@@ -308,15 +309,33 @@ def _truth_flight(cfg: Config, pack: PybammPack, demand_t, demand_p, dt: float) 
         tk[0] = 0.0
         pv.update({"Power function [W]": pb.Interpolant(np.asarray(tk), np.asarray(pk), pb.t)},
                   check_already_exists=False)
-        sim = pb.Simulation(_model(pack, power=True), parameter_values=pv, solver=_solver())
+        model = _model(pack, power=True)
+        # the flight ends after the SVT (or the EoD): stop the solve once the bulk OCV is 0.1 V past the
+        # stop level (well after stop + extra_time), before the power-mode collapse at the cut-off
+        model.events.append(pb.Event("past the stop level", model.variables["Bulk open-circuit voltage [V]"]
+                                     - (stop_ocv_v - 0.1)))
         t_end = float(demand_t[-1])
-        sol = sim.solve(t_eval=[0.0, t_end], t_interp=np.arange(0.0, t_end, dt), initial_soc=pack.initial_soc)
-        return {"t_s": sol["Time [s]"].entries, "v_cell": sol["Voltage [V]"].entries,
+        collapsed = 0.0
+        for _ in range(8):
+            sim = pb.Simulation(model, parameter_values=pv, solver=_solver())
+            try:
+                sol = sim.solve(t_eval=[0.0, t_end], t_interp=np.arange(0.0, t_end, dt),
+                                initial_soc=pack.initial_soc)
+                break
+            except pb.SolverError:
+                # the solver gives up where the pack can no longer deliver the power (it collapses
+                # towards the cut-off, e.g. a cold pack): solve a shorter flight, the end marked collapsed
+                t_end *= 0.6
+                collapsed = 1.0
+        else:
+            raise ParameterError(f"PyBaMM could not solve the flight of {pack}")
+        return {"collapsed": collapsed, "t_s": sol["Time [s]"].entries, "v_cell": sol["Voltage [V]"].entries,
                 "i_cell": sol["Current [A]"].entries, "ocv_cell": sol["Bulk open-circuit voltage [V]"].entries,
                 "temp_c": sol["Volume-averaged cell temperature [K]"].entries - _T0,
                 "q_ah": sol["Discharge capacity [A.h]"].entries}
     h = hashlib.sha256(np.ascontiguousarray(demand_p).tobytes()).hexdigest()[:16]
     inputs = {"pack": {**pack.to_dict(), "parallel": n_p}, "cells": n_s, "dt": dt, "contact": contact,
+              "stop_ocv_v": stop_ocv_v,
               "demand": h, "demand_n": len(demand_p), "demand_dt": float(demand_t[1] - demand_t[0])}
     out, hit = _cached("flight", inputs, compute)
     out["cache_hit"] = hit
@@ -343,7 +362,8 @@ def flight(cfg: Config, pack: PybammPack, seed: int = 0, noise: bool | None = No
     k_fe = np.flatnonzero(ocv <= svt)
     true_fe = float(t[k_fe[0]]) if len(k_fe) else None
     k_eod = np.flatnonzero(ocv <= b.v_eod_per_cell)
-    hit_cutoff = float(r["v_cell"][-1]) <= CUTOFF_V + 1e-3
+    # the pack could not deliver the power: at the cut-off, or the solver gave up on the collapse
+    hit_cutoff = float(r["v_cell"][-1]) <= CUTOFF_V + 1e-3 or bool(r.get("collapsed", 0.0))
     true_eod = float(t[k_eod[0]]) if len(k_eod) else (float(t[-1]) if hit_cutoff else None)
     stop = true_fe if m.stop == "svt" else true_eod
     n = len(t) if stop is None else min(len(t), int(round((stop + m.extra_time_s) / dt)) + 1)
