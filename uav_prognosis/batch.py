@@ -31,7 +31,7 @@ from dataclasses import dataclass, field
 #: file name endings of the formats replay reads (directory search); a rosbag2 directory is one log
 LOG_SUFFIXES = (".ulg", ".bin", ".log", ".csv", ".db3", ".mcap")
 #: options of ``replay`` that change a flight's result (the rerun key)
-REPLAY_OPTIONS = ("format", "topic", "instance", "config", "capacity_ah", "cells", "chemistry", "battery",
+REPLAY_OPTIONS = ("format", "topic", "instance", "battery", "columns", "config", "capacity_ah", "cells", "chemistry",
                   "initial_soc", "svt_v_per_cell", "threshold_soc", "model", "power_profile")
 FLIGHTS_DIR = "flights"
 
@@ -143,25 +143,46 @@ def _atomic_write(path: pathlib.Path, text: str) -> None:
     os.replace(tmp, path)
 
 
-def _read_packs(path: str, opts: dict) -> tuple[list, bool]:
-    """The log's battery instances (every one unless ``instance`` is given), and whether there are several."""
+def _read(path: str, opts: dict, battery=None):
     from .logs import read_log
-    first = read_log(path, opts.get("format"), opts.get("topic"), opts.get("instance"))
+    return read_log(path, opts.get("format"), opts.get("topic"), opts.get("instance"), opts.get("columns"),
+                    opts.get("battery") if battery is None else str(battery))
+
+
+def pack_key(log):
+    """Which pack of a log with several: the ULog/DataFlash instance, the bag's pack id, else None."""
+    return log.info.get("instance", log.info.get("pack"))
+
+
+def _read_packs(path: str, opts: dict) -> tuple[list, bool]:
+    """The log's packs (every one unless ``instance``/``battery`` picks one), and whether there are several."""
+    first = _read(path, opts)
     logs = [first]
-    if opts.get("instance") is None:
-        for inst in first.info.get("instances", [])[1:]:
-            logs.append(read_log(path, opts.get("format"), opts.get("topic"), inst))
+    if opts.get("instance") is None and opts.get("battery") is None:
+        others = first.info.get("instances") or first.info.get("packs") or []
+        for key in others:
+            if key != pack_key(first):
+                logs.append(_read(path, opts, key))
     multi = len(logs) > 1
-    if multi:  # the note about the other instances is answered by replaying them all
+    if multi:  # the note about the other packs is answered by replaying them all
         for log in logs:
-            log.warnings[:] = [w for w in log.warnings if "(choose with --instance)" not in w]
+            _drop_choice_note(log)
     return logs, multi
+
+
+def _drop_choice_note(log) -> None:
+    log.warnings[:] = [w for w in log.warnings if "(choose with --" not in w]
+
+
+def _suffix(key) -> str:
+    import re
+    return "_" + re.sub(r"[^A-Za-z0-9.-]+", "_", str(key))
 
 
 def _unit_info(log, path, digest, mapping) -> dict:
     from .fleet import identity
     aircraft, pack, src = identity(log, path, digest, mapping)
-    return {"instance": log.info.get("instance"), "pack_id": pack, "aircraft_id": aircraft,
+    return {"instance": pack_key(log), "pack_id": pack, "aircraft_id": aircraft,
             "t_start": float(log.t0_s), "epoch": bool(log.t0_is_epoch)}
 
 
@@ -192,11 +213,16 @@ def _process(log, multi: bool, path: str, digest: str, opts: dict, out: str, map
                          nominal=cfg0, logbook=out_state)
         d = flight_dir(out, digest)
         d.mkdir(parents=True, exist_ok=True)
-        sfx = f"_i{unit['instance']}" if multi else ""
+        sfx = _suffix(unit["instance"]) if multi else ""
         _atomic_write(d / f"summary{sfx}.json", dumps(s) + "\n")
+        if opts.get("reports", True):
+            from .html_report import PLOTLY_JS_NAME, flight_page
+            js = "inline" if opts.get("standalone_reports") else f"../../{PLOTLY_JS_NAME}"
+            _atomic_write(d / f"report{sfx}.html", flight_page(log, cfg, run, s, js=js))
+            row["report"] = f"{FLIGHTS_DIR}/{d.name}/report{sfx}.html"
         unit.update(ok=True, row=row, health_out=out_state if out_state is not None else state)
     except Exception as e:  # noqa: BLE001 - one bad log must not stop the batch
-        unit.update(ok=False, error=(f"instance {unit['instance']}: " if multi else "") + one_line(e))
+        unit.update(ok=False, error=(f"pack {unit['instance']}: " if multi else "") + one_line(e))
     return unit
 
 
@@ -236,10 +262,9 @@ def replay_unit(path: str, digest: str, instance, multi: bool, opts: dict, out: 
     t_cpu = time.process_time()
     state = prev.get("health_out") if isinstance(prev, dict) and "health_in_digest" in prev else prev
     try:
-        from .logs import read_log
-        log = read_log(path, opts.get("format"), opts.get("topic"), instance if multi else opts.get("instance"))
+        log = _read(path, opts, instance if multi else None)
         if multi:
-            log.warnings[:] = [w for w in log.warnings if "(choose with --instance)" not in w]
+            _drop_choice_note(log)
     except Exception as e:  # noqa: BLE001
         from .logbook import state_digest
         return {"instance": instance, "ok": False, "error": one_line(e), "health_in_digest": state_digest(state),
@@ -359,6 +384,10 @@ def run_batch(inputs, out, opts: dict | None = None, workers: int | None = None,
         else:
             todo.append((str(p), digest))
     out.mkdir(parents=True, exist_ok=True)
+    reports = opts.get("reports", True)
+    if reports:
+        from .html_report import write_plotly_js
+        write_plotly_js(out)  # the flight pages refer to it
     redone: set[str] = set()
     if todo:
         bar = Bar(len(todo)) if progress else None
@@ -369,14 +398,14 @@ def run_batch(inputs, out, opts: dict | None = None, workers: int | None = None,
     res.skipped += sum(1 for d in done if d not in redone)
     res.failed.sort(key=lambda r: r["path"])
     (out / "failed.json").write_text(json.dumps(res.summary()["failed"], indent=2) + "\n")
-    write_outputs(out)
+    write_outputs(out, reports)
     res.wall_s = time.perf_counter() - t_wall
     return res
 
 
 def _order_key(u: dict):
     # flights with UNIX time first in time order, then those on their own clock, then by path
-    return (0 if u["epoch"] else 1, u["t_start"], u["path"], u["instance"] if u["instance"] is not None else -1)
+    return (0 if u["epoch"] else 1, u["t_start"], u["path"], str(u["instance"]))
 
 
 def _run(client, todo, done, res, opts, out, key, mapping, logbook, bar) -> set:
@@ -468,7 +497,7 @@ def _run(client, todo, done, res, opts, out, key, mapping, logbook, bar) -> set:
         pending[d] -= 1
         if pending[d] == 0:  # every unit of this log is back: its record
             units = [{k: v for k, v in x.items() if k != "path"} for _, x in sorted(
-                c["units"].items(), key=lambda kv: -1 if kv[0] is None else kv[0])]
+                c["units"].items(), key=lambda kv: str(kv[0]))]
             rec = _record(c["path"], d, key, units)
             if rec["ok"]:
                 write_record(out, rec)
@@ -512,10 +541,15 @@ def done_records(out) -> list[dict]:
     return recs
 
 
-def write_outputs(out) -> None:
-    """The tables over every flight done in ``out``."""
+def write_outputs(out, reports: bool = True) -> None:
+    """The tables over every flight done in ``out``, and the fleet page ``fleet.html``."""
     from .fleet import write_tables
-    write_tables(out, [u["row"] for r in done_records(out) for u in r.get("units", []) if u.get("ok")])
+    flights, packs = write_tables(out, [u["row"] for r in done_records(out) for u in r.get("units", []) if u.get("ok")])
+    if reports:
+        from .html_report import PLOTLY_JS_NAME, fleet_page, write_plotly_js
+        write_plotly_js(out)
+        links = dict(zip(flights["sha256"], flights["report"])) if "report" in flights else {}
+        _atomic_write(pathlib.Path(out) / "fleet.html", fleet_page(flights, packs, js=PLOTLY_JS_NAME, links=links))
 
 
 class _cluster:

@@ -34,7 +34,7 @@ CYCLES_WARN = 50.0
 FE_ERROR_WARN = 0.15
 #: columns of flights.parquet, in order
 FLIGHT_COLUMNS = (
-    "path", "sha256", "format", "instance", "aircraft_id", "pack_id", "identity_source", "start_utc",
+    "path", "sha256", "format", "instance", "battery", "aircraft_id", "pack_id", "identity_source", "start_utc",
     "start_s", "duration_s", "samples", "cells", "capacity_ah", "used_ah", "soc_start", "soc_end",
     "estimator", "capacity_est_ah", "capacity_std_ah", "r_int_est_ohm", "r_int_std_ohm", "soh_est",
     "r_int_cfg_ohm", "capacity_nominal_ah", "cycle_count", "n_predictions", "n_accepted", "truth_source", "truth_soc", "truth_t_s", "fe_n_scored",
@@ -208,6 +208,7 @@ def flight_row(log, cfg, run, summary: dict, *, path: str, sha256: str, mapping=
     preds = summary.get("predictions", [])
     row = {
         "path": path, "sha256": sha256, "format": log.format, "instance": log.info.get("instance"),
+        "battery": None if log.info.get("pack") is None else str(log.info.get("pack")),
         "aircraft_id": aircraft, "pack_id": pack, "identity_source": id_src, "start_utc": start_utc(log),
         "start_s": float(log.t0_s), "duration_s": log.duration_s, "samples": len(log), "cells": cfg.battery.cells,
         "capacity_ah": cfg.battery.capacity_ah, "used_ah": _integrate_ah(log.t_s, log.current_a),
@@ -339,7 +340,7 @@ def write_tables(out, rows) -> tuple:
     for c in ("instance", "samples", "cells", "n_predictions", "n_accepted", "fe_n_scored", "autopilot_n_scored"):
         flights[c] = pd.to_numeric(flights[c], errors="coerce").astype("Int64")
     if len(flights):
-        flights["start_utc"] = pd.to_datetime(flights["start_utc"], utc=True)
+        flights["start_utc"] = pd.to_datetime(flights["start_utc"], utc=True, format="ISO8601")
         flights = sort_in_time(flights).reset_index(drop=True)
     packs = pd.DataFrame(pack_rows(flights), columns=list(PACK_COLUMNS))
     for name, df in (("flights.parquet", flights), ("packs.parquet", packs)):

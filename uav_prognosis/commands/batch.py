@@ -16,7 +16,7 @@ from __future__ import annotations
 import argparse
 import sys
 
-from .replay import add_pack_args
+from .replay import add_pack_args, add_read_args
 
 
 def register(sub) -> None:
@@ -24,9 +24,7 @@ def register(sub) -> None:
                        description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     p.add_argument("inputs", nargs="+", metavar="INPUT", help="log file, directory or glob")
     p.add_argument("--out", required=True, metavar="DIR", help="output folder (per-flight results, tables)")
-    p.add_argument("--format", help="read every input as this format (default: detected per log)")
-    p.add_argument("--topic", help="rosbag2: the BatteryState topic (default: the only one)")
-    p.add_argument("--instance", type=int, metavar="N", help="ulog/dataflash: battery instance (default: first)")
+    add_read_args(p)
     add_pack_args(p)
     p.add_argument("--initial-soc", type=float, metavar="X", help="SoC at the first sample of every log "
                    "(default: first resting voltage through the OCV)")
@@ -44,6 +42,9 @@ def register(sub) -> None:
                    help="every flight starts from the pack as configured (default: a pack's health state is carried "
                         "from one flight to the next in time order; needs estimator.kind ekf_health)")
     p.add_argument("--force", action="store_true", help="redo logs already done in DIR")
+    p.add_argument("--no-reports", action="store_true", help="no HTML pages (DIR/flights/*/report.html, DIR/fleet.html)")
+    p.add_argument("--standalone-reports", action="store_true",
+                   help="plotly.js inside every flight page (about 4.8 MB each; default: one DIR/plotly.min.js)")
     p.add_argument("--json", action="store_true",
                    help='print {"flights", "failed": [{"path", "error"}], "skipped", "wall_s"} as JSON')
     p.add_argument("--no-progress", action="store_true", help="no progress bar even on a terminal")
@@ -55,11 +56,8 @@ def run(a) -> int:
     from ..cli import UserError
     if a.workers is not None and a.workers < 1:
         raise UserError(f"--workers {a.workers}: need at least 1")
-    if a.format is not None:
-        from ..logs import FORMATS
-        if a.format not in FORMATS:
-            raise UserError(f"--format {a.format!r}: allowed {', '.join(FORMATS)}")
-    res = run_batch(a.inputs, a.out, replay_options(a), workers=a.workers, scheduler=a.scheduler,
+    opts = replay_options(a) | {"reports": not a.no_reports, "standalone_reports": a.standalone_reports}
+    res = run_batch(a.inputs, a.out, opts, workers=a.workers, scheduler=a.scheduler,
                     force=a.force, packs=a.packs, logbook=not a.no_logbook, progress=not a.no_progress and not a.json and sys.stderr.isatty())
     s = res.summary()
     if a.json:

@@ -48,6 +48,11 @@ REST_MIN_A = 0.5
 def add_input_args(p) -> None:
     """INPUT and the options that say how to read it (replay, convert, fit)."""
     p.add_argument("input", metavar="INPUT", help="log file or rosbag2 directory")
+    add_read_args(p)
+
+
+def add_read_args(p) -> None:
+    """The options that say how to read a log (replay, batch, convert, fit)."""
     p.add_argument("--format", choices=FORMATS, help="input format (default: detected)")
     p.add_argument("--topic", help="rosbag2: the BatteryState topic (default: the only one)")
     p.add_argument("--instance", type=int, metavar="N", help="ulog/dataflash: battery instance (default: first)")
@@ -314,6 +319,9 @@ def write_report(out, log: BatteryLog, cfg: Config, run, s: dict, figures: bool 
         if log.temperature_c is not None:
             cols["temperature_c"] = log.temperature_c
         write_timeseries(d / "timeseries.csv", cols)
+        from ..html_report import flight_page, have_plotly
+        if have_plotly():  # the interactive post-flight page, self-contained (plotly.js inside)
+            (d / "report.html").write_text(flight_page(log, cfg, run, s), encoding="utf-8")
         if figures:
             from .. import figures as F
             bp = cfg.battery

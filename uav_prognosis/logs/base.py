@@ -52,6 +52,8 @@ class BatteryLog:
     gauge_soc: np.ndarray | None = None  # the log's own battery gauge, fraction 0..1 (NaN unknown)
     gauge_source: str | None = None  # the field it came from
     temperature_c: np.ndarray | None = None  # battery temperature [degC] (NaN unknown)
+    #: the autopilot's own remaining flight time estimate [s] (PX4 time_remaining_s; NaN unknown)
+    remaining_time_s: np.ndarray | None = None
     warnings: list[str] = field(default_factory=list)
     dropped: Counter = field(default_factory=Counter)
     info: dict = field(default_factory=dict)  # format-specific details (topic, instance, ...)
@@ -79,7 +81,7 @@ class BatteryLog:
 def finalize(t, v, i, *, fmt: str, source: str, sign: float = 1.0, valid=None,
              drop_reason: str = "bad_current", warnings=None, cell_voltage=None, gauge=None,
              gauge_source: str | None = None, temperature_c=None, owned: bool = False,
-             **meta) -> BatteryLog:
+             remaining_time_s=None, **meta) -> BatteryLog:
     """Clean raw arrays into a :class:`BatteryLog`.
 
     ``sign`` converts the file's current to discharge positive (-1 for files that
@@ -165,11 +167,12 @@ def finalize(t, v, i, *, fmt: str, source: str, sign: float = 1.0, valid=None,
             cv = cv[keep]
     g = _optional(gauge, keep, 0.0, 1.0)
     tc = _optional(temperature_c, keep, -60.0, 150.0)
+    rt = _optional(remaining_time_s, keep, 1e-3, 1e6)
     t0 = float(t[0])
     t = np.subtract(t, t0, out=t) if own_t else t - t0
     return BatteryLog(t, v, i, fmt, source, t0_s=t0, warnings=warns, dropped=dropped,
                       cell_voltage_v=cv, gauge_soc=g, gauge_source=gauge_source if g is not None else None,
-                      temperature_c=tc, **meta)
+                      temperature_c=tc, remaining_time_s=rt, **meta)
 
 
 def _optional(x, keep, lo: float, hi: float) -> np.ndarray | None:

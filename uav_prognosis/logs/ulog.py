@@ -75,6 +75,8 @@ def read_ulog(path, instance: int | None = None) -> BatteryLog:
     # remaining: PX4's own gauge 0..1 (-1 unknown); temperature [degC] (NaN unknown)
     rem = f["remaining"].astype(float) if "remaining" in f else None
     tmp = f["temperature"].astype(float) if "temperature" in f else None
+    # time_remaining_s: PX4's own remaining flight time estimate (NaN or 0 unknown)
+    trem = f["time_remaining_s"].astype(float) if "time_remaining_s" in f else None
     info = {"instance": int(d.multi_id), "instances": ids}
     # identity: the smart battery's serial_number (0 = unknown), the autopilot's sys_uuid
     if "serial_number" in f:
@@ -86,6 +88,7 @@ def read_ulog(path, instance: int | None = None) -> BatteryLog:
         info["aircraft_id"] = f"px4:{uuid}"
     log = finalize(t, v, i, fmt="ulog", source=str(path), valid=valid, drop_reason="bad_current",
                    gauge=rem, gauge_source="battery_status.remaining", temperature_c=tmp,
+                   remaining_time_s=trem,
                    warnings=warnings, cell_voltage=cell_v, cells=n_cells,
                    capacity_ah=cap_mah / 1000.0 if cap_mah else None, info=info)
     return log
