@@ -110,7 +110,43 @@ def score_flight(t, soc, var, g_t, g_soc) -> dict:
             "rise": rise, "final": float(s[-1])}
 
 
-def flight_rows(flights, chain=None) -> list[dict]:
+#: the RUL is scored to this gauge step [%] (issue 9: the flight's last 5 % step; 20 % for the Mini 2,
+#: 30 % for phantom3_2 and phantom3_5, 45 % for phantom3_1); flights shorter than RUL_MIN_S to it are not
+RUL_STEP = {"dji_mini2": 20, "phantom3_2": 30, "phantom3_5": 30, "phantom3_1": 45}
+RUL_MIN_S = 150.0
+RUL_AT = (0.25, 0.5, 0.75)
+
+
+def rul_errors(f, cfg, soc0, kind, health_in=None) -> dict | None:
+    """Relative RUL error [%] of the model predictor at 25 / 50 / 75 % of the time to the flight's
+    RUL step (the latest accepted prediction at or before each point; predictions every 10 s)."""
+    from uav_prognosis.core.battery import OCV
+    from uav_prognosis.core.metrics import gauge_step_times
+    from uav_prognosis.core.model_predictor import make_predictors
+    from uav_prognosis.core.pipeline import run_offline
+    log = f["log"]
+    steps = ({int(round(100 * g)): float(t) for t, g in zip(f["g_t"], f["g_soc"])} if f["name"] == "dji_mini2"
+             else gauge_step_times(f["g_t"], f["g_soc"]))
+    step = RUL_STEP.get(f["name"], min(steps) if steps else None)
+    t_end = steps.get(step)
+    if t_end is None or t_end < RUL_MIN_S:
+        return None
+    b = cfg.battery
+    pr = cfg.prognosis.replace(svt_v_per_cell=OCV(b).voltage(step / 100.0) / b.cells, update_period_s=10.0)
+    c = cfg.__class__(battery=b, vehicle=cfg.vehicle, mission=cfg.mission, noise=cfg.noise,
+                      estimator=cfg.estimator.replace(kind=kind), prognosis=pr)
+    run = run_offline(c, log.t_s, log.voltage_v, log.current_a, initial_soc=soc0,
+                      predictors=make_predictors(c, None, True, None), health_in=health_in)
+    preds = [p for p in run.predictions if p.extra.get("predictor") == "model" and p.accepted and p.fe_s]
+    out = {"step": step, "t_end_s": t_end}
+    for x in RUL_AT:
+        t_a = x * t_end
+        ok = [p for p in preds if p.t_s <= t_a + 1e-9]
+        out[x] = None if not ok else 100.0 * ((ok[-1].fe_s - ok[-1].t_s) - (t_end - ok[-1].t_s)) / (t_end - ok[-1].t_s)
+    return out
+
+
+def flight_rows(flights, chain=None, rul=False) -> list[dict]:
     from uav_prognosis.core.health import HealthEKF
     chain = hasattr(HealthEKF, "save_state") if chain is None else chain
     rows = []
@@ -139,6 +175,8 @@ def flight_rows(flights, chain=None) -> list[dict]:
             est, soc, var, us = run_estimator(cfg, kind, log.t_s, log.voltage_v, log.current_a, soc0)
             row[kind] = score_flight(log.t_s, soc, var, f["g_t"], f["g_soc"])
             row[kind]["us"] = us
+            if rul:
+                row[kind]["rul"] = rul_errors(f, cfg, soc0, kind)
             if kind == "ekf_health":
                 h = est.health_state()
                 row["cap_est"], row["cap_std"], row["rho"] = h.capacity_ah, h.capacity_std_ah, h.rho
@@ -147,6 +185,19 @@ def flight_rows(flights, chain=None) -> list[dict]:
             row["chained"] = sc | {"cap_est": cap}
         rows.append(row)
     return rows
+
+
+def print_rul(rows) -> None:
+    print("\nreal flights: RUL error [%] of the model predictor at 25 / 50 / 75 % of the time to the gauge step")
+    print(f"{'flight':<16} {'step':>4} {'t [s]':>6} | {'ekf + model':>20} | {'ekf_health + model':>20}")
+
+    def f(r):
+        return " ".join("   -  " if r[x] is None else f"{r[x]:+6.0f}" for x in RUL_AT)
+    for r in rows:
+        a, b = r["ekf"].get("rul"), r["ekf_health"].get("rul")
+        if a is None or b is None:
+            continue
+        print(f"{r['flight']:<16} {a['step']:>3}% {a['t_end_s']:6.0f} | {f(a):>20} | {f(b):>20}")
 
 
 def print_flights(rows) -> None:
@@ -219,6 +270,7 @@ def main(argv=None) -> int:
     p.add_argument("--scenarios-only", action="store_true")
     p.add_argument("--seeds", type=int, default=2)
     p.add_argument("--json", action="store_true")
+    p.add_argument("--no-rul", action="store_true", help="skip the RUL scoring (model predictor) of the flights")
     p.add_argument("--config", metavar="FILE", help="YAML configuration (e.g. estimator.health_* tuning)")
     p.add_argument("--p3-capacity-ah", type=float, metavar="X",
                    help="configure the Phantom 3 packs with X Ah (default: the log's learned full_mah)")
@@ -231,9 +283,11 @@ def main(argv=None) -> int:
         if not flights:
             print(f"no flights in {FLIGHTS}: skipped")
         else:
-            out["flights"] = flight_rows(flights)
+            out["flights"] = flight_rows(flights, rul=not a.no_rul)
             if not a.json:
                 print_flights(out["flights"])
+                if not a.no_rul:
+                    print_rul(out["flights"])
     if not a.flights_only:
         out["scenarios"] = scenario_rows(a.seeds)
         if not a.json:

@@ -21,7 +21,7 @@ def rows():
     flights = B.load_flights()
     if not flights:
         pytest.skip(f"real flights not present ({B.FLIGHTS}; ../shared is absent)")
-    return {r["flight"]: r for r in B.flight_rows(flights)}
+    return {r["flight"]: r for r in B.flight_rows(flights, rul=True)}
 
 
 #: where ekf_health alone loses, and why.  phantom3_0 starts under load mid-flight (seconds after
@@ -39,6 +39,25 @@ def test_never_worse_than_the_plain_ekf_on_a_real_flight(rows):
         assert b["rms"] <= a["rms"] + KNOWN_RMS_LOSS.get(name, TOL), (name, a["rms"], b["rms"])
     # and clearly better where the configured resistance is far off (the Phantom 3 packs)
     assert rows["phantom3_5"]["ekf_health"]["worst"] < 0.5 * rows["phantom3_5"]["ekf"]["worst"]
+
+
+#: RUL error points [% of the true RUL] ekf_health + model may lose against ekf + model
+RUL_TOL = 10.0
+
+
+def test_rul_never_worse_than_the_plain_ekf_on_a_real_flight(rows):
+    """The model predictor on ekf_health against it on ekf, at 25 / 50 / 75 % of the time to the
+    flight's gauge step (bench_health.rul_errors)."""
+    scored = 0
+    for name, r in rows.items():
+        a, b = r["ekf"]["rul"], r["ekf_health"]["rul"]
+        if a is None:
+            continue
+        for x in B.RUL_AT:
+            if a[x] is not None and b[x] is not None:
+                assert abs(b[x]) <= abs(a[x]) + RUL_TOL, (name, x, a[x], b[x])
+                scored += 1
+    assert scored >= 15
 
 
 def test_no_soc_rise_during_a_discharge_and_capacity_only_where_constrained(rows):
