@@ -58,6 +58,17 @@ class OCV:
         sl = s if s > SOC_LOG_FLOOR else SOC_LOG_FLOOR
         return acc + self._ln * (math.log(sl) + 1.0)
 
+    def voltage_slope(self, soc: float) -> tuple[float, float]:
+        """(V_OCV, dV_OCV/dSoC) in one Horner pass (the filters need both at every update)."""
+        s = 0.0 if soc < 0.0 else (1.0 if soc > 1.0 else soc)
+        p = d = 0.0
+        for c in self._c:
+            d = d * s + p
+            p = p * s + c
+        sl = s if s > SOC_LOG_FLOOR else SOC_LOG_FLOOR
+        lg = math.log(sl)
+        return p + self._ln * s * lg, d + self._ln * (lg + 1.0)
+
     def voltage_array(self, soc) -> np.ndarray:
         s = np.clip(np.asarray(soc, dtype=float), 0.0, 1.0)
         v = np.polyval(self._c, s)

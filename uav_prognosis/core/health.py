@@ -197,7 +197,7 @@ class HealthEKF(_Base):
     def _ocv(self, s: float) -> tuple[float, float]:
         """OCV and its slope; linear extension above full charge."""
         if s <= 1.0:
-            return self.ocv.voltage(s), self.ocv.slope(s)
+            return self.ocv.voltage_slope(s)
         return self._v1 + self._slope1 * (s - 1.0), self._slope1
 
     def correct(self, v: float, i: float, r: float | None = None, var_i: float = 0.0,
@@ -257,21 +257,26 @@ class HealthEKF(_Base):
                 kap += comp * p23
         # P - K S K^T = P - u u^T / S (symmetric by construction, as in BatteryEKF)
         iS = 1.0 / S
-        self.p00 = max(p00 - u0 * u0 * iS, 1e-14)
+        x = p00 - u0 * u0 * iS
+        self.p00 = x if x > 1e-14 else 1e-14
         self.p01 = p01 - u0 * u1 * iS
         self.p02 = p02 - u0 * u2 * iS
         self.p03 = p03 - u0 * u3 * iS
-        self.p11 = max(p11 - u1 * u1 * iS, 1e-14)
+        x = p11 - u1 * u1 * iS
+        self.p11 = x if x > 1e-14 else 1e-14
         self.p12 = p12 - u1 * u2 * iS
         self.p13 = p13 - u1 * u3 * iS
         # a parameter the data do not constrain yet is a "consider" state (Schmidt-Kalman): its
         # estimate and variance stay, its cross-covariances update, so the SoC's variance keeps
         # the parameter's uncertainty
         if free_rho:
-            self.p22 = max(p22 - u2 * u2 * iS, 1e-14)
-        self.p23 = p23 - u2 * u3 * iS if (free_rho or free_kappa) else p23
+            x = p22 - u2 * u2 * iS
+            self.p22 = x if x > 1e-14 else 1e-14
+        if free_rho or free_kappa:
+            self.p23 = p23 - u2 * u3 * iS
         if free_kappa:
-            self.p33 = max(p33 - u3 * u3 * iS, 1e-14)
+            x = p33 - u3 * u3 * iS
+            self.p33 = x if x > 1e-14 else 1e-14
         # The internal SoC may pass 1 a little (the OCV is extended linearly there; the
         # reported SoC is clamped).  Clamping the state at 1 would bias the health states: a
         # full pack sits at the bound, noise pushes the update above it half the time, and each
@@ -388,7 +393,7 @@ class HealthEKF(_Base):
             self.rho_free = True
         self._i_prev = i_m
         if not self.kappa_free:
-            c0 = abs(self._ocv(self.s)[1])
+            c0 = abs(self.ocv.slope(self.s) if self.s <= 1.0 else self._slope1)
             sig = self._k_sig = max(self._k_sig, c0 * abs(q_m - self._q_kappa0) / self.capacity_as)
             if sig > 0.0 and (self._k_err / sig) ** 2 <= self.p33:
                 self.kappa_free = True
