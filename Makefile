@@ -14,14 +14,16 @@ export MPLBACKEND := Agg
 $(STAMP): setup.py setup.cfg package.xml
 	test -x $(PY) || $(PYTHON) -m venv $(VENV)
 	$(PY) -m pip install -q --disable-pip-version-check --upgrade pip 'setuptools<80' wheel
-	$(PY) -m pip install -q --disable-pip-version-check -e '.[ros,logs,fleet,pybamm,test,msgs]'
+	$(PY) -m pip install -q --disable-pip-version-check -e '.[ros,logs,fleet,pybamm,test,msgs,cli]'
+	# ros2 launch/run/topic from ../shared/vendor/ros2-jazzy (copied to build/ros2cli, pip-installed)
+	$(PY) scripts/install_ros2_cli.py
 	touch $(STAMP)
 
 install: $(STAMP)
 
-# px4_msgs (PX4's BatteryStatus.msg from ../shared) and uav_prognosis_msgs, colcon from the wheels, into build/msgs
+# px4_msgs (PX4 BatteryStatus.msg from ../shared), uav_prognosis_msgs, composition_interfaces: colcon from the wheels, into build/msgs (the tests build them too)
 msgs: $(STAMP)
-	$(PY) scripts/build_msgs.py px4_msgs uav_prognosis_msgs
+	$(PY) scripts/build_msgs.py px4_msgs uav_prognosis_msgs composition_interfaces
 
 demo: $(STAMP)
 	$(VENV)/bin/uav-prognosis demo --out out/demo

@@ -58,6 +58,11 @@ setup(
             "ros-jazzy-foonathan-memory-vendor", "ros-jazzy-rcutils", "ros-jazzy-rcpputils", "ros-jazzy-rmw",
             "ros-jazzy-type-description-interfaces", "ros-jazzy-service-msgs",
         ],
+        # ros2 launch/run/topic from the Jazzy sources (scripts/install_ros2_cli.py installs those)
+        "cli": [
+            "osrf-pycommon", "argcomplete", "psutil", "netifaces", "lark", "pyyaml", "importlib-metadata",
+            "packaging", "ros-jazzy-lifecycle-msgs", "ros-jazzy-rcl-interfaces", "ros-jazzy-ament-index-python",
+        ],
         # log formats and bags
         "logs": ["rosbags", "pyulog", "pymavlink", "mcap", "mcap-ros2-support"],
         # --truth pybamm: a PyBaMM electrochemical pack instead of the built-in simulator

@@ -4,12 +4,13 @@
 # (the value below). The same ranges are in the node's ParameterDescriptors, so a
 # bad value is refused at start-up and at run time with the reason.
 #   ros2 run uav_prognosis battery_estimator --ros-args --params-file config/battery_estimator.yaml
+# Keyed /** (any node name, any namespace): it still applies under -r __ns:=/uav1 or a renamed node.
 # Generated from uav_prognosis/nodes/params.py: python -m uav_prognosis.nodes.params --write
 #
 # battery.* is the model the estimator believes (not the simulated truth).
 # Any parameter may change at run time: the estimator is rebuilt carrying its state
 # (estimator.initial_soc then applies at the next restart: a jump back in time).
-battery_estimator:
+/**:
   ros__parameters:
     battery:
       # cells in series (paper: 4S); unit: -; range: [1, 24]; default: 4

@@ -4,13 +4,14 @@
 # (the value below). The same ranges are in the node's ParameterDescriptors, so a
 # bad value is refused at start-up and at run time with the reason.
 #   ros2 run uav_prognosis prognosis --ros-args --params-file config/prognosis.yaml
+# Keyed /** (any node name, any namespace): it still applies under -r __ns:=/uav1 or a renamed node.
 # Generated from uav_prognosis/nodes/params.py: python -m uav_prognosis.nodes.params --write
 #
 # battery.* maps the SVT and end of discharge (volts per cell) to SoC through the OCV.
 # prognosis.polynomial_order is published on flight_endurance / remaining_mission_time;
 # prognosis.additional_orders only on ~/prediction. Changes at run time keep the fit
 # when its inputs (order, initial delay) are unchanged, otherwise it restarts.
-prognosis:
+/**:
   ros__parameters:
     battery:
       # cells in series (paper: 4S); unit: -; range: [1, 24]; default: 4

@@ -4,12 +4,13 @@
 # (the value below). The same ranges are in the node's ParameterDescriptors, so a
 # bad value is refused at start-up and at run time with the reason.
 #   ros2 run uav_prognosis sim_propulsion --ros-args --params-file config/sim_propulsion.yaml
+# Keyed /** (any node name, any namespace): it still applies under -r __ns:=/uav1 or a renamed node.
 # Generated from uav_prognosis/nodes/params.py: python -m uav_prognosis.nodes.params --write
 #
 # The mission (core: uav_prognosis.core.mission.simulate_mission) is computed at start-up
 # from the battery/vehicle/mission/noise/truth parameters and the seed, then published
 # sample by sample: the same seed gives the same samples as `uav-prognosis simulate`.
-sim_propulsion:
+/**:
   ros__parameters:
     battery:
       # cells in series (paper: 4S); unit: -; range: [1, 24]; default: 4; read-only at run time

@@ -1,12 +1,14 @@
 #!/usr/bin/env python3
 """Build ROS 2 message packages with colcon from the ``ros-jazzy-*`` PyPI wheels (no ROS install).
 
-    python scripts/build_msgs.py [--out build/msgs] [px4_msgs] [uav_prognosis_msgs]
+    python scripts/build_msgs.py [--out build/msgs] [px4_msgs] [uav_prognosis_msgs] [composition_interfaces]
 
 * ``px4_msgs``: PX4's message definitions (``../shared/data/px4/px4_msgs/msg/*.msg``, BSD-3;
   ``$PX4_MSGS_DIR`` overrides) come without a build description, so a minimal
   ``package.xml``/``CMakeLists.txt`` is written next to a copy of them.
 * ``uav_prognosis_msgs``: this repository's interface package (``uav_prognosis_msgs/``).
+* ``composition_interfaces``: the services ``launch_ros`` imports (``ros2 launch``), from
+  ``../shared/vendor/ros2-jazzy/`` (``$ROS2_VENDOR_DIR``).
 
 The sources are copied into ``OUT/src`` (the shared data is read-only), built with
 ``colcon build --merge-install`` into ``OUT/install``, and the build is reused while the
@@ -81,7 +83,15 @@ def px4_source() -> pathlib.Path:
     return pathlib.Path(env) if env else ROOT.parent / "shared" / "data" / "px4" / "px4_msgs"
 
 
-SOURCES = {"px4_msgs": px4_source, "uav_prognosis_msgs": lambda: ROOT / "uav_prognosis_msgs"}
+def vendor_source(name: str) -> pathlib.Path:
+    env = os.environ.get("ROS2_VENDOR_DIR")
+    return (pathlib.Path(env) if env else ROOT.parent / "shared" / "vendor" / "ros2-jazzy") / name
+
+
+SOURCES = {"px4_msgs": px4_source, "uav_prognosis_msgs": lambda: ROOT / "uav_prognosis_msgs",
+           # launch_ros imports its services (ros2 launch); from ../shared/vendor/ros2-jazzy
+           "composition_interfaces": lambda: vendor_source("composition_interfaces")}
+ALL = tuple(SOURCES)
 
 
 def missing_tools() -> list[str]:

@@ -94,7 +94,8 @@ def _build_msgs_module():
 
 @pytest.fixture(scope="session")
 def msg_packages():
-    """Builds the message packages (px4_msgs, uav_prognosis_msgs) once per session, in one colcon run.
+    """Builds the message packages (px4_msgs, uav_prognosis_msgs, composition_interfaces) once per session,
+    in one colcon run.
 
     Cached in build/msgs while the sources are unchanged.  ``msg_packages()`` returns the install
     prefix with the packages importable in this process; it skips only when the build tools are
@@ -108,10 +109,37 @@ def msg_packages():
             missing = mod.missing_tools()
             if missing:
                 pytest.skip("cannot build ROS message packages here, missing: " + ", ".join(missing))
-            install = mod.build(("px4_msgs", "uav_prognosis_msgs"), out=mod.DEFAULT_OUT)
+            install = mod.build(mod.ALL, out=mod.DEFAULT_OUT)
             mod.load_in_process(install)
             built["install"] = install
         return built["install"]
 
     get.env_for = mod.env_for
     return get
+
+
+@pytest.fixture(scope="session")
+def colcon_workspace(tmp_path_factory):
+    """``colcon build`` of this package in a fresh workspace (sources copied: the checkout stays clean)."""
+    import pathlib
+    import shutil
+    import subprocess
+    import sys
+    root = pathlib.Path(__file__).resolve().parents[1]
+    colcon = pathlib.Path(sys.executable).parent / "colcon"
+    if not colcon.exists():
+        pytest.skip("colcon is not installed in this environment (pip install '.[test]')")
+    ws = tmp_path_factory.mktemp("colcon_ws")
+    src = ws / "src" / "uav_prognosis"
+    src.mkdir(parents=True)
+    for f in ("setup.py", "setup.cfg", "package.xml", "README.md"):
+        if (root / f).exists():
+            shutil.copy2(root / f, src / f)
+    ignore = shutil.ignore_patterns("__pycache__", "*.pyc", "*.egg-info")
+    for d in ("resource", "uav_prognosis", "config", "launch"):
+        shutil.copytree(root / d, src / d, ignore=ignore)
+    env = dict(os.environ, PATH=f"{colcon.parent}{os.pathsep}{os.environ.get('PATH', '')}")
+    r = subprocess.run([str(colcon), "build", "--base-paths", "src", "--event-handlers", "console_direct+"],
+                       cwd=ws, env=env, capture_output=True, text=True, timeout=300)
+    assert r.returncode == 0, r.stdout[-3000:] + r.stderr[-3000:]
+    return ws

@@ -23,21 +23,9 @@ pytestmark = pytest.mark.skipif(not COLCON.exists(), reason="colcon is not insta
 
 
 @pytest.fixture(scope="module")
-def workspace(tmp_path_factory):
-    ws = tmp_path_factory.mktemp("colcon_ws")
-    src = ws / "src" / "uav_prognosis"
-    src.mkdir(parents=True)
-    for f in ("setup.py", "setup.cfg", "package.xml", "README.md"):
-        if (ROOT / f).exists():
-            shutil.copy2(ROOT / f, src / f)
-    ignore = shutil.ignore_patterns("__pycache__", "*.pyc", "*.egg-info")
-    for d in ("resource", "uav_prognosis", "config", "launch"):
-        shutil.copytree(ROOT / d, src / d, ignore=ignore)
-    env = dict(os.environ, PATH=f"{COLCON.parent}{os.pathsep}{os.environ.get('PATH', '')}")
-    r = subprocess.run([str(COLCON), "build", "--base-paths", "src", "--event-handlers", "console_direct+"],
-                       cwd=ws, env=env, capture_output=True, text=True, timeout=300)
-    assert r.returncode == 0, r.stdout[-3000:] + r.stderr[-3000:]
-    return ws
+def workspace(colcon_workspace):
+    """The package built with colcon (conftest: once per session, shared with the launch tests)."""
+    return colcon_workspace
 
 
 def _install_env(ws: pathlib.Path, domain: int) -> dict:

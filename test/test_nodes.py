@@ -367,16 +367,20 @@ def test_node_yaml_files_match_the_descriptors():
             f"config/{name}.yaml is out of date: run  python -m uav_prognosis.nodes.params --write")
 
 
-def test_params_file_loads_into_the_node(ros, tmp_path):
+@pytest.mark.parametrize("ns", [None, "/uav1"])
+def test_params_file_loads_into_the_node(ros, tmp_path, ns):
+    """config/<node>.yaml is keyed /**: it applies under -r __ns:=/uav1 too."""
     import yaml
     d = yaml.safe_load((node_params.CONFIG_DIR / "prognosis.yaml").read_text())
-    d["prognosis"]["ros__parameters"]["prognosis"]["r2_min"] = 0.95
+    d["/**"]["ros__parameters"]["prognosis"]["r2_min"] = 0.95
     f = tmp_path / "p.yaml"
     f.write_text(yaml.safe_dump(d))
     ctx = rclpy.Context()
-    rclpy.init(context=ctx, domain_id=ros.domain_id, args=["x", "--ros-args", "--params-file", str(f)])
+    remap = ["-r", f"__ns:={ns}"] if ns else []
+    rclpy.init(context=ctx, domain_id=ros.domain_id, args=["x", "--ros-args", "--params-file", str(f), *remap])
     try:
         node = PrognosisNode(context=ctx, start_parameter_services=False)
+        assert node.get_namespace() == (ns or "/")
         assert node.get_parameter("prognosis.r2_min").value == 0.95
         assert node.logic.cfg.prognosis.r2_min == 0.95
         desc = node.describe_parameter("battery.capacity_ah")

@@ -196,7 +196,10 @@ def run_node(cls, argv: list[str] | None = None) -> int:
         print(f"error: {cls.INFO.name}: {e}", file=sys.stderr)
         return 2
     finally:
-        if node is not None:
-            node.destroy_node()
-        rclpy.try_shutdown()
+        try:
+            if node is not None:
+                node.destroy_node()
+            rclpy.try_shutdown()
+        except KeyboardInterrupt:  # a second Ctrl-C (or launch's SIGINT after ours) while shutting down
+            pass
     return 0

@@ -190,10 +190,11 @@ def yaml_text(node_name: str, title: str, specs: list[ParamSpec], header: str = 
              "# (the value below). The same ranges are in the node's ParameterDescriptors, so a",
              "# bad value is refused at start-up and at run time with the reason.",
              f"#   ros2 run uav_prognosis {node_name} --ros-args --params-file config/{node_name}.yaml",
+             "# Keyed /** (any node name, any namespace): it still applies under -r __ns:=/uav1 or a renamed node.",
              "# Generated from uav_prognosis/nodes/params.py: python -m uav_prognosis.nodes.params --write"]
     if header:
         lines += ["#"] + [f"# {h}" if h else "#" for h in header.splitlines()]
-    lines += [f"{node_name}:", "  ros__parameters:"]
+    lines += ["/**:", "  ros__parameters:"]
     groups: dict[str, list[ParamSpec]] = {}
     for s in specs:
         sec, dot, key = s.name.rpartition(".")

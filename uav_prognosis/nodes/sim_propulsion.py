@@ -27,6 +27,8 @@ from std_msgs.msg import Float64, String
 
 from .. import ros_conversions as conv
 from ..core.mission import Truth, simulate_mission
+from ..logs.autopilot import TOPICS as AP_TOPICS
+from ..logs.autopilot import autopilot_records
 from .base import AdapterNode, best_effort_qos, latched_qos, reliable_qos, run_node
 from .params import config_from_values
 from .specs import NODES
@@ -49,7 +51,23 @@ class SimPropulsionNode(AdapterNode):
         self.get_logger().info(f"mission simulated: {len(m)} samples over {m.t_s[-1]:.1f} s, "
                                f"true FE {m.true_fe_s} s ({time.perf_counter() - t_wall:.1f} s)")
         origin = conv.s_to_ns(v["start_stamp_s"]) if v["start_stamp_s"] > 0 else time.time_ns()
-        self.stamps_ns = [origin + conv.s_to_ns(t) for t in m.t_s.tolist()]
+        self.stamps_ns = [origin + conv.s_to_ns(t) for t in m.t_s.tolist()]  # simulation time (pacing, /clock)
+        self.style = v["output_style"]
+        self.groups = None  # output_style: the messages of each sample as that autopilot publishes them
+        if self.style != "battery_state":
+            recs = autopilot_records(m.t_s, m.voltage_v, m.current_a, self.style, receive_t0_ns=origin,
+                                     cells=cfg.battery.cells, capacity_ah=cfg.battery.capacity_ah)
+            self.pre = [conv.record_to_msg(r) for r in recs if r.clean_index is None]
+            self.groups = [[] for _ in range(len(m))]
+            self.ack_ns = [0] * len(m)  # the stamp the estimator gives each sample's estimate
+            for r in recs:
+                if r.clean_index is not None:
+                    self.groups[r.clean_index].append(conv.record_to_msg(r))
+                    if len(self.groups[r.clean_index]) == 1:
+                        f = r.fields
+                        self.ack_ns[r.clean_index] = f["timestamp"] * 1000 if "timestamp" in f else f["stamp_ns"]
+        else:
+            self.ack_ns = self.stamps_ns
         self._v, self._i, self._soc = m.voltage_v.tolist(), m.current_a.tolist(), m.soc_true.tolist()
         self.n = len(m)
         self.k = 0  # next sample to publish
@@ -58,7 +76,11 @@ class SimPropulsionNode(AdapterNode):
         self._pacer = False  # pace_topic has a publisher: acknowledgements pace the simulation
         self.frame_id = v["frame_id"]
         depth = v["qos_depth"]
-        self.pub_battery = self.create_publisher(BatteryState, "battery_state", reliable_qos(depth))
+        if self.groups is None:
+            self.pub_battery = self.create_publisher(BatteryState, "battery_state", reliable_qos(depth))
+        else:  # the autopilot's topic (relative: namespaced with the vehicle) and type
+            mtype = conv.px4_battery_status_type() if self.style.startswith("px4") else BatteryState
+            self.pub_battery = self.create_publisher(mtype, AP_TOPICS[self.style].lstrip("/"), best_effort_qos(depth))
         self.pub_true_soc = self.create_publisher(Float64, "~/true_soc", reliable_qos(depth))
         self.pub_true_fe = self.create_publisher(Float64, "~/true_fe", latched_qos(1))
         self.pub_status = self.create_publisher(String, "~/mission_status", latched_qos(1))
@@ -146,11 +168,11 @@ class SimPropulsionNode(AdapterNode):
         if self.rtf > 0:
             due = limit = bisect.bisect_right(self.stamps_ns, self.t_sim0_ns + int((now - self.wall0) * self.rtf * 1e9))
         if self._pacer:
-            acked = bisect.bisect_right(self.stamps_ns, self.acked_ns)
+            acked = bisect.bisect_right(self.ack_ns, self.acked_ns)
             if self.k - acked >= self.max_in_flight and now - self.last_progress > self.pace_timeout_s:
                 self.warn("pace_timeout", f"no acknowledgement on {self._pace_fqn()} for {self.pace_timeout_s:g} s: "
                                           "going on without it")
-                self.acked_ns = self.stamps_ns[self.k - 1]
+                self.acked_ns = self.ack_ns[self.k - 1]
                 self.last_progress = now
                 acked = self.k
             limit = min(limit, acked + self.max_in_flight)
@@ -161,9 +183,17 @@ class SimPropulsionNode(AdapterNode):
             self.warn("behind", f"the graph does not keep up with real_time_factor {self.rtf:g}: "
                                 "the simulation runs slower (no sample is dropped)")
         cells, fid, cap = self.cfg.battery.cells, self.frame_id, self.cfg.battery.capacity_ah
+        if self.groups is not None and self.k == 0 and limit > 0:
+            for msg in self.pre:  # the autopilot's "unknown" messages before its first measurement
+                self.pub_battery.publish(msg)
         while self.k < limit:
             k = self.k
-            self.pub_battery.publish(conv.sim_battery_state(self.stamps_ns[k], self._v[k], self._i[k], cells, fid, cap))
+            if self.groups is None:
+                self.pub_battery.publish(conv.sim_battery_state(self.stamps_ns[k], self._v[k], self._i[k], cells, fid,
+                                                                cap))
+            else:
+                for msg in self.groups[k]:
+                    self.pub_battery.publish(msg)
             self.pub_true_soc.publish(Float64(data=self._soc[k]))
             self.k = k + 1
         if self.k >= self.n and self.state == RUNNING:

@@ -57,6 +57,11 @@ def sim_propulsion_specs() -> list[ParamSpec]:
         ParamSpec("clock_period_s", 0.01, "double", "s", 0.001, 1.0,
                   doc="wall-clock period of the publishing loop and of /clock"),
         ParamSpec("frame_id", "battery", "string", read_only=ro, doc="header.frame_id of battery_state"),
+        ParamSpec("output_style", "battery_state", "string", read_only=ro,
+                  choices=("battery_state", "px4", "px4_v1", "mavros", "ardupilot"),
+                  doc="publish as that autopilot does instead of battery_state: topic (fmu/out/battery_status[_v1], "
+                      "mavros/battery, ap/battery), type, stamps, 'unknown' messages first, a second pack "
+                      "interleaved, ArduPilot's clock switch (logs/autopilot.py)"),
         ParamSpec("start_stamp_s", 0.0, "double", "s", 0.0, 4.0e9, read_only=ro,
                   doc="stamp of the first sample (seconds since the epoch); 0 = the wall clock at start"),
         ParamSpec("pace_topic", "battery_estimate", "string", read_only=ro,
