@@ -116,6 +116,8 @@
     clock_period_s: 0.01
     # header.frame_id of battery_state; unit: -; default: "battery"; read-only at run time
     frame_id: "battery"
+    # publish as that autopilot does instead of battery_state: topic (fmu/out/battery_status[_v1], mavros/battery, ap/battery), type, stamps, 'unknown' messages first, a second pack interleaved, ArduPilot's clock switch (logs/autopilot.py); unit: -; range: one of 'battery_state', 'px4', 'px4_v1', 'mavros', 'ardupilot'; default: "battery_state"; read-only at run time
+    output_style: "battery_state"
     # stamp of the first sample (seconds since the epoch); 0 = the wall clock at start; unit: s; range: [0.0, 4000000000.0]; default: 0.0; read-only at run time
     start_stamp_s: 0.0
     # BatteryState topic whose stamps acknowledge published samples (used while it has a publisher); '' = no pacing; unit: -; default: "battery_estimate"; read-only at run time
