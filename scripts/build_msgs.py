@@ -207,6 +207,11 @@ def load_in_process(install: pathlib.Path) -> None:
     site = next(iter(sorted((install / "lib").glob("python3*/site-packages"))))
     if str(site) not in sys.path:
         sys.path.insert(0, str(site))
+    import importlib
+    for name in [n for n in sys.modules if n.split(".")[0] in SOURCES]:
+        if getattr(sys.modules[name], "__file__", None) is None:  # a source folder seen as a namespace package
+            del sys.modules[name]
+    importlib.invalidate_caches()
     lib = str(install / "lib")
     if lib not in os.environ.get("LD_LIBRARY_PATH", "").split(os.pathsep):
         os.environ["LD_LIBRARY_PATH"] = os.pathsep.join(filter(None, [lib, os.environ.get("LD_LIBRARY_PATH")]))

@@ -365,9 +365,15 @@ def typed_types():
 
     Imported only here and only when asked: the package runs without it (JSON topics only).
     """
+    import sys
     try:
         from uav_prognosis_msgs.msg import Health, Prediction, PrognosisEvent
     except ImportError:
+        # the source folder uav_prognosis_msgs/ of a checkout on sys.path imports as an empty
+        # namespace package: forget it, so a built copy added later is found
+        for name in [n for n in sys.modules if n == "uav_prognosis_msgs" or n.startswith("uav_prognosis_msgs.")]:
+            if getattr(sys.modules[name], "__file__", None) is None:
+                del sys.modules[name]
         return None
     return Prediction, PrognosisEvent, Health
 
