@@ -80,8 +80,15 @@ def pack_config(log: BatteryLog, **opts):
 
 
 # -- scoring -----------------------------------------------------------------------------------
+def _plain(est):
+    """Eq. 14's plain EKF: with the resistance learned in flight switched off where that exists."""
+    return est.replace(adapt_resistance=False) if hasattr(est, "adapt_resistance") else est
+
+
 def run_estimator(cfg, kind, t, v, i, soc0, health_in=None):
-    est = make_estimator(cfg.battery, cfg.estimator, kind, soc0)
+    """kind "ekf" is eq. 14's plain EKF; "ekf_default" the configured ekf (it may learn R)."""
+    e = _plain(cfg.estimator) if kind == "ekf" else cfg.estimator
+    est = make_estimator(cfg.battery, e, "ekf" if kind == "ekf_default" else kind, soc0)
     if health_in is not None:
         est.load_state(health_in)
     n = len(t)
@@ -135,6 +142,9 @@ def rul_errors(f, cfg, soc0, kind, health_in=None) -> dict | None:
     pr = cfg.prognosis.replace(svt_v_per_cell=OCV(b).voltage(step / 100.0) / b.cells, update_period_s=10.0)
     c = cfg.__class__(battery=b, vehicle=cfg.vehicle, mission=cfg.mission, noise=cfg.noise,
                       estimator=cfg.estimator.replace(kind=kind), prognosis=pr)
+    if kind == "ekf":
+        c = c.__class__(**{**{k: getattr(c, k) for k in ("battery", "vehicle", "mission", "noise", "prognosis")},
+                           "estimator": _plain(c.estimator)})
     run = run_offline(c, log.t_s, log.voltage_v, log.current_a, initial_soc=soc0,
                       predictors=make_predictors(c, None, True, None), health_in=health_in)
     preds = [p for p in run.predictions if p.extra.get("predictor") == "model" and p.accepted and p.fe_s]
@@ -171,11 +181,12 @@ def flight_rows(flights, chain=None, rul=False) -> list[dict]:
         cfg, soc0 = pack_config(log, **f["opts"])
         row = {"flight": f["name"], "cap_cfg": cfg.battery.capacity_total_ah, "full_ah": f["full_ah"],
                "samples": len(log), "soc0": soc0}
-        for kind in ("ekf", "ekf_health"):
+        kinds = ("ekf", "ekf_health") + (("ekf_default",) if _plain(cfg.estimator) != cfg.estimator else ())
+        for kind in kinds:
             est, soc, var, us = run_estimator(cfg, kind, log.t_s, log.voltage_v, log.current_a, soc0)
             row[kind] = score_flight(log.t_s, soc, var, f["g_t"], f["g_soc"])
             row[kind]["us"] = us
-            if rul:
+            if rul and kind != "ekf_default":
                 row[kind]["rul"] = rul_errors(f, cfg, soc0, kind)
             if kind == "ekf_health":
                 h = est.health_state()
@@ -201,7 +212,7 @@ def print_rul(rows) -> None:
 
 
 def print_flights(rows) -> None:
-    print("real flights: SoC - gauge (worst / RMS), share of gauge rows within +-2 sigma (+1 % gauge step), "
+    print("real flights (ekf: eq. 14's plain EKF): SoC - gauge (worst / RMS), share of gauge rows within +-2 sigma (+1 % gauge step), "
           "largest SoC rise; ekf_health capacity vs the gauge's learned capacity")
     print(f"{'flight':<16} {'ekf worst/rms':>14} {'cov':>5} {'rise':>5} | {'health worst/rms':>16} {'cov':>5} "
           f"{'rise':>5} | {'cap est':>8} {'+-1sd':>6} {'gauge':>6} {'err%':>6} | {'chained w/rms, cap':>20}")
@@ -211,6 +222,8 @@ def print_flights(rows) -> None:
         err = f"{100 * (r['cap_est'] / full - 1):+6.1f}" if full else "     -"
         ch = r.get("chained")
         chs = f"{ch['worst']:.3f}/{ch['rms']:.3f} {ch['cap_est']:.3f}" if ch else ""
+        d = r.get("ekf_default")
+        chs += f" | default ekf {d['worst']:.3f}/{d['rms']:.3f}" if d else ""
         print(f"{r['flight']:<16} {a['worst']:6.3f}/{a['rms']:.3f} {a['cov']:5.2f} {a['rise']:5.3f} | "
               f"{b['worst']:8.3f}/{b['rms']:.3f} {b['cov']:5.2f} {b['rise']:5.3f} | {r['cap_est']:8.3f} "
               f"{r['cap_std']:6.3f} {full or 0:6.3f} {err} | {chs:>20}")
