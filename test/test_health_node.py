@@ -61,3 +61,24 @@ def test_health_state_file_carries_the_pack_from_one_run_to_the_next(ros, tmp_pa
     assert health2[0]["capacity_ah"] == pytest.approx(d["capacity_ah"], rel=0.02)
     assert abs(health2[0]["soh"] - 0.85) < 0.04 and abs(health2[0]["r_scale"] - 1.3) < 0.05
     assert est2.logic.estimator.carried_soc
+
+
+def test_runtime_parameter_change_keeps_the_health_state(ros):
+    """Issue 8's bug through the real node: ekf_health on an aged pack, a battery_estimator parameter
+    changed at run time (ignore_present): SoH and resistance scale stay, the SoC goes on (not 1.00 /
+    1.00 / a reset SoC), and ~/health after the change continues from before it."""
+    cfg = Config().with_overrides({"mission": {"sample_rate_hz": 2.0}})
+    m = simulate_mission(cfg, Truth(soh=0.85, resistance_scale=1.3), seed=5)
+    n = int(len(m) * 0.5)
+    params = {"estimator.kind": "ekf_health", "battery.ocv_error_v": 0.005}
+    est, health = _fly(ros, params, m.t_s[:n], m.voltage_v[:n], m.current_a[:n], T0_NS)
+    assert ros.spin_until(lambda: len(health) >= 1)
+    before = est.logic.estimator.state()["values"]
+    h_before = est.logic.estimator.health_state()
+    assert abs(h_before.soh - 0.85) < 0.04 and abs(h_before.rho - 1.3) < 0.05
+    r = est.set_parameters([Parameter("ignore_present", value=True)])
+    assert all(x.successful for x in r) and est.logic.settings.ignore_present
+    after = est.logic.estimator.state()["values"]
+    assert after == before  # the whole state: SoC, V_d, rho, kappa, covariance, gates, block sums
+    h = est.logic.estimator.health_state()
+    assert (h.soh, h.rho, h.soc) == (h_before.soh, h_before.rho, h_before.soc)
