@@ -20,6 +20,7 @@ from __future__ import annotations
 
 import argparse
 import json
+import math
 import pathlib
 import sys
 import time
@@ -277,6 +278,31 @@ def print_scenarios(rows, seeds) -> None:
               f"{r['soh_est']:7.3f} {r['true_soh'] or 1.0:5.2f}")
 
 
+def cpu_rows() -> list[dict]:
+    """CPU [us] per sample (process time, best of 3) of ekf and ekf_health on the nominal mission
+    at 100, 10 and 1 Hz (at 1 Hz every sample is an ekf_health filter step)."""
+    from uav_prognosis.core.mission import Truth, simulate_mission
+    cfg = load_config(CONFIG)
+    m = simulate_mission(cfg, Truth(), seed=0)
+    rows = []
+    for step, hz in ((1, 100), (10, 10), (100, 1)):
+        t, v, i = (np.asarray(a)[::step].tolist() for a in (m.t_s, m.voltage_v, m.current_a))
+        row = {"rate_hz": hz}
+        for kind in ("ekf", "ekf_health"):
+            best = math.inf
+            for _ in range(3):
+                est = make_estimator(cfg.battery, _plain(cfg.estimator) if kind == "ekf" else cfg.estimator,
+                                     kind)
+                upd = est.update
+                c0 = time.process_time()
+                for a, b, c in zip(t, v, i):
+                    upd(a, b, c)
+                best = min(best, (time.process_time() - c0) / len(t) * 1e6)
+            row[kind] = best
+        rows.append(row)
+    return rows
+
+
 def main(argv=None) -> int:
     p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     p.add_argument("--flights-only", action="store_true")
@@ -305,6 +331,10 @@ def main(argv=None) -> int:
         out["scenarios"] = scenario_rows(a.seeds)
         if not a.json:
             print_scenarios(out["scenarios"], a.seeds)
+    out["cpu_us_per_sample"] = cpu_rows()
+    if not a.json:
+        print("\nCPU us per sample (process time, best of 3; nominal mission): " + ", ".join(
+            f"{r['rate_hz']} Hz ekf {r['ekf']:.1f} / ekf_health {r['ekf_health']:.1f}" for r in out["cpu_us_per_sample"]))
     if a.json:
         print(json.dumps(out, indent=1))
     return 0
