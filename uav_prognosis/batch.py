@@ -186,31 +186,48 @@ def _unit_info(log, path, digest, mapping) -> dict:
             "t_start": float(log.t0_s), "epoch": bool(log.t0_is_epoch)}
 
 
-def _process(log, multi: bool, path: str, digest: str, opts: dict, out: str, mapping, state) -> dict:
-    """Replay one pack of one log from the pack's health state ``state``; write its files; its unit result."""
+def _process(log, multi: bool, path: str, digest: str, opts: dict, out: str, mapping, state,
+             logbook: bool = False) -> dict:
+    """Replay one pack of one log; write its files; its unit result.
+
+    With ``logbook`` (a pack with an identity, batch's default) the flight runs as
+    ``replay --health-in STATE --health-out NEXT`` would (the health filter, ekf_health), from the
+    pack's state ``state`` (:mod:`uav_prognosis.logbook`); its unit carries the state after it.
+    """
+    import math
     from types import SimpleNamespace
 
     from .commands.replay import prepare, replay_log
     from .fleet import flight_row
-    from .logbook import apply_state, state_digest, state_from_run
+    from .logbook import between_flights, state_digest
     from .report import dumps
     unit = _unit_info(log, path, digest, mapping) | {"health_in_digest": state_digest(state), "health_out": state}
     try:
         cfg0, soc0, notes, src = prepare(log, SimpleNamespace(**opts))
-        at_rest = str(src.get("initial_soc", "")).startswith("first resting")
-        cfg, soc0, lnotes = apply_state(cfg0, soc0, state, log.t0_s, log.t0_is_epoch, soc0 if at_rest else None)
-        log.warnings.extend(notes + lnotes)
+        cfg = cfg0
+        use_lb = bool(logbook and unit["pack_id"])
+        if use_lb and cfg.estimator.kind != "ekf_health":
+            cfg = cfg.with_overrides({"estimator": {"kind": "ekf_health"}})
+            notes.append("logbook: estimator ekf_health (the health filter), as replay --health-in/--health-out")
+        seed = between_flights(state, log.t0_s, log.t0_is_epoch) if use_lb else None
+        log.warnings.extend(notes)
         predictors = None
         if opts.get("model") or opts.get("power_profile"):
             from .core.model_predictor import PowerProfile, make_predictors
             prof = PowerProfile.from_csv(opts["power_profile"]) if opts.get("power_profile") else None
             predictors = make_predictors(cfg, None, bool(opts.get("model")), prof)
-        run, s = replay_log(log, cfg, soc0, None, predictors)
+        run, s = replay_log(log, cfg, soc0, None, predictors, seed)
         s["sources"] = src
-        out_state = state_from_run(run, log, unit["pack_id"], state, cfg) if unit["pack_id"] else None
-        s["logbook"] = {"pack_id": unit["pack_id"], "health_in": state, "health_out": out_state}
+        out_state = None
+        est = getattr(run, "estimator", None)
+        if use_lb and hasattr(est, "save_state"):
+            out_state = est.save_state(t_end_s=log.t0_s + log.duration_s, t_end_is_epoch=log.t0_is_epoch,
+                                       pack_id=unit["pack_id"])
+        s["logbook"] = {"pack_id": unit["pack_id"], "health_in": seed, "health_out": out_state,
+                        "soc_carried": getattr(est, "carried_soc", None) if seed else None}
         row = flight_row(log, cfg, run, s, path=path, sha256=digest, mapping=mapping, health=run.health,
                          nominal=cfg0, logbook=out_state)
+        row["capacity_prior_ah"] = float(seed["capacity_ah"]) if seed else math.nan
         d = flight_dir(out, digest)
         d.mkdir(parents=True, exist_ok=True)
         sfx = _suffix(unit["instance"]) if multi else ""
@@ -269,7 +286,7 @@ def replay_unit(path: str, digest: str, instance, multi: bool, opts: dict, out: 
         from .logbook import state_digest
         return {"instance": instance, "ok": False, "error": one_line(e), "health_in_digest": state_digest(state),
                 "health_out": state, "cpu_s": time.process_time() - t_cpu}
-    unit = _process(log, multi, path, digest, opts, out, mapping, state)
+    unit = _process(log, multi, path, digest, opts, out, mapping, state, logbook=True)
     unit["cpu_s"] = time.process_time() - t_cpu
     return unit
 

@@ -39,12 +39,14 @@ FLIGHT_COLUMNS = (
     "estimator", "capacity_est_ah", "capacity_std_ah", "r_int_est_ohm", "r_int_std_ohm", "soh_est",
     "r_int_cfg_ohm", "capacity_nominal_ah", "cycle_count", "n_predictions", "n_accepted", "truth_source", "truth_soc", "truth_t_s", "fe_n_scored",
     "fe_mean_abs_err_rel", "fe_err_mid_rel", "gauge_rmse", "autopilot_n_scored", "autopilot_mean_abs_err_s",
-    "capacity_logbook_ah", "capacity_logbook_std_ah", "r_int_logbook_ohm", "r_int_logbook_std_ohm", "warnings")
+    "capacity_prior_ah", "capacity_logbook_ah", "capacity_logbook_std_ah", "r_int_logbook_ohm",
+    "r_int_logbook_std_ohm", "warnings")
 NUMERIC_COLUMNS = (
     "start_s", "duration_s", "capacity_ah", "used_ah", "soc_start", "soc_end", "capacity_est_ah", "capacity_std_ah",
     "r_int_est_ohm", "r_int_std_ohm", "soh_est", "r_int_cfg_ohm", "capacity_nominal_ah", "cycle_count", "truth_soc", "truth_t_s",
     "fe_mean_abs_err_rel", "fe_err_mid_rel", "gauge_rmse", "autopilot_mean_abs_err_s",
-    "capacity_logbook_ah", "capacity_logbook_std_ah", "r_int_logbook_ohm", "r_int_logbook_std_ohm")
+    "capacity_prior_ah", "capacity_logbook_ah", "capacity_logbook_std_ah", "r_int_logbook_ohm",
+    "r_int_logbook_std_ohm")
 PACK_COLUMNS = (
     "pack_id", "aircraft_ids", "flights", "first_utc", "last_utc", "cycles", "cycle_count_log",
     "capacity_ah", "capacity_est_ah", "capacity_std_ah", "capacity_trend_ah_per_cycle",
