@@ -30,6 +30,7 @@ import numpy as np
 ROOT = pathlib.Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))
 
+from uav_prognosis.core.ekf_adaptive import ResistanceEKF  # noqa: E402
 from uav_prognosis.core.estimators import BatteryEKF, CoulombCounter  # noqa: E402
 from uav_prognosis.core.experiment import run_experiment  # noqa: E402
 from uav_prognosis.core.metrics import rmse  # noqa: E402
@@ -44,10 +45,13 @@ def soc_track(est, m):
 
 def section_rmse(seeds):
     cfg = Config()
-    rows = {"ekf (default profile)": [], "ekf (paper profile, eq. 15)": [], "coulomb counting": []}
+    rows = {"ekf (default: R adapted)": [], "ekf, R fixed (eq. 14)": [], "ekf (paper profile, eq. 15)": [],
+            "coulomb counting": []}
     for s in seeds:
         m = simulate_mission(cfg, seed=s)
-        rows["ekf (default profile)"].append(rmse(soc_track(BatteryEKF(cfg.battery, cfg.estimator), m), m.soc_true))
+        rows["ekf (default: R adapted)"].append(rmse(soc_track(ResistanceEKF(cfg.battery, cfg.estimator), m),
+                                                     m.soc_true))
+        rows["ekf, R fixed (eq. 14)"].append(rmse(soc_track(BatteryEKF(cfg.battery, cfg.estimator), m), m.soc_true))
         rows["ekf (paper profile, eq. 15)"].append(
             rmse(soc_track(BatteryEKF(cfg.battery, EstimatorParams(profile="paper")), m), m.soc_true))
         rows["coulomb counting"].append(rmse(soc_track(CoulombCounter(cfg.battery, cfg.estimator), m), m.soc_true))
@@ -61,13 +65,16 @@ def section_wrong_soc(seeds):
     print("\n2. truth starts at SoC 0.7, estimator believes 1.0 (target: EKF < 0.03 within 120 s)")
     for s in seeds:
         m = simulate_mission(cfg, Truth(initial_soc=0.7), seed=s)
-        err = np.abs(soc_track(BatteryEKF(cfg.battery, cfg.estimator), m) - m.soc_true)
-        bad = np.nonzero(err >= 0.03)[0]
-        t_ok = m.t_s[bad[-1] + 1] if bad.size else 0.0
         cc = np.abs(soc_track(CoulombCounter(cfg.battery, cfg.estimator), m) - m.soc_true)
         after = m.t_s >= 120
-        print(f"   seed {s}: EKF error < 0.03 for good from t = {t_ok:6.2f} s; max EKF error after 120 s "
-              f"{err[after].max():.4f}; Coulomb counting error after 120 s {cc[after].min():.4f}..{cc[after].max():.4f}")
+        for name, est in (("EKF", ResistanceEKF(cfg.battery, cfg.estimator)),
+                          ("EKF, R fixed", BatteryEKF(cfg.battery, cfg.estimator))):
+            err = np.abs(soc_track(est, m) - m.soc_true)
+            bad = np.nonzero(err >= 0.03)[0]
+            t_ok = m.t_s[bad[-1] + 1] if bad.size else 0.0
+            print(f"   seed {s}: {name} error < 0.03 for good from t = {t_ok:6.2f} s; max error after 120 s "
+                  f"{err[after].max():.4f}")
+        print(f"   seed {s}: Coulomb counting error after 120 s {cc[after].min():.4f}..{cc[after].max():.4f}")
 
 
 def fe_table(res, label):
@@ -128,7 +135,8 @@ def section_cost():
     m = simulate_mission(cfg, seed=0)
     t, v, i = m.t_s.tolist(), m.voltage_v.tolist(), m.current_a.tolist()
     print(f"\n5. estimator update cost per sample ({len(t)} samples, one core; target <= 10 us)")
-    for name, mk in [("EKF (scalar fast path)", lambda: BatteryEKF(cfg.battery, cfg.estimator)),
+    for name, mk in [("EKF, R adapted (default)", lambda: ResistanceEKF(cfg.battery, cfg.estimator)),
+                     ("EKF, R fixed (scalar)", lambda: BatteryEKF(cfg.battery, cfg.estimator)),
                      ("Coulomb counting", lambda: CoulombCounter(cfg.battery, cfg.estimator))]:
         best = math.inf
         for _ in range(3):

@@ -35,6 +35,10 @@
       v_full_per_cell: 4.2
       # end of discharge per cell (paper: 12 V for 4S); unit: V; range: [1.5, 4.5]; default: 3.0
       v_eod_per_cell: 3.0
+      # Arrhenius temperature coefficient E_a/R of R_int and R_d: R(T) = R * exp(k (1/T - 1/T_ref)); 0 = no temperature dependence (fitted on the DJI flights: 2353 K, leave-one-flight-out 2167-2869 K; bench/fit_resistance_temperature.py); unit: K; range: [0, 20000]; default: 2350.0
+      r_temp_coeff_k: 2350.0
+      # temperature at which r_int_ohm and r_d_ohm hold; unit: degC; range: [-40, 80]; default: 25.0
+      r_ref_temp_c: 25.0
     estimator:
       # estimator used downstream (ekf_health: EKF that also estimates R_int and capacity); unit: -; range: one of 'ekf', 'coulomb', 'ekf_health'; default: "ekf"
       kind: "ekf"
@@ -66,6 +70,20 @@
       health_initial_r_scale_std: 0.3
       # ekf_health: prior std of kappa (capacity within about +-10 %); unit: -; range: (0, 2]; default: 0.1
       health_initial_capacity_std: 0.1
+      # ekf: learn the pack resistance in flight (a third state, the scale rho of R_int and R_d; core/ekf_adaptive.py); unit: -; default: true
+      adapt_resistance: true
+      # ekf with adapt_resistance: prior std of the resistance scale rho; unit: -; range: (0, 10]; default: 1.0
+      initial_r_scale_std: 1.0
+      # ekf with adapt_resistance: random walk of rho; unit: 1/s; range: [0, 1]; default: 1.0e-06
+      r_scale_q: 1.0e-06
+      # ekf with adapt_resistance: lower bound of rho; unit: -; range: (0, 1]; default: 0.2
+      r_scale_min: 0.2
+      # ekf with adapt_resistance: upper bound of rho; unit: -; range: [1, 100]; default: 5.0
+      r_scale_max: 5.0
+      # ekf with adapt_resistance: rho is held while the SoC standard deviation is above this (the SoC is found first); unit: -; range: (0, 1]; default: 0.1
+      adapt_soc_std_gate: 0.1
+      # ekf with adapt_resistance: the correction runs on block means of V and I over this long (0: every sample); unit: s; range: [0, 60]; default: 1.0
+      adapt_block_s: 1.0
       # ekf_health: the filter runs on block means of V and I over this long (0: every sample is a block); unit: s; range: [0, 60]; default: 0.5
       health_block_s: 0.5
       # ekf_health: V_d process noise of the 'pack as configured' companion filter (kappa = rho = 1); unit: V^2 per q_ref_dt_s; range: [0, 1]; default: 1.0e-07

@@ -80,7 +80,8 @@ def test_companion_is_the_plain_ekf_on_the_configured_pack():
     assert type(e.nominal) is BatteryEKF
     q_soc, _q_vd, r = hp.effective_covariances()
     plain = make_estimator(CFG.battery, EstimatorParams(profile="custom", q_soc=q_soc, r_v2=r,
-                                                        q_vd=hp.health_nominal_q_vd), "ekf")
+                                                        q_vd=hp.health_nominal_q_vd,
+                                                        adapt_resistance=False), "ekf")
     e.rho, e.kappa = 1.3, 1.2  # the health states must not enter the companion
     n = e.nominal
     n.soc = plain.soc = 0.8

@@ -13,9 +13,10 @@ Where the pack description comes from, first match wins:
              (``BATT_CAPACITY``, ULog ``capacity``, BatteryState ``design_capacity``);
              there is no silent default: without one the command stops.
 - OCV:       ``--chemistry``, an OCV in ``--config`` (e.g. from ``uav-prognosis fit``),
-             the log's chemistry, else ``lipo``.
+             the log's chemistry (DJI records: ``lihv``), else ``lipo``.
 - initial SoC: ``--initial-soc``, ``estimator.initial_soc`` in ``--config``, else the
-             first resting voltage through the OCV.
+             first resting voltage through the OCV, with a standard deviation of 0.05
+             (0.10 if the log starts under load) unless the config sets one.
 - resistances: ``--config`` (e.g. from ``uav-prognosis fit``), else the defaults of the
              4S reference pack scaled to this pack's cell count.
 
@@ -40,6 +41,11 @@ from ..report import dumps, staged_output, write_timeseries
 
 #: the log's own gauge in the figures (Fig. 14's reference panel: estimate - gauge)
 GAUGE_LABEL = "log's gauge"
+#: initial SoC standard deviation when the SoC comes from the first voltage through the OCV:
+#: at light load (|I| <= LIGHT_LOAD_C_RATE * C: ground idle), and under load
+OCV_INIT_STD = 0.05
+OCV_INIT_STD_LOADED = 0.10
+LIGHT_LOAD_C_RATE = 0.25
 #: a sample is "at rest" when |I| is below this many amperes per Ah of capacity, or 0.5 A
 REST_C_RATE = 0.05
 REST_MIN_A = 0.5
@@ -218,8 +224,9 @@ def prepare(log: BatteryLog, a) -> tuple[Config, float, list[str], dict]:
             raise ParameterError(f"--threshold-soc = {x!r} is out of range: allowed (0, 1)")
         # the prognosis maps a per-cell OCV to SoC; hand it the OCV of that SoC
         pr = pr.replace(svt_v_per_cell=OCV(b).voltage(x) / b.cells)
+    est = cfg.estimator
     cfg = Config(battery=b, vehicle=cfg.vehicle, mission=cfg.mission, noise=cfg.noise,
-                 estimator=cfg.estimator, prognosis=pr)
+                 estimator=est, prognosis=pr)
     # initial SoC
     ocv = OCV(b)
     if getattr(a, "initial_soc", None) is not None:
@@ -240,6 +247,14 @@ def prepare(log: BatteryLog, a) -> tuple[Config, float, list[str], dict]:
             notes.append(f"the log does not start at rest ({i_rest:.2f} A): initial SoC from the first "
                          f"voltage corrected by (R_int + R_d) * I")
         soc0 = ocv.soc_from_voltage(v_ocv)
+        if "initial_soc_std" not in exp.get("estimator", set()):
+            # a SoC read off the OCV is good to a few per cent near rest (OCV model, relaxation):
+            # the EKF should not give it up for the take-off's sag (which is resistance)
+            light = abs(i_rest) <= LIGHT_LOAD_C_RATE * b.capacity_total_ah
+            std = OCV_INIT_STD if light else OCV_INIT_STD_LOADED
+            cfg = Config(battery=b, vehicle=cfg.vehicle, mission=cfg.mission, noise=cfg.noise,
+                         estimator=cfg.estimator.replace(initial_soc_std=std), prognosis=pr)
+            src["initial_soc_std"] = f"{std:g} ({'light load' if light else 'under load'} at the first sample)"
         lo, hi = ocv.voltage(0.0), ocv.voltage(1.0)
         if at_rest and (v_ocv > hi + 0.05 * b.cells or v_ocv < lo - 0.05 * b.cells):
             notes.append(f"the first voltage {v_ocv:.2f} V is outside the OCV range [{lo:.2f}, {hi:.2f}] V "
@@ -270,7 +285,7 @@ def replay_log(log: BatteryLog, cfg: Config, initial_soc: float, progress=None, 
     state file's object (ekf_health) to start from."""
     run = run_offline(cfg, log.t_s, log.voltage_v, log.current_a, initial_soc=initial_soc, progress=progress,
                       predictors=predictors, health_in=health_in, t_start_s=log.t0_s,
-                      t_start_is_epoch=log.t0_is_epoch)
+                      t_start_is_epoch=log.t0_is_epoch, temperature_c=log.temperature_c)
     ok = np.isfinite(run.soc)
     final = float(run.soc[ok][-1]) if ok.any() else None
     s = {

@@ -23,6 +23,18 @@ from .params import BatteryParams
 SOC_LOG_FLOOR = 1e-4
 
 
+def resistance_factor(p: BatteryParams, temp_c: float) -> float:
+    """R(T) / R(T_ref) = exp(k (1/T - 1/T_ref)), Arrhenius with k = ``r_temp_coeff_k`` [K].
+
+    1.0 for an unknown (non-finite) temperature; T is clamped to [-30, 80] degC, the range a
+    Li-Po pack is flown in, so a bad reading cannot scale the resistance without bound.
+    """
+    if not math.isfinite(temp_c) or p.r_temp_coeff_k == 0.0:
+        return 1.0
+    t = min(max(temp_c, -30.0), 80.0)
+    return math.exp(p.r_temp_coeff_k * (1.0 / (t + 273.15) - 1.0 / (p.r_ref_temp_c + 273.15)))
+
+
 class OCV:
     """Pack open-circuit voltage as a function of SoC, its slope and its inverse."""
 

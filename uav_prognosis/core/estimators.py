@@ -20,7 +20,7 @@ import math
 from collections import Counter
 from dataclasses import dataclass
 
-from .battery import OCV
+from .battery import OCV, resistance_factor
 from .params import BatteryParams, EstimatorParams
 
 
@@ -49,6 +49,19 @@ class _Base:
         self.samples = 0
         self.t_last: float | None = None
         self.i_last = 0.0
+        self.temperature_c = math.nan
+        self.temp_factor = 1.0  # resistance at the battery temperature / at r_ref_temp_c
+
+    def set_temperature(self, temp_c: float) -> None:
+        """The battery temperature [degC] from now on (NaN: unknown, the reference temperature)."""
+        if temp_c == self.temperature_c or (temp_c != temp_c and self.temperature_c != self.temperature_c):
+            return
+        self.temperature_c = temp_c
+        self.temp_factor = resistance_factor(self.battery, temp_c)
+        self._temperature_changed()
+
+    def _temperature_changed(self) -> None:
+        pass
 
     def _usable(self, t_s: float, v: float, i: float) -> str | None:
         if not (math.isfinite(t_s)):
@@ -132,6 +145,14 @@ class BatteryEKF(_Base):
         self.tau = battery.r_d_ohm * battery.c_d_f
         self.last_innovation = 0.0
 
+    def _temperature_changed(self) -> None:
+        # R_int and R_d follow the temperature (C_d does not: the time constant R_d C_d scales too,
+        # as the resistance scale rho does in the health filter and the model predictor)
+        f = self.temp_factor
+        self.r_int = f * self.battery.r_int_ohm
+        self.r_d = f * self.battery.r_d_ohm
+        self.tau = self.r_d * self.battery.c_d_f
+
     def predict(self, dt: float, i: float) -> None:
         a = math.exp(-dt / self.tau)
         self.soc -= i * dt / self.capacity_as
@@ -181,6 +202,9 @@ def make_estimator(battery: BatteryParams, est: EstimatorParams, kind: str | Non
                    initial_soc: float | None = None):
     kind = kind or est.kind
     if kind == "ekf":
+        if est.adapt_resistance:
+            from .ekf_adaptive import ResistanceEKF
+            return ResistanceEKF(battery, est, initial_soc)
         return BatteryEKF(battery, est, initial_soc)
     if kind == "coulomb":
         return CoulombCounter(battery, est, initial_soc)

@@ -147,6 +147,12 @@ class BatteryParams(_Validated):
                                 "only once the charge counted carries an OCV change well above it")
     v_full_per_cell: float = _p(4.2, "V", 2.0, 5.0, doc="full-charge voltage per cell (Li-Po 4.20 V)")
     v_eod_per_cell: float = _p(3.0, "V", 1.5, 4.5, doc="end of discharge per cell (paper: 12 V for 4S)")
+    r_temp_coeff_k: float = _p(2350.0, "K", 0, 20000,
+                               doc="Arrhenius temperature coefficient E_a/R of R_int and R_d: "
+                                   "R(T) = R * exp(k (1/T - 1/T_ref)); 0 = no temperature dependence "
+                                   "(fitted on the DJI flights: 2353 K, leave-one-flight-out 2167-2869 K; "
+                                   "bench/fit_resistance_temperature.py)")
+    r_ref_temp_c: float = _p(25.0, "degC", -40, 80, doc="temperature at which r_int_ohm and r_d_ohm hold")
 
     def _check(self):
         lam = self.ocv_lambdas
@@ -263,6 +269,19 @@ class EstimatorParams(_Validated):
                                            doc="ekf_health: prior std of the resistance scale (+-30 %)")
     health_initial_capacity_std: float = _p(0.1, "1", 0, 2, lo_open=True,
                                             doc="ekf_health: prior std of kappa (capacity within about +-10 %)")
+    adapt_resistance: bool = _p(True, "", doc="ekf: learn the pack resistance in flight (a third state, "
+                                              "the scale rho of R_int and R_d; core/ekf_adaptive.py)")
+    initial_r_scale_std: float = _p(1.0, "1", 0, 10, lo_open=True,
+                                    doc="ekf with adapt_resistance: prior std of the resistance scale rho")
+    r_scale_q: float = _p(1e-6, "1/s", 0, 1, doc="ekf with adapt_resistance: random walk of rho")
+    r_scale_min: float = _p(0.2, "1", 0, 1, lo_open=True, doc="ekf with adapt_resistance: lower bound of rho")
+    r_scale_max: float = _p(5.0, "1", 1, 100, doc="ekf with adapt_resistance: upper bound of rho")
+    adapt_soc_std_gate: float = _p(0.1, "1", 0, 1, lo_open=True,
+                                   doc="ekf with adapt_resistance: rho is held while the SoC standard deviation "
+                                       "is above this (the SoC is found first)")
+    adapt_block_s: float = _p(1.0, "s", 0, 60,
+                              doc="ekf with adapt_resistance: the correction runs on block means of V and I "
+                                  "over this long (0: every sample)")
     health_block_s: float = _p(0.5, "s", 0, 60,
                                doc="ekf_health: the filter runs on block means of V and I over this long "
                                    "(0: every sample is a block)")

@@ -46,7 +46,10 @@ class OnlinePipeline:
     def skipped(self):
         return self.estimator.skipped
 
-    def step(self, t_s: float, v: float, i: float) -> StepOutput | None:
+    def step(self, t_s: float, v: float, i: float, temperature_c: float = math.nan) -> StepOutput | None:
+        """One sample; ``temperature_c`` the battery temperature [degC] if known (NaN: unknown)."""
+        if temperature_c == temperature_c:
+            self.estimator.set_temperature(temperature_c)
         if self.t0 is None:
             if not math.isfinite(t_s):
                 self.estimator.skipped["bad_time"] += 1
@@ -84,8 +87,12 @@ class OfflineRun:
 def run_offline(cfg: Config, t_s, v, i, estimator_kind: str | None = None, orders=None,
                 initial_soc: float | None = None, predictors=None, progress=None,
                 batched: bool = True, health_in: dict | None = None,
-                t_start_s: float | None = None, t_start_is_epoch: bool = False) -> OfflineRun:
+                t_start_s: float | None = None, t_start_is_epoch: bool = False,
+                temperature_c=None) -> OfflineRun:
     """Run the pipeline over arrays; rows of skipped samples hold the last estimate (NaN before).
+
+    ``temperature_c`` (optional array, NaN where unknown) is the battery temperature the
+    estimator's resistance follows (:func:`uav_prognosis.core.battery.resistance_factor`).
 
     ``batched`` (default) gives the prognosis engine the estimates in blocks between
     prediction times (:meth:`PrognosisEngine.add_many`) instead of one call per
@@ -96,8 +103,13 @@ def run_offline(cfg: Config, t_s, v, i, estimator_kind: str | None = None, order
     pipe = OnlinePipeline(cfg, estimator_kind, orders, initial_soc, predictors)
     if health_in is not None:  # a health state file (ekf_health): the pack's state after its last flight
         pipe.estimator.load_state(health_in, t_start_s, t_start_is_epoch)
+    temp = None
+    if temperature_c is not None:
+        temp = np.asarray(temperature_c, dtype=float).tolist()
+        if len(temp) != len(t_s):
+            raise ValueError("temperature_c must have one value per sample")
     if batched:
-        return _run_batched(pipe, t_s, v, i, progress)
+        return _run_batched(pipe, t_s, v, i, progress, temp)
     n = len(t_s)
     soc = np.full(n, np.nan)
     var = np.full(n, np.nan)
@@ -107,7 +119,7 @@ def run_offline(cfg: Config, t_s, v, i, estimator_kind: str | None = None, order
     last = None
     tl, vl, il = (np.asarray(a, dtype=float).tolist() for a in (t_s, v, i))
     for k in range(n):
-        out = step(tl[k], vl[k], il[k])
+        out = step(tl[k], vl[k], il[k]) if temp is None else step(tl[k], vl[k], il[k], temp[k])
         if out is not None:
             last = out.estimate
             trel[k] = out.t_rel_s
@@ -121,7 +133,7 @@ def run_offline(cfg: Config, t_s, v, i, estimator_kind: str | None = None, order
                       dict(pipe.skipped), pipe.estimator.gaps, health_of(pipe.estimator), pipe.estimator)
 
 
-def _run_batched(pipe: OnlinePipeline, t_s, v, i, progress=None) -> OfflineRun:
+def _run_batched(pipe: OnlinePipeline, t_s, v, i, progress=None, temp=None) -> OfflineRun:
     """:meth:`OnlinePipeline.step` per sample for the estimator and the load, the engine in blocks.
 
     Mirrors ``step`` line for line (first finite time as t0, estimator on t - t0, load
@@ -131,6 +143,7 @@ def _run_batched(pipe: OnlinePipeline, t_s, v, i, progress=None) -> OfflineRun:
     """
     est_obj, engine, load_add, ctx, kind = pipe.estimator, pipe.engine, pipe.load.add, pipe._ctx, pipe.kind
     update = est_obj.update
+    set_temp = est_obj.set_temperature
     n = len(t_s)
     tl, vl, il = (np.asarray(a, dtype=float).tolist() for a in (t_s, v, i))
     kept: list[int] = []
@@ -159,6 +172,10 @@ def _run_batched(pipe: OnlinePipeline, t_s, v, i, progress=None) -> OfflineRun:
         if progress is not None and (k & 0x3FFF) == 0:
             progress(k, n)
         t = tl[k]
+        if temp is not None:
+            tc = temp[k]
+            if tc == tc:
+                set_temp(tc)
         if t_first is None:
             if not isfinite(t):
                 est_obj.skipped["bad_time"] += 1

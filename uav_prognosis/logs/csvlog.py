@@ -71,6 +71,9 @@ OPTIONAL = {
 DIALECTS = {"csv": (PLAIN, 1.0, 1.0), "airdata": (AIRDATA, 1.0, 1e-3), "lab": (LAB, -1.0, 1.0),
             "dji": (DJI, -1.0, 1.0), "txtlog": (TXTLOG, 1.0, 1.0)}
 
+#: formats of DJI aircraft records (their packs are LiHV)
+DJI_FORMATS = ("dji", "txtlog", "airdata")
+
 #: keys of ``--columns``: what each column means
 COLUMN_KEYS = {"time": "time [s]", "voltage": "pack voltage [V]",
                "current": "current [A], discharge positive (prefix - to flip a discharge-negative column)",
@@ -285,6 +288,11 @@ def read_csv_log(path, fmt: str, columns: dict | str | None = None) -> BatteryLo
                    warnings=warnings, cell_voltage=cv,
                    gauge=col["gauge"] / 100.0 if "gauge" in col else None, gauge_source=gauge_src,
                    temperature_c=temp, owned=True, **meta)
+    if fmt in DJI_FORMATS and log.chemistry is None:
+        # DJI's intelligent flight batteries (Phantom 3 and later, Mavic, Mini) are high-voltage
+        # Li-Po, 4.35-4.4 V per cell when full: the lipo OCV would read them 0.1-0.15 too full
+        log.chemistry = "lihv"
+        log.info["chemistry_source"] = "DJI flight record: DJI intelligent flight batteries are LiHV"
     if columns:
         log.info["columns"] = {k: (("-" if f < 0 else "") + c + (f"*{abs(f):g}" if abs(f) != 1 else ""))
                                for k, (c, f) in columns.items()}

@@ -1,0 +1,74 @@
+"""The EKF with the pack resistance learned in flight (core/ekf_adaptive.py) and the temperature factor."""
+import math
+
+import numpy as np
+import pytest
+
+from uav_prognosis.core.battery import resistance_factor
+from uav_prognosis.core.ekf_adaptive import ResistanceEKF
+from uav_prognosis.core.estimators import BatteryEKF, make_estimator
+from uav_prognosis.core.mission import Truth, simulate_mission
+from uav_prognosis.core.params import BatteryParams, Config, EstimatorParams
+from uav_prognosis.core.pipeline import run_offline
+
+CFG = Config()
+
+
+def _run(est, m):
+    soc = np.array([est.update(t, v, i).soc for t, v, i in zip(m.t_s.tolist(), m.voltage_v.tolist(),
+                                                               m.current_a.tolist())])
+    return float(np.sqrt(np.mean((soc - m.soc_true) ** 2)))
+
+
+@pytest.fixture(scope="module")
+def missions():
+    return {k: simulate_mission(CFG, Truth(resistance_scale=k), seed=3) for k in (1.0, 2.0)}
+
+
+def test_default_ekf_adapts_and_keeps_the_simulated_accuracy(missions):
+    e = make_estimator(CFG.battery, CFG.estimator, "ekf")
+    assert isinstance(e, ResistanceEKF)
+    assert not isinstance(make_estimator(CFG.battery, CFG.estimator.replace(adapt_resistance=False)), ResistanceEKF)
+    assert _run(e, missions[1.0]) < 0.005  # the pack is the model: rho stays at 1 (plain EKF: 0.0003)
+    assert e.rho == pytest.approx(1.0, abs=0.03)
+
+
+def test_learns_a_doubled_resistance_where_the_plain_ekf_reads_sag_as_charge(missions):
+    m = missions[2.0]
+    plain = BatteryEKF(CFG.battery, CFG.estimator)
+    adapt = ResistanceEKF(CFG.battery, CFG.estimator)
+    e_plain, e_adapt = _run(plain, m), _run(adapt, m)
+    assert adapt.rho == pytest.approx(2.0, rel=0.1)
+    assert e_adapt < 0.03 and e_plain > 0.3  # measured: 0.019 vs 0.396 (seed 3)
+    h = adapt.health_state()  # what the model predictor propagates
+    assert h.rho == pytest.approx(adapt.rho) and h.kappa == 1.0 and h.r_int_ohm == pytest.approx(2 * 0.032, rel=0.1)
+
+
+def test_resistance_factor_is_arrhenius():
+    b = BatteryParams()
+    assert resistance_factor(b, 25.0) == pytest.approx(1.0)
+    assert resistance_factor(b, math.nan) == 1.0
+    k = b.r_temp_coeff_k
+    assert resistance_factor(b, 45.0) == pytest.approx(math.exp(k * (1 / 318.15 - 1 / 298.15)))
+    assert resistance_factor(b, 0.0) > 1.5 > 1.0 > resistance_factor(b, 45.0) > 0.5
+    assert resistance_factor(b, 500.0) == resistance_factor(b, 80.0)  # a bad reading is bounded
+    assert resistance_factor(b.replace(r_temp_coeff_k=0.0), -10.0) == 1.0
+
+
+def test_temperature_scales_the_model_resistance_in_the_pipeline():
+    """A cold pack sags more: with the temperature the model expects the sag, without it the
+    (non-adaptive) EKF reads the sag as charge gone."""
+    cfg = Config(estimator=EstimatorParams(adapt_resistance=False))
+    f = resistance_factor(cfg.battery, 0.0)
+    m = simulate_mission(cfg, Truth(resistance_scale=f), seed=4)
+    cold = np.full(len(m.t_s), 0.0)
+    with_t = run_offline(cfg, m.t_s, m.voltage_v, m.current_a, temperature_c=cold, orders=(1,))
+    without = run_offline(cfg, m.t_s, m.voltage_v, m.current_a, orders=(1,))
+    e_with = np.sqrt(np.mean((with_t.soc - m.soc_true) ** 2))
+    e_without = np.sqrt(np.mean((without.soc - m.soc_true) ** 2))
+    assert e_with < 0.005 and e_without > 5 * e_with
+    est = BatteryEKF(cfg.battery, cfg.estimator)
+    est.set_temperature(0.0)
+    assert est.r_int == pytest.approx(f * cfg.battery.r_int_ohm) and est.temp_factor == pytest.approx(f)
+    with pytest.raises(ValueError, match="one value per sample"):
+        run_offline(cfg, m.t_s, m.voltage_v, m.current_a, temperature_c=cold[:10])

@@ -1,0 +1,172 @@
+"""The plain EKF with the pack resistance learned in flight (``estimator.adapt_resistance``).
+
+Real packs are not the configured model: the default resistances are those of the 11 Ah
+reference pack, a 4.4 Ah DJI pack sags about twice as much, and a cold or worn pack more.
+Eq. 14's EKF with a resistance that is too low reads the extra sag as charge gone (on the
+Phantom 3 flight ``phantom3_5`` the SoC fell 0.47 -> 0.16 in a minute while the gauge went
+51 -> 45 %).  This filter adds one state, the resistance scale rho (R_int and R_d are the
+configured values times rho times the temperature factor of :func:`resistance_factor`):
+
+    x = [SoC, V_d, rho]
+    SoC' = SoC - I dt / (3600 C_T)
+    V_d' = a V_d + (1 - a) rho f(T) R_d I,       a = exp(-dt / (R_d C_d))
+    rho' = rho                                   (random walk, ``r_scale_q`` per second)
+    V    = OCV(SoC) - V_d - rho f(T) R_int I
+
+What separates a resistance error from a SoC error is the current changing (take-off,
+hover vs. forward flight, landing): a SoC error offsets the voltage by the same amount at
+every current, a resistance error in proportion to the current.  The initial SoC comes
+with its own standard deviation (``replay`` uses a tighter one when it comes from a
+resting voltage), so the take-off's sag goes into rho rather than into the SoC.  rho is
+bounded to [``r_scale_min``, ``r_scale_max``].  The correction runs on block means of V and
+I over ``adapt_block_s`` (measurement variance R / samples in the block): the current
+sensor's noise in the regressor of rho would otherwise bias rho low (errors in variables)
+and the SoC with it.  While the SoC's standard deviation is above ``adapt_soc_std_gate``
+(an initial SoC nobody measured, the default 0.3) rho is held: the filter first finds the
+SoC as eq. 14's EKF does, then learns the resistance.
+
+Scalar floats as :class:`BatteryEKF` (3x3, 6 unique covariance terms, expanded by hand).
+"""
+from __future__ import annotations
+
+import math
+
+from .battery import resistance_factor
+from .estimators import BatteryEKF, Estimate
+from .params import BatteryParams, EstimatorParams
+
+
+#: iterated update: at most this many linearisations, when the innovation exceeds this many
+#: (squared) standard deviations of its prediction
+IEKF_MAX_ITER = 6
+IEKF_INNOVATION_SIGMA2 = 9.0
+
+
+class ResistanceEKF(BatteryEKF):
+    """EKF on x = [SoC, V_d, rho] (see the module docstring)."""
+
+    def __init__(self, battery: BatteryParams, est: EstimatorParams, initial_soc: float | None = None):
+        super().__init__(battery, est, initial_soc)
+        self.rho = 1.0
+        self.p02 = 0.0
+        self.p12 = 0.0
+        self.p22 = est.initial_r_scale_std ** 2
+        self._qr = est.r_scale_q
+        self.rho_min, self.rho_max = est.r_scale_min, est.r_scale_max
+        self.r_int0, self.r_d0 = battery.r_int_ohm, battery.r_d_ohm
+        self._s = self.soc
+        self._block_s = est.adapt_block_s
+        self._gate_var = est.adapt_soc_std_gate ** 2
+        self._r0 = self.r
+        self._bn, self._bv, self._bi, self._bt0 = 0, 0.0, 0.0, 0.0
+
+    def predict(self, dt: float, i: float) -> None:
+        a = math.exp(-dt / self.tau)
+        f = self.temp_factor
+        b = (1.0 - a) * f * self.r_d0 * i  # dV_d'/drho
+        s = self._s - i * dt / self.capacity_as
+        # between corrections (block means) the SoC must stay physical as well
+        self._s = self.soc = 0.0 if s < 0.0 else (1.0 if s > 1.0 else s)
+        self.v_d = a * self.v_d + b * self.rho
+        p01, p02, p11, p12, p22 = self.p01, self.p02, self.p11, self.p12, self.p22
+        self.p00 += self._qs * dt
+        self.p01 = a * p01 + b * p02
+        self.p11 = a * a * p11 + 2.0 * a * b * p12 + b * b * p22 + self._qv * dt
+        self.p12 = a * p12 + b * p22
+        self.p22 = p22 + self._qr * dt
+
+    def correct(self, v: float, i: float) -> None:
+        s0, vd0, rho0 = self._s, self.v_d, self.rho
+        f = self.temp_factor
+        c2 = -f * self.r_int0 * i  # C = [dOCV/dSoC, -1, -f R_int I]
+        if self.p00 > self._gate_var:
+            # the SoC is not known well enough to tell sag from charge gone: rho is held (a
+            # known constant for this update, its cross terms dropped) until the SoC converges
+            self.p02 = self.p12 = 0.0
+            c2_gain = 0.0
+        else:
+            c2_gain = 1.0
+        p00, p01, p02, p11, p12, p22 = self.p00, self.p01, self.p02, self.p11, self.p12, self.p22
+        s, vd, rho = s0, vd0, rho0
+        # iterated EKF: the OCV is re-linearised at the updated SoC while the SoC is uncertain (a
+        # wrong initial SoC: the OCV's slope at full charge is 2x that at 80 %) or the innovation
+        # is large against its own uncertainty; one pass otherwise
+        for it in range(IEKF_MAX_ITER):
+            c0 = self.ocv.slope(s)
+            h = self.ocv.voltage(s) - vd + c2 * rho
+            u0 = p00 * c0 - p01 + p02 * c2  # P C^T
+            u1 = p01 * c0 - p11 + p12 * c2
+            u2 = (p02 * c0 - p12 + p22 * c2) * c2_gain
+            S = c0 * u0 - u1 + c2 * u2 + self.r
+            y = v - h - (c0 * (s0 - s) - (vd0 - vd) + c2 * (rho0 - rho))
+            if it == 0:
+                self.last_innovation = y
+                if c2_gain and y * y < IEKF_INNOVATION_SIGMA2 * S:
+                    g = y / S
+                    s, vd, rho = s0 + u0 * g, vd0 + u1 * g, rho0 + u2 * g
+                    break
+            g = y / S
+            s_new = s0 + u0 * g
+            vd, rho = vd0 + u1 * g, rho0 + u2 * g
+            s_new = 0.0 if s_new < 0.0 else (1.0 if s_new > 1.0 else s_new)
+            done = abs(s_new - s) < 1e-6
+            s = s_new
+            if done:
+                break
+        self.v_d = vd
+        inv = 1.0 / S
+        self.p00 = max(p00 - u0 * u0 * inv, 1e-14)
+        self.p01 = p01 - u0 * u1 * inv
+        self.p02 = p02 - u0 * u2 * inv
+        self.p11 = max(p11 - u1 * u1 * inv, 1e-14)
+        self.p12 = p12 - u1 * u2 * inv
+        self.p22 = max(p22 - u2 * u2 * inv, 1e-14)
+        if s > 1.0:
+            # above full charge: project the state onto SoC = 1 along its covariance (the
+            # conditional mean), so V_d and rho take their share; clamping the SoC alone would
+            # let every positive innovation pull rho down while the SoC cannot follow (a bias)
+            d = (s - 1.0) / self.p00
+            self.v_d -= self.p01 * d
+            rho -= self.p02 * d
+            s = 1.0
+        self._s = 0.0 if s < 0.0 else s
+        self.soc = self._s
+        self.rho = self.rho_min if rho < self.rho_min else (self.rho_max if rho > self.rho_max else rho)
+        self.r_int = f * self.rho * self.r_int0  # what v_est and the node's health report use
+
+    def update(self, t_s: float, v: float, i: float) -> Estimate | None:
+        dt = self._admit(t_s, v, i)
+        if dt is None:
+            return None
+        if dt:
+            self.predict(dt, self.i_last)
+        # the correction runs on block means of V and I: the current's sensor noise in the
+        # regressor of rho (errors in variables) would bias rho low and the SoC with it
+        if self._bn == 0:
+            self._bt0 = t_s
+        self._bn += 1
+        self._bv += v
+        self._bi += i
+        if t_s - self._bt0 >= self._block_s or self.samples == 0:
+            n = self._bn
+            self.r = self._r0 / n
+            self.correct(self._bv / n, self._bi / n)
+            self._bn, self._bv, self._bi = 0, 0.0, 0.0
+        self._accepted(t_s, i)
+        f = self.temp_factor
+        return Estimate(t_s, self.soc, self.p00, self.v_d,
+                        self.ocv.voltage(self.soc) - self.v_d - f * self.rho * self.r_int0 * i,
+                        r_int_ohm=self.r_int)
+
+    def health_state(self):
+        """rho (times the temperature factor) for the model predictor; the capacity as configured."""
+        from .health import HealthState
+        f = self.temp_factor
+        rho = self.rho * f
+        cap = self.battery.capacity_total_ah
+        cov = ((self.p00, self.p02 * f, 0.0), (self.p02 * f, self.p22 * f * f, 0.0), (0.0, 0.0, 0.0))
+        return HealthState(self.soc, self.v_d, rho, 1.0, cov, cap, 0.0, rho * self.r_int0,
+                           math.sqrt(self.p22) * f * self.r_int0, rho * self.r_d0, self.battery.soh)
+
+
+__all__ = ["ResistanceEKF", "resistance_factor"]
