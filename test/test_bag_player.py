@@ -88,15 +88,16 @@ def test_played_bag_gives_the_offline_replay_fe_rmt(graph, bag):
         assert g["t_s"] == pytest.approx(r["t_s"], abs=1e-9)  # same stamps -> same times
         assert (g["fe_s"] is None) == (r["fe_s"] is None) and g["order"] == r["order"]
         if r["fe_s"] is not None:
-            # the estimate crosses the graph as BatteryState.percentage, a float32
-            assert g["fe_s"] == pytest.approx(r["fe_s"], abs=0.05)
-            assert g["rmt_s"] == pytest.approx(r["rmt_s"], abs=0.05)
+            # the estimate crosses the graph as BatteryState.percentage, a float32: the first fit
+            # (10 s of data) moves by 0.07 s when the offline SoC is rounded to float32 as well
+            assert g["fe_s"] == pytest.approx(r["fe_s"], abs=0.05, rel=1e-4)
+            assert g["rmt_s"] == pytest.approx(r["rmt_s"], abs=0.05, rel=1e-4)
     accepted = [r for r in ref if r["fe_s"] is not None]
-    np.testing.assert_allclose(fe, [r["fe_s"] for r in accepted], atol=0.05)
+    np.testing.assert_allclose(fe, [r["fe_s"] for r in accepted], atol=0.05, rtol=1e-4)
     # remaining_mission_time: each accepted RMT, then counted down every second of the flight until the next
     step = np.diff(rmt)
     fresh = [0] + [k + 1 for k, d in enumerate(step) if not -1.2 < d < -0.99]
-    np.testing.assert_allclose([rmt[k] for k in fresh], [r["rmt_s"] for r in accepted], atol=0.05)
+    np.testing.assert_allclose([rmt[k] for k in fresh], [r["rmt_s"] for r in accepted], atol=0.05, rtol=1e-4)
     assert len(rmt) > 5 * len(accepted)
     # /clock carried the bag's time, and the sim-time nodes follow it
     last_ns = int(round((log.t0_s + log.duration_s) * 1e9))
