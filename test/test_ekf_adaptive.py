@@ -72,3 +72,36 @@ def test_temperature_scales_the_model_resistance_in_the_pipeline():
     assert est.r_int == pytest.approx(f * cfg.battery.r_int_ohm) and est.temp_factor == pytest.approx(f)
     with pytest.raises(ValueError, match="one value per sample"):
         run_offline(cfg, m.t_s, m.voltage_v, m.current_a, temperature_c=cold[:10])
+
+
+def test_node_reads_battery_state_temperature():
+    """ros_conversions reads BatteryState.temperature (or the cells' mean), the estimator node hands
+    it to the estimator (its resistance factor follows the message)."""
+    pytest.importorskip("rclpy")
+    from sensor_msgs.msg import BatteryState
+
+    from uav_prognosis import ros_conversions as conv
+    from uav_prognosis.nodes.base import ThrottledWarnings
+    from uav_prognosis.nodes.battery_estimator import EstimatorLogic, EstimatorSettings
+
+    m = BatteryState(voltage=16.0, current=-10.0, present=True, temperature=float("nan"))
+    assert math.isnan(conv.battery_state_to_sample(m).temperature_c)
+    m.cell_temperature = [30.0, 32.0, float("nan")]
+    assert conv.battery_state_to_sample(m).temperature_c == pytest.approx(31.0)
+    m.temperature = 12.5
+    assert conv.battery_state_to_sample(m).temperature_c == 12.5
+    m.temperature, m.cell_temperature = 0.0, []  # drivers' "not measured"
+    assert math.isnan(conv.battery_state_to_sample(m).temperature_c)
+
+    quiet = ThrottledWarnings(lambda s: None)
+    t0 = 1_700_000_000 * conv.NS_PER_S
+    runs = {}
+    for temp in (0.5, 25.0):
+        logic = EstimatorLogic(CFG, EstimatorSettings(), quiet)
+        for k in range(50):
+            msg = conv.sim_battery_state(t0 + k * 100_000_000, 16.0 - 0.01 * k, 20.0 + (k % 7), 4, "b", 11.0)
+            msg.temperature = temp
+            logic.on_battery_state(msg, lambda: t0)
+        runs[temp] = logic.estimator
+    assert runs[0.5].temp_factor == pytest.approx(resistance_factor(CFG.battery, 0.5))
+    assert runs[25.0].temp_factor == pytest.approx(1.0)

@@ -75,9 +75,11 @@ def _early_events(kind):
             for e in pipe.engine.events if e.name in (EV_SVT, EV_EOD)]
 
 
-@pytest.mark.xfail(strict=True, reason="issue 9 target not met yet: the EKFs read the 5C sag of an R x3 pack "
-                                       "as charge gone (svt_reached at true SoC 0.75 / 0.43)")
-@pytest.mark.parametrize("kind", ["ekf", "ekf_health"])
+@pytest.mark.parametrize("kind", [
+    "ekf",  # learns the resistance (estimator.adapt_resistance): no early event
+    pytest.param("ekf_health", marks=pytest.mark.xfail(
+        strict=True, reason="issue 9 target not met yet: ekf_health reads the 5C sag of an R x3 pack as charge "
+                            "gone (svt_reached at true SoC 0.43)"))])
 def test_high_resistance_no_threshold_event_while_charged(kind):
     early = [(n, s) for n, s in _early_events(kind) if s > 0.25]
     assert early == []

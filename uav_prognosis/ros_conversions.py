@@ -81,6 +81,7 @@ class BatterySample:
     cells: int | None = None  # cells the message reports (None: unknown, or one fake "cell" = the pack)
     design_capacity_ah: float | None = None  # None: not reported
     sentinels: tuple[str, ...] = ()  # fields that carried a driver's "unknown" number (now NaN)
+    temperature_c: float = math.nan  # battery temperature [degC]; NaN: not reported
 
     @property
     def current_measured(self) -> bool:
@@ -101,7 +102,23 @@ def battery_state_to_sample(msg: BatteryState) -> BatterySample:
     dc = float(msg.design_capacity)
     return BatterySample(stamp_to_ns(msg.header.stamp), v, -cur if not math.isnan(cur) else math.nan,
                          bool(msg.present), reported_cells(msg.voltage, msg.cell_voltage),
-                         dc if math.isfinite(dc) and dc > 0.0 else None, tuple(sentinels))
+                         dc if math.isfinite(dc) and dc > 0.0 else None, tuple(sentinels),
+                         battery_temperature_c(msg))
+
+
+#: a reported battery temperature outside this range [degC] is taken as "not reported"
+TEMPERATURE_RANGE_C = (-60.0, 150.0)
+
+
+def battery_temperature_c(msg: BatteryState) -> float:
+    """``BatteryState.temperature`` [degC], else the mean of the finite ``cell_temperature``; NaN
+    (the message's "not measured") when neither is finite and in range (drivers send 0 or -273)."""
+    lo, hi = TEMPERATURE_RANGE_C
+    t = float(msg.temperature)
+    if math.isfinite(t) and lo <= t <= hi and t != 0.0:
+        return t
+    cells = [float(x) for x in msg.cell_temperature if math.isfinite(x) and lo <= x <= hi and x != 0.0]
+    return sum(cells) / len(cells) if cells else math.nan
 
 
 def pack_key(msg: BatteryState, key: str = "auto") -> str:

@@ -54,7 +54,6 @@ class ResistanceEKF(BatteryEKF):
         self._qr = est.r_scale_q
         self.rho_min, self.rho_max = est.r_scale_min, est.r_scale_max
         self.r_int0, self.r_d0 = battery.r_int_ohm, battery.r_d_ohm
-        self._s = self.soc
         self._block_s = est.adapt_block_s
         self._gate_var = est.adapt_soc_std_gate ** 2
         self._r0 = self.r
@@ -64,9 +63,9 @@ class ResistanceEKF(BatteryEKF):
         a = math.exp(-dt / self.tau)
         f = self.temp_factor
         b = (1.0 - a) * f * self.r_d0 * i  # dV_d'/drho
-        s = self._s - i * dt / self.capacity_as
+        s = self.soc - i * dt / self.capacity_as
         # between corrections (block means) the SoC must stay physical as well
-        self._s = self.soc = 0.0 if s < 0.0 else (1.0 if s > 1.0 else s)
+        self.soc = 0.0 if s < 0.0 else (1.0 if s > 1.0 else s)
         self.v_d = a * self.v_d + b * self.rho
         p01, p02, p11, p12, p22 = self.p01, self.p02, self.p11, self.p12, self.p22
         self.p00 += self._qs * dt
@@ -76,7 +75,7 @@ class ResistanceEKF(BatteryEKF):
         self.p22 = p22 + self._qr * dt
 
     def correct(self, v: float, i: float) -> None:
-        s0, vd0, rho0 = self._s, self.v_d, self.rho
+        s0, vd0, rho0 = self.soc, self.v_d, self.rho
         f = self.temp_factor
         c2 = -f * self.r_int0 * i  # C = [dOCV/dSoC, -1, -f R_int I]
         if self.p00 > self._gate_var:
@@ -129,8 +128,7 @@ class ResistanceEKF(BatteryEKF):
             self.v_d -= self.p01 * d
             rho -= self.p02 * d
             s = 1.0
-        self._s = 0.0 if s < 0.0 else s
-        self.soc = self._s
+        self.soc = 0.0 if s < 0.0 else s
         self.rho = self.rho_min if rho < self.rho_min else (self.rho_max if rho > self.rho_max else rho)
         self.r_int = f * self.rho * self.r_int0  # what v_est and the node's health report use
 

@@ -87,7 +87,7 @@ def _carry_state(old, new) -> None:
         return
     new.soc = old.soc
     new.t_last, new.i_last, new.samples = old.t_last, old.i_last, old.samples
-    for k in ("v_d", "p00", "p01", "p11"):
+    for k in ("v_d", "p00", "p01", "p11", "rho", "p02", "p12", "p22"):  # rho: ekf with adapt_resistance
         if hasattr(old, k) and hasattr(new, k):
             setattr(new, k, getattr(old, k))
 
@@ -279,6 +279,8 @@ class EstimatorLogic:
             # the pack's last flight (estimator.health_state_file), from the first sample's stamp on
             self.estimator.load_state(self._health_in, stamp / 1e9, stamp > EPOCH_NS)
             self._health_in = None
+        if s.temperature_c == s.temperature_c:  # BatteryState.temperature: the resistance follows it
+            self.estimator.set_temperature(s.temperature_c)
         est = self.estimator.update(conv.rel_s(stamp, self.t0_ns), v, i)
         if est is None:  # the core refused it (counted in estimator.skipped)
             return None
