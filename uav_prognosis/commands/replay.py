@@ -98,6 +98,8 @@ def register(sub) -> None:
     p.add_argument("--out", metavar="DIR", help="write summary.json, timeseries.csv and figures here")
     p.add_argument("--json", action="store_true", help="print the summary as JSON to stdout")
     p.add_argument("--no-figures", action="store_true", help="skip the PNG figures")
+    p.add_argument("--no-mcap", action="store_true",
+                   help="skip DIR/results/ (input, estimate, predictions, events as a ROS 2 MCAP bag)")
     p.add_argument("--no-progress", action="store_true", help="no progress bar even on a terminal")
     p.add_argument("--model", action="store_true",
                    help="also the model-based predictor under the recent average power (method \"model\", "
@@ -324,7 +326,7 @@ def gauge_summary(t_s, soc, gauge, source: str | None) -> dict:
             "rms_error": float(np.sqrt(np.mean(e * e))) if e.size else None}
 
 
-def write_report(out, log: BatteryLog, cfg: Config, run, s: dict, figures: bool = True) -> None:
+def write_report(out, log: BatteryLog, cfg: Config, run, s: dict, figures: bool = True, mcap: bool = True) -> None:
     with staged_output(out) as d:
         (d / "summary.json").write_text(dumps(s) + "\n")
         cols = {"t_s": log.t_s, "current_a": log.current_a, "voltage_v": log.voltage_v,
@@ -337,6 +339,9 @@ def write_report(out, log: BatteryLog, cfg: Config, run, s: dict, figures: bool 
         from ..html_report import flight_page, have_plotly
         if have_plotly():  # the interactive post-flight page, self-contained (plotly.js inside)
             (d / "report.html").write_text(flight_page(log, cfg, run, s), encoding="utf-8")
+        if mcap:  # input and results, ROS 2 typed, for Foxglove / ros2 bag play
+            from ..results_mcap import write_results_bag
+            write_results_bag(d / "results", log, cfg, run, s)
         if figures:
             from .. import figures as F
             bp = cfg.battery
@@ -402,7 +407,7 @@ def run(a) -> int:
             write_state_file(a.health_out, st)
             s["health_state_out"] = st
     if a.out:
-        write_report(a.out, log, cfg, runres, s, figures=not a.no_figures)
+        write_report(a.out, log, cfg, runres, s, figures=not a.no_figures, mcap=not a.no_mcap)
     if a.json:
         sys.stdout.write(dumps(s) + "\n")
     else:
