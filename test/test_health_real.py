@@ -30,14 +30,7 @@ def rows():
 #: phantom3_1 (--health-in) it starts right.
 KNOWN_RMS_LOSS = {"phantom3_0": 0.015}
 
-#: the plain EKF learns the pack resistance since estimator.adapt_resistance (helper flights): on the
-#: DJI flights it is now closer to the gauge than ekf_health on phantom3_0/1 (worst 0.104 / 0.037 vs
-#: 0.124 / 0.049) and the chain's phantom3_4 (0.031 vs 0.050): issue 9 item 4 is open again there
-PLAIN_EKF_LEARNS_R = pytest.mark.xfail(strict=True, reason="the plain EKF now learns the resistance and beats "
-                                                           "ekf_health on phantom3_0/1/4 (helper health to resolve)")
 
-
-@PLAIN_EKF_LEARNS_R
 def test_never_worse_than_the_plain_ekf_on_a_real_flight(rows):
     assert len(rows) == 10
     for name, r in rows.items():
@@ -89,7 +82,6 @@ def test_scenarios_never_worse_and_honest_sigma(scenario, monkeypatch):
     assert np.isfinite(b["us"])
 
 
-@PLAIN_EKF_LEARNS_R
 def test_chained_flights_carry_the_health_state(rows):
     # phantom3_0 starts seconds after phantom3_1 ended: the carried SoC beats the voltage read under load
     ch = rows["phantom3_0"]["chained"]
