@@ -12,6 +12,11 @@
    R is raised until battery_estimate misses a message or the loop cannot publish at R.
 3. ``uav-prognosis stack --json`` vs ``uav-prognosis simulate --json``, same seed and
    config: the largest relative difference of the FE predictions (EKF, both orders).
+4. EventsExecutor vs SingleThreadedExecutor: the latency of 1. with each, against each one's echo floor.
+5. The 100 Hz simulated stack in one process with each executor: samples per CPU second (x real
+   time; the machine is shared, so CPU time, not wall time, is the figure), same predictions.
+
+    .venv/bin/python bench/bench_nodes.py --executors-only [--stack-max-time-s 300]
 
 DDS stays on loopback (ROS_AUTOMATIC_DISCOVERY_RANGE=LOCALHOST) on a private domain.
 """
@@ -36,6 +41,7 @@ from rclpy.qos import QoSProfile, ReliabilityPolicy  # noqa: E402
 from sensor_msgs.msg import BatteryState  # noqa: E402
 
 from uav_prognosis import ros_conversions as conv  # noqa: E402
+from uav_prognosis.nodes.base import make_executor  # noqa: E402
 from uav_prognosis.nodes.battery_estimator import BatteryEstimatorNode  # noqa: E402
 
 ROOT = pathlib.Path(__file__).resolve().parents[1]
@@ -43,10 +49,10 @@ T0_NS = 1_700_000_000 * conv.NS_PER_S
 
 
 class Graph:
-    def __init__(self, domain: int, with_estimator: bool):
+    def __init__(self, domain: int, with_estimator: bool, executor: str = "single"):
         self.ctx = rclpy.Context()
         rclpy.init(context=self.ctx, domain_id=domain)
-        self.ex = SingleThreadedExecutor(context=self.ctx)
+        self.ex = make_executor(executor, self.ctx)
         self.nodes = []
         qos = QoSProfile(depth=1000, reliability=ReliabilityPolicy.RELIABLE)
         self.probe = self._add(Node("bench_probe", context=self.ctx, start_parameter_services=False))
@@ -89,13 +95,14 @@ class Graph:
         self.pub.publish(m)
 
     def close(self):
+        self.ex.shutdown()  # before the nodes: an EventsExecutor still holding them keeps them alive
         for n in self.nodes:
             n.destroy_node()
         rclpy.try_shutdown(context=self.ctx)
 
 
-def latency(domain: int, n: int, with_estimator: bool) -> tuple[float, float]:
-    g = Graph(domain, with_estimator)
+def latency(domain: int, n: int, with_estimator: bool, executor: str = "single") -> tuple[float, float]:
+    g = Graph(domain, with_estimator, executor)
     try:
         for i in range(n + 200):
             before = g.received
@@ -133,6 +140,43 @@ def sustained(domain: int, rate_hz: float, duration_s: float) -> tuple[int, int,
         return g.k, g.received, achieved
     finally:
         g.close()
+
+
+def stack_in_process(domain: int, executor: str, max_time_s: float | None) -> tuple[int, float, float, list]:
+    """The 100 Hz simulated stack in this process: (samples, wall s, CPU s, predictions)."""
+    from uav_prognosis.core.mission import Truth
+    from uav_prognosis.core.params import Config
+    from uav_prognosis.nodes import graph
+    over = {"mission": {"sample_rate_hz": 100.0}}
+    if max_time_s:
+        over["mission"]["max_time_s"] = float(max_time_s)
+    cfg = Config().with_overrides(over)
+    ov = graph.node_overrides(cfg, Truth(), seed=0, noise=None, real_time_factor=0.0)
+    t, c = time.perf_counter(), time.process_time()
+    run = graph.run_stack(ov, domain_id=domain, timeout_s=3600, executor=executor)
+    wall, cpu = time.perf_counter() - t, time.process_time() - c
+    key = [(p["t_s"], p["order"], p["fe_s"]) for p in run.record.predictions]
+    return len(run.record.t_stamp_ns), wall, cpu, key
+
+
+def executors(domain: int, n: int, max_time_s: float | None) -> None:
+    """EventsExecutor vs SingleThreadedExecutor: latency against the echo floor, and the stack."""
+    lat = {}
+    for ex in ("single", "events"):
+        fm, fp = latency(domain, n, with_estimator=False, executor=ex)
+        em, ep = latency(domain, n, with_estimator=True, executor=ex)
+        lat[ex] = (fm, em)
+        print(f"4. {ex:6} executor: latency BatteryState -> battery_estimate median {em:.3f} ms (p99 {ep:.3f}); "
+              f"echo floor median {fm:.3f} ms (p99 {fp:.3f}): {em / fm:.1f}x the floor "
+              f"(target <= 2x: {'ok' if em <= 2 * fm else 'missed'}); {em / lat['single'][1]:.2f}x the single "
+              "executor's latency")
+    keys = {}
+    for ex in ("single", "events"):
+        k, wall, cpu, keys[ex] = stack_in_process(domain, ex, max_time_s)
+        print(f"5. {ex:6} executor: 100 Hz stack in one process, {k} samples: {k / cpu:,.0f} samples/s of CPU "
+              f"({k / cpu / 100:.1f}x real time; target >= 25x: {'ok' if k / cpu >= 2500 else 'missed'}), "
+              f"{k / wall:,.0f} samples/s wall")
+    print(f"   same predictions with both executors: {keys['single'] == keys['events']} ({len(keys['events'])})")
 
 
 def stack_vs_simulate(domain: int, quick: bool, seed: int) -> None:
@@ -173,7 +217,15 @@ def main() -> int:
     ap.add_argument("--quick", action="store_true", help="stack comparison on a 10 Hz mission")
     ap.add_argument("--seed", type=int, default=0)
     ap.add_argument("-n", type=int, default=3000, help="messages for the latency figures")
+    ap.add_argument("--executors-only", action="store_true", help="only the executor comparison (4., 5.)")
+    ap.add_argument("--stack-max-time-s", type=float, default=None,
+                    help="shorter mission for the in-process stack comparison (default: the whole flight)")
     a = ap.parse_args()
+    if a.executors_only:
+        print(f"ROS_DOMAIN_ID {a.domain_id}, loopback-only discovery, {os.cpu_count()} CPUs, "
+              f"load average {os.getloadavg()[0]:.1f}")
+        executors(a.domain_id, a.n, a.stack_max_time_s)
+        return 0
     print(f"ROS_DOMAIN_ID {a.domain_id}, loopback-only discovery, {os.cpu_count()} CPUs")
     fm, fp = latency(a.domain_id, a.n, with_estimator=False)
     em, ep = latency(a.domain_id, a.n, with_estimator=True)
@@ -190,6 +242,7 @@ def main() -> int:
         best = r
     print(f"2. highest sustained input rate with no message lost, in-process: {best} Hz")
     stack_vs_simulate(a.domain_id, a.quick, a.seed)
+    executors(a.domain_id, a.n, a.stack_max_time_s)
     return 0
 
 

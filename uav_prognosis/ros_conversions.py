@@ -230,15 +230,16 @@ def sim_battery_state(stamp_ns: int, voltage_v: float, i_draw_a: float, cells: i
 
 # --------------------------------------------------------------------------- battery_estimate
 def estimate_to_battery_state(src: BatteryState, stamp_ns: int, soc: float, capacity_total_ah: float,
-                              design_capacity_ah: float) -> BatteryState:
+                              design_capacity_ah: float, out: BatteryState | None = None) -> BatteryState:
     """battery_estimate: the input with percentage/charge/capacity from the estimate.
 
     Voltage and current are passed through unchanged (same sign convention); the
     stamp is the input's (or the node-clock fallback when it was unset); passed-
     through optional fields keep the spec's NaN for "unmeasured" (inf becomes NaN).
     """
-    m = BatteryState()
-    m.header.stamp = ns_to_stamp(stamp_ns)
+    m = BatteryState() if out is None else out  # ``out``: a message reused (the node: built once)
+    st = m.header.stamp
+    st.sec, st.nanosec = divmod(int(stamp_ns), NS_PER_S)
     m.header.frame_id = src.header.frame_id
     m.voltage = float(src.voltage)
     m.current = float(src.current)
@@ -251,8 +252,9 @@ def estimate_to_battery_state(src: BatteryState, stamp_ns: int, soc: float, capa
     m.power_supply_health = src.power_supply_health
     m.power_supply_technology = src.power_supply_technology
     m.present = True
-    m.cell_voltage = [_finite_or_nan(x) for x in src.cell_voltage]
-    m.cell_temperature = [_finite_or_nan(x) for x in src.cell_temperature]
+    cv, ct = src.cell_voltage, src.cell_temperature
+    m.cell_voltage = cv if all(map(math.isfinite, cv)) else [_finite_or_nan(x) for x in cv]
+    m.cell_temperature = ct if all(map(math.isfinite, ct)) else [_finite_or_nan(x) for x in ct]
     m.location = src.location
     m.serial_number = src.serial_number
     return m

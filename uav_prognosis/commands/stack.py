@@ -35,6 +35,9 @@ def add_stack_args(p, default_rtf: float) -> None:
                    help=f"simulated seconds per wall second; 0 = as fast as the graph keeps up (default {default_rtf:g})")
     p.add_argument("--namespace", default="", metavar="NS", help="ROS namespace of the vehicle (default none)")
     p.add_argument("--processes", action="store_true", help="one OS process per node (default: all in this one)")
+    p.add_argument("--executor", choices=("events", "single"), default="events",
+                   help="rclpy executor: events (EventsExecutor, default: ~4x less CPU per message) or single "
+                        "(SingleThreadedExecutor); with --processes also the nodes' ($UAV_PROGNOSIS_EXECUTOR)")
     p.add_argument("--domain-id", type=int, default=None, metavar="N",
                    help="ROS_DOMAIN_ID (default: $ROS_DOMAIN_ID, else one derived from the process id in 34-37)")
     p.add_argument("--timeout", type=float, default=3600.0, metavar="S", help="give up after S wall seconds")
@@ -90,7 +93,8 @@ def run_with_config(a, cfg) -> int:
               f"loopback only, real-time factor {a.real_time_factor:g})", file=stream, flush=True)
     try:
         res = graph.run_stack(overrides, namespace=a.namespace, processes=a.processes, domain_id=domain,
-                              timeout_s=a.timeout, on_prediction=on_pred, on_event=on_event)
+                              timeout_s=a.timeout, on_prediction=on_pred, on_event=on_event,
+                              executor=getattr(a, "executor", "events"))
     except RuntimeError as e:
         raise UserError(str(e)) from None
     s = graph.summarize(res, cfg, truth, a.seed, a.noise)

@@ -1,6 +1,7 @@
 """What the three nodes share: parameter handling, throttled warnings, QoS, ``main()``."""
 from __future__ import annotations
 
+import os
 import sys
 import time
 from collections import Counter, deque
@@ -69,6 +70,21 @@ class ThrottledWarnings:
         self.counts[key] += 1
         if self.counts[key] == 1:
             self.log(text)
+
+
+EXECUTORS = ("single", "events")
+#: the node executables' executor (``$UAV_PROGNOSIS_EXECUTOR`` overrides): bench/bench_nodes.py measures both
+DEFAULT_EXECUTOR = "events"
+
+
+def make_executor(kind: str = "single", context=None):
+    """``single``: rclpy's SingleThreadedExecutor; ``events``: the EventsExecutor (rclpy.experimental)."""
+    if kind == "events":
+        from rclpy.experimental import EventsExecutor
+        return EventsExecutor(context=context)
+    if kind != "single":
+        raise ValueError(f"executor {kind!r}: one of {', '.join(EXECUTORS)}")
+    return SingleThreadedExecutor(context=context)
 
 
 def typed_outputs(mode: str):
@@ -182,9 +198,15 @@ def run_node(cls, argv: list[str] | None = None) -> int:
     node = None
     try:
         node = cls()
-        ex = SingleThreadedExecutor()
+        kind = os.environ.get("UAV_PROGNOSIS_EXECUTOR", DEFAULT_EXECUTOR)
+        ex = make_executor(kind)
         ex.add_node(node)
-        ex.spin()
+        if kind == "events":
+            # its spin() does not return when SIGINT shuts the context down: spin in slices
+            while rclpy.ok():
+                ex.spin_once(timeout_sec=0.2)
+        else:
+            ex.spin()
     except (KeyboardInterrupt, ExternalShutdownException):
         pass
     except RuntimeError:

@@ -100,6 +100,8 @@ class EstimatorLogic:
         self.warn = warn
         self.error = error if error is not None else warn  # the pack check: loud (ERROR level)
         self.typed = None  # uav_prognosis_msgs classes when the typed outputs are on
+        # the node publishes each estimate at once: it reuses one output message (a fresh one costs 3x)
+        self.reuse: BatteryState | None = None
         self.info = info
         self.resets: Counter = Counter()
         self.received = 0
@@ -294,9 +296,12 @@ class EstimatorLogic:
         cap = est.capacity_ah  # estimated in flight by ekf_health; else the configured C_T
         if cap is None or not (math.isfinite(cap) and cap > 0.0):
             cap = self.capacity_total_ah
-        out = conv.estimate_to_battery_state(msg, raw, est.soc, cap, self.cfg.battery.capacity_ah)
+        out = conv.estimate_to_battery_state(msg, raw, est.soc, cap, self.cfg.battery.capacity_ah, self.reuse)
         self.published += 1
         return EstimateOutput(out, est.soc, est.v_est_v)
+
+
+PLOT_ONLY = frozenset(("~/soc", "~/voltage_model"))
 
 
 class BatteryEstimatorNode(AdapterNode):
@@ -325,6 +330,7 @@ class BatteryEstimatorNode(AdapterNode):
         self.pack_pubs: dict[str, dict[str, Any]] = {}
         self.typed = typed_outputs(v["typed_outputs"])
         self.logic.typed = self.typed
+        self.logic.reuse = BatteryState()
         if self.typed is not None:
             self.pubs["~/health_msg"] = self.create_publisher(self.typed[2], "~/health_msg", reliable_qos(10))
         self.pub_diag = self.create_publisher(DiagnosticArray, "/diagnostics", reliable_qos(10))
@@ -370,6 +376,7 @@ class BatteryEstimatorNode(AdapterNode):
                 lg = EstimatorLogic(config_from_values(self._values), EstimatorSettings.from_values(self._values),
                                     self.warn, self.get_logger().info, self.errors)
                 lg.typed = self.typed
+                lg.reuse = BatteryState()
             self.logics[key] = lg
             tok = conv.pack_topic_token(key)
             self.pack_pubs[key] = {
@@ -400,8 +407,12 @@ class BatteryEstimatorNode(AdapterNode):
                 for topic, m in outs:
                     self.pubs[topic].publish(m)
         else:
+            pubs = self.pubs
             for topic, m in self.logic.messages(msg, self.now_ns):
-                self.pubs[topic].publish(m)
+                pub = pubs[topic]
+                if topic in PLOT_ONLY and not pub.get_subscription_count():
+                    continue  # nobody plots it: publishing costs as much as the estimate
+                pub.publish(m)
 
     def _on_battery_state(self, msg: BatteryState) -> None:
         try:

@@ -33,7 +33,7 @@ from std_msgs.msg import Float64, String
 from .. import ros_conversions as conv
 from ..core.mission import Truth
 from ..core.params import Config
-from .base import latched_qos, reliable_qos
+from .base import DEFAULT_EXECUTOR, latched_qos, make_executor, reliable_qos
 from .params import values_from_config
 from .specs import NODES
 
@@ -200,8 +200,12 @@ def _spin_until(ex, collector: StackCollector, timeout_s: float, stall_s: float,
 
 def run_stack(overrides: dict[str, dict[str, Any]], *, namespace: str = "", processes: bool = False,
               domain_id: int = 10, timeout_s: float = 3600.0, stall_s: float = 20.0,
-              on_prediction=None, on_event=None, quiet_nodes: bool = True) -> StackRun:
-    """Run the three nodes until the mission is through the prognosis; return what was received."""
+              on_prediction=None, on_event=None, quiet_nodes: bool = True, executor: str = DEFAULT_EXECUTOR) -> StackRun:
+    """Run the three nodes until the mission is through the prognosis; return what was received.
+
+    ``executor``: ``single`` (SingleThreadedExecutor) or ``events`` (rclpy's EventsExecutor) for the
+    in-process graph and the collector.
+    """
     # discovery stays on loopback (read by the middleware when the context's participant is
     # created); the domain goes to rclpy.init, and to the children through their environment
     os.environ["ROS_AUTOMATIC_DISCOVERY_RANGE"] = "LOCALHOST"
@@ -210,10 +214,10 @@ def run_stack(overrides: dict[str, dict[str, Any]], *, namespace: str = "", proc
     # the collector reports; in-process nodes then say only what is wrong (their executables: INFO)
     rclpy.init(context=ctx, domain_id=int(domain_id),
                args=["--ros-args", "--log-level", "warn"] if quiet_nodes and not processes else None)
-    nodes, children, tmp = [], [], None
+    nodes, children, tmp, ex = [], [], None, None
     t0 = time.monotonic()
     try:
-        ex = SingleThreadedExecutor(context=ctx)
+        ex = make_executor(executor, ctx)
         # in one process nobody calls the parameter services: leaving them out shrinks the
         # executor's wait set, which is most of the per-message cost here
         lean = {"start_parameter_services": False}
@@ -226,7 +230,7 @@ def run_stack(overrides: dict[str, dict[str, Any]], *, namespace: str = "", proc
             # the simulator starts paused: across processes every pair of participants discovers
             # the other in its own time, so the collector first waits to see all the publishers
             overrides = {**overrides, "sim_propulsion": {**overrides["sim_propulsion"], "paused": True}}
-            children = _start_children(overrides, ns, domain_id, pathlib.Path(tmp.name))
+            children = _start_children(overrides, ns, domain_id, pathlib.Path(tmp.name), executor)
 
             def alive():
                 for name, p in children:
@@ -251,6 +255,8 @@ def run_stack(overrides: dict[str, dict[str, Any]], *, namespace: str = "", proc
     finally:
         for name, p in children:
             _stop(p)
+        if ex is not None:
+            ex.shutdown()  # before the nodes: an EventsExecutor still holding them keeps them alive
         for n in nodes:
             n.destroy_node()
         rclpy.try_shutdown(context=ctx)
@@ -282,8 +288,8 @@ def _params_file(path: pathlib.Path, values: dict[str, Any]) -> None:
     path.write_text(yaml.safe_dump({"/**": {"ros__parameters": values}}, default_flow_style=False))
 
 
-def _start_children(overrides, ns: str, domain_id: int, tmp: pathlib.Path):
-    env = ros_env(domain_id)
+def _start_children(overrides, ns: str, domain_id: int, tmp: pathlib.Path, executor: str = DEFAULT_EXECUTOR):
+    env = {**ros_env(domain_id), "UAV_PROGNOSIS_EXECUTOR": executor}
     children = []
     for name in NODE_ORDER:
         f = tmp / f"{name}.yaml"
