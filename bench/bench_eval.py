@@ -26,8 +26,9 @@ sys.path.insert(0, str(pathlib.Path(__file__).resolve().parents[1]))
 from uav_prognosis.commands.evaluate import evaluate, format_tables  # noqa: E402
 from uav_prognosis.core.estimators import make_estimator  # noqa: E402
 from uav_prognosis.core.mission import simulate_mission  # noqa: E402
-from uav_prognosis.core.model_predictor import (AverageForecast, ModelPredictor, PowerProfile,  # noqa: E402
-                                                ProfileForecast)
+from uav_prognosis.core.load import AverageForecast, ProfileForecast  # noqa: E402
+from uav_prognosis.core.model_predictor import ModelPredictor  # noqa: E402
+from uav_prognosis.core.power_profile import PowerProfile  # noqa: E402
 from uav_prognosis.core.params import Config  # noqa: E402
 from uav_prognosis.core.pipeline import OnlinePipeline  # noqa: E402
 from uav_prognosis.core.prognosis import svt_soc  # noqa: E402
@@ -53,15 +54,17 @@ def cost(cfg: Config) -> None:
         pipe.step(tl[k], vl[k], il[k])
     s_svt = svt_soc(cfg.battery, cfg.prognosis)
     prof = PowerProfile(m.t_s[::100], (m.current_true_a * m.voltage_true_v)[::100])
-    est, load = pipe.estimator, pipe.load
+    est = pipe.estimator
     t_a = tl[n_half - 1]
     wls = pipe.engine.predictors[0]
-    cases = {"wls2 + bounds": lambda: wls.predict(t_a, est.soc, soc_var=est.p00, estimator=est, load=load),
+    ms = est.model_state()
+    ctx = pipe.prognosis.context(ms.soc, ms.soc_var)  # what the engine hands every predictor
+    cases = {"wls2 + bounds": lambda: wls.predict(t_a, ctx),
              "model (average) + bounds": lambda: ModelPredictor(cfg.battery, cfg.prognosis, s_svt, AverageForecast())
-             .predict(t_a, est.soc, estimator=est, load=load),
+             .predict(t_a, ctx),
              "model (profile) + bounds": lambda: ModelPredictor(cfg.battery, cfg.prognosis, s_svt,
                                                                 ProfileForecast(prof))
-             .predict(t_a, est.soc, estimator=est, load=load)}
+             .predict(t_a, ctx)}
     print(f"one prediction at t = {t_a:.0f} s with its 5-95 % bounds (CPU time, best of 5 x 200):")
     for name, f in cases.items():
         p = f()

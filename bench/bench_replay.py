@@ -119,8 +119,8 @@ def breakdown(cfg, log, repeat: int) -> None:
             la(e.t_s, vl[k], il[k])
 
     print(f"per sample (CPU): estimator.update {best(estimator_only):.2f} us; + load tracker "
-          f"{best(estimator_and_load):.2f} us; run_offline batched {best(lambda: run_offline(cfg, t, v, i)):.2f} us; "
-          f"stepping OnlinePipeline.step {best(lambda: run_offline(cfg, t, v, i, batched=False)):.2f} us")
+          f"{best(estimator_and_load):.2f} us; run_offline (OnlinePipeline per sample) "
+          f"{best(lambda: run_offline(cfg, t, v, i)):.2f} us")
     return 0
 
 

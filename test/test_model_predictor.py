@@ -113,7 +113,7 @@ def test_as_configured_hypothesis_takes_the_companion_soc():
     same = mp.predict(60.0, est.soc, estimator=est, load=tr)
     assert same.soc == pytest.approx(0.7)
     est.nominal.soc = 0.6  # the companion reads the pack 0.1 lower
-    low = mp.predict(60.0, est.soc, estimator=est, load=tr)
+    low = mp.predict(60.0, _ctx(est, tr))
     w = low.extra["p_as_configured"]
     assert w > 0.5
     assert low.soc == pytest.approx(w * 0.6 + (1.0 - w) * 0.7, abs=1e-9)

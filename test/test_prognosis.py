@@ -3,6 +3,7 @@ import numpy as np
 import pytest
 
 from uav_prognosis.core.params import BatteryParams, PrognosisParams
+from uav_prognosis.core.predictor_base import PredictContext
 from uav_prognosis.core.prognosis import (EV_DECISION, EV_EOD, EV_R2, EV_SVT, PrognosisEngine, WlsPolynomial,
                                           WlsPrognoser, first_crossing, svt_soc)
 
@@ -53,7 +54,7 @@ def test_prognoser_linear_discharge_fe_and_rmt():
     pr = WlsPrognoser(p, soc_svt=0.1)
     for t in np.arange(0, 300, 0.5):
         pr.add(t, 1 - t / 1000)
-    pred = pr.predict(300.0, 0.7)
+    pred = pr.predict(300.0, PredictContext(0.7, 0.0))
     assert pred.accepted and pred.fe_s == pytest.approx(900.0) and pred.rmt_s == pytest.approx(600.0)
     assert pred.r2 == pytest.approx(1.0)
 

@@ -2,8 +2,9 @@
 import numpy as np
 import pytest
 
-from uav_prognosis.core.model_predictor import LoadTracker
+from uav_prognosis.core.load import LoadTracker
 from uav_prognosis.core.params import PrognosisParams
+from uav_prognosis.core.predictor_base import PredictContext
 from uav_prognosis.core.prognosis import WlsPrognoser
 from uav_prognosis.core.uncertainty import coverage, wls_sigma_parts
 
@@ -22,7 +23,7 @@ def test_bounds_bracket_the_prediction_and_narrow_with_data():
     widths = []
     for t_end in (200.0, 800.0):
         w = _fit(1, 0.002, t_end)
-        p = w.predict(t_end, 1.0 - 6e-4 * t_end, soc_var=1e-6)
+        p = w.predict(t_end, PredictContext(1.0 - 6e-4 * t_end, 1e-6))
         assert p.accepted
         lo, hi = p.extra["fe_lo_s"], p.extra["fe_hi_s"]
         assert lo < p.fe_s < hi
@@ -33,7 +34,7 @@ def test_bounds_bracket_the_prediction_and_narrow_with_data():
 
 def test_parts_respond_to_their_sources():
     w = _fit(1, 0.0, 500.0)
-    p = w.predict(500.0, 0.7)
+    p = w.predict(500.0, PredictContext(0.7, 0.0))
     a = p.extra["_alpha"]
     exact = wls_sigma_parts(w, a, p.fe_s, 500.0)
     assert exact["fit"] < 1e-3 and exact["state"] == 0.0  # an exact line: nothing from the fit
@@ -41,7 +42,7 @@ def test_parts_respond_to_their_sources():
     slope = 6e-4
     assert s["state"] == pytest.approx(1e-2 / slope, rel=1e-6)  # sigma_SoC / |d eta/dt|
     noisy = _fit(1, 0.01, 500.0)
-    pn = noisy.predict(500.0, 0.7)
+    pn = noisy.predict(500.0, PredictContext(0.7, 0.0))
     assert wls_sigma_parts(noisy, pn.extra["_alpha"], pn.fe_s, 500.0)["fit"] > 1.0
     tr = LoadTracker()
     rng = np.random.default_rng(1)
@@ -69,8 +70,8 @@ def test_capacity_term_only_while_the_capacity_is_learned():
     w = _fit(1, 0.002, 400.0)
     plain = make_estimator(cfg.battery, cfg.estimator, "ekf")
     health = make_estimator(cfg.battery, cfg.estimator, "ekf_health")
-    p0 = w.predict(400.0, 0.76, soc_var=1e-6, estimator=plain)
-    p1 = w.predict(400.0, 0.76, soc_var=1e-6, estimator=health)
+    p0 = w.predict(400.0, PredictContext(0.76, 1e-6, plain.model_state(), None, plain.ocv))
+    p1 = w.predict(400.0, PredictContext(0.76, 1e-6, health.model_state(), None, health.ocv))
     assert "capacity" not in p0.extra["_sigma_parts"]
     rmt = p1.fe_s - 400.0
     assert p1.extra["_sigma_parts"]["capacity"] == pytest.approx(0.1 * rmt)  # prior sd 10 %, kappa 1

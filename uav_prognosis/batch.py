@@ -213,9 +213,11 @@ def _process(log, multi: bool, path: str, digest: str, opts: dict, out: str, map
         log.warnings.extend(notes)
         predictors = None
         if opts.get("model") or opts.get("power_profile"):
-            from .core.model_predictor import PowerProfile, make_predictors
+            from .core.power_profile import PowerProfile
+            from .core.predictor_base import build_predictors, default_selection
             prof = PowerProfile.from_csv(opts["power_profile"]) if opts.get("power_profile") else None
-            predictors = make_predictors(cfg, None, bool(opts.get("model")), prof)
+            predictors = build_predictors(cfg, default_selection(cfg, None, bool(opts.get("model")),
+                                                                 prof is not None), power_profile=prof)
         run, s = replay_log(log, cfg, soc0, None, predictors, seed)
         s["sources"] = src
         out_state = None

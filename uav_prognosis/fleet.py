@@ -157,13 +157,10 @@ def score_against_log(log, cfg, run) -> dict:
 
 
 def feed_engine(eng, t, soc, var) -> None:
-    """Give a prognosis engine whole arrays, in blocks that end where a prediction falls due."""
-    k, n = 0, len(t)
-    while k < n:
-        due = np.flatnonzero(t[k:] >= eng.next_update_s)
-        j = k + int(due[0]) + 1 if due.size else n
-        eng.add_many(t[k:j], soc[k:j], var[k:j])
-        k = j
+    """Give a prognosis engine whole arrays, sample by sample (its WLS sums are folded lazily)."""
+    add = eng.add
+    for a, b, c in zip(t.tolist(), soc.tolist(), var.tolist()):
+        add(a, b, c)
 
 
 def autopilot_error(log, truth_t_s: float) -> tuple[int, float]:

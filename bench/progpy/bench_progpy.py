@@ -43,7 +43,8 @@ from progpy.state_estimators import UnscentedKalmanFilter
 from uav_prognosis.core.baselines import Px4StyleBaseline
 from uav_prognosis.core.fitting import fit_ecm
 from uav_prognosis.core.mission import simulate_mission
-from uav_prognosis.core.model_predictor import AverageForecast, ModelPredictor
+from uav_prognosis.core.load import AverageForecast
+from uav_prognosis.core.model_predictor import ModelPredictor
 from uav_prognosis.core.params import Config, EstimatorParams, PrognosisParams
 from uav_prognosis.core.pipeline import OnlinePipeline
 from uav_prognosis.core.prognosis import WlsPrognoser, svt_soc
@@ -180,10 +181,10 @@ def run_ours(cfg: Config, meas, kind: str = "ekf_health"):
             t_upd += time.process_time() - c
             pipe.load.add(e.t_s, v, i)
             for pr in preds:
-                pr.add(e.t_s, e.soc, e.soc_var)
+                pr.add(e.t_s, e.soc, e.soc_var, v, i)
             for name, pr in (("wls2", preds[0]), ("model", preds[1])):
                 c = time.process_time()
-                p = pr.predict(e.t_s, e.soc, soc_var=e.soc_var, estimator=est, load=pipe.load)
+                p = pr.predict(e.t_s, pipe.prognosis.context(e.soc, e.soc_var))
                 t_pred[name].append(time.process_time() - c)
                 p.extra.setdefault("predictor", name)
                 pipe.engine.predictions.append(p)
@@ -194,7 +195,7 @@ def run_ours(cfg: Config, meas, kind: str = "ekf_health"):
             t_upd += time.process_time() - c
             pipe.load.add(e.t_s, v, i)
             for pr in preds:
-                pr.add(e.t_s, e.soc, e.soc_var)
+                pr.add(e.t_s, e.soc, e.soc_var, v, i)
         px4.update(t, v, i)
     out = {}
     for name in ("wls2", "model"):

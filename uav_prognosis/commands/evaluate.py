@@ -35,14 +35,13 @@ import time
 import numpy as np
 
 from ..core import metrics as M
-from ..core.baselines import Px4StyleBaseline
+from ..core.estimator_base import estimator_kinds
 from ..core.health import health_of
 from ..core.mission import Truth, simulate_mission
-from ..core.model_predictor import AverageForecast, ModelPredictor, PowerProfile, ProfileForecast, \
-    write_power_profile
 from ..core.params import Config, load_config
 from ..core.pipeline import OnlinePipeline
-from ..core.prognosis import WlsPrognoser, svt_soc
+from ..core.power_profile import PowerProfile, write_power_profile
+from ..core.predictor_base import build_predictors
 from ..report import dumps
 
 from ..truth import scenarios as _sc
@@ -66,16 +65,6 @@ def planned_profile(cfg: Config, path: pathlib.Path) -> pathlib.Path:
     return path
 
 
-def make_predictors(cfg: Config, soc_svt: float, profile: PowerProfile | None):
-    p = cfg.prognosis
-    preds = {"wls1": WlsPrognoser(p, soc_svt, 1), "wls2": WlsPrognoser(p, soc_svt, 2),
-             "model": ModelPredictor(cfg.battery, p, soc_svt, AverageForecast(), label="model")}
-    if profile is not None:
-        preds["model_profile"] = ModelPredictor(cfg.battery, p, soc_svt, ProfileForecast(profile),
-                                                label="model_profile")
-    return preds
-
-
 def run_one(job) -> dict:
     """One scenario and seed: simulate, run every predictor, return its predictions."""
     name, seed, cfg, estimator, profile_path, truth = job[:6]
@@ -83,13 +72,9 @@ def run_one(job) -> dict:
     sf = scenario_flight(name, cfg, seed, truth["model"], truth.get("set", "Ai2020"), truth.get("pybamm_model", "SPMe"))
     m, cfg = sf.mission, sf.cfg
     t, v, i = sf.t_s, sf.voltage_v, sf.current_a
-    soc_svt = svt_soc(cfg.battery, cfg.prognosis)
     profile = PowerProfile.from_csv(profile_path) if profile_path else None
-    preds = make_predictors(cfg, soc_svt, profile)
-    names = list(preds)
-    pipe = OnlinePipeline(cfg, estimator, predictors=[preds[k] for k in names])
-    px4 = Px4StyleBaseline(cfg.battery, soc_svt, update_period_s=cfg.prognosis.update_period_s,
-                           first_prediction_s=max(cfg.prognosis.update_period_s, cfg.prognosis.initial_delay_s))
+    names = [k for k in PREDICTORS if k != "model_profile" or profile is not None]
+    pipe = OnlinePipeline(cfg, estimator, predictors=build_predictors(cfg, names, power_profile=profile))
     health = []
     next_h = 60.0
     c0 = time.process_time()
@@ -103,12 +88,9 @@ def run_one(job) -> dict:
                                "r_scale": h.rho})
             next_h += 60.0
     cpu_pipeline = time.process_time() - c0
-    for tk, vk, ik in zip((t - t[0]).tolist(), v.tolist(), i.tolist()):
-        px4.update(tk, vk, ik)
     by = {k: [] for k in names}
     for p in pipe.engine.predictions:
-        by[_label_of(p)].append(p)
-    by["px4"] = px4.predictions
+        by[p.extra["predictor"]].append(p)
     out = {k: [_pdict(p) for p in ps] for k, ps in by.items()}
     key = name if not truth.get("suffix") else f"{name}@{truth['set']}"
     return {"scenario": key, "seed": seed, "true_fe_s": m.true_fe_s, "predictions": out, "health": health,
@@ -123,10 +105,6 @@ def _events(pipe, m) -> list:
         k = min(len(m.t_s) - 1, int(np.searchsorted(m.t_s, e.t_s)))
         out.append({"t_s": e.t_s, "name": e.name, "soc_true": float(m.soc_true[k])})
     return out
-
-
-def _label_of(p) -> str:
-    return p.extra.get("predictor") or f"{p.method}{p.order}"
 
 
 def _pdict(p) -> dict:
@@ -279,7 +257,7 @@ def register(sub) -> None:
     p.add_argument("--pybamm-sets", default="Ai2020,Marquis2019", metavar="LIST",
                    help="--truth pybamm: parameter sets (default Ai2020,Marquis2019)")
     p.add_argument("--pybamm-model", default="SPMe", choices=("SPMe", "DFN"), help="--truth pybamm: model")
-    p.add_argument("--estimator", default="ekf_health", choices=("ekf_health", "ekf", "coulomb"),
+    p.add_argument("--estimator", default="ekf_health", choices=estimator_kinds(),
                    help="estimator all predictors run on (default ekf_health)")
     p.add_argument("--jobs", type=int, default=min(2, os.cpu_count() or 1), metavar="N",
                    help="worker processes (default 2)")

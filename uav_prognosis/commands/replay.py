@@ -389,9 +389,11 @@ def run(a) -> int:
     bar = ProgressBar() if (not a.no_progress and sys.stderr.isatty() and len(log) > 20000) else None
     predictors = None
     if a.model or a.power_profile:
-        from ..core.model_predictor import PowerProfile, make_predictors
+        from ..core.power_profile import PowerProfile
+        from ..core.predictor_base import build_predictors, default_selection
         profile = PowerProfile.from_csv(a.power_profile) if a.power_profile else None
-        predictors = make_predictors(cfg, None, a.model, profile)
+        predictors = build_predictors(cfg, default_selection(cfg, None, a.model, profile is not None),
+                                      power_profile=profile)
     from ..core.health import write_state_file
     health_in = read_health_state(a.health_in) if a.health_in else None
     runres, s = replay_log(log, cfg, soc0, bar, predictors, health_in)

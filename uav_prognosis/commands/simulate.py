@@ -55,7 +55,7 @@ def register(sub) -> None:
 def format_table(summary: dict, estimator: str) -> str:
     rows = {}
     for p in summary["predictions"]:
-        if p.get("estimator") != estimator or p.get("predictor", p["method"]) not in ("wls", "model"):
+        if p.get("estimator") != estimator or (p["method"] != "wls" and p.get("predictor") != "model"):
             continue
         rows.setdefault(p["t_s"], {})[p["order"] if p["method"] == "wls" else "m"] = p
     true_fe = summary["true_fe_s"]
@@ -116,7 +116,7 @@ def run(a) -> int:
     truth = truth_from_args(a)
     profile = None
     if a.power_profile:
-        from ..core.model_predictor import PowerProfile
+        from ..core.power_profile import PowerProfile
         profile = PowerProfile.from_csv(a.power_profile)
     spec = spec_from_args(a, truth)
     mission = None

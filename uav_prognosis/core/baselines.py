@@ -25,6 +25,7 @@ import numpy as np
 
 from .battery import OCV
 from .params import BatteryParams
+from .predictor_base import PredictContext, Predictor
 from .prognosis import Prediction
 
 
@@ -98,3 +99,31 @@ class Px4StyleBaseline:
         rmt = left / max(self.i_avg, 1e-6)
         return Prediction(t_s, self.method, self.order, t_s + rmt, rmt, None, True, self.soc,
                           extra={"predictor": "px4"})
+
+
+class Px4Predictor(Predictor):
+    """Adapter: the PX4-style baseline as a predictor of the common protocol (label ``px4``).
+
+    It sees the measured voltage and current of every estimate (its own SoC, not the
+    estimator's) and predicts when the prognosis engine asks, on the engine's schedule.
+    """
+
+    method = "px4"
+    order = 0
+
+    def __init__(self, battery: BatteryParams, soc_svt: float, label: str = "px4", **kwargs):
+        self.label = label
+        self.baseline = Px4StyleBaseline(battery, soc_svt, first_prediction_s=math.inf, **kwargs)
+
+    def add(self, t_s: float, soc: float, soc_var: float = 0.0, v: float = math.nan, i: float = math.nan) -> None:
+        self.baseline.update(t_s, v, i)
+
+    def predict(self, t_a: float, ctx: PredictContext) -> Prediction:
+        if self.baseline.soc is None:
+            return Prediction(t_a, self.method, self.order, None, None, None, False, math.nan, "no_samples")
+        return self.baseline.predict(t_a)
+
+
+def make_px4(cfg, soc_svt: float, label: str, **_options) -> Px4Predictor:
+    """Registry factory: ``px4``."""
+    return Px4Predictor(cfg.battery, soc_svt, label)

@@ -45,6 +45,8 @@ IEKF_INNOVATION_SIGMA2 = 9.0
 class ResistanceEKF(BatteryEKF):
     """EKF on x = [SoC, V_d, rho] (see the module docstring)."""
 
+    STATE_FIELDS = BatteryEKF.STATE_FIELDS + ("rho", "p02", "p12", "p22", "r_int", "r", "_bn", "_bv", "_bi", "_bt0")
+
     def __init__(self, battery: BatteryParams, est: EstimatorParams, initial_soc: float | None = None):
         super().__init__(battery, est, initial_soc)
         self.rho = 1.0
@@ -155,6 +157,14 @@ class ResistanceEKF(BatteryEKF):
         return Estimate(t_s, self.soc, self.p00, self.v_d,
                         self.ocv.voltage(self.soc) - self.v_d - f * self.rho * self.r_int0 * i,
                         r_int_ohm=self.r_int)
+
+    def model_state(self):
+        """rho (times the temperature factor) for the model predictor; the capacity as configured."""
+        import numpy as np
+
+        from .estimator_base import ModelState
+        h = self.health_state()
+        return ModelState(self.soc, h.v_d, h.rho, 1.0, np.array(h.cov, dtype=float))
 
     def health_state(self):
         """rho (times the temperature factor) for the model predictor; the capacity as configured."""

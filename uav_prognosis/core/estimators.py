@@ -17,89 +17,18 @@ the estimate.
 from __future__ import annotations
 
 import math
-from collections import Counter
-from dataclasses import dataclass
 
-from .battery import OCV, resistance_factor
+from .estimator_base import Estimate, EstimatorBase, ModelState, configured_model_state, make_estimator  # noqa: F401
 from .params import BatteryParams, EstimatorParams
 
-
-@dataclass
-class Estimate:
-    t_s: float
-    soc: float
-    soc_var: float
-    v_d: float
-    v_est_v: float  # model terminal voltage with the posterior state
-    # estimated in flight by the "ekf_health" estimator (core/health.py); None: not estimated
-    capacity_ah: float | None = None  # usable capacity C_T
-    r_int_ohm: float | None = None  # ohmic resistance R_int
+_Base = EstimatorBase  # the shared base (kept under its old name for subclasses elsewhere)
 
 
-class _Base:
-    """Time handling and skip accounting shared by both estimators."""
-
-    def __init__(self, battery: BatteryParams, est: EstimatorParams):
-        self.battery = battery
-        self.est = est
-        self.capacity_as = 3600.0 * battery.capacity_total_ah
-        self.ocv = OCV(battery)
-        self.skipped: Counter = Counter()
-        self.gaps = 0
-        self.samples = 0
-        self.t_last: float | None = None
-        self.i_last = 0.0
-        self.temperature_c = math.nan
-        self.temp_factor = 1.0  # resistance at the battery temperature / at r_ref_temp_c
-
-    def set_temperature(self, temp_c: float) -> None:
-        """The battery temperature [degC] from now on (NaN: unknown, the reference temperature)."""
-        if temp_c == self.temperature_c or (temp_c != temp_c and self.temperature_c != self.temperature_c):
-            return
-        self.temperature_c = temp_c
-        self.temp_factor = resistance_factor(self.battery, temp_c)
-        self._temperature_changed()
-
-    def _temperature_changed(self) -> None:
-        pass
-
-    def _usable(self, t_s: float, v: float, i: float) -> str | None:
-        if not (math.isfinite(t_s)):
-            return "bad_time"
-        if not math.isfinite(v) or v <= 0.0:
-            return "bad_voltage"
-        if not math.isfinite(i):
-            return "bad_current"
-        if self.t_last is not None and t_s <= self.t_last:
-            return "non_increasing_time"
-        return None
-
-    def _admit(self, t_s: float, v: float, i: float) -> float | None:
-        """Check a sample: None if it is skipped (and counted), else the time since the last
-        accepted sample (0.0 for the first; later ones are > 0, time must increase)."""
-        why = self._usable(t_s, v, i)
-        if why:
-            self.skipped[why] += 1
-            return None
-        if self.t_last is None:
-            return 0.0
-        dt = t_s - self.t_last
-        if dt > self.est.max_dt_s:
-            self.gaps += 1
-        return dt
-
-    def _accepted(self, t_s: float, i: float) -> None:
-        self.t_last = t_s
-        self.i_last = i
-        self.samples += 1
-
-    def reset_time(self) -> None:
-        """Forget the last stamp (after a jump back in time the next sample restarts the clock)."""
-        self.t_last = None
-
-
-class CoulombCounter(_Base):
+class CoulombCounter(EstimatorBase):
     """SoC(t) = SoC(t0) - 1/(3600 C_T) * integral I dt   (eq. 1)."""
+
+    kind = "coulomb"
+    STATE_FIELDS = ("soc",)
 
     def __init__(self, battery: BatteryParams, est: EstimatorParams, initial_soc: float | None = None):
         super().__init__(battery, est)
@@ -115,8 +44,11 @@ class CoulombCounter(_Base):
         self._accepted(t_s, i)
         return Estimate(t_s, self.soc, 0.0, 0.0, self.ocv.voltage(self.soc) - self.battery.r_int_ohm * i)
 
+    def model_state(self) -> ModelState:
+        return configured_model_state(self.soc, 0.0)
 
-class BatteryEKF(_Base):
+
+class BatteryEKF(EstimatorBase):
     """Two-state EKF on x = [SoC, V_d] (eq. 14), written out in scalar floats.
 
     The 2x2 algebra is expanded by hand: the filter runs at up to 100 Hz on small
@@ -128,6 +60,9 @@ class BatteryEKF(_Base):
     i.e. treated as a continuous-time noise density, so 1 Hz input is not
     under-trusted 100-fold.
     """
+
+    kind = "ekf"
+    STATE_FIELDS = ("soc", "v_d", "p00", "p01", "p11", "last_innovation")
 
     def __init__(self, battery: BatteryParams, est: EstimatorParams, initial_soc: float | None = None):
         super().__init__(battery, est)
@@ -198,17 +133,19 @@ class BatteryEKF(_Base):
                         self.ocv.voltage(self.soc) - self.v_d - self.r_int * i)
 
 
-def make_estimator(battery: BatteryParams, est: EstimatorParams, kind: str | None = None,
-                   initial_soc: float | None = None):
-    kind = kind or est.kind
-    if kind == "ekf":
-        if est.adapt_resistance:
-            from .ekf_adaptive import ResistanceEKF
-            return ResistanceEKF(battery, est, initial_soc)
-        return BatteryEKF(battery, est, initial_soc)
-    if kind == "coulomb":
-        return CoulombCounter(battery, est, initial_soc)
-    if kind == "ekf_health":
-        from .health import HealthEKF
-        return HealthEKF(battery, est, initial_soc)
-    raise ValueError(f"estimator.kind = {kind!r}: allowed 'ekf', 'coulomb', 'ekf_health'")
+    def model_state(self) -> ModelState:
+        return configured_model_state(self.soc, self.p00, self.v_d)
+
+    def _restore_common(self, soc: float, v_d: float, soc_var: float | None) -> None:
+        self.soc, self.v_d = soc, v_d
+        if soc_var is not None and soc_var > 0.0:
+            self.p00, self.p01 = soc_var, 0.0
+
+
+def make_ekf(battery: BatteryParams, est: EstimatorParams, initial_soc: float | None = None) -> BatteryEKF:
+    """Registry factory of kind "ekf": the plain EKF, or with ``estimator.adapt_resistance`` the EKF
+    that also tracks the resistance scale (core/ekf_adaptive.py)."""
+    if est.adapt_resistance:
+        from .ekf_adaptive import ResistanceEKF
+        return ResistanceEKF(battery, est, initial_soc)
+    return BatteryEKF(battery, est, initial_soc)

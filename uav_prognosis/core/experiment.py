@@ -9,6 +9,7 @@ from .metrics import rmse
 from .mission import MissionResult, Truth, simulate_mission
 from .params import Config
 from .pipeline import OfflineRun, run_offline
+from .predictor_base import build_predictors, default_selection
 
 ESTIMATORS = ("ekf", "coulomb")
 ORDERS = (1, 2)
@@ -66,11 +67,10 @@ def run_experiment(cfg: Config, truth: Truth | None = None, seed: int = 0, noise
     if cfg.estimator.kind not in estimators:
         estimators = tuple(estimators) + (cfg.estimator.kind,)
 
+    selection = default_selection(cfg, orders, model, power_profile is not None)
+
     def predictors():
-        if not model and power_profile is None:
-            return None
-        from .model_predictor import make_predictors
-        return make_predictors(cfg, orders, model, power_profile)
+        return build_predictors(cfg, selection, power_profile=power_profile)
     runs = {k: run_offline(cfg, m.t_s, m.voltage_v, m.current_a, k, orders, predictors=predictors())
             for k in estimators}
     return ExperimentResult(cfg, m, runs, seed, noise_on)

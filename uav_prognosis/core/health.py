@@ -51,7 +51,10 @@ from __future__ import annotations
 import math
 from dataclasses import dataclass
 
-from .estimators import BatteryEKF, Estimate, _Base
+import numpy as np
+
+from .estimator_base import Estimate, EstimatorBase, ModelState
+from .estimators import BatteryEKF
 from .params import BatteryParams, EstimatorParams
 
 #: clamps keeping a bad stretch of data from driving the health states to nonsense
@@ -91,7 +94,7 @@ class HealthState:
     soc_nominal_var: float | None = None
 
 
-class HealthEKF(_Base):
+class HealthEKF(EstimatorBase):
     """Augmented EKF on x = [SoC, V_d, rho, kappa] (see the module docstring)."""
 
     kind = "ekf_health"
@@ -101,7 +104,7 @@ class HealthEKF(_Base):
                     "p33", "last_innovation", "updates", "_sv", "_si", "_sii", "_st", "_sq", "_n", "_t_blk0",
                     "_dt_last", "_q", "_q_state", "_t_state", "rho_free", "kappa_free", "rise_clips", "_i_prev",
                     "_q_kappa0", "_k_sig", "_s_low", "_s_rel", "_carried", "carried_soc", "_flights")
-    _BASE_STATE = ("t_last", "i_last", "samples", "gaps", "skipped")
+    _BASE_STATE = EstimatorBase._BASE_FIELDS
     _NOMINAL_STATE = ("soc", "v_d", "p00", "p01", "p11", "last_innovation")
 
     def __init__(self, battery: BatteryParams, est: EstimatorParams, initial_soc: float | None = None):
@@ -441,6 +444,20 @@ class HealthEKF(_Base):
         s = self.nominal.soc - (self._q - self._q_state) / self.capacity_as
         return 0.0 if s < 0.0 else (1.0 if s > 1.0 else s)
 
+    def model_state(self) -> ModelState:
+        cov = np.array([[self.p00, self.p02, self.p03], [self.p02, self.p22, self.p23],
+                        [self.p03, self.p23, self.p33]], dtype=float)
+        return ModelState(self.reported_soc(), self.v_d, self.rho, self.kappa, cov, self.soc_nominal(),
+                          self.nominal.p00, self.kappa_prior_std, self.battery.capacity_total_ah / self.kappa)
+
+    def _restore_common(self, soc: float, v_d: float, soc_var: float | None) -> None:
+        self.soc = soc  # the filter state and its companion
+        self.v_d = self.nominal.v_d = v_d
+        if soc_var is not None and soc_var > 0.0:
+            self.p00 = self.nominal.p00 = soc_var
+            self.p01 = self.p02 = self.p03 = self.nominal.p01 = 0.0
+        self.nominal.t_last, self.nominal.i_last = self.t_last, self.i_last
+
     # -- whole state: a rebuild with new parameters continues exactly -----------------------
     def state(self) -> dict:
         """The whole dynamic state (filter, covariance, gates, block sums, clock, counters and the
@@ -451,10 +468,11 @@ class HealthEKF(_Base):
         return {"kind": self.kind, "values": vals}
 
     def restore(self, state: dict) -> None:
-        """Continue from :meth:`state` of a HealthEKF (the parameters are this one's)."""
+        """Continue from :meth:`state` of a HealthEKF (the parameters are this one's); from another
+        kind's state only the common part (clock, counters, SoC, V_d, SoC variance)."""
         import copy
         if state.get("kind") != self.kind:
-            raise ValueError(f"restore: a {state.get('kind')!r} state into {self.kind!r}")
+            return super().restore(state)
         vals = dict(state["values"])
         for k, v in vals.pop("nominal").items():
             setattr(self.nominal, k, v)

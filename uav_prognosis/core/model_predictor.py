@@ -54,268 +54,16 @@ to the 5 % and 95 % quantiles (``z`` = 1.645) -- asymmetric where the model is.
 """
 from __future__ import annotations
 
-import csv
 import math
-import pathlib
-from collections import deque
-from dataclasses import dataclass
 
 import numpy as np
 
 from .battery import OCV
-from .health import health_of
-from .params import BatteryParams, ParameterError, PrognosisParams
+from .estimator_base import ModelState, configured_model_state
+from .load import AverageForecast, ProfileForecast
+from .params import BatteryParams, PrognosisParams
+from .predictor_base import Z90, PredictContext, Predictor
 from .prognosis import Prediction
-
-Z90 = 1.6448536269514722  # standard normal 95 % quantile: 5-95 % bounds are +-Z90 sigma
-
-
-# -- load ------------------------------------------------------------------------------------
-class LoadTracker:
-    """Electrical power drawn, as means over ``bin_s`` bins, the last ``window_s`` kept.
-
-    ``add`` is O(1) per sample (the pipeline calls it at up to 100 Hz); the window
-    statistics are computed only when a prediction asks for them.
-    """
-
-    def __init__(self, window_s: float = 300.0, bin_s: float = 10.0, corr_s: float = 60.0):
-        if not (bin_s > 0 and window_s >= bin_s):
-            raise ParameterError(f"load window_s = {window_s!r}, bin_s = {bin_s!r}: need window_s >= bin_s > 0")
-        if not corr_s > 0:
-            raise ParameterError(f"load corr_s = {corr_s!r}: must be > 0")
-        self.window_s = float(window_s)
-        self.bin_s = float(bin_s)
-        self.corr_s = float(corr_s)
-        self.bins: deque = deque(maxlen=max(1, int(round(window_s / bin_s))))  # (t_end, mean power)
-        self._k = None
-        self._sum = 0.0
-        self._n = 0
-        self._t_last = math.nan
-        self.last_power_w = math.nan
-        self.last_current_a = math.nan
-
-    def add(self, t_s: float, v: float, i: float) -> None:
-        p = v * i
-        if not math.isfinite(p):
-            return
-        k = int(t_s // self.bin_s)
-        if k != self._k:
-            if self._n:
-                self.bins.append(((self._k + 1) * self.bin_s, self._sum / self._n))
-            self._k = k
-            self._sum = 0.0
-            self._n = 0
-        self._sum += p
-        self._n += 1
-        self._t_last = t_s
-        self.last_power_w = p
-        self.last_current_a = i
-
-    def values(self) -> np.ndarray:
-        """Bin means in the window, the open bin included (by its partial mean)."""
-        vals = [b[1] for b in self.bins]
-        if self._n:
-            vals.append(self._sum / self._n)
-        return np.asarray(vals, dtype=float)
-
-    def window_mean(self) -> tuple[float, float, float] | None:
-        """(t_from, t_to, mean power) over the window, time-weighted: full bins count bin_s, the
-        open bin from its start to the last sample.  None before the first sample."""
-        if self._k is None:
-            return None
-        t_open = self._k * self.bin_s
-        t_to = self._t_last if self._n else t_open
-        e = sum(b[1] for b in self.bins) * self.bin_s
-        if self._n:
-            e += self._sum / self._n * (t_to - t_open)
-        t_from = (self.bins[0][0] - self.bin_s) if self.bins else t_open
-        span = t_to - t_from
-        return (t_from, t_to, e / span) if span > 0 else None
-
-    def stats(self, horizon_s: float, corr_s: float | None = None) -> tuple[float, float]:
-        """(mean power [W], relative std of the mean power over the next ``horizon_s``).
-
-        The future mean is uncertain because the load varies (bin-to-bin spread sigma_b,
-        treated as correlated over ``corr_s``: var = sigma_b^2 min(1, corr_s / T)) and
-        because the window's own mean is a finite sample of it (sigma_b^2 corr_s / W).
-        """
-        v = self.values()
-        if v.size == 0:
-            return math.nan, math.nan
-        mu = float(v.mean())
-        if v.size < 2 or mu <= 0:
-            return mu, 0.1  # too little history: a wide, fixed 10 %
-        sb2 = float(v.var(ddof=1))
-        w = v.size * self.bin_s
-        c = self.corr_s if corr_s is None else corr_s
-        var = sb2 * (min(1.0, c / max(horizon_s, 1e-9)) + min(1.0, c / w))
-        return mu, math.sqrt(var) / mu
-
-
-class AverageForecast:
-    """The recent average power, held over the whole horizon."""
-
-    name = "average"
-
-    def __init__(self, tracker: LoadTracker | None = None):
-        self.tracker = tracker
-
-    def cell_power(self, t_edges: np.ndarray, load: LoadTracker | None) -> tuple[np.ndarray, float] | None:
-        tr = load if load is not None else self.tracker
-        if tr is None:
-            return None
-        mu, rel = tr.stats(float(t_edges[-1] - t_edges[0]))
-        if not (math.isfinite(mu) and mu > 0):
-            return None
-        return np.full(len(t_edges) - 1, mu), rel
-
-    def mean_power(self, t_a: float, horizon_s: float, load: LoadTracker | None) -> float:
-        tr = load if load is not None else self.tracker
-        return tr.stats(horizon_s)[0] if tr is not None else math.nan
-
-
-class PowerProfile:
-    """Planned electrical power vs time; linear between rows, last value held after them."""
-
-    def __init__(self, t_s, power_w, source: str = "profile"):
-        t = np.asarray(t_s, dtype=float)
-        p = np.asarray(power_w, dtype=float)
-        if t.ndim != 1 or t.shape != p.shape or t.size < 1:
-            raise ParameterError(f"{source}: expected columns t_s and power_w of equal length >= 1")
-        if not (np.all(np.isfinite(t)) and np.all(np.isfinite(p))):
-            raise ParameterError(f"{source}: t_s and power_w must be finite numbers")
-        if np.any(np.diff(t) <= 0):
-            raise ParameterError(f"{source}: t_s must be strictly increasing")
-        if np.any(p < 0):
-            raise ParameterError(f"{source}: power_w must be >= 0 W")
-        self.t = t
-        self.p = p
-        self.source = source
-        # cumulative energy at the rows (trapezoid is exact for linear interpolation)
-        self.e = np.concatenate([[0.0], np.cumsum(0.5 * (p[1:] + p[:-1]) * np.diff(t))])
-
-    @classmethod
-    def from_csv(cls, path) -> "PowerProfile":
-        path = pathlib.Path(path)
-        try:
-            text = path.read_text()
-        except OSError as e:
-            raise ParameterError(f"power profile {path}: {e.strerror or e}") from None
-        rows = [r for r in csv.reader(line for line in text.splitlines()
-                                      if line.strip() and not line.lstrip().startswith("#"))]
-        if rows and rows[0] and not _is_number(rows[0][0]):
-            header = [h.strip() for h in rows[0]]
-            if header[:2] != ["t_s", "power_w"]:
-                raise ParameterError(f"power profile {path}: header must be 't_s,power_w', got {','.join(header)!r}")
-            rows = rows[1:]
-        try:
-            data = np.array([[float(r[0]), float(r[1])] for r in rows], dtype=float)
-        except (ValueError, IndexError):
-            raise ParameterError(f"power profile {path}: every row must be 't_s,power_w' numbers") from None
-        if data.size == 0:
-            raise ParameterError(f"power profile {path}: no rows")
-        return cls(data[:, 0], data[:, 1], f"power profile {path}")
-
-    def energy(self, t) -> np.ndarray:
-        """Energy [J] drawn from the start of the profile to t (t past the end: last power held)."""
-        t = np.asarray(t, dtype=float)
-        e = np.interp(t, self.t, self.e)
-        return e + np.maximum(t - self.t[-1], 0.0) * self.p[-1] - np.maximum(self.t[0] - t, 0.0) * self.p[0]
-
-    def mean_power(self, t0: float, t1: float) -> float:
-        return float((self.energy(t1) - self.energy(t0)) / (t1 - t0)) if t1 > t0 else float(np.interp(t0, self.t, self.p))
-
-
-def _is_number(s: str) -> bool:
-    try:
-        float(s)
-        return True
-    except ValueError:
-        return False
-
-
-def write_power_profile(path, t_s, power_w, step_s: float = 1.0) -> None:
-    """Write a profile file (means over ``step_s`` bins of a power series)."""
-    t = np.asarray(t_s, dtype=float)
-    p = np.asarray(power_w, dtype=float)
-    k = np.floor((t - t[0]) / step_s).astype(int)
-    n = int(k[-1]) + 1
-    sums = np.bincount(k, weights=p, minlength=n)
-    cnt = np.bincount(k, minlength=n)
-    ok = cnt > 0
-    tb = (np.arange(n) * step_s + t[0] + 0.5 * step_s)[ok]
-    pb = sums[ok] / cnt[ok]
-    lines = ["# planned electrical power at the pack terminals (uav_prognosis power profile)", "t_s,power_w"]
-    lines += [f"{a:.3f},{b:.3f}" for a, b in zip(tb, pb)]
-    pathlib.Path(path).write_text("\n".join(lines) + "\n")
-
-
-class ProfileForecast:
-    """The planned power profile, optionally rescaled by measured / planned power of the recent window."""
-
-    name = "profile"
-
-    def __init__(self, profile: PowerProfile, rescale: bool = True, rel_std: float = 0.01):
-        self.profile = profile
-        self.rescale = rescale
-        self.rel_std = float(rel_std)  # how far the plan itself is trusted (1 sigma, relative)
-
-    def _scale(self, t_a: float, load: LoadTracker | None, horizon_s: float = 600.0) -> tuple[float, float]:
-        """(measured / planned power over the recent window, relative std of that ratio over the
-        horizon).  The spread is the bin-to-bin spread of measured / planned (what the plan does
-        not know: wind, payload changes), correlated over ``corr_s`` as in LoadTracker.stats."""
-        if not self.rescale or load is None:
-            return 1.0, 0.0
-        wm = load.window_mean()
-        if len(load.bins) < 2 or wm is None:
-            return 1.0, 0.0
-        t0, t1, measured = wm  # the same span of the plan as was measured
-        planned = self.profile.mean_power(t0, t1)
-        if not planned > 0:
-            return 1.0, 0.0
-        ends = np.array([b[0] for b in load.bins])
-        plan_bins = np.diff(self.profile.energy(np.concatenate([[ends[0] - load.bin_s], ends]))) / load.bin_s
-        ok = plan_bins > 0
-        rel = 0.0
-        if ok.sum() >= 2:
-            r = np.array([b[1] for b in load.bins])[ok] / plan_bins[ok]
-            c, w = load.corr_s, len(load.bins) * load.bin_s
-            rel = float(r.std(ddof=1) / r.mean()) * math.sqrt(min(1.0, c / max(horizon_s, 1e-9)) + min(1.0, c / w))
-        return measured / planned, rel
-
-    def cell_power(self, t_edges: np.ndarray, load: LoadTracker | None) -> tuple[np.ndarray, float] | None:
-        e = self.profile.energy(t_edges)
-        p = np.diff(e) / np.diff(t_edges)
-        scale, rel = self._scale(float(t_edges[0]), load, float(t_edges[-1] - t_edges[0]))
-        return p * scale, math.sqrt(self.rel_std ** 2 + rel ** 2)
-
-    def mean_power(self, t_a: float, horizon_s: float, load: LoadTracker | None) -> float:
-        return self.profile.mean_power(t_a, t_a + horizon_s) * self._scale(t_a, load)[0]
-
-
-# -- the predictor ---------------------------------------------------------------------------
-@dataclass
-class ModelState:
-    """What the predictor starts from (the estimator's posterior)."""
-    soc: float
-    v_d: float
-    rho: float  # resistance scale
-    kappa: float  # C_T0 / C_T
-    cov: np.ndarray  # 3x3 covariance of (soc, rho, kappa)
-    #: SoC and its variance if the pack is as configured (the health filter's companion), or None
-    soc_nominal: float | None = None
-    soc_nominal_var: float | None = None
-
-
-def state_from_estimator(estimator, soc_now: float, soc_var: float) -> ModelState:
-    """The model state of any estimator: health states if it has them, configured values otherwise."""
-    h = health_of(estimator) if estimator is not None else None
-    if h is not None:
-        return ModelState(soc_now, h.v_d, h.rho, h.kappa, np.array(h.cov, dtype=float),
-                          getattr(h, "soc_nominal", None), getattr(h, "soc_nominal_var", None))
-    v_d = float(getattr(estimator, "v_d", 0.0)) if estimator is not None else 0.0
-    cov = np.diag([max(soc_var, 0.0), 0.0, 0.0])
-    return ModelState(soc_now, v_d, 1.0, 1.0, cov)
 
 
 def average_with_nominal(st: ModelState, prior_std: float | None, p_nominal: float) -> tuple[ModelState, float]:
@@ -355,7 +103,8 @@ def average_with_nominal(st: ModelState, prior_std: float | None, p_nominal: flo
         cov[2, :] *= 1.0 - w
         cov[:, 2] *= 1.0 - w
         cov[2, 2] = (1.0 - w) * var + w * (1.0 - w) * d * d
-    return ModelState(min(max(soc, 0.0), 1.0), st.v_d, st.rho, 1.0 + (1.0 - w) * d, cov), w
+    return ModelState(min(max(soc, 0.0), 1.0), st.v_d, st.rho, 1.0 + (1.0 - w) * d, cov,
+                      kappa_prior_std=st.kappa_prior_std, capacity_ah=st.capacity_ah), w
 
 
 class ObservedState:
@@ -365,11 +114,16 @@ class ObservedState:
     kappa from the capacity the estimator reports (ekf_health estimates it in flight),
     rho from the sag it sees, (OCV(SoC) - V) / I against the configured R_int + R_d,
     averaged over ``sag_tau_s``; the standard deviations are assumed (the message has no
-    covariance): ``soc_std`` and ``capacity_std_rel``, rho's 10 %.
+    covariance): ``soc_std`` and ``capacity_std_rel``, rho's 10 %.  ``kappa_prior_std`` is the
+    capacity prior of an estimator that learns the capacity (None: it does not).
+
+    The prognosis node uses it only when the estimator's model state
+    (``battery_estimate/model_state``) does not arrive with the estimate.
     """
 
     def __init__(self, battery: BatteryParams, soc_std: float = 0.02, capacity_std_rel: float = 0.03,
-                 sag_tau_s: float = 60.0):
+                 sag_tau_s: float = 60.0, kappa_prior_std: float | None = None):
+        self.kappa_prior_std = kappa_prior_std
         self.battery = battery
         self.ocv = OCV(battery)
         self.r0 = battery.r_int_ohm + battery.r_d_ohm
@@ -395,21 +149,19 @@ class ObservedState:
                 self._t = t_s
         self.v_d = self.rho * self.battery.r_d_ohm * (i if math.isfinite(i) else 0.0)
 
-    def health_state(self):
-        from .health import HealthState
-        cap = self.battery.capacity_total_ah / self.kappa
+    def model_state(self) -> ModelState:
         k_std = self.cap_rel * self.kappa
-        cov = ((self.soc_std ** 2, 0.0, 0.0), (0.0, 0.01 * self.rho ** 2, 0.0), (0.0, 0.0, k_std ** 2))
-        return HealthState(self.soc, self.v_d, self.rho, self.kappa, cov, cap, self.cap_rel * cap,
-                           self.rho * self.battery.r_int_ohm, 0.1 * self.rho * self.battery.r_int_ohm,
-                           self.rho * self.battery.r_d_ohm, cap / self.battery.capacity_ah)
+        cov = np.diag([self.soc_std ** 2, 0.01 * self.rho ** 2, k_std ** 2])
+        return ModelState(self.soc, self.v_d, self.rho, self.kappa, cov, kappa_prior_std=self.kappa_prior_std,
+                          capacity_ah=self.battery.capacity_total_ah / self.kappa)
 
 
-class ModelPredictor:
+class ModelPredictor(Predictor):
     """Prognosis by the battery model under a load forecast (``method = "model"``)."""
 
     method = "model"
     order = 0
+    needs_samples = False  # it starts from the estimator's state at prediction time
 
     def __init__(self, battery: BatteryParams, p: PrognosisParams, soc_svt: float, forecast=None,
                  z: float = Z90, grid_steps: int = 160, sweeps: int = 3, model_rel_std: float = 0.005,
@@ -432,12 +184,6 @@ class ModelPredictor:
         self.r_int0 = battery.r_int_ohm
         self.r_d0 = battery.r_d_ohm
         self.tau0 = battery.r_d_ohm * battery.c_d_f
-
-    def add(self, t_s: float, soc: float, soc_var: float = 0.0) -> None:
-        """Nothing to keep: the model starts from the estimator's state at prediction time."""
-
-    def add_many(self, t_s, soc, soc_var) -> None:
-        """As :meth:`add`, for the engine's batched path."""
 
     # -- core integration (vectorised over sigma points) --------------------------------------
     def _integrate(self, t_a: float, s0, kappa, rho, pscale, v_d0: float, load, horizon_s: float):
@@ -482,11 +228,10 @@ class ModelPredictor:
         fe[s0 <= self.soc_svt] = t_a
         return fe, rel
 
-    def predict(self, t_a: float, soc_now: float, estimator=None, load=None, soc_var: float | None = None,
-                **_context) -> Prediction:
-        var = soc_var if soc_var is not None else float(getattr(estimator, "p00", 0.0) or 0.0)
-        st = state_from_estimator(estimator, soc_now, var)
-        st, w_nominal = average_with_nominal(st, getattr(estimator, "kappa_prior_std", None), self.p_nominal)
+    def predict(self, t_a: float, ctx: PredictContext) -> Prediction:
+        load = ctx.load
+        st = ctx.model_state if ctx.model_state is not None else configured_model_state(ctx.soc, ctx.soc_var)
+        st, w_nominal = average_with_nominal(st, st.kappa_prior_std, self.p_nominal)
         soc_now = st.soc
         pred = Prediction(t_a, self.method, self.order, None, None, None, False, soc_now)
         pred.extra["forecast"] = self.forecast.name
@@ -557,15 +302,13 @@ class ModelPredictor:
         return pred
 
 
-def make_predictors(cfg, orders=None, model: bool = True, power_profile: PowerProfile | None = None) -> list:
-    """WLS per order (default: the configured one), plus the model-based predictor under the recent
-    average power (label "model") and, given a plan, under that power profile ("model_profile")."""
-    from .prognosis import WlsPrognoser, svt_soc
-    s_svt = svt_soc(cfg.battery, cfg.prognosis)
-    out = [WlsPrognoser(cfg.prognosis, s_svt, o) for o in (orders or (cfg.prognosis.polynomial_order,))]
-    if model:
-        out.append(ModelPredictor(cfg.battery, cfg.prognosis, s_svt, AverageForecast(), label="model"))
-    if power_profile is not None:
-        out.append(ModelPredictor(cfg.battery, cfg.prognosis, s_svt, ProfileForecast(power_profile),
-                                  label="model_profile"))
-    return out
+def make_model(cfg, soc_svt: float, label: str, **_options) -> ModelPredictor:
+    """Registry factory: ``model``, the battery model under the recent average power."""
+    return ModelPredictor(cfg.battery, cfg.prognosis, soc_svt, AverageForecast(), label=label)
+
+
+def make_model_profile(cfg, soc_svt: float, label: str, power_profile=None, **_options) -> ModelPredictor:
+    """Registry factory: ``model_profile``, the battery model under a mission power profile."""
+    if power_profile is None:
+        raise ValueError(f"predictor {label!r} needs a power profile (power_profile=PowerProfile)")
+    return ModelPredictor(cfg.battery, cfg.prognosis, soc_svt, ProfileForecast(power_profile), label=label)

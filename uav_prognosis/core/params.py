@@ -25,6 +25,8 @@ import pathlib
 from dataclasses import dataclass, field
 from typing import Any, Mapping
 
+from .estimator_base import estimator_kinds
+
 _OCV_DEFAULT = json.loads((pathlib.Path(__file__).with_name("ocv_default.json")).read_text())
 
 
@@ -245,7 +247,7 @@ class EstimatorParams(_Validated):
     so irregular and low-rate input sees the same continuous-time noise.
     """
     _section = "estimator"
-    kind: str = _p("ekf", "", choices=("ekf", "coulomb", "ekf_health"),
+    kind: str = _p("ekf", "", choices=estimator_kinds(),
                    doc="estimator used downstream (ekf_health: EKF that also estimates R_int and capacity)")
     profile: str = _p("default", "", choices=("default", "paper", "custom"),
                       doc="covariance profile; custom uses the q_/r_ values below")

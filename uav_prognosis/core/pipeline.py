@@ -1,11 +1,18 @@
-"""Estimator + prognosis over a stream of samples: the one loop simulate, replay and the nodes share.
+"""The one pipeline: an estimation stage and a prognosis stage, composed offline, one per node online.
 
-``OnlinePipeline.step(t_s, v, i)`` takes one measured sample (time in float seconds
-from the message stamp, pack voltage [V], discharge-positive current [A]) and
-returns the estimate plus any predictions and events made at that sample.  Times
-inside are seconds since the first usable sample.
+* :class:`EstimationStage` -- samples ``(t_s, v, i)`` in (time since the first sample [s], pack
+  voltage [V], discharge-positive current [A]), :class:`~.estimator_base.Estimate` out, over
+  the configured estimator kind (``core/estimator_base.py``).  The ``battery_estimator`` node
+  wraps it.
+* :class:`PrognosisStage` -- estimates in (time, SoC, its variance, V, I), predictions and
+  events out, with the load tracker and the context every predictor gets
+  (``core/predictor_base.py``); the model state comes from a callable (the estimator's
+  :meth:`model_state` offline, the ``model_state`` message in the ``prognosis`` node).
+* :class:`OnlinePipeline` -- both, stepped one sample at a time; :func:`run_offline` runs it
+  over whole arrays (a simulated mission or a log).
 
-``run_offline`` runs it over whole arrays (a simulated mission or a log).
+Offline and in the nodes the same code runs per sample: the WLS sums are accumulated lazily
+(buffered, folded before a fit), so stepping is as cheap as a batched path would be.
 """
 from __future__ import annotations
 
@@ -14,11 +21,73 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from .estimators import Estimate, make_estimator
+from .battery import OCV
+from .estimator_base import Estimate, make_estimator
 from .health import health_of
-from .model_predictor import LoadTracker
+from .load import LoadTracker
 from .params import Config
+from .predictor_base import PredictContext, build_predictors
 from .prognosis import Event, Prediction, PrognosisEngine
+
+
+class EstimationStage:
+    """The configured estimator over samples whose time is already relative to the first one."""
+
+    def __init__(self, cfg: Config, kind: str | None = None, initial_soc: float | None = None):
+        self.cfg = cfg
+        self.kind = kind or cfg.estimator.kind
+        self.estimator = make_estimator(cfg.battery, cfg.estimator, self.kind, initial_soc)
+        self.step = self.estimator.update  # (t_s, v, i) -> Estimate | None
+
+    def model_state(self):
+        return self.estimator.model_state()
+
+
+class PrognosisStage:
+    """Predictions and events from a stream of estimates (times since the first estimate)."""
+
+    def __init__(self, cfg: Config, predictors=None, orders=None, state_source=None,
+                 estimator_kind: str | None = None):
+        self.cfg = cfg
+        if predictors is None:
+            predictors = build_predictors(cfg, [f"wls{o}" for o in (orders or (cfg.prognosis.polynomial_order,))])
+        self.engine = PrognosisEngine(cfg.battery, cfg.prognosis, predictors=predictors)
+        # recent electrical power: the load forecast of the model predictor and the load
+        # term of every prediction's bounds (core/uncertainty.py)
+        self.load = LoadTracker()
+        self.ocv = OCV(cfg.battery)
+        self.state_source = state_source  # () -> ModelState | None, read when a prediction is due
+        self.kind = estimator_kind
+        self._add = self.engine.add
+        self._load_add = self.load.add
+        self._context = self.context
+
+    def carry_from(self, old: "PrognosisStage") -> list[str]:
+        """Continue from ``old`` after a parameter change: the load history, the events fired, the
+        history of predictions and events, and each predictor's running fit where its label
+        and inputs are unchanged.  Returns the labels that start afresh."""
+        new, prev = self.engine, old.engine
+        self.load = old.load
+        self._load_add = self.load.add
+        by_label = {p.label: p for p in prev.predictors}
+        fresh = [p.label for p in new.predictors if not (p.label in by_label and p.carry_from(by_label[p.label]))]
+        new.monitor.fired = prev.monitor.fired
+        new.predictions, new.events = prev.predictions, prev.events
+        if self.cfg.prognosis.update_period_s == old.cfg.prognosis.update_period_s:
+            new.next_update_s = prev.next_update_s
+        return fresh
+
+    def context(self, soc: float, soc_var: float) -> PredictContext:
+        ms = self.state_source() if self.state_source is not None else None
+        return PredictContext(soc, soc_var, ms, self.load, self.ocv)
+
+    def step(self, t_s: float, soc: float, soc_var: float, v: float, i: float) -> tuple[list[Prediction], list[Event]]:
+        self._load_add(t_s, v, i)
+        preds, events = self._add(t_s, soc, soc_var, v, i, self._context)
+        if preds and self.kind:
+            for p in preds:
+                p.extra["estimator"] = self.kind
+        return preds, events
 
 
 @dataclass
@@ -30,43 +99,52 @@ class StepOutput:
 
 
 class OnlinePipeline:
+    """Estimation then prognosis, one sample at a time; times relative to the first usable sample."""
+
     def __init__(self, cfg: Config, estimator_kind: str | None = None, orders=None,
                  initial_soc: float | None = None, predictors=None):
         self.cfg = cfg
-        self.kind = estimator_kind or cfg.estimator.kind
-        self.estimator = make_estimator(cfg.battery, cfg.estimator, self.kind, initial_soc)
-        self.engine = PrognosisEngine(cfg.battery, cfg.prognosis, orders, predictors)
+        self.estimation = EstimationStage(cfg, estimator_kind, initial_soc)
+        self.kind = self.estimation.kind
+        self.estimator = self.estimation.estimator
+        self.prognosis = PrognosisStage(cfg, predictors, orders, self.estimator.model_state, self.kind)
+        self.engine = self.prognosis.engine
+        self.load = self.prognosis.load
         self.t0: float | None = None
-        # recent electrical power: the load forecast of the model predictor and the load
-        # term of every prediction's bounds (core/uncertainty.py)
-        self.load = LoadTracker()
-        self._ctx = {"estimator": self.estimator, "load": self.load}
+        self.last_predictions: list[Prediction] = []
+        self.last_events: list[Event] = []
 
     @property
     def skipped(self):
         return self.estimator.skipped
 
+    def step_estimate(self, t_s: float, v: float, i: float) -> Estimate | None:
+        """One sample through both stages; the estimate (None: skipped).  The predictions and
+        events made at it are in ``last_predictions`` / ``last_events``."""
+        t0 = self.t0
+        if t0 is None:
+            if not math.isfinite(t_s):
+                self.estimator.skipped["bad_time"] += 1
+                return None
+            est = self.estimation.step(0.0, v, i)
+            if est is None:
+                return None
+            self.t0 = t_s
+        else:
+            est = self.estimation.step(t_s - t0, v, i)
+            if est is None:
+                return None
+        self.last_predictions, self.last_events = self.prognosis.step(est.t_s, est.soc, est.soc_var, v, i)
+        return est
+
     def step(self, t_s: float, v: float, i: float, temperature_c: float = math.nan) -> StepOutput | None:
         """One sample; ``temperature_c`` the battery temperature [degC] if known (NaN: unknown)."""
         if temperature_c == temperature_c:
             self.estimator.set_temperature(temperature_c)
-        if self.t0 is None:
-            if not math.isfinite(t_s):
-                self.estimator.skipped["bad_time"] += 1
-                return None
-            t_first = t_s
-        else:
-            t_first = self.t0
-        est = self.estimator.update(t_s - t_first, v, i)
+        est = self.step_estimate(t_s, v, i)
         if est is None:
             return None
-        if self.t0 is None:
-            self.t0 = t_first
-        self.load.add(est.t_s, v, i)
-        preds, events = self.engine.add(est.t_s, est.soc, est.soc_var, **self._ctx)
-        for p in preds:
-            p.extra["estimator"] = self.kind
-        return StepOutput(est, est.t_s, preds, events)
+        return StepOutput(est, est.t_s, self.last_predictions, self.last_events)
 
 
 @dataclass
@@ -85,132 +163,51 @@ class OfflineRun:
 
 
 def run_offline(cfg: Config, t_s, v, i, estimator_kind: str | None = None, orders=None,
-                initial_soc: float | None = None, predictors=None, progress=None,
-                batched: bool = True, health_in: dict | None = None,
-                t_start_s: float | None = None, t_start_is_epoch: bool = False,
-                temperature_c=None) -> OfflineRun:
-    """Run the pipeline over arrays; rows of skipped samples hold the last estimate (NaN before).
+                initial_soc: float | None = None, predictors=None, progress=None, health_in: dict | None = None,
+                t_start_s: float | None = None, t_start_is_epoch: bool = False, temperature_c=None) -> OfflineRun:
+    """:class:`OnlinePipeline` over arrays; rows of skipped samples hold the last estimate (NaN before).
 
+    ``health_in``: a health state file (ekf_health), the pack's state after its last flight.
     ``temperature_c`` (optional array, NaN where unknown) is the battery temperature the
     estimator's resistance follows (:func:`uav_prognosis.core.battery.resistance_factor`).
-
-    ``batched`` (default) gives the prognosis engine the estimates in blocks between
-    prediction times (:meth:`PrognosisEngine.add_many`) instead of one call per
-    sample; the result is identical to stepping :meth:`OnlinePipeline.step`
-    (``batched=False``, checked by ``test/test_replay_fastpath.py``) at about half
-    the cost per sample.
     """
     pipe = OnlinePipeline(cfg, estimator_kind, orders, initial_soc, predictors)
-    if health_in is not None:  # a health state file (ekf_health): the pack's state after its last flight
+    if health_in is not None:
         pipe.estimator.load_state(health_in, t_start_s, t_start_is_epoch)
+    step = pipe.step_estimate
+    n = len(t_s)
+    tl, vl, il = (np.asarray(a, dtype=float).tolist() for a in (t_s, v, i))
     temp = None
     if temperature_c is not None:
         temp = np.asarray(temperature_c, dtype=float).tolist()
-        if len(temp) != len(t_s):
+        if len(temp) != n:
             raise ValueError("temperature_c must have one value per sample")
-    if batched:
-        return _run_batched(pipe, t_s, v, i, progress, temp)
-    n = len(t_s)
-    soc = np.full(n, np.nan)
-    var = np.full(n, np.nan)
-    vest = np.full(n, np.nan)
-    trel = np.full(n, np.nan)
-    step = pipe.step
-    last = None
-    tl, vl, il = (np.asarray(a, dtype=float).tolist() for a in (t_s, v, i))
-    for k in range(n):
-        out = step(tl[k], vl[k], il[k]) if temp is None else step(tl[k], vl[k], il[k], temp[k])
-        if out is not None:
-            last = out.estimate
-            trel[k] = out.t_rel_s
-        if last is not None:
-            soc[k] = last.soc
-            var[k] = last.soc_var
-            vest[k] = last.v_est_v
-        if progress is not None and (k & 0x3FFF) == 0:
-            progress(k, n)
-    return OfflineRun(pipe.kind, trel, soc, var, vest, pipe.engine.predictions, pipe.engine.events,
-                      dict(pipe.skipped), pipe.estimator.gaps, health_of(pipe.estimator), pipe.estimator)
-
-
-def _run_batched(pipe: OnlinePipeline, t_s, v, i, progress=None, temp=None) -> OfflineRun:
-    """:meth:`OnlinePipeline.step` per sample for the estimator and the load, the engine in blocks.
-
-    Mirrors ``step`` line for line (first finite time as t0, estimator on t - t0, load
-    on the estimate's time); only the engine call is deferred to the next sample at
-    which a prediction falls due, where the estimator and load are in the same state
-    as the per-sample path would have them.
-    """
-    est_obj, engine, load_add, ctx, kind = pipe.estimator, pipe.engine, pipe.load.add, pipe._ctx, pipe.kind
-    update = est_obj.update
-    set_temp = est_obj.set_temperature
-    n = len(t_s)
-    tl, vl, il = (np.asarray(a, dtype=float).tolist() for a in (t_s, v, i))
-    kept: list[int] = []
-    k_t: list[float] = []
-    k_soc: list[float] = []
-    k_var: list[float] = []
-    k_vest: list[float] = []
-    # bound methods and locals: this loop is the replay's per-sample cost
-    keep, put_t, put_soc, put_var, put_vest = kept.append, k_t.append, k_soc.append, k_var.append, k_vest.append
-    start = 0  # first kept index not yet given to the engine
-    isfinite = math.isfinite
-    t_first = pipe.t0
-
-    def flush() -> float:
-        nonlocal start
-        if start < len(k_t):
-            preds, _ = engine.add_many(np.array(k_t[start:]), np.array(k_soc[start:]),
-                                       np.array(k_var[start:]), **ctx)
-            for p in preds:
-                p.extra["estimator"] = kind
-            start = len(k_t)
-        return engine.next_update_s
-
-    due = engine.next_update_s
-    for k in range(n):
-        if progress is not None and (k & 0x3FFF) == 0:
-            progress(k, n)
-        t = tl[k]
-        if temp is not None:
-            tc = temp[k]
-            if tc == tc:
-                set_temp(tc)
-        if t_first is None:
-            if not isfinite(t):
-                est_obj.skipped["bad_time"] += 1
-                continue
-            e = update(t - t, vl[k], il[k])
-            if e is None:
-                continue
-            t_first = pipe.t0 = t
-        else:
-            e = update(t - t_first, vl[k], il[k])
-            if e is None:
-                continue
-        te = e.t_s
-        load_add(te, vl[k], il[k])
-        keep(k)
-        put_t(te)
-        put_soc(e.soc)
-        put_var(e.soc_var)
-        put_vest(e.v_est_v)
-        if te >= due:
-            due = flush()
-    flush()
-    soc = np.full(n, np.nan)
-    var = np.full(n, np.nan)
-    vest = np.full(n, np.nan)
-    trel = np.full(n, np.nan)
-    if kept:
-        idx = np.array(kept)
-        trel[idx] = k_t
+        set_temp = pipe.estimator.set_temperature
+    nan = math.nan
+    # per sample: time since the first sample, SoC, its variance, model voltage (NaN: skipped)
+    ts, ss, vs, ms = [nan] * n, [nan] * n, [nan] * n, [nan] * n
+    chunk = 0x4000
+    for k0 in range(0, n, chunk):
+        if progress is not None:
+            progress(k0, n)
+        for k in range(k0, min(k0 + chunk, n)):
+            if temp is not None and temp[k] == temp[k]:
+                set_temp(temp[k])
+            e = step(tl[k], vl[k], il[k])
+            if e is not None:
+                ts[k] = e.t_s
+                ss[k] = e.soc
+                vs[k] = e.soc_var
+                ms[k] = e.v_est_v
+    trel = np.array(ts)
+    soc, var, vest = np.array(ss), np.array(vs), np.array(ms)
+    kept = ~np.isnan(trel)
+    if kept.any():
         # rows of skipped samples hold the last estimate
-        fill = np.full(n, -1)
-        fill[idx] = np.arange(len(idx))
+        fill = np.where(kept, np.arange(n), -1)
         fill = np.maximum.accumulate(fill)
         ok = fill >= 0
-        for out, vals in ((soc, k_soc), (var, k_var), (vest, k_vest)):
-            out[ok] = np.asarray(vals)[fill[ok]]
-    return OfflineRun(pipe.kind, trel, soc, var, vest, engine.predictions, engine.events,
-                      dict(pipe.skipped), est_obj.gaps, health_of(est_obj), est_obj)
+        for out in (soc, var, vest):
+            out[ok] = out[fill[ok]]
+    return OfflineRun(pipe.kind, trel, soc, var, vest, pipe.engine.predictions, pipe.engine.events,
+                      dict(pipe.skipped), pipe.estimator.gaps, health_of(pipe.estimator), pipe.estimator)

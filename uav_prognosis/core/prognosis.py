@@ -19,6 +19,7 @@ import numpy as np
 
 from .battery import OCV
 from .params import BatteryParams, PrognosisParams
+from .predictor_base import PredictContext, Predictor
 
 T_SCALE = 1000.0
 
@@ -66,65 +67,110 @@ def _seq_sum(start: float, values: np.ndarray) -> float:
 
 
 class WlsPolynomial:
-    """Running weighted least squares of y against t for a polynomial of order m (eq. 13)."""
+    """Running weighted least squares of y against t for a polynomial of order m (eq. 13).
 
-    def __init__(self, order: int):
+    Samples are buffered by :meth:`add` and folded into the running sums (``sum w tau^k``,
+    ``sum w tau^k y``, ``sum w y^2``) in one vectorised step before a fit reads them
+    (:meth:`normal_matrix`), bit for bit as adding them one by one would: the same products
+    (w tau^k by repeated multiplication) and sequential sums (``np.add.accumulate`` adds left
+    to right, unlike ``np.sum``'s pairwise reduction).  The buffer holds at most the samples
+    since the last prediction.
+    """
+
+    def __init__(self, order: int, weighted: bool = True):
         if order < 1:
             raise ValueError(f"polynomial order must be >= 1, got {order}")
         self.order = order
-        self.s = [0.0] * (2 * order + 1)  # sum w tau^k
-        self.b = [0.0] * (order + 1)  # sum w tau^k y
-        self.syy = 0.0
-        self.n = 0
+        self.weighted = weighted  # False: every weight is 1 (none are stored)
+        self._s = [0.0] * (2 * order + 1)  # sum w tau^k
+        self._b = [0.0] * (order + 1)  # sum w tau^k y
+        self._syy = 0.0
+        self._n_folded = 0
+        # buffered samples not yet folded in (cleared in place: bound appends stay valid)
+        self._bt: list[float] = []
+        self._by: list[float] = []
+        self._bw: list[float] = []
+
+    @property
+    def n(self) -> int:
+        return self._n_folded + len(self._bt)
 
     def add(self, t_s: float, y: float, w: float = 1.0) -> None:
-        tau = t_s / T_SCALE
-        p = w
-        s, b = self.s, self.b
-        m = self.order
-        for k in range(2 * m + 1):
-            s[k] += p
-            if k <= m:
-                b[k] += p * y
-            p *= tau
-        self.syy += w * y * y
-        self.n += 1
+        self._bt.append(t_s)
+        self._by.append(y)
+        if self.weighted:
+            self._bw.append(w)
+        elif w != 1.0:
+            raise ValueError("WlsPolynomial(weighted=False): every weight must be 1")
 
-    def add_many(self, t_s: np.ndarray, y: np.ndarray, w: np.ndarray) -> None:
-        """The same sums as :meth:`add` for each sample in order, bit for bit: the same
-        products (w tau^k by repeated multiplication) and sequential sums (``np.add.accumulate``
-        adds left to right, unlike ``np.sum``'s pairwise reduction)."""
-        if len(t_s) == 0:
+    def add_many(self, t_s, y, w=None) -> None:
+        """:meth:`add` for each sample in order."""
+        for t, yy, ww in zip(np.asarray(t_s, dtype=float).tolist(), np.asarray(y, dtype=float).tolist(),
+                             (np.ones(len(t_s)) if w is None else np.asarray(w, dtype=float)).tolist()):
+            self.add(t, yy, ww)
+
+    def _fold(self) -> None:
+        if not self._bt:
             return
-        tau = t_s / T_SCALE
-        p = w
-        s, b = self.s, self.b
+        tau = np.array(self._bt) / T_SCALE
+        y = np.array(self._by)
+        p = w = np.array(self._bw) if self.weighted else np.ones(len(tau))
+        s, b = self._s, self._b
         m = self.order
         for k in range(2 * m + 1):
             s[k] = _seq_sum(s[k], p)
             if k <= m:
                 b[k] = _seq_sum(b[k], p * y)
             p = p * tau
-        self.syy = _seq_sum(self.syy, w * y * y)
-        self.n += len(t_s)
+        self._syy = _seq_sum(self._syy, w * y * y)
+        self._n_folded += len(self._bt)
+        self._bt.clear()
+        self._by.clear()
+        self._bw.clear()
+
+    @property
+    def s(self) -> list[float]:
+        self._fold()
+        return self._s
+
+    @property
+    def b(self) -> list[float]:
+        self._fold()
+        return self._b
+
+    @property
+    def syy(self) -> float:
+        self._fold()
+        return self._syy
+
+    def normal_matrix(self) -> tuple[np.ndarray, np.ndarray]:
+        """(M, B) of the weighted normal equations M alpha = B in scaled time (eq. 13)."""
+        self._fold()
+        m = self.order
+        M = np.array([[self._s[j + k] for k in range(m + 1)] for j in range(m + 1)])
+        return M, np.array(self._b)
+
+    def sse(self, alpha: np.ndarray) -> float:
+        """Weighted sum of squared residuals of the polynomial alpha."""
+        M, B = self.normal_matrix()
+        return self._syy - 2.0 * float(alpha @ B) + float(alpha @ M @ alpha)
 
     def fit(self) -> tuple[np.ndarray, float] | None:
         """Coefficients in scaled time (lowest power first) and weighted R^2; None if singular."""
         m = self.order
         if self.n < m + 2:
             return None
-        M = np.array([[self.s[j + k] for k in range(m + 1)] for j in range(m + 1)])
-        B = np.array(self.b)
+        M, B = self.normal_matrix()
         try:
             alpha = np.linalg.solve(M, B)
         except np.linalg.LinAlgError:
             return None
         if not np.all(np.isfinite(alpha)):
             return None
-        sw, sy = self.s[0], self.b[0]
-        sst = self.syy - sy * sy / sw
-        sse = self.syy - 2.0 * float(alpha @ B) + float(alpha @ M @ alpha)
-        r2 = 1.0 - sse / sst if sst > 0 else (1.0 if sse <= 1e-12 * max(self.syy, 1.0) else 0.0)
+        sw, sy = self._s[0], self._b[0]
+        sst = self._syy - sy * sy / sw
+        sse = self._syy - 2.0 * float(alpha @ B) + float(alpha @ M @ alpha)
+        r2 = 1.0 - sse / sst if sst > 0 else (1.0 if sse <= 1e-12 * max(self._syy, 1.0) else 0.0)
         return alpha, float(min(max(r2, -1e9), 1.0))
 
     @staticmethod
@@ -151,38 +197,43 @@ def first_crossing(alpha: np.ndarray, level: float, t_from_s: float, horizon_s: 
     return None if best is None else best * T_SCALE
 
 
-class WlsPrognoser:
-    """Algorithm 2 for one polynomial order over one SoC stream."""
+class WlsPrognoser(Predictor):
+    """Algorithm 2 for one polynomial order over one SoC stream (label ``wls<order>``)."""
 
     method = "wls"
 
-    def __init__(self, p: PrognosisParams, soc_svt: float, order: int | None = None):
+    def __init__(self, p: PrognosisParams, soc_svt: float, order: int | None = None, label: str | None = None):
         self.p = p
         self.order = p.polynomial_order if order is None else order
+        self.label = label or f"wls{self.order}"
         self.soc_svt = soc_svt
-        self.poly = WlsPolynomial(self.order)
+        self._delay = p.initial_delay_s
+        self._variance = p.weighting == "variance"
+        self.poly = WlsPolynomial(self.order, weighted=self._variance)
         self.last_alpha: np.ndarray | None = None
+        self._put_t, self._put_y = self.poly._bt.append, self.poly._by.append
 
-    def add(self, t_s: float, soc: float, soc_var: float = 0.0) -> None:
-        if t_s < self.p.initial_delay_s:
+    def add(self, t_s: float, soc: float, soc_var: float = 0.0, v: float = math.nan, i: float = math.nan) -> None:
+        if t_s < self._delay:
             return
-        w = 1.0
-        if self.p.weighting == "variance" and soc_var > 0.0:
-            w = 1.0 / soc_var
-        self.poly.add(t_s, soc, w)
+        if self._variance:
+            self.poly.add(t_s, soc, 1.0 / soc_var if soc_var > 0.0 else 1.0)
+        else:  # the per-sample path: two appends
+            self._put_t(t_s)
+            self._put_y(soc)
 
-    def add_many(self, t_s: np.ndarray, soc: np.ndarray, soc_var: np.ndarray) -> None:
-        """:meth:`add` for each sample in order (see :meth:`WlsPolynomial.add_many`)."""
-        keep = t_s >= self.p.initial_delay_s
-        t, y, var = t_s[keep], soc[keep], soc_var[keep]
-        w = np.ones(len(t))
-        if self.p.weighting == "variance":
-            pos = var > 0.0
-            w[pos] = 1.0 / var[pos]
-        self.poly.add_many(t, y, w)
+    def carry_from(self, old) -> bool:
+        """Keep the running fit when its inputs (order, initial delay, weighting) are unchanged."""
+        if not (isinstance(old, WlsPrognoser) and old.order == self.order and old._delay == self._delay
+                and old._variance == self._variance):
+            return False
+        self.poly, self.last_alpha = old.poly, old.last_alpha
+        self._put_t, self._put_y = self.poly._bt.append, self.poly._by.append
+        return True
 
-    def predict(self, t_a: float, soc_now: float, **context) -> Prediction:
-        """Algorithm 2 at t_a; ``context`` (soc_var, load, ...) feeds the bounds (core/uncertainty.py)."""
+    def predict(self, t_a: float, ctx: PredictContext | None = None) -> Prediction:
+        """Algorithm 2 at t_a; the context (SoC variance, load, model state, OCV) feeds the bounds."""
+        soc_now = ctx.soc if ctx is not None else math.nan
         fit = self.poly.fit()
         if fit is None:
             return Prediction(t_a, self.method, self.order, None, None, None, False, soc_now,
@@ -197,10 +248,15 @@ class WlsPrognoser:
         else:
             pred = Prediction(t_a, self.method, self.order, fe, fe - t_a, r2, True, soc_now)
         pred.extra["_alpha"] = alpha
-        if pred.accepted:
+        if pred.accepted and ctx is not None:
             from .uncertainty import attach_wls_bounds
-            attach_wls_bounds(self, pred, **context)
+            attach_wls_bounds(self, pred, ctx)
         return pred
+
+
+def make_wls(cfg, soc_svt: float, label: str, **_options) -> WlsPrognoser:
+    """Registry factory: ``wls<order>``."""
+    return WlsPrognoser(cfg.prognosis, soc_svt, int(label[3:]), label)
 
 
 class ThresholdMonitor:
@@ -208,34 +264,30 @@ class ThresholdMonitor:
 
     def __init__(self, p: PrognosisParams, soc_svt: float, soc_eod: float):
         self.levels = [(EV_DECISION, p.decision_threshold_soc), (EV_SVT, soc_svt), (EV_EOD, soc_eod)]
-        self.fired: set[str] = set()
+        self.fired = set()
+
+    @property
+    def fired(self) -> set[str]:
+        return self._fired
+
+    @fired.setter
+    def fired(self, names) -> None:
+        self._fired = set(names)
+        self._top = max((lv for name, lv in self.levels if name not in self._fired), default=-math.inf)
 
     def check(self, t_s: float, soc: float) -> list[Event]:
+        if soc > self._top:  # above every level not yet fired: nothing to do (the per-sample case)
+            return []
         out = []
         for name, level in self.levels:
-            if name not in self.fired and soc <= level:
-                self.fired.add(name)
+            if name not in self._fired and soc <= level:
                 out.append(Event(t_s, name, f"estimated SoC {soc:.4f} <= {level:.4f}"))
-        return out
-
-    def check_many(self, t_s: np.ndarray, soc: np.ndarray) -> list[Event]:
-        """:meth:`check` for each sample in order: events sorted by sample, then by level."""
-        found = []
-        for j, (name, level) in enumerate(self.levels):
-            if name in self.fired:
-                continue
-            hit = np.nonzero(soc <= level)[0]
-            if hit.size:
-                k = int(hit[0])
-                found.append((k, j, name, level))
-        out = []
-        for k, _, name, level in sorted(found):
-            self.fired.add(name)
-            out.append(Event(float(t_s[k]), name, f"estimated SoC {float(soc[k]):.4f} <= {level:.4f}"))
+        if out:
+            self.fired = self._fired | {e.name for e in out}
         return out
 
     def reset(self) -> None:
-        self.fired.clear()
+        self.fired = set()
 
 
 def svt_soc(battery: BatteryParams, prognosis: PrognosisParams) -> float:
@@ -247,19 +299,16 @@ def eod_soc(battery: BatteryParams) -> float:
     return OCV(battery).soc_from_cell_voltage(battery.v_eod_per_cell)
 
 
-def _takes_context(fn) -> bool:
-    import inspect
-    try:
-        return any(q.kind is inspect.Parameter.VAR_KEYWORD for q in inspect.signature(fn).parameters.values())
-    except (TypeError, ValueError):
-        return False
+_NOTHING: tuple = ((), ())  # no predictions, no events
 
 
 class PrognosisEngine:
     """Schedules predictions (initial delay, update period) and raises threshold events.
 
-    Feed it ``add(t_s, soc, soc_var)`` for every estimate (t_s since the first sample);
-    it returns the new predictions and events, if any, made at that sample.
+    Feed it ``add(t_s, soc, soc_var, v, i, context)`` for every estimate (t_s since the first
+    sample); it returns the new predictions and events, if any, made at that sample.
+    ``context(soc, soc_var)`` builds the :class:`PredictContext` when a prediction is due
+    (None: a context with the SoC and its variance only).
     """
 
     def __init__(self, battery: BatteryParams, p: PrognosisParams, orders=None, predictors=None):
@@ -268,8 +317,10 @@ class PrognosisEngine:
         self.soc_eod = eod_soc(battery)
         orders = tuple(orders) if orders else (p.polynomial_order,)
         self.predictors = list(predictors) if predictors else [WlsPrognoser(p, self.soc_svt, m) for m in orders]
-        # context (estimator, load, soc_var) goes only to predictors whose predict takes it
-        self._takes_context = [_takes_context(pr.predict) for pr in self.predictors]
+        labels = [pr.label for pr in self.predictors]
+        if len(set(labels)) != len(labels):
+            raise ValueError(f"predictor labels {labels}: each once")
+        self._adders = [pr.add for pr in self.predictors if pr.needs_samples]
         self.monitor = ThresholdMonitor(p, self.soc_svt, self.soc_eod)
         self.next_update_s = max(p.update_period_s, p.initial_delay_s)
         self.predictions: list[Prediction] = []
@@ -279,52 +330,38 @@ class PrognosisEngine:
     def actionable(self) -> bool:
         return EV_DECISION in self.monitor.fired
 
-    def add(self, t_s: float, soc: float, soc_var: float = 0.0, **context) -> tuple[list[Prediction], list[Event]]:
-        for pr in self.predictors:
-            pr.add(t_s, soc, soc_var)
-        events = self.monitor.check(t_s, soc)
-        return self._schedule(t_s, soc, soc_var, events, context)
+    def add(self, t_s: float, soc: float, soc_var: float = 0.0, v: float = math.nan, i: float = math.nan,
+            context=None) -> tuple[list[Prediction], list[Event]]:
+        for add in self._adders:
+            add(t_s, soc, soc_var, v, i)
+        if soc <= self.monitor._top:  # at or below a level not yet fired
+            events = self.monitor.check(t_s, soc)
+        elif t_s < self.next_update_s:
+            return _NOTHING  # the per-sample case
+        else:
+            events = []
+        if t_s < self.next_update_s:
+            self.events.extend(events)
+            return [], events
+        return self._predict(t_s, soc, soc_var, events, context)
 
-    def add_many(self, t_s, soc, soc_var, **context) -> tuple[list[Prediction], list[Event]]:
-        """:meth:`add` for each of many samples, with the same result, in one vectorized step.
-
-        A prediction may fall due only at the last sample (``context`` describes the
-        state there): the caller flushes its buffer when ``t_s >= next_update_s``.
-        Predictors without ``add_many`` get ``add`` per sample.
-        """
-        t = np.asarray(t_s, dtype=float)
-        y = np.asarray(soc, dtype=float)
-        var = np.asarray(soc_var, dtype=float)
-        if len(t) == 0:
-            return [], []
-        if len(t) > 1 and t[-2] >= self.next_update_s:
-            raise ValueError("add_many: a prediction falls due before the last sample; flush at next_update_s")
-        for pr in self.predictors:
-            many = getattr(pr, "add_many", None)
-            if many is not None:
-                many(t, y, var)
-            else:
-                for a, b, c in zip(t.tolist(), y.tolist(), var.tolist()):
-                    pr.add(a, b, c)
-        events = self.monitor.check_many(t, y)
-        return self._schedule(float(t[-1]), float(y[-1]), float(var[-1]), events, context)
-
-    def _schedule(self, t_s: float, soc: float, soc_var: float, events: list[Event],
-                  context: dict) -> tuple[list[Prediction], list[Event]]:
+    def _predict(self, t_s: float, soc: float, soc_var: float, events: list[Event],
+                 context) -> tuple[list[Prediction], list[Event]]:
+        # next due time strictly after t_s, in one step (a long gap must not loop per period)
+        period = self.p.update_period_s
+        self.next_update_s += (math.floor((t_s - self.next_update_s) / period) + 1) * period
+        if self.next_update_s <= t_s:  # floating-point edge
+            self.next_update_s += period
+        ctx = context(soc, soc_var) if context is not None else PredictContext(soc, soc_var)
         preds: list[Prediction] = []
-        if t_s >= self.next_update_s:
-            # next due time strictly after t_s, in one step (a long gap must not loop per period)
-            period = self.p.update_period_s
-            self.next_update_s += (math.floor((t_s - self.next_update_s) / period) + 1) * period
-            if self.next_update_s <= t_s:  # floating-point edge
-                self.next_update_s += period
-            for pr, ctx_ok in zip(self.predictors, self._takes_context):
-                pred = pr.predict(t_s, soc, soc_var=soc_var, **context) if ctx_ok else pr.predict(t_s, soc)
-                pred.actionable = self.actionable
-                preds.append(pred)
-                if pred.reason == "r2_gate":
-                    events.append(Event(t_s, EV_R2, f"{pred.method}{pred.order}: R^2 = {pred.r2:.4f} "
-                                                    f"outside [{self.p.r2_min}, 1]"))
+        for pr in self.predictors:
+            pred = pr.predict(t_s, ctx)
+            pred.actionable = self.actionable
+            pred.extra["predictor"] = pr.label
+            preds.append(pred)
+            if pred.reason == "r2_gate":
+                events.append(Event(t_s, EV_R2, f"{pred.method}{pred.order}: R^2 = {pred.r2:.4f} "
+                                                f"outside [{self.p.r2_min}, 1]"))
         self.predictions.extend(preds)
         self.events.extend(events)
         return preds, events

@@ -28,7 +28,7 @@ import math
 
 import numpy as np
 
-Z90 = 1.6448536269514722
+from .predictor_base import Z90  # noqa: F401  (one Z90 for every predictor's bounds)
 #: correlation time of the SoC-estimate residuals about the fitted polynomial [s]
 WLS_CORR_S = 120.0
 #: correlation time given to the load spread for the WLS bounds [s]: longer than the
@@ -48,10 +48,9 @@ def wls_sigma_parts(prognoser, alpha: np.ndarray, fe_s: float, t_a: float, soc_v
     d = sum(j * alpha[j] * tau ** (j - 1) for j in range(1, m + 1)) / T_SCALE
     if not (d < 0.0):
         return None
-    M = np.array([[poly.s[j + k] for k in range(m + 1)] for j in range(m + 1)])
-    B = np.array(poly.b)
-    sse = max(poly.syy - 2.0 * float(alpha @ B) + float(alpha @ M @ alpha), 0.0)
-    sw = poly.s[0]
+    M, _B = poly.normal_matrix()
+    sse = max(poly.sse(alpha), 0.0)
+    sw = float(M[0, 0])
     sigma2 = sse / sw if sw > 0 else 0.0  # weighted mean squared residual
     span = max(t_a - prognoser.p.initial_delay_s, 1.0)
     n_eff = max(span / corr_s, 1.0)
@@ -83,22 +82,26 @@ def wls_sigma_parts(prognoser, alpha: np.ndarray, fe_s: float, t_a: float, soc_v
     return parts
 
 
-def attach_wls_bounds(prognoser, pred, soc_var: float = 0.0, load=None, z: float = Z90, estimator=None,
-                      **_context) -> None:
-    """Add fe_lo_s, fe_hi_s, rmt_lo_s, rmt_hi_s to an accepted WLS prediction (in ``pred.extra``)."""
+def attach_wls_bounds(prognoser, pred, ctx, z: float = Z90) -> None:
+    """Add fe_lo_s, fe_hi_s, rmt_lo_s, rmt_hi_s to an accepted WLS prediction (in ``pred.extra``).
+
+    ``ctx`` is the :class:`~.predictor_base.PredictContext` (SoC variance, load, OCV, model state).
+    """
     alpha = pred.extra.get("_alpha")
     if not pred.accepted or pred.fe_s is None or alpha is None:
         return
-    parts = wls_sigma_parts(prognoser, alpha, pred.fe_s, pred.t_s, soc_var, load,
-                            ocv=getattr(estimator, "ocv", None), soc_now=pred.soc)
+    parts = wls_sigma_parts(prognoser, alpha, pred.fe_s, pred.t_s, ctx.soc_var, ctx.load,
+                            ocv=ctx.ocv, soc_now=pred.soc)
     if parts is None:
         return
     # capacity: an estimator still learning it (ekf_health) fed the fit SoCs counted against a
     # capacity it has since revised; the discharge rate the polynomial extrapolates is uncertain
     # by the capacity's relative std
-    k, p33 = getattr(estimator, "kappa", None), getattr(estimator, "p33", None)
-    if k and p33 and p33 > 0 and hasattr(estimator, "health_state"):
-        parts["capacity"] = math.sqrt(p33) / k * max(pred.fe_s - pred.t_s, 0.0)
+    ms = ctx.model_state
+    if ms is not None and ms.capacity_estimated:
+        var_k = float(ms.cov[2, 2])
+        if ms.kappa and var_k > 0:
+            parts["capacity"] = math.sqrt(var_k) / ms.kappa * max(pred.fe_s - pred.t_s, 0.0)
     pred.extra["_sigma_parts"] = parts
     sigma = math.sqrt(sum(v * v for v in parts.values()))
     lo = max(pred.t_s, pred.fe_s - z * sigma)

@@ -40,7 +40,7 @@ from std_msgs.msg import Float64, String
 
 from .. import ros_conversions as conv
 from ..core.battery import OCV
-from ..core.estimators import make_estimator
+from ..core.estimator_base import make_estimator
 from ..core.health import health_of, read_state_file, write_state_file
 from ..core.packcheck import PackCheck, PackCheckSettings
 from ..core.params import Config
@@ -78,18 +78,6 @@ class EstimateOutput:
     msg: BatteryState  # battery_estimate
     soc: float
     v_model_v: float
-
-
-def _carry_state(old, new) -> None:
-    """Continue a running estimate in a rebuilt estimator (run-time parameter change)."""
-    if type(old) is type(new) and hasattr(old, "state"):  # the whole state (ekf_health: health too)
-        new.restore(old.state())
-        return
-    new.soc = old.soc
-    new.t_last, new.i_last, new.samples = old.t_last, old.i_last, old.samples
-    for k in ("v_d", "p00", "p01", "p11", "rho", "p02", "p12", "p22"):  # rho: ekf with adapt_resistance
-        if hasattr(old, k) and hasattr(new, k):
-            setattr(new, k, getattr(old, k))
 
 
 class EstimatorLogic:
@@ -135,8 +123,7 @@ class EstimatorLogic:
 
     def reconfigure(self, cfg: Config, settings: EstimatorSettings) -> None:
         new = make_estimator(cfg.battery, cfg.estimator)
-        _carry_state(self.estimator, new)
-        new.skipped = self.estimator.skipped
+        new.restore(self.estimator.state_with_common())  # the whole state (core/estimator_base.py)
         self.estimator = new
         self._apply(cfg, settings)
 

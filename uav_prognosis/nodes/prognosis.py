@@ -39,9 +39,11 @@ from sensor_msgs.msg import BatteryState
 from std_msgs.msg import Float64, Float64MultiArray, String
 
 from .. import ros_conversions as conv
-from ..core.model_predictor import AverageForecast, LoadTracker, ModelPredictor, ObservedState
+from ..core.model_predictor import ObservedState
 from ..core.params import Config
-from ..core.prognosis import EV_DECISION, EV_EOD, EV_SVT, Event, Prediction, PrognosisEngine, WlsPrognoser, svt_soc
+from ..core.pipeline import PrognosisStage
+from ..core.predictor_base import build_predictors
+from ..core.prognosis import EV_DECISION, EV_EOD, EV_SVT, Event, Prediction
 from .base import (AdapterNode, ThrottledWarnings,
                    best_effort_qos, latched_qos, reliable_qos, run_node, typed_outputs)
 from .params import config_from_values
@@ -100,7 +102,7 @@ class PrognosisLogic:
         self.used = 0
         self.cfg = cfg
         self.settings = settings
-        self.engine = self._new_engine(cfg, settings)
+        self.stage = self._new_stage(cfg, settings)
         self.clock = conv.ClockSwitch(conv.s_to_ns(settings.clock_switch_s))
         self._restart_clock()
 
@@ -109,16 +111,21 @@ class PrognosisLogic:
         primary = cfg.prognosis.polynomial_order
         return (primary, *dict.fromkeys(o for o in settings.additional_orders if o != primary))
 
-    def _new_engine(self, cfg: Config, settings: PrognosisSettings) -> PrognosisEngine:
+    @property
+    def engine(self):
+        return self.stage.engine
+
+    @property
+    def load(self):
+        return self.stage.load
+
+    def _new_stage(self, cfg: Config, settings: PrognosisSettings) -> PrognosisStage:
         # the state the model predictor and the bounds start from: what battery_estimate carries
-        self.observed = ObservedState(cfg.battery, settings.model_soc_std, settings.model_capacity_std_rel)
-        orders = self.orders(cfg, settings)
-        predictors = None
-        if settings.model_enabled:
-            s_svt = svt_soc(cfg.battery, cfg.prognosis)
-            predictors = [WlsPrognoser(cfg.prognosis, s_svt, o) for o in orders]
-            predictors.append(ModelPredictor(cfg.battery, cfg.prognosis, s_svt, AverageForecast(), label="model"))
-        return PrognosisEngine(cfg.battery, cfg.prognosis, orders=orders, predictors=predictors)
+        prior = cfg.estimator.health_initial_capacity_std if cfg.estimator.kind == "ekf_health" else None
+        self.observed = ObservedState(cfg.battery, settings.model_soc_std, settings.model_capacity_std_rel,
+                                      kappa_prior_std=prior)
+        labels = [f"wls{o}" for o in self.orders(cfg, settings)] + (["model"] if settings.model_enabled else [])
+        return PrognosisStage(cfg, build_predictors(cfg, labels), state_source=self.observed.model_state)
 
     def _restart_clock(self) -> None:
         self.t0_ns: int | None = None
@@ -126,8 +133,6 @@ class PrognosisLogic:
         self.last_soc: float | None = None
         self.last_t_s: float | None = None
         self.last_primary: Prediction | None = None
-        # the power drawn (battery_estimate's voltage and current): the load term of the bounds
-        self.load = LoadTracker()
         self.last_capacity_ah: float | None = None
         self.design_capacity_ah: float | None = None
         self.rmt_fe_s: float | None = None  # the last accepted FE, counted down on remaining_mission_time
@@ -136,31 +141,17 @@ class PrognosisLogic:
 
     def reconfigure(self, cfg: Config, settings: PrognosisSettings) -> None:
         """Apply new parameters; the running fit is kept when its inputs are unchanged."""
-        old, new = self.engine, self._new_engine(cfg, settings)
-        keep_fit = cfg.prognosis.initial_delay_s == self.cfg.prognosis.initial_delay_s
-        by_order = {p.order: p for p in old.predictors if hasattr(p, "poly")}
-        kept = []
-        for p in new.predictors:
-            if not hasattr(p, "poly"):  # the model predictor keeps no fit
-                kept.append(p.order)
-                continue
-            if keep_fit and p.order in by_order:
-                p.poly = by_order[p.order].poly
-                p.last_alpha = by_order[p.order].last_alpha
-                kept.append(p.order)
-        new.monitor.fired = set(old.monitor.fired)
-        new.predictions, new.events = old.predictions, old.events
-        if self.last_t_s is not None:
-            new.next_update_s = (old.next_update_s if cfg.prognosis.update_period_s == self.cfg.prognosis.update_period_s
-                                 else self.last_t_s + cfg.prognosis.update_period_s)
+        old, new = self.stage, self._new_stage(cfg, settings)
+        fresh = new.carry_from(old)
+        if self.last_t_s is not None and cfg.prognosis.update_period_s != self.cfg.prognosis.update_period_s:
+            new.engine.next_update_s = self.last_t_s + cfg.prognosis.update_period_s
         self.clock.switch_ns = conv.s_to_ns(settings.clock_switch_s)
-        restarted = [p.order for p in new.predictors if p.order not in kept]
-        if restarted and self.t0_ns is not None:
-            self.warn("fit_restarted", f"prognosis: fit of order(s) {restarted} starts afresh from the next estimate")
-        self.engine, self.cfg, self.settings = new, cfg, settings
+        if fresh and self.t0_ns is not None:
+            self.warn("fit_restarted", f"prognosis: fit of {fresh} starts afresh from the next estimate")
+        self.stage, self.cfg, self.settings = new, cfg, settings
 
     def reset(self, why: str) -> None:
-        self.engine = self._new_engine(self.cfg, self.settings)
+        self.stage = self._new_stage(self.cfg, self.settings)
         self.resets[why] += 1
         self._restart_clock()
 
@@ -241,14 +232,12 @@ class PrognosisLogic:
             # schedule one period at a time; jump to the same place (one prediction is made now)
             eng.next_update_s += (int((t - eng.next_update_s) // period) - 1) * period
         smp = conv.battery_state_to_sample(msg)
-        if math.isfinite(smp.voltage_v) and math.isfinite(smp.i_draw_a):
-            self.load.add(t, smp.voltage_v, smp.i_draw_a)
         cap, dcap = float(msg.capacity), float(msg.design_capacity)
         self.last_capacity_ah = cap if math.isfinite(cap) and cap > 0 else None
         self.design_capacity_ah = dcap if math.isfinite(dcap) and dcap > 0 else None
         self.observed.update(t, soc, self.last_capacity_ah, smp.voltage_v, smp.i_draw_a)
         # the SoC variance is the assumed model.soc_std: battery_estimate carries none
-        preds, events = eng.add(t, soc, self.observed.p00, load=self.load, estimator=self.observed)
+        preds, events = self.stage.step(t, soc, self.observed.p00, smp.voltage_v, smp.i_draw_a)
         if self.clock.commit(raw):
             self.resets["clock_switch"] += 1
             self.warn("clock_switch", "battery_estimate: stamp jumped forward (clock source switched, e.g. boot "
@@ -257,12 +246,12 @@ class PrognosisLogic:
         self.used += 1
         # stamps as received; the flight's start in the current clock (stamp_s - t0_stamp_s = t_s)
         out = PrognosisOutput(raw, self.t0_ns + self.clock.offset_ns, events=list(events))
-        primary_order = self.engine.predictors[0].order
+        primary_label = self.engine.predictors[0].label
         for p in preds:
             if p.fe_s is not None and not (math.isfinite(p.fe_s) and p.fe_s >= p.t_s):
                 # the core guarantees FE >= t_a; a violation must not reach a pilot
                 p.accepted, p.fe_s, p.rmt_s, p.reason = False, None, None, "invalid"
-            primary = p.order == primary_order
+            primary = p.extra.get("predictor") == primary_label
             out.predictions.append((p, primary))
             if primary:
                 self.last_primary = p

@@ -1,0 +1,244 @@
+"""The estimator protocol and the one registry of estimator kinds.
+
+Every SoC estimator (``estimator.kind``) derives from :class:`EstimatorBase` and offers:
+
+* ``update(t_s, v, i) -> Estimate | None`` -- one sample (time [s], pack voltage [V],
+  discharge-positive current [A]); None when the sample is skipped (counted in ``skipped``);
+* ``state() -> dict`` / ``restore(state)`` -- the whole dynamic state (filter states,
+  covariance, clocks, block sums, counters), so a rebuild with new parameters (a run-time
+  parameter change) or a restart continues exactly where the old estimator was;
+* ``model_state() -> ModelState`` -- what the predictors need: SoC, V_d, capacity,
+  resistance scale, their covariance and the capacity prior.
+
+The registry (:data:`ESTIMATOR_KINDS`, filled by :func:`register_estimator` at the bottom of
+this module) is the one list of kinds: :func:`make_estimator`, the ``estimator.kind`` choices
+of ``core/params.py``, the CLI choices and every display label come from it.  Adding a kind
+is one new module with the class plus one ``register_estimator`` line here.
+
+The classes are imported lazily (``"module:Class"``), so this module imports nothing of
+the package and no import cycle can run through it.
+"""
+from __future__ import annotations
+
+import copy
+import importlib
+import math
+from collections import Counter
+from dataclasses import dataclass, field
+
+import numpy as np
+
+
+@dataclass
+class Estimate:
+    t_s: float
+    soc: float
+    soc_var: float
+    v_d: float
+    v_est_v: float  # model terminal voltage with the posterior state
+    # estimated in flight by the "ekf_health" estimator (core/health.py); None: not estimated
+    capacity_ah: float | None = None  # usable capacity C_T
+    r_int_ohm: float | None = None  # ohmic resistance R_int
+
+
+@dataclass
+class ModelState:
+    """What a model-based predictor starts from: the estimator's posterior.
+
+    ``rho`` scales the configured resistances, ``kappa`` = C_T0 / C_T (the configured over the
+    estimated usable capacity); ``cov`` is the 3x3 covariance of (SoC, rho, kappa).
+    ``kappa_prior_std`` is the prior std of kappa when the estimator learns the capacity in
+    flight (None: the capacity is the configured one, not estimated); ``soc_nominal`` /
+    ``soc_nominal_var`` the SoC if the pack is as configured, from an estimator that keeps a
+    companion filter for that hypothesis (ekf_health), else None.
+    """
+    soc: float
+    v_d: float
+    rho: float
+    kappa: float
+    cov: np.ndarray
+    soc_nominal: float | None = None
+    soc_nominal_var: float | None = None
+    kappa_prior_std: float | None = None
+    capacity_ah: float | None = None  # estimated usable capacity C_T (None: the configured one)
+
+    @property
+    def soc_var(self) -> float:
+        return float(self.cov[0, 0])
+
+    @property
+    def capacity_estimated(self) -> bool:
+        return self.kappa_prior_std is not None
+
+
+def configured_model_state(soc: float, soc_var: float, v_d: float = 0.0) -> ModelState:
+    """The model state of an estimator that learns neither capacity nor resistance."""
+    return ModelState(soc, v_d, 1.0, 1.0, np.diag([max(soc_var, 0.0), 0.0, 0.0]))
+
+
+class EstimatorBase:
+    """Base of every estimator: time handling, sample admission, skip accounting, state().
+
+    Subclasses set ``kind``, list their dynamic attributes in ``STATE_FIELDS`` (the base adds
+    its own clock and counters) and implement ``update`` and ``model_state``.
+    """
+
+    kind = ""
+    #: dynamic attributes of the subclass (everything a rebuild must carry)
+    STATE_FIELDS: tuple[str, ...] = ()
+    _BASE_FIELDS = ("t_last", "i_last", "samples", "gaps", "skipped", "temperature_c", "temp_factor")
+
+    def __init__(self, battery, est):
+        from .battery import OCV
+        self.battery = battery
+        self.est = est
+        self.capacity_as = 3600.0 * battery.capacity_total_ah
+        self.ocv = OCV(battery)
+        self.skipped: Counter = Counter()
+        self.gaps = 0
+        self.samples = 0
+        self.t_last: float | None = None
+        self.i_last = 0.0
+        self.temperature_c = math.nan
+        self.temp_factor = 1.0  # resistance at the battery temperature / at r_ref_temp_c
+
+    def set_temperature(self, temp_c: float) -> None:
+        """The battery temperature [degC] from now on (NaN: unknown, the reference temperature)."""
+        if temp_c == self.temperature_c or (temp_c != temp_c and self.temperature_c != self.temperature_c):
+            return
+        from .battery import resistance_factor
+        self.temperature_c = temp_c
+        self.temp_factor = resistance_factor(self.battery, temp_c)
+        self._temperature_changed()
+
+    def _temperature_changed(self) -> None:
+        pass
+
+    # -- protocol ------------------------------------------------------------------------------
+    def update(self, t_s: float, v: float, i: float) -> Estimate | None:  # pragma: no cover - abstract
+        raise NotImplementedError
+
+    def model_state(self) -> ModelState:  # pragma: no cover - abstract
+        raise NotImplementedError
+
+    def state(self) -> dict:
+        """The whole dynamic state (a deep copy: later updates do not change it)."""
+        names = self._BASE_FIELDS + tuple(self.STATE_FIELDS)
+        return {"kind": self.kind, "fields": tuple(self.STATE_FIELDS),
+                "values": {k: copy.deepcopy(getattr(self, k)) for k in names}}
+
+    def restore(self, state: dict) -> None:
+        """Continue from ``state`` (of :meth:`state`).  From an estimator of another kind only
+        the common part is carried: clock, counters, SoC, V_d and the SoC variance."""
+        vals = state["values"]
+        if state.get("kind") == self.kind and type(self).STATE_FIELDS == tuple(state.get("fields", ())):
+            for k, v in vals.items():
+                setattr(self, k, copy.deepcopy(v))
+            if self.temp_factor != 1.0:
+                self._temperature_changed()  # this configuration's resistances at that temperature
+            return
+        for k in self._BASE_FIELDS:
+            setattr(self, k, copy.deepcopy(vals[k]))
+        if self.temp_factor != 1.0:
+            self._temperature_changed()
+        common = state.get("common") or {}
+        self._restore_common(common.get("soc", self.soc), common.get("v_d", 0.0), common.get("soc_var"))
+
+    def _restore_common(self, soc: float, v_d: float, soc_var: float | None) -> None:
+        self.soc = soc
+
+    def state_with_common(self) -> dict:
+        """:meth:`state` plus the part every kind understands (for a change of kind)."""
+        st = self.state()
+        ms = self.model_state()
+        st["common"] = {"soc": ms.soc, "v_d": ms.v_d, "soc_var": ms.soc_var}
+        return st
+
+    # -- sample admission (shared by every kind) ------------------------------------------------
+    def _usable(self, t_s: float, v: float, i: float) -> str | None:
+        if not (math.isfinite(t_s)):
+            return "bad_time"
+        if not math.isfinite(v) or v <= 0.0:
+            return "bad_voltage"
+        if not math.isfinite(i):
+            return "bad_current"
+        if self.t_last is not None and t_s <= self.t_last:
+            return "non_increasing_time"
+        return None
+
+    def _admit(self, t_s: float, v: float, i: float) -> float | None:
+        """Check a sample: None if it is skipped (and counted), else the time since the last
+        accepted sample (0.0 for the first; later ones are > 0, time must increase)."""
+        why = self._usable(t_s, v, i)
+        if why:
+            self.skipped[why] += 1
+            return None
+        if self.t_last is None:
+            return 0.0
+        dt = t_s - self.t_last
+        if dt > self.est.max_dt_s:
+            self.gaps += 1
+        return dt
+
+    def _accepted(self, t_s: float, i: float) -> None:
+        self.t_last = t_s
+        self.i_last = i
+        self.samples += 1
+
+    def reset_time(self) -> None:
+        """Forget the last stamp (after a jump back in time the next sample restarts the clock)."""
+        self.t_last = None
+
+
+# -- the registry ------------------------------------------------------------------------------
+@dataclass(frozen=True)
+class EstimatorKind:
+    name: str  # the estimator.kind value
+    target: str  # "package.module:Class" or a factory with the constructor's signature
+    label: str  # display label (figures, tables)
+    doc: str = ""
+    column: str = ""  # timeseries.csv column suffix: soc_<column>
+    extra: dict = field(default_factory=dict)
+
+    def load(self):
+        mod, cls = self.target.split(":")
+        return getattr(importlib.import_module(mod), cls)
+
+
+ESTIMATOR_KINDS: dict[str, EstimatorKind] = {}
+
+
+def register_estimator(name: str, target: str, label: str, doc: str = "", column: str | None = None) -> None:
+    if name in ESTIMATOR_KINDS:
+        raise ValueError(f"estimator kind {name!r} registered twice")
+    ESTIMATOR_KINDS[name] = EstimatorKind(name, target, label, doc, column or name)
+
+
+def estimator_kinds() -> tuple[str, ...]:
+    return tuple(ESTIMATOR_KINDS)
+
+
+def estimator_label(kind: str) -> str:
+    return ESTIMATOR_KINDS[kind].label
+
+
+def estimator_column(kind: str) -> str:
+    """The timeseries column of this kind's SoC (``soc_ekf``, ``soc_cc``, ...)."""
+    return "soc_" + ESTIMATOR_KINDS[kind].column
+
+
+def make_estimator(battery, est, kind: str | None = None, initial_soc: float | None = None) -> EstimatorBase:
+    kind = kind or est.kind
+    entry = ESTIMATOR_KINDS.get(kind)
+    if entry is None:
+        raise ValueError(f"estimator.kind = {kind!r}: allowed {', '.join(repr(k) for k in ESTIMATOR_KINDS)}")
+    return entry.load()(battery, est, initial_soc)
+
+
+# one line per estimator kind (the order is that of the choices and the documentation)
+register_estimator("ekf", "uav_prognosis.core.estimators:make_ekf", "EKF",
+                   "2-state EKF of eq. 14 / Algorithm 1")
+register_estimator("coulomb", "uav_prognosis.core.estimators:CoulombCounter", "Coulomb counting",
+                   "Coulomb counting (eq. 1)", column="cc")
+register_estimator("ekf_health", "uav_prognosis.core.health:HealthEKF", "EKF with health states",
+                   "EKF that also estimates R_int and capacity")
