@@ -148,3 +148,28 @@ def test_node_reconfigure_carries_the_whole_state(kind, flight):
         runs.append((out, logic.estimator.state()["values"]))
     assert runs[0][0] == runs[1][0]
     assert runs[0][1] == runs[1][1]
+
+
+@pytest.mark.parametrize("kind", KINDS)
+def test_state_fields_list_every_attribute_that_moves(kind, flight):
+    """Whatever changes while the estimator runs must be in its STATE_FIELDS (or state() loses it);
+    attributes that only hold configuration may stay out (a rebuild takes them from the new one)."""
+    t, v, i = (a.tolist() for a in flight)
+    cfg = Config()
+    e = make_estimator(cfg.battery, cfg.estimator, kind, 0.9)
+    fresh = dict(vars(make_estimator(cfg.battery, cfg.estimator, kind, 0.9)))
+    for k in range(len(t)):
+        e.update(t[k], v[k], i[k])
+    derived = {"_n_dt", "_n_a"}  # caches recomputed from the step and the configuration
+    moved = {k for k, x in vars(e).items() if k not in derived and not _same_value(x, fresh.get(k))}
+    listed = set(e.STATE_FIELDS) | set(EstimatorBase._BASE_FIELDS)
+    assert moved <= listed, sorted(moved - listed)
+
+
+def _same_value(a, b) -> bool:
+    if not isinstance(a, (int, float, str, type(None), dict, list, tuple)):
+        return True  # an object built from the configuration (the OCV, the parameters)
+    try:
+        return bool(a == b) or (a != a and b != b)
+    except Exception:
+        return a is b
