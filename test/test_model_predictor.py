@@ -6,9 +6,11 @@ import pytest
 from scipy.integrate import quad
 
 from uav_prognosis.core.battery import LiPoBattery
-from uav_prognosis.core.estimators import make_estimator
-from uav_prognosis.core.model_predictor import (AverageForecast, LoadTracker, ModelPredictor, PowerProfile,
-                                                ProfileForecast, write_power_profile)
+from uav_prognosis.core.estimator_base import configured_model_state, make_estimator
+from uav_prognosis.core.load import AverageForecast, LoadTracker, ProfileForecast
+from uav_prognosis.core.model_predictor import ModelPredictor
+from uav_prognosis.core.power_profile import PowerProfile, write_power_profile
+from uav_prognosis.core.predictor_base import PredictContext
 from uav_prognosis.core.params import Config, ParameterError
 from uav_prognosis.core.prognosis import svt_soc
 
@@ -16,11 +18,15 @@ CFG = Config()
 SVT = svt_soc(CFG.battery, CFG.prognosis)
 
 
-class _Est:
+def _Est(soc, v_d=0.0, var=0.0):
     """A plain-EKF-like state: SoC, V_d and its variance (no health states)."""
+    return configured_model_state(soc, var, v_d)
 
-    def __init__(self, soc, v_d=0.0, var=0.0):
-        self.soc, self.v_d, self.p00 = soc, v_d, var
+
+def _ctx(state, load):
+    """The prediction context of an estimator (its model_state()) or of a model state."""
+    ms = state.model_state() if hasattr(state, "model_state") else state
+    return PredictContext(ms.soc, ms.soc_var, ms, load)
 
 
 def _tracker(power_w, seconds=300.0, noise=0.0, seed=0):
@@ -35,7 +41,7 @@ def test_constant_power_without_resistance_matches_the_energy_integral():
     bp = CFG.battery.replace(r_int_ohm=0.0, r_d_ohm=1e-9)
     mp = ModelPredictor(bp, CFG.prognosis, SVT, AverageForecast(), grid_steps=400)
     p_w, s0 = 400.0, 0.8
-    pred = mp.predict(100.0, s0, estimator=_Est(s0), load=_tracker(p_w))
+    pred = mp.predict(100.0, _ctx(_Est(s0), _tracker(p_w)))
     cap_as = 3600 * bp.capacity_total_ah
     # dSoC/dt = -P / (C OCV(SoC))  =>  t = C / P * integral OCV(s) ds from SVT to s0
     t_ref = cap_as / p_w * quad(lambda s: mp.ocv.voltage(s), SVT, s0)[0]
@@ -53,7 +59,7 @@ def test_constant_power_matches_the_truth_model_with_resistance():
         b.step(b.current_for_power(p_w), dt)
         t += dt
     mp = ModelPredictor(bp, CFG.prognosis, SVT, AverageForecast())
-    pred = mp.predict(0.0, s0, estimator=_Est(s0, v_d=bp.r_d_ohm * p_w / 15.0), load=_tracker(p_w))
+    pred = mp.predict(0.0, _ctx(_Est(s0, v_d=bp.r_d_ohm * p_w / 15.0), _tracker(p_w)))
     assert pred.fe_s == pytest.approx(t, rel=3e-3)
     lo, hi = pred.extra["fe_lo_s"], pred.extra["fe_hi_s"]
     assert lo <= pred.fe_s <= hi
@@ -71,14 +77,14 @@ def test_profile_forecast_follows_a_power_step_and_bounds_widen_with_uncertainty
     mp_avg = ModelPredictor(bp, CFG.prognosis, SVT, AverageForecast())
     mp_pro = ModelPredictor(bp, CFG.prognosis, SVT, ProfileForecast(prof, rescale=False))
     tr = _tracker(300.0)
-    a = mp_avg.predict(300.0, 0.8, estimator=_Est(0.8), load=tr)
-    b = mp_pro.predict(300.0, 0.8, estimator=_Est(0.8), load=tr)
+    a = mp_avg.predict(300.0, _ctx(_Est(0.8), tr))
+    b = mp_pro.predict(300.0, _ctx(_Est(0.8), tr))
     assert b.fe_s < a.fe_s
     assert b.extra["forecast"] == "profile" and a.extra["forecast"] == "average"
-    narrow = mp_avg.predict(300.0, 0.8, estimator=_Est(0.8, var=1e-6), load=tr)
-    wide = mp_avg.predict(300.0, 0.8, estimator=_Est(0.8, var=4e-4), load=tr)
+    narrow = mp_avg.predict(300.0, _ctx(_Est(0.8, var=1e-6), tr))
+    wide = mp_avg.predict(300.0, _ctx(_Est(0.8, var=4e-4), tr))
     assert wide.extra["fe_hi_s"] - wide.extra["fe_lo_s"] > narrow.extra["fe_hi_s"] - narrow.extra["fe_lo_s"]
-    noisy = mp_avg.predict(300.0, 0.8, estimator=_Est(0.8, var=1e-6), load=_tracker(300.0, noise=80.0))
+    noisy = mp_avg.predict(300.0, _ctx(_Est(0.8, var=1e-6), _tracker(300.0, noise=80.0)))
     assert noisy.extra["fe_hi_s"] - noisy.extra["fe_lo_s"] > narrow.extra["fe_hi_s"] - narrow.extra["fe_lo_s"]
 
 
@@ -87,19 +93,19 @@ def test_health_states_move_the_prediction():
     est.update(0.0, 15.5, 25.0)
     mp = ModelPredictor(CFG.battery, CFG.prognosis, SVT, AverageForecast())
     tr = _tracker(380.0)
-    base = mp.predict(60.0, est.soc, estimator=est, load=tr).rmt_s
+    base = mp.predict(60.0, _ctx(est, tr)).rmt_s
     est.kappa = 1.0 / 0.85  # the filter found 15 % less capacity, and is sure of it
     est.p33 = 0.01 ** 2
-    aged = mp.predict(60.0, est.soc, estimator=est, load=tr)
+    aged = mp.predict(60.0, _ctx(est, tr))
     assert aged.rmt_s == pytest.approx(0.85 * base, rel=0.02)
     assert aged.extra["p_as_configured"] < 1e-6
     # a 3 % difference the filter is unsure of (sd 8 %): mostly the configured capacity is kept
     est.kappa, est.p33 = 1.03, 0.08 ** 2
-    unsure = mp.predict(60.0, est.soc, estimator=est, load=tr)
+    unsure = mp.predict(60.0, _ctx(est, tr))
     assert unsure.extra["p_as_configured"] > 0.5
     assert abs(unsure.rmt_s - base) < 0.5 * abs(base / 1.03 - base)
     plain = ModelPredictor(CFG.battery, CFG.prognosis, SVT, AverageForecast(), p_nominal=0.0)
-    assert plain.predict(60.0, est.soc, estimator=est, load=tr).rmt_s == pytest.approx(base / 1.03, rel=0.01)
+    assert plain.predict(60.0, _ctx(est, tr)).rmt_s == pytest.approx(base / 1.03, rel=0.01)
 
 
 def test_as_configured_hypothesis_takes_the_companion_soc():
@@ -110,7 +116,7 @@ def test_as_configured_hypothesis_takes_the_companion_soc():
     mp = ModelPredictor(CFG.battery, CFG.prognosis, SVT, AverageForecast())
     tr = _tracker(380.0)
     est.soc, est.kappa, est.p33 = 0.7, 1.0, 0.05 ** 2  # H1 says nothing against H0
-    same = mp.predict(60.0, est.soc, estimator=est, load=tr)
+    same = mp.predict(60.0, _ctx(est, tr))
     assert same.soc == pytest.approx(0.7)
     est.nominal.soc = 0.6  # the companion reads the pack 0.1 lower
     low = mp.predict(60.0, _ctx(est, tr))
@@ -119,15 +125,15 @@ def test_as_configured_hypothesis_takes_the_companion_soc():
     assert low.soc == pytest.approx(w * 0.6 + (1.0 - w) * 0.7, abs=1e-9)
     assert low.rmt_s < 0.95 * same.rmt_s
     est.kappa, est.p33 = 1.0 / 0.85, 0.01 ** 2  # clearly aged: H0 is out, its SoC with it
-    aged = mp.predict(60.0, est.soc, estimator=est, load=tr)
+    aged = mp.predict(60.0, _ctx(est, tr))
     assert aged.extra["p_as_configured"] < 1e-6 and aged.soc == pytest.approx(0.7, abs=1e-6)
 
 
 def test_below_the_svt_and_without_load():
     mp = ModelPredictor(CFG.battery, CFG.prognosis, SVT, AverageForecast())
-    p = mp.predict(50.0, SVT - 0.01, estimator=_Est(SVT - 0.01), load=_tracker(300.0))
+    p = mp.predict(50.0, _ctx(_Est(SVT - 0.01), _tracker(300.0)))
     assert p.accepted and p.fe_s == 50.0 and p.rmt_s == 0.0
-    p = mp.predict(50.0, 0.8, estimator=_Est(0.8), load=LoadTracker())
+    p = mp.predict(50.0, _ctx(_Est(0.8), LoadTracker()))
     assert not p.accepted and p.reason == "no_load"
 
 
