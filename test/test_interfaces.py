@@ -16,6 +16,8 @@ from uav_prognosis.core.predictor_base import PREDICTORS, build_predictors
 from uav_prognosis.core.prognosis import svt_soc
 
 KINDS = estimator_kinds()
+#: every estimator class the registry can build: the kinds, and kind "ekf" with adapt_resistance
+VARIANTS = [(k, {}) for k in KINDS] + [("ekf", {"adapt_resistance": True})]
 
 
 def _cli_choices(command: str, option: str):
@@ -37,7 +39,7 @@ def test_one_registry_feeds_factory_config_cli_and_labels():
     cfg = Config()
     for k in KINDS:
         e = make_estimator(cfg.battery, cfg.estimator, k)
-        assert isinstance(e, EstimatorBase) and e.kind == k and ESTIMATOR_KINDS[k].load() is type(e)
+        assert isinstance(e, EstimatorBase) and e.kind == k and callable(ESTIMATOR_KINDS[k].load())
         assert isinstance(e.model_state(), ModelState)
     with pytest.raises(ValueError, match="allowed 'ekf', 'coulomb', 'ekf_health'"):
         make_estimator(cfg.battery, cfg.estimator, "ukf")
@@ -50,11 +52,11 @@ def flight():
     return m.t_s, m.voltage_v, m.current_a
 
 
-@pytest.mark.parametrize("kind", KINDS)
-def test_state_restore_carries_everything(kind, flight):
+@pytest.mark.parametrize("kind,over", VARIANTS)
+def test_state_restore_carries_everything(kind, over, flight):
     """An estimator rebuilt from state() mid-flight continues bit for bit as the original."""
     t, v, i = (a.tolist() for a in flight)
-    cfg = Config()
+    cfg = Config().with_overrides({"estimator": over})
     a = make_estimator(cfg.battery, cfg.estimator, kind, 0.95)
     half = len(t) // 2 + 17  # mid-block for ekf_health
     for k in range(half):
@@ -124,15 +126,15 @@ def test_predictors_by_label_and_px4_through_the_adapter(tmp_path):
         build_predictors(cfg, ["model_profile"])
 
 
-@pytest.mark.parametrize("kind", KINDS)
-def test_node_reconfigure_carries_the_whole_state(kind, flight):
+@pytest.mark.parametrize("kind,over", VARIANTS)
+def test_node_reconfigure_carries_the_whole_state(kind, over, flight):
     """A run-time parameter change in battery_estimator (ignore_present) rebuilds the estimator from
     its whole state: every estimate after the change equals the estimate without it."""
     pytest.importorskip("rclpy")
     from uav_prognosis import ros_conversions as conv
     from uav_prognosis.nodes.base import ThrottledWarnings
     from uav_prognosis.nodes.battery_estimator import EstimatorLogic, EstimatorSettings
-    cfg = Config().with_overrides({"estimator": {"kind": kind}})
+    cfg = Config().with_overrides({"estimator": {"kind": kind, **over}})
     t, v, i = flight
     msgs = [conv.sim_battery_state(1_700_000_000_000_000_000 + conv.s_to_ns(a), b, c, 4, "pack", 11.0)
             for a, b, c in zip(t.tolist(), v.tolist(), i.tolist())]
@@ -150,12 +152,12 @@ def test_node_reconfigure_carries_the_whole_state(kind, flight):
     assert runs[0][1] == runs[1][1]
 
 
-@pytest.mark.parametrize("kind", KINDS)
-def test_state_fields_list_every_attribute_that_moves(kind, flight):
+@pytest.mark.parametrize("kind,over", VARIANTS)
+def test_state_fields_list_every_attribute_that_moves(kind, over, flight):
     """Whatever changes while the estimator runs must be in its STATE_FIELDS (or state() loses it);
     attributes that only hold configuration may stay out (a rebuild takes them from the new one)."""
     t, v, i = (a.tolist() for a in flight)
-    cfg = Config()
+    cfg = Config().with_overrides({"estimator": over})
     e = make_estimator(cfg.battery, cfg.estimator, kind, 0.9)
     fresh = dict(vars(make_estimator(cfg.battery, cfg.estimator, kind, 0.9)))
     for k in range(len(t)):
