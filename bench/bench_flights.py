@@ -43,7 +43,7 @@ sys.path.insert(0, str(ROOT))
 
 from uav_prognosis.commands.replay import prepare  # noqa: E402
 from uav_prognosis.core.metrics import gauge_step_times, soc_vs_gauge_steps  # noqa: E402
-from uav_prognosis.core.model_predictor import make_predictors  # noqa: E402
+from uav_prognosis.core.predictor_base import build_predictors  # noqa: E402
 from uav_prognosis.core.pipeline import run_offline  # noqa: E402
 from uav_prognosis.core.prognosis import EV_SVT  # noqa: E402
 from uav_prognosis.logs import read_log  # noqa: E402
@@ -111,7 +111,7 @@ def score_flight(fl: dict, estimators=ESTIMATORS) -> dict:
            "gauge": [max(steps), min(steps)], "threshold_pct": thr_pct,
            "threshold_t_s": t_thr if scored else None, "initial_soc": soc0,
            "options": fl["options"], "estimators": {}}
-    predictors_for = lambda: make_predictors(cfg, orders=(1, 2), model=True)  # noqa: E731
+    predictors_for = lambda: build_predictors(cfg, ["wls1", "wls2", "model"])  # noqa: E731
     for kind in estimators:
         run = run_offline(cfg, log.t_s, log.voltage_v, log.current_a, estimator_kind=kind,
                           initial_soc=soc0, predictors=predictors_for(),

@@ -130,7 +130,7 @@ def rul_errors(f, cfg, soc0, kind, health_in=None) -> dict | None:
     RUL step (the latest accepted prediction at or before each point; predictions every 10 s)."""
     from uav_prognosis.core.battery import OCV
     from uav_prognosis.core.metrics import gauge_step_times
-    from uav_prognosis.core.model_predictor import make_predictors
+    from uav_prognosis.core.predictor_base import build_predictors, default_selection
     from uav_prognosis.core.pipeline import run_offline
     log = f["log"]
     steps = ({int(round(100 * g)): float(t) for t, g in zip(f["g_t"], f["g_soc"])} if f["name"] == "dji_mini2"
@@ -147,7 +147,7 @@ def rul_errors(f, cfg, soc0, kind, health_in=None) -> dict | None:
         c = c.__class__(**{**{k: getattr(c, k) for k in ("battery", "vehicle", "mission", "noise", "prognosis")},
                            "estimator": _plain(c.estimator)})
     run = run_offline(c, log.t_s, log.voltage_v, log.current_a, initial_soc=soc0,
-                      predictors=make_predictors(c, None, True, None), health_in=health_in)
+                      predictors=build_predictors(c, default_selection(c, None, True)), health_in=health_in)
     preds = [p for p in run.predictions if p.extra.get("predictor") == "model" and p.accepted and p.fe_s]
     out = {"step": step, "t_end_s": t_end}
     for x in RUL_AT:
