@@ -108,6 +108,19 @@
       resistance_scale: 1.0
       # SoC the simulated pack starts at (the estimator still believes estimator.initial_soc); unit: -; range: (0.0, 1.0]; default: 1.0; read-only at run time
       initial_soc: 1.0
+      # the simulated pack: ecm = the built-in equivalent circuit, pybamm = a PyBaMM cell model (extra 'pybamm'; truth.soh / truth.resistance_scale / truth.initial_soc apply through its degradation parameters); unit: -; range: one of 'ecm', 'pybamm'; default: "ecm"; read-only at run time
+      model: "ecm"
+    truth.pybamm:
+      # PyBaMM parameter set; unit: -; range: one of 'Ai2020', 'Marquis2019', 'Chen2020'; default: "Ai2020"; read-only at run time
+      parameter_set: "Ai2020"
+      # PyBaMM model; unit: -; range: one of 'SPMe', 'DFN'; default: "SPMe"; read-only at run time
+      model: "SPMe"
+      # ambient temperature of the PyBaMM pack; unit: degC; range: [-30.0, 60.0]; default: 25.0; read-only at run time
+      ambient_c: 25.0
+      # PyBaMM pack temperature at take-off; unit: degC; range: [-30.0, 60.0]; default: 25.0; read-only at run time
+      initial_c: 25.0
+      # PyBaMM cells in parallel; 0 = battery.capacity_ah / the cell's nominal capacity; unit: -; range: [0, 200]; default: 0; read-only at run time
+      parallel: 0
     # measurement-noise seed; unit: -; range: [0, 2147483647]; default: 0; read-only at run time
     seed: 0
     # simulated seconds per wall-clock second; 0 = as fast as the graph keeps up (paced by pace_topic, no message lost); unit: -; range: [0.0, 1000.0]; default: 1.0

@@ -46,7 +46,16 @@ class SimPropulsionNode(AdapterNode):
         cfg = config_from_values(v)
         truth = Truth(v["truth.soh"], v["truth.resistance_scale"], v["truth.initial_soc"])
         t_wall = time.perf_counter()
-        m = simulate_mission(cfg, truth, seed=v["seed"])
+        if v["truth.model"] == "pybamm":  # a PyBaMM pack (uav_prognosis.truth): battery.* is the estimator's belief
+            from ..truth import TruthSpec, fly
+            from ..truth.pybamm_truth import PybammPack
+            pack = PybammPack(parameter_set=v["truth.pybamm.parameter_set"], model=v["truth.pybamm.model"],
+                              ambient_c=v["truth.pybamm.ambient_c"], initial_c=v["truth.pybamm.initial_c"],
+                              initial_soc=truth.initial_soc, capacity_scale=truth.soh,
+                              resistance_scale=truth.resistance_scale, parallel=v["truth.pybamm.parallel"] or None)
+            m = fly(cfg, TruthSpec("pybamm", truth, pack), seed=v["seed"])
+        else:
+            m = simulate_mission(cfg, truth, seed=v["seed"])
         self.cfg, self.mission = cfg, m
         self.get_logger().info(f"mission simulated: {len(m)} samples over {m.t_s[-1]:.1f} s, "
                                f"true FE {m.true_fe_s} s ({time.perf_counter() - t_wall:.1f} s)")

@@ -48,6 +48,19 @@ def sim_propulsion_specs() -> list[ParamSpec]:
                   doc="true factor on the pack resistances (the estimator does not know it)"),
         ParamSpec("truth.initial_soc", 1.0, "double", "1", 0.0, 1.0, lo_open=True, read_only=ro,
                   doc="SoC the simulated pack starts at (the estimator still believes estimator.initial_soc)"),
+        ParamSpec("truth.model", "ecm", "string", read_only=ro, choices=("ecm", "pybamm"),
+                  doc="the simulated pack: ecm = the built-in equivalent circuit, pybamm = a PyBaMM cell model "
+                      "(extra 'pybamm'; truth.soh / truth.resistance_scale / truth.initial_soc apply through its "
+                      "degradation parameters)"),
+        ParamSpec("truth.pybamm.parameter_set", "Ai2020", "string", read_only=ro,
+                  choices=("Ai2020", "Marquis2019", "Chen2020"), doc="PyBaMM parameter set"),
+        ParamSpec("truth.pybamm.model", "SPMe", "string", read_only=ro, choices=("SPMe", "DFN"), doc="PyBaMM model"),
+        ParamSpec("truth.pybamm.ambient_c", 25.0, "double", "degC", -30.0, 60.0, read_only=ro,
+                  doc="ambient temperature of the PyBaMM pack"),
+        ParamSpec("truth.pybamm.initial_c", 25.0, "double", "degC", -30.0, 60.0, read_only=ro,
+                  doc="PyBaMM pack temperature at take-off"),
+        ParamSpec("truth.pybamm.parallel", 0, "integer", "1", 0, 200, read_only=ro,
+                  doc="PyBaMM cells in parallel; 0 = battery.capacity_ah / the cell's nominal capacity"),
         ParamSpec("seed", 0, "integer", "1", 0, 2**31 - 1, read_only=ro, doc="measurement-noise seed"),
         ParamSpec("real_time_factor", 1.0, "double", "1", 0.0, 1000.0,
                   doc="simulated seconds per wall-clock second; 0 = as fast as the graph keeps up "

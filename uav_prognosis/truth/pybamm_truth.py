@@ -21,6 +21,8 @@ Variants (:class:`PybammPack`), all through the model's own parameters:
   that the cell's 30 s pulse resistance (at 50 % SoC, 2C, 25 degC) is that factor times the
   new cell's;
 * ``ambient_c``: ambient temperature; ``initial_c`` the pack's at take-off (default: the ambient);
+  the lumped thermal model cools with ``thermal_time_constant_s`` (default 30 min, a pack in its
+  housing; the sets describe lone cells in free air, 25-170 s);
 * ``initial_soc``: the pack's SoC at take-off (PyBaMM's initial stoichiometries).
 
 Truth, per sample (``flight``): pack voltage and current, cell temperature, and the true SoC
@@ -36,6 +38,10 @@ The estimator is configured as a user would after characterising a new pack
 (:func:`estimator_battery`): a pulse test of the new cell (pulses at the mission's mean
 current, 5 % of the capacity each, 10 min rests, to battery.v_eod_per_cell) fitted by
 ``core/fitting.py`` (``uav-prognosis fit``), scaled to the pack.
+
+The characterisation, capacity and pulse-resistance tests are of a lone cell in a climate chamber
+(the set's own thermal parameters); in flight a cell is inside the pack, whose heat leaves with
+``thermal_time_constant_s``.
 
 Solved flights, characterisations and capacities are cached on disk (``$UAV_PROGNOSIS_CACHE``,
 default ``~/.cache/uav_prognosis``, under ``pybamm/``), keyed by a hash of every input
@@ -58,7 +64,7 @@ from ..core.params import BatteryParams, Config, ParameterError
 
 PARAMETER_SETS = ("Ai2020", "Marquis2019", "Chen2020")
 MODELS = ("SPMe", "DFN")
-CACHE_VERSION = 2
+CACHE_VERSION = 4
 CUTOFF_V = 2.5  # PyBaMM's lower cut-off for the flights (below every set's own end of discharge)
 _T0 = 273.15
 
@@ -73,6 +79,7 @@ class PybammPack:
     capacity_scale: float = 1.0
     resistance_scale: float = 1.0
     parallel: int | None = None  # None: from battery.capacity_ah
+    thermal_time_constant_s: float = 1800.0  # the pack's, in its housing (the sets' single cells: 25-170 s)
 
     def __post_init__(self):
         if self.parameter_set not in PARAMETER_SETS:
@@ -89,6 +96,8 @@ class PybammPack:
             raise ParameterError(f"pybamm initial pack temperature {self.initial_c!r} degC: allowed [-30, 60]")
         if not 0.05 <= self.initial_soc <= 1.0:
             raise ParameterError(f"pybamm initial SoC {self.initial_soc!r}: allowed [0.05, 1]")
+        if not 60.0 <= self.thermal_time_constant_s <= 36000.0:
+            raise ParameterError(f"pybamm thermal time constant {self.thermal_time_constant_s!r} s: allowed [60, 36000]")
         if self.parallel is not None and not 1 <= self.parallel <= 200:
             raise ParameterError(f"pybamm parallel count {self.parallel!r}: allowed 1..200")
 
@@ -151,9 +160,31 @@ def _model(pack: PybammPack, power: bool):
     return getattr(pb.lithium_ion, pack.model)(opts)
 
 
-def _parameters(pack: PybammPack, contact_ohm: float = 0.0):
+def cell_thermal_time_constant_s(parameter_set: str) -> float:
+    """The set's own cell cooling to the ambient at rest (lumped model): 1/e time of a 10 K step."""
+    def compute():
+        pb = _pybamm()
+        pv = pb.ParameterValues(parameter_set)
+        pv.update({"Ambient temperature [K]": 288.15, "Initial temperature [K]": 298.15, "Current function [A]": 0.0,
+                   "Upper voltage cut-off [V]": pv["Upper voltage cut-off [V]"] + 0.2})
+        sim = pb.Simulation(pb.lithium_ion.SPMe({"thermal": "lumped"}), parameter_values=pv, solver=_solver())
+        t = np.linspace(0.0, 600.0, 601)
+        sol = sim.solve(t_eval=[0.0, 600.0], t_interp=t, initial_soc=0.5)
+        dt_k = sol["Volume-averaged cell temperature [K]"].entries - 288.15
+        return {"tau_s": float(t[np.argmax(dt_k <= 10.0 / np.e)])}
+    return float(_cached("thermal", {"set": parameter_set}, compute)[0]["tau_s"])
+
+
+def _parameters(pack: PybammPack, contact_ohm: float = 0.0, chamber: bool = False):
+    """PyBaMM parameters of the variant; ``chamber``: a lone cell in a climate chamber (the set's own
+    cooling: the characterisation tests), else a cell inside the pack."""
     pb = _pybamm()
     pv = pb.ParameterValues(pack.parameter_set)
+    if not chamber:
+        # a pack, not a lone cell in free air: the heat leaves through the pack's housing, with the time
+        # constant of the pack (the sets' heat transfer coefficient scaled to it)
+        h = "Total heat transfer coefficient [W.m-2.K-1]"
+        pv[h] = pv[h] * cell_thermal_time_constant_s(pack.parameter_set) / pack.thermal_time_constant_s
     for el in ("Negative", "Positive"):
         k = f"{el} electrode active material volume fraction"
         pv[k] = pv[k] * pack.capacity_scale
@@ -183,7 +214,7 @@ def parallel_count(cfg: Config, pack: PybammPack) -> int:
 def _current_solve(pack: PybammPack, contact_ohm: float, t_knots, i_knots, t_end: float, dt: float,
                    initial_soc: float = 1.0):
     pb = _pybamm()
-    pv = _parameters(pack, contact_ohm)
+    pv = _parameters(pack, contact_ohm, chamber=True)
     pv.update({"Current function [A]": pb.Interpolant(np.asarray(t_knots), np.asarray(i_knots), pb.t)})
     sim = pb.Simulation(_model(pack, power=False), parameter_values=pv, solver=_solver())
     edges = np.unique(np.clip(np.concatenate((t_knots, [0.0, t_end])), 0.0, t_end))
@@ -195,7 +226,7 @@ def cell_capacity_ah(pack: PybammPack, v_eod: float) -> float:
     """The variant's capacity: charge of a C/20 discharge from full to v_eod at its ambient."""
     def compute():
         pb = _pybamm()
-        pv = _parameters(pack, 0.0)
+        pv = _parameters(pack, 0.0, chamber=True)
         i = cell_capacity_nominal_ah(pack.parameter_set) / 20.0
         pv.update({"Current function [A]": i, "Lower voltage cut-off [V]": v_eod})
         sim = pb.Simulation(_model(pack, power=False), parameter_values=pv, solver=_solver())
@@ -250,7 +281,7 @@ def characterise(pack: PybammPack, i_cell: float, v_eod: float) -> dict:
         t.append(tk)
         i.append(0.0)
         pb = _pybamm()
-        pv = _parameters(new, 0.0)
+        pv = _parameters(new, 0.0, chamber=True)
         pv.update({"Current function [A]": pb.Interpolant(np.array(t), np.array(i), pb.t),
                    "Lower voltage cut-off [V]": v_eod})
         sim = pb.Simulation(_model(new, power=False), parameter_values=pv, solver=_solver())
@@ -259,7 +290,10 @@ def characterise(pack: PybammPack, i_cell: float, v_eod: float) -> dict:
         tt = sol["Time [s]"].entries
         vv = sol["Voltage [V]"].entries
         ii = sol["Current [A]"].entries
-        fit = fit_ecm(tt, vv, ii, order=6, v_eod_per_cell=float(vv[-1]))
+        for order in (6, 5, 4, 3):  # the highest order whose OCV is monotone (it must be inverted)
+            fit = fit_ecm(tt, vv, ii, order=order, v_eod_per_cell=float(vv[-1]))
+            if fit.monotone:
+                break
         return {"capacity_ah": fit.capacity_ah, "r_int_ohm": fit.r_int_ohm, "r_d_ohm": fit.r_d_ohm,
                 "c_d_f": fit.c_d_f, "lambdas": np.array(fit.lambdas), "lambda_ln": fit.lambda_ln,
                 "rmse_v": fit.rmse_v, "v_full_per_cell": fit.v_full_per_cell}

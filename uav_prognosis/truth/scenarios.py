@@ -16,7 +16,9 @@ The pack and the load:
 * ``high_resistance``    -- a pack of half the configured capacity (the mission at about 5C), truly x3
   the resistance it is configured with (ecm: configured at the default's /1.5, i.e. x2 the default
   truly; x3 the default collapses below 1.6 V/cell): it sags to about 2.95 V/cell while half full;
-  pybamm: half the cells in parallel, contact resistance for x3 the new cell's pulse resistance;
+  pybamm: half the cells in parallel (rounded up: about 4.5C), contact resistance for x2 the new cell's
+  pulse resistance (x3 cannot take off: the cell collapses at once), thermal time constant 10 min (in
+  the rotors' downwash; with the default 30 min such a pack passes 100 degC), about 2.9 V/cell half full;
 * ``cold`` / ``hot``     -- pybamm only: ambient 0 degC with the pack warmed to 10 degC before take-off
   (flight manuals ask for it; a pack soaked at 0 degC collapses under this load within 2-4 min in
   both parameter sets: ``cold_soak``), ambient and pack at 40 degC.
@@ -139,8 +141,9 @@ def scenario_setup(name: str, cfg: Config, seed: int, truth: str = "ecm", pybamm
         from .pybamm_truth import PybammPack, parallel_count
         p = PybammPack(parameter_set=pybamm_set, model=pybamm_model, initial_soc=tr.initial_soc,
                        capacity_scale=tr.soh, resistance_scale=tr.resistance_scale, **pack)
-        if name == "high_resistance":  # half the configured pack's cells in parallel, R x3
-            p = dataclasses.replace(p, parallel=max(1, parallel_count(cfg, p) // 2))
+        if name == "high_resistance":  # half the configured pack's cells in parallel, R x1.5, cooled by the props
+            p = dataclasses.replace(p, parallel=max(1, -(-parallel_count(cfg, p) // 2)), resistance_scale=1.5,
+                                    thermal_time_constant_s=600.0)
         spec = TruthSpec("pybamm", tr, p)
     else:
         spec = TruthSpec("ecm", tr)
