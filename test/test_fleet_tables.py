@@ -105,3 +105,27 @@ def test_two_battery_instances_are_two_rows(tmp_path, capsys):
     f = pd.read_parquet(out / "flights.parquet")
     assert sorted(f["instance"].tolist()) == [0, 1] and sorted(f["cells"].tolist()) == [6, 12]
     assert f["aircraft_id"].str.startswith("px4:").all()  # sys_uuid
+
+
+def test_autopilot_remaining_time_scored_against_the_log():
+    """PX4's time to empty, through the gauge, against when the log reached its lowest SoC."""
+    from uav_prognosis.logs.base import finalize
+    t = np.arange(0.0, 601.0)
+    g = 1.0 - 0.5 * t / 600.0  # the gauge falls linearly to 0.5 at 600 s: empty at 1200 s
+    rem = 1200.0 - t + 60.0  # the autopilot says one minute too much
+    log = finalize(t, np.full_like(t, 16.0), np.full_like(t, 10.0), fmt="ulog", source="x", gauge=g,
+                   remaining_time_s=rem)
+    n, err = F.autopilot_error(log, 600.0, 0.5)
+    # implied time to 0.5: t + rem * (g - 0.5) / g; its error is 60 s * (g - 0.5) / g, averaged
+    want = np.mean(60.0 * (g[:-1] - 0.5) / g[:-1])
+    assert n == 600 and err == pytest.approx(want)
+    assert F.autopilot_error(log, math.nan, 0.5) == (0, pytest.approx(math.nan, nan_ok=True))
+
+
+def test_progress_bar_on_stderr(fleet_out, capsys):
+    from uav_prognosis import batch as B
+    d, _ = fleet_out
+    B.run_batch([d / "anon.csv"], d / "bar", {"capacity_ah": 11.0, "cells": 4, "reports": False}, workers=1,
+                progress=True)
+    err = capsys.readouterr().err
+    assert "batch [" in err and "1/1" in err

@@ -326,8 +326,8 @@ def default_workers() -> int:
 class Bar:
     """A one-line progress bar on stderr (only used on a terminal)."""
 
-    def __init__(self, n: int, stream=sys.stderr, width=30):
-        self.n, self.stream, self.width, self.k, self.bad = n, stream, width, 0, 0
+    def __init__(self, n: int, stream=None, width=30):
+        self.n, self.stream, self.width, self.k, self.bad = n, stream or sys.stderr, width, 0, 0
 
     def step(self, ok: bool) -> None:
         self.k += 1

@@ -163,16 +163,23 @@ def feed_engine(eng, t, soc, var) -> None:
         add(a, b, c)
 
 
-def autopilot_error(log, truth_t_s: float) -> tuple[int, float]:
-    """(samples scored, mean |t + remaining - t_truth| [s]) of the autopilot's own remaining-time estimate."""
+def autopilot_error(log, truth_t_s: float, truth_soc: float) -> tuple[int, float]:
+    """(samples scored, mean |error| [s]) of the autopilot's own remaining-time estimate.
+
+    PX4's ``time_remaining_s`` is the time to empty at the recent load; with the log's gauge
+    ``g`` it implies reaching the log's lowest SoC at ``t + remaining * (g - s_min) / g``,
+    which is compared with when the log got there.
+    """
     rem = getattr(log, "remaining_time_s", None)
-    if rem is None or not math.isfinite(truth_t_s):
+    g = getattr(log, "gauge_soc", None)
+    if rem is None or g is None or not (math.isfinite(truth_t_s) and math.isfinite(truth_soc)):
         return 0, math.nan
-    rem = np.asarray(rem, dtype=float)
-    ok = np.isfinite(rem) & (rem > 0) & (log.t_s < truth_t_s)
+    rem, g = np.asarray(rem, dtype=float), np.asarray(g, dtype=float)
+    ok = np.isfinite(rem) & (rem > 0) & np.isfinite(g) & (g > truth_soc) & (log.t_s < truth_t_s)
     if not ok.any():
         return 0, math.nan
-    return int(ok.sum()), float(np.mean(np.abs(log.t_s[ok] + rem[ok] - truth_t_s)))
+    pred = log.t_s[ok] + rem[ok] * (g[ok] - truth_soc) / g[ok]
+    return int(ok.sum()), float(np.mean(np.abs(pred - truth_t_s)))
 
 
 def start_utc(log) -> str | None:
@@ -201,7 +208,7 @@ def flight_row(log, cfg, run, summary: dict, *, path: str, sha256: str, mapping=
         if m.sum() >= 2:
             gauge_rmse = float(np.sqrt(np.mean((run.soc[m] - g[m]) ** 2)))
     acc = score_against_log(log, cfg, run)
-    n_ap, e_ap = autopilot_error(log, acc["truth_t_s"])
+    n_ap, e_ap = autopilot_error(log, acc["truth_t_s"], acc["truth_soc"])
     h = health
     lb = logbook or {}
     preds = summary.get("predictions", [])
