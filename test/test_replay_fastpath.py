@@ -24,7 +24,11 @@ def _data(seed=0, damage=True):
 
 def _same(a, b):
     for name in ("t_s", "soc", "soc_var", "v_est"):
-        np.testing.assert_array_equal(getattr(a, name), getattr(b, name), err_msg=name)
+        # a = run_offline, which stores the estimates as float32 (the time as float64): the
+        # stepped values rounded the same way must match bit for bit
+        x = getattr(a, name)
+        np.testing.assert_array_equal(x, getattr(b, name).astype(x.dtype), err_msg=name)
+    assert a.t_s.dtype == np.float64
     assert [p.to_dict() for p in a.predictions] == [p.to_dict() for p in b.predictions]
     assert [e.to_dict() for e in a.events] == [e.to_dict() for e in b.events]
     assert a.skipped == b.skipped and a.gaps == b.gaps

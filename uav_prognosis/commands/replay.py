@@ -288,8 +288,7 @@ def replay_log(log: BatteryLog, cfg: Config, initial_soc: float, progress=None, 
     run = run_offline(cfg, log.t_s, log.voltage_v, log.current_a, initial_soc=initial_soc, progress=progress,
                       predictors=predictors, health_in=health_in, t_start_s=log.t0_s,
                       t_start_is_epoch=log.t0_is_epoch, temperature_c=log.temperature_c)
-    ok = np.isfinite(run.soc)
-    final = float(run.soc[ok][-1]) if ok.any() else None
+    final = run.final_soc
     s = {
         "input": log.metadata(),
         "samples": int(len(log)),

@@ -160,6 +160,7 @@ class OfflineRun:
     gaps: int = 0
     health: object = None  # HealthState at the end (estimator kind ekf_health), else None
     estimator: object = None  # the estimator at the end (e.g. for its health state file)
+    final_soc: float | None = None  # the last estimate's SoC, at full precision
 
 
 def run_offline(cfg: Config, t_s, v, i, estimator_kind: str | None = None, orders=None,
@@ -176,38 +177,49 @@ def run_offline(cfg: Config, t_s, v, i, estimator_kind: str | None = None, order
         pipe.estimator.load_state(health_in, t_start_s, t_start_is_epoch)
     step = pipe.step_estimate
     n = len(t_s)
-    tl, vl, il = (np.asarray(a, dtype=float).tolist() for a in (t_s, v, i))
+    t_s, v, i = (np.asarray(a, dtype=float) for a in (t_s, v, i))
     temp = None
     if temperature_c is not None:
-        temp = np.asarray(temperature_c, dtype=float).tolist()
+        temp = np.asarray(temperature_c, dtype=float)
         if len(temp) != n:
             raise ValueError("temperature_c must have one value per sample")
         set_temp = pipe.estimator.set_temperature
+    # per sample: time since the first sample, SoC, its variance, model voltage (NaN: skipped);
+    # filled block by block (Python floats for one block only). The time stays float64; the
+    # SoC, its variance and the model voltage are kept as float32 (7 significant digits, far
+    # below any estimate's error): a 10-million-row log then replays within 500 MB.
+    trel = np.full(n, np.nan)
+    soc, var, vest = (np.full(n, np.nan, dtype=np.float32) for _ in range(3))
     nan = math.nan
-    # per sample: time since the first sample, SoC, its variance, model voltage (NaN: skipped)
-    ts, ss, vs, ms = [nan] * n, [nan] * n, [nan] * n, [nan] * n
+    last = None
     chunk = 0x4000
     for k0 in range(0, n, chunk):
         if progress is not None:
             progress(k0, n)
-        for k in range(k0, min(k0 + chunk, n)):
-            if temp is not None and temp[k] == temp[k]:
-                set_temp(temp[k])
+        k1 = min(k0 + chunk, n)
+        m = k1 - k0
+        tl, vl, il = t_s[k0:k1].tolist(), v[k0:k1].tolist(), i[k0:k1].tolist()
+        tc = temp[k0:k1].tolist() if temp is not None else None
+        ts, ss, vs, ms = [nan] * m, [nan] * m, [nan] * m, [nan] * m
+        for k in range(m):
+            if tc is not None and tc[k] == tc[k]:
+                set_temp(tc[k])
             e = step(tl[k], vl[k], il[k])
             if e is not None:
+                last = e
                 ts[k] = e.t_s
                 ss[k] = e.soc
                 vs[k] = e.soc_var
                 ms[k] = e.v_est_v
-    trel = np.array(ts)
-    soc, var, vest = np.array(ss), np.array(vs), np.array(ms)
+        trel[k0:k1], soc[k0:k1], var[k0:k1], vest[k0:k1] = ts, ss, vs, ms
     kept = ~np.isnan(trel)
-    if kept.any():
+    if kept.any() and not kept.all():
         # rows of skipped samples hold the last estimate
         fill = np.where(kept, np.arange(n), -1)
-        fill = np.maximum.accumulate(fill)
+        np.maximum.accumulate(fill, out=fill)
         ok = fill >= 0
         for out in (soc, var, vest):
             out[ok] = out[fill[ok]]
     return OfflineRun(pipe.kind, trel, soc, var, vest, pipe.engine.predictions, pipe.engine.events,
-                      dict(pipe.skipped), pipe.estimator.gaps, health_of(pipe.estimator), pipe.estimator)
+                      dict(pipe.skipped), pipe.estimator.gaps, health_of(pipe.estimator), pipe.estimator,
+                      None if last is None else last.soc)

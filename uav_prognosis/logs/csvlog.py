@@ -19,7 +19,7 @@
 - ``lab``: battery-cycler exports (Arbin style, e.g. the Nissan Leaf HPPC data):
   ``Time(s)``, ``Voltage(V)``, ``Current(A)`` with discharge **negative**.
 
-The file is read in one pass, in blocks of about a million rows (``numpy.loadtxt`` on
+The file is read in one pass, in blocks of about 260,000 rows (``numpy.loadtxt`` on
 the needed columns), so memory stays bounded; a block it cannot parse (a truncated last
 line, text in a number column) is re-read row by row with the ``csv`` module, and the
 rows that do not parse are dropped and counted.
@@ -119,7 +119,7 @@ def parse_columns(spec: str) -> dict[str, tuple[str, float]]:
 #: a header line longer than this is not a CSV header (and would overflow the csv module's field limit)
 MAX_HEADER_BYTES = 64 * 1024
 #: rows parsed per block: memory stays bounded however long the file is
-CHUNK_ROWS = 1 << 20
+CHUNK_ROWS = 1 << 18
 
 
 def read_header(path: pathlib.Path) -> list[str]:
