@@ -104,16 +104,28 @@ def run_estimator(cfg, kind, t, v, i, soc0, health_in=None):
     return est, soc, var, cpu / max(n, 1) * 1e6
 
 
-def score_flight(t, soc, var, g_t, g_soc) -> dict:
-    """SoC error against the gauge at the gauge's rows (estimate held from the last sample)."""
+def warm_end(est) -> float:
+    """When ekf_health's no-rise warm-up ended (0 for other estimators: the whole flight counts)."""
+    from uav_prognosis.core.health import WARMUP_TAU
+    t0 = getattr(est, "_t_rho_free", None)
+    return 0.0 if not hasattr(est, "_t_rho_free") else (math.inf if t0 is None else t0 + WARMUP_TAU * est.tau0)
+
+
+def score_flight(t, soc, var, g_t, g_soc, t_warm=0.0) -> dict:
+    """SoC error against the gauge at the gauge's rows (estimate held from the last sample); the
+    largest rise of the estimate over the flight and after ``t_warm`` (ekf_health's warm-up)."""
     k = np.clip(np.searchsorted(t, g_t, side="right") - 1, 0, len(t) - 1)
     e = soc[k] - g_soc
     sd = np.sqrt(np.maximum(var[k], 0.0))
     ok = np.isfinite(e)
     # a rise of the estimate while the gauge keeps falling: the largest climb over any stretch
+    def rise_of(x):
+        x = x[np.isfinite(x)]
+        return float(np.max(x - np.minimum.accumulate(x))) if len(x) else 0.0
     s = soc[np.isfinite(soc)]
-    rise = float(np.max(s - np.minimum.accumulate(s))) if len(s) else 0.0
+    rise = rise_of(soc)
     return {"worst": float(np.max(np.abs(e[ok]))), "rms": float(np.sqrt(np.mean(e[ok] ** 2))),
+            "rise_after_warmup": rise_of(soc[t >= t_warm]),
             "cov": float(np.mean(np.abs(e[ok]) <= 2.0 * sd[ok] + 0.01)),  # +-1 % gauge resolution
             "rise": rise, "final": float(s[-1])}
 
@@ -174,7 +186,7 @@ def flight_rows(flights, chain=None, rul=False) -> list[dict]:
                 cfg, soc0 = pack_config(log, **f["opts"])
                 est, soc, var, _ = run_estimator(cfg, "ekf_health", log.t_s, log.voltage_v, log.current_a,
                                                  soc0, state)
-                carried[f["name"]] = (score_flight(log.t_s, soc, var, f["g_t"], f["g_soc"]),
+                carried[f["name"]] = (score_flight(log.t_s, soc, var, f["g_t"], f["g_soc"], warm_end(est)),
                                       est.health_state().capacity_ah, state is not None)
                 state = est.save_state(t_end_s=log.t0_s + float(log.t_s[-1]))
     for f in flights:
@@ -185,7 +197,7 @@ def flight_rows(flights, chain=None, rul=False) -> list[dict]:
         kinds = ("ekf", "ekf_health") + (("ekf_default",) if _plain(cfg.estimator) != cfg.estimator else ())
         for kind in kinds:
             est, soc, var, us = run_estimator(cfg, kind, log.t_s, log.voltage_v, log.current_a, soc0)
-            row[kind] = score_flight(log.t_s, soc, var, f["g_t"], f["g_soc"])
+            row[kind] = score_flight(log.t_s, soc, var, f["g_t"], f["g_soc"], warm_end(est))
             row[kind]["us"] = us
             if rul and kind != "ekf_default":
                 row[kind]["rul"] = rul_errors(f, cfg, soc0, kind)
@@ -214,9 +226,9 @@ def print_rul(rows) -> None:
 
 def print_flights(rows) -> None:
     print("real flights (ekf: eq. 14's plain EKF): SoC - gauge (worst / RMS), share of gauge rows within +-2 sigma (+1 % gauge step), "
-          "largest SoC rise; ekf_health capacity vs the gauge's learned capacity")
+          "largest SoC rise (ekf_health: over the flight / after its no-rise warm-up); ekf_health capacity vs the gauge's learned capacity")
     print(f"{'flight':<16} {'ekf worst/rms':>14} {'cov':>5} {'rise':>5} | {'health worst/rms':>16} {'cov':>5} "
-          f"{'rise':>5} | {'cap est':>8} {'+-1sd':>6} {'gauge':>6} {'err%':>6} | {'chained w/rms, cap':>20}")
+          f"{'rise all/after warm-up':>11} | {'cap est':>8} {'+-1sd':>6} {'gauge':>6} {'err%':>6} | {'chained w/rms, cap':>20}")
     for r in rows:
         a, b = r["ekf"], r["ekf_health"]
         full = r["full_ah"]
@@ -226,7 +238,8 @@ def print_flights(rows) -> None:
         d = r.get("ekf_default")
         chs += f" | default ekf {d['worst']:.3f}/{d['rms']:.3f}" if d else ""
         print(f"{r['flight']:<16} {a['worst']:6.3f}/{a['rms']:.3f} {a['cov']:5.2f} {a['rise']:5.3f} | "
-              f"{b['worst']:8.3f}/{b['rms']:.3f} {b['cov']:5.2f} {b['rise']:5.3f} | {r['cap_est']:8.3f} "
+              f"{b['worst']:8.3f}/{b['rms']:.3f} {b['cov']:5.2f} {b['rise']:.3f}/{b['rise_after_warmup']:.3f} | "
+              f"{r['cap_est']:8.3f} "
               f"{r['cap_std']:6.3f} {full or 0:6.3f} {err} | {chs:>20}")
 
 
@@ -255,7 +268,8 @@ def scenario_rows(seeds: int) -> list[dict]:
                 a["rmse"].append(float(np.sqrt(np.mean(e ** 2))))
                 a["worst"].append(float(np.max(np.abs(e))))
                 a["cov"].append(float(np.mean(np.abs(e) <= 2.0 * np.sqrt(var))))
-                a["rise"].append(float(np.max(soc - np.minimum.accumulate(soc))))
+                sw = soc[t >= warm_end(est)]
+                a["rise"].append(float(np.max(sw - np.minimum.accumulate(sw))) if len(sw) else 0.0)
                 a["us"].append(us)
                 if kind == "ekf_health":
                     soh.append(est.health_state().soh)
@@ -268,7 +282,7 @@ def scenario_rows(seeds: int) -> list[dict]:
 
 def print_scenarios(rows, seeds) -> None:
     print(f"\nscenarios ({seeds} seeds): SoC - truth RMSE (mean) / worst (max), share within +-2 sigma, "
-          f"largest SoC rise, CPU us/sample; ekf_health SoH")
+          f"largest SoC rise (after ekf_health's warm-up), CPU us/sample; ekf_health SoH")
     print(f"{'scenario':<18} {'ekf rmse/worst':>15} {'cov':>5} {'us':>4} | {'health rmse/worst':>17} {'cov':>5} "
           f"{'rise':>6} {'us':>4} | {'SoH est':>7} {'true':>5}")
     for r in rows:

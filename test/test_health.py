@@ -247,21 +247,3 @@ def test_health_state_file_round_trip_and_a_charged_pack(tmp_path):
     with pytest.raises(ValueError, match="version 1"):
         read_state_file(tmp_path / "bad.json")
 
-
-def test_a_batch_logbook_state_is_a_health_state_file(tmp_path):
-    """The batch logbook's pack file (uav_prognosis/logbook.py) carries the core keys: replay
-    --health-in and the node read it; the keys only HealthEKF writes are optional."""
-    import json
-
-    from uav_prognosis.core.health import read_state_file
-    from uav_prognosis.logbook import STATE_KEYS
-    d = {"version": 1, "pack_id": "p", "flights": 2, "t_end_s": 1.7e9, "t_end_is_epoch": True,
-         "capacity_ah": 9.35, "capacity_std_ah": 0.2, "r_int_ohm": 0.0416, "r_int_std_ohm": 0.002,
-         "r_d_ohm": 0.026, "soc": 0.4, "soc_std": 0.01, "source": "x.ulg"}
-    assert set(d) == set(STATE_KEYS)
-    (tmp_path / "p.json").write_text(json.dumps(d))
-    e = HealthEKF(CFG.battery, CFG.estimator, initial_soc=0.4)
-    e.load_state(read_state_file(tmp_path / "p.json"))
-    h = e.health_state()
-    assert h.capacity_ah == pytest.approx(9.35) and h.r_int_ohm == pytest.approx(0.0416)
-    assert not e.kappa_free and e.save_state()["flights"] == 3

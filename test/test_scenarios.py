@@ -77,9 +77,8 @@ def _early_events(kind):
 
 @pytest.mark.parametrize("kind", [
     "ekf",  # learns the resistance (estimator.adapt_resistance): no early event
-    pytest.param("ekf_health", marks=pytest.mark.xfail(
-        strict=True, reason="issue 9 target not met yet: ekf_health reads the 5C sag of an R x3 pack as charge "
-                            "gone (svt_reached at true SoC 0.43)"))])
+    "ekf_health",  # the SoC may come back up in the no-rise warm-up after a first sample read under load
+])
 def test_high_resistance_no_threshold_event_while_charged(kind):
     early = [(n, s) for n, s in _early_events(kind) if s > 0.25]
     assert early == []

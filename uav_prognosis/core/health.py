@@ -69,6 +69,8 @@ CARRY_SOC_MAX_DIFF = 0.15
 #: SoC std added to a carried SoC (relaxation, self-discharge, the gauge's own error between flights)
 CARRY_SOC_STD = 0.02
 STATE_FILE_VERSION = 1
+#: the no-rise rule's warm-up: this many RC time constants (R_d C_d) after the first current step
+WARMUP_TAU = 1.0
 #: iterate the update (IEKF) when the innovation exceeds this many standard deviations (squared)
 _IEKF_GATE2 = 3.0 ** 2
 _IEKF_MAX_ITER = 8
@@ -103,7 +105,8 @@ class HealthEKF(EstimatorBase):
     STATE_FIELDS = ("s", "v_d", "rho", "kappa", "p00", "p01", "p02", "p03", "p11", "p12", "p13", "p22", "p23",
                     "p33", "last_innovation", "updates", "_sv", "_si", "_sii", "_st", "_sq", "_n", "_t_blk0",
                     "_dt_last", "_q", "_q_state", "_t_state", "rho_free", "kappa_free", "rise_clips", "_i_prev",
-                    "_q_kappa0", "_k_sig", "_s_low", "_s_rel", "_carried", "carried_soc", "_flights")
+                    "_q_kappa0", "_k_sig", "_s_low", "_s_rel", "_t_rho_free", "_s_init", "_carried", "carried_soc",
+                    "_flights")
     _BASE_STATE = EstimatorBase._BASE_FIELDS
     _NOMINAL_STATE = ("soc", "v_d", "p00", "p01", "p11", "last_innovation")
 
@@ -150,9 +153,10 @@ class HealthEKF(EstimatorBase):
         self._k_err = math.sqrt(2.0) * battery.ocv_error_v * battery.cells
         self._q_kappa0 = 0.0
         self._k_sig = 0.0  # largest OCV signature [V] of the charge counted since _q_kappa0
-        # no SoC rise during a discharge: not above the lowest SoC so far, nor above where Coulomb
-        # counting from any earlier estimate's +2 sigma bound puts it (see _close_block)
+        # no SoC rise during a discharge (see _close_block)
         self._s_low = self._s_rel = math.inf
+        self._t_rho_free = None
+        self._s_init = self.s  # the initial SoC, counted down (the warm-up's no-rise bound)
         self._rise_tol = est.health_soc_rise_tol
         # companion filter on [SoC, V_d]: the same equations with kappa = rho = 1, i.e. the SoC
         # under the hypothesis "the pack is as configured" (see _nominal_step)
@@ -172,6 +176,7 @@ class HealthEKF(EstimatorBase):
     @soc.setter
     def soc(self, value: float) -> None:
         self.s = self.nominal.soc = float(value)  # the companion filter continues from it as well
+        self._s_init = self.s
 
     # -- filter ------------------------------------------------------------------------------
     def predict(self, dt: float, i: float) -> None:
@@ -387,25 +392,37 @@ class HealthEKF(EstimatorBase):
         if dt > 0.0:
             s_before = self.s
             self.predict(dt, (q_m - self._q_state) / dt)
-            self._s_rel += self.s - s_before  # the Coulomb-counting bound moves down with the count
+            self._s_rel += self.s - s_before  # the Coulomb-counting bounds move down with the count
+            self._s_init += self.s - s_before
         # variance of the block's mean current from its own spread (white sensor noise)
         var_i = max(self._sii / n - i_m * i_m, 0.0) / (n - 1) if n > 1 else 0.0
         # observability gates: rho from the current's steps (dV/dI), kappa once the charge counted
         # since the start carries an OCV signature above the OCV model's own error
-        if not self.rho_free and self._i_prev is not None and abs(i_m - self._i_prev) >= self._di_min:
-            self.rho_free = True
+        if self._t_rho_free is None and self._i_prev is not None and abs(i_m - self._i_prev) >= self._di_min:
+            self.rho_free = True  # (or already, from a health state file)
+            self._t_rho_free = t_m  # this flight's first current step: the no-rise warm-up starts
         self._i_prev = i_m
         if not self.kappa_free:
             c0 = abs(self.ocv.slope(self.s) if self.s <= 1.0 else self._slope1)
             sig = self._k_sig = max(self._k_sig, c0 * abs(q_m - self._q_kappa0) / self.capacity_as)
             if sig > 0.0 and (self._k_err / sig) ** 2 <= self.p33:
                 self.kappa_free = True
+        # No SoC rise during a discharge.  Until the resistance has been seen for WARMUP_TAU RC time
+        # constants (from the first current step) a first sample under load has split its sag between
+        # SoC and resistance by the priors alone: the SoC may come back up, but not above the initial
+        # SoC counted down (an R x3 pack at 5C read 0.16 low at its first sample).  Then: not above the
+        # lowest SoC so far, nor above Coulomb counting from any earlier estimate's +2 sigma bound.
         discharging = i_m > self._i_rest
+        warm = self._t_rho_free is not None and t_m - self._t_rho_free >= WARMUP_TAU * self.tau0
+        s_max = None
         if discharging:
-            self._s_low = min(self._s_low, self.s)  # the reported SoC counted down to this block
-        self.correct(self._sv / n, i_m, self.r / n, var_i, self.rho_free, self.kappa_free,
-                     min(self._s_low, self._s_rel) + self._rise_tol if discharging else None)
-        if discharging:
+            if warm:
+                self._s_low = min(self._s_low, self.s)  # the reported SoC counted down to this block
+                s_max = min(self._s_low, self._s_rel) + self._rise_tol
+            else:
+                s_max = self._s_init + self._rise_tol
+        self.correct(self._sv / n, i_m, self.r / n, var_i, self.rho_free, self.kappa_free, s_max)
+        if discharging and warm:
             self._s_low = min(self._s_low, self.s)
             self._s_rel = min(self._s_rel, self.s + 2.0 * math.sqrt(self.p00))
         else:
