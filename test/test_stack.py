@@ -189,3 +189,24 @@ def test_commands_do_not_import_rclpy():
             "import uav_prognosis.commands.stack, uav_prognosis.commands.demo; "
             "assert 'rclpy' not in sys.modules, 'a command imported rclpy at import time'")
     subprocess.run([sys.executable, "-c", code], check=True)
+
+
+@pytest.mark.parametrize("kind", [k for k in __import__("uav_prognosis.core.estimator_base",
+                                                        fromlist=["x"]).estimator_kinds() if k != "ekf"])
+def test_stack_out_for_every_estimator_kind(kind, tmp_path, node_test_domain):
+    """stack --out writes the report for every registered kind (ekf: the test above); the SoC column
+    and the figure label come from the registry."""
+    import yaml
+
+    from uav_prognosis.core.estimator_base import estimator_column
+    cfg = json.loads(json.dumps(SHORT)) | {"estimator": {"kind": kind}}
+    f = tmp_path / "cfg.yaml"
+    f.write_text(yaml.safe_dump(cfg))
+    out = tmp_path / "out"
+    r = _stack("--config", str(f), "--json", "--quiet", "--out", str(out), domain=node_test_domain)
+    assert r.returncode == 0, r.stderr
+    s = json.loads((out / "summary.json").read_text())
+    assert s["estimator"] == kind and any(p["accepted"] for p in s["predictions"])
+    with open(out / "timeseries.csv") as fh:
+        assert estimator_column(kind) in next(csv.reader(fh))
+    assert list(out.glob("fig14*.png"))

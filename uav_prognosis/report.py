@@ -1,19 +1,21 @@
 """Writing a run's report: summary.json, timeseries.csv and figures, all or nothing.
 
-Everything is written into a staging folder beside ``--out`` and moved into place
-only when complete, so a failed run never leaves a half-written report.
+Everything is written into a staging folder beside ``--out`` and moved into place in one
+step only when complete (:mod:`uav_prognosis.atomic`), so a failed or interrupted run never
+leaves a half-written report, and a reused ``--out`` holds only the new run's files.
+simulate, replay and stack build one :class:`RunReport` (summary with :data:`SUMMARY_KEYS`,
+timeseries columns, figure arguments) and call :func:`write_report`.
 """
 from __future__ import annotations
 
-import contextlib
 import json
 import math
-import os
 import pathlib
-import shutil
-import tempfile
+from dataclasses import dataclass, field
 
 import numpy as np
+
+from .atomic import staged_dir as staged_output  # noqa: F401  (the one staging of every report)
 
 
 def _clean(o):
@@ -39,27 +41,45 @@ def dumps(summary: dict) -> str:
 
 
 def write_timeseries(path: pathlib.Path, columns: dict[str, np.ndarray]) -> None:
+    """CSV with a header line.  Times (``t_s`` and every ``*_s`` column) with full double precision
+    (17 significant digits: the stamps read back exactly, no two rows share a t_s after 10,000 s),
+    the other columns with 10 significant digits (beyond every sensor's resolution)."""
     names = list(columns)
     data = np.column_stack([np.asarray(columns[k], dtype=float) for k in names])
-    np.savetxt(path, data, delimiter=",", header=",".join(names), comments="", fmt="%.6g")
+    fmt = ["%.17g" if (k == "t_s" or k.endswith("_s")) else "%.10g" for k in names]
+    np.savetxt(path, data, delimiter=",", header=",".join(names), comments="", fmt=fmt)
 
 
-@contextlib.contextmanager
-def staged_output(out: str | os.PathLike | None):
-    """Yield a staging folder; on success its files replace those in ``out``."""
-    if out is None:
-        with tempfile.TemporaryDirectory(prefix="uav-prognosis-") as d:
-            yield pathlib.Path(d)
-        return
-    out = pathlib.Path(out)
-    if out.exists() and not out.is_dir():
-        raise OSError(f"--out {out}: exists and is not a directory")
-    out.parent.mkdir(parents=True, exist_ok=True)
-    stage = pathlib.Path(tempfile.mkdtemp(prefix=f".{out.name}.staging-", dir=out.parent))
-    try:
-        yield stage
-        out.mkdir(exist_ok=True)
-        for f in stage.iterdir():
-            os.replace(f, out / f.name)
-    finally:
-        shutil.rmtree(stage, ignore_errors=True)
+#: the keys every run summary (simulate, replay, stack) has, with the same meaning
+SUMMARY_KEYS = ("estimator", "samples", "duration_s", "soc_svt", "predictions", "events", "parameters")
+
+
+@dataclass
+class RunReport:
+    """What one run writes: ``summary.json``, ``timeseries.csv``, the figures, extra files.
+
+    ``figures``: the arguments of :func:`uav_prognosis.figures.write_all` (without the folder),
+    or None for none; ``extras``: callables ``f(folder)`` writing further files (an HTML page,
+    a results bag) into the staging folder.
+    """
+    summary: dict
+    columns: dict
+    figures: dict | None = None
+    extras: list = field(default_factory=list)
+
+
+def write_report(out, report: RunReport, figures: bool = True) -> dict:
+    """Write ``report`` into ``out`` all or nothing (:func:`uav_prognosis.atomic.staged_dir`):
+    a reused ``out`` holds only this run's files.  Returns the summary."""
+    missing = [k for k in SUMMARY_KEYS if k not in report.summary]
+    if missing:
+        raise ValueError(f"run summary without {missing}")
+    with staged_output(out) as d:
+        (d / "summary.json").write_text(dumps(report.summary) + "\n")
+        write_timeseries(d / "timeseries.csv", report.columns)
+        for f in report.extras:
+            f(d)
+        if figures and report.figures is not None:
+            from . import figures as F
+            F.write_all(d, **report.figures)
+    return report.summary

@@ -35,9 +35,10 @@ from ..core.battery import OCV
 from ..core.params import BatteryParams, Config, ParameterError, load_config
 from ..core.metrics import gauge_step_times, soc_vs_gauge_steps
 from ..core.pipeline import run_offline
-from ..core.prognosis import EV_DECISION, svt_soc
+from ..core.prognosis import svt_soc
 from ..logs import FORMATS, BatteryLog, read_log
-from ..report import dumps, staged_output, write_timeseries
+from ..report import dumps, write_report
+from ..run_report import replay_report
 
 #: the log's own gauge in the figures (Fig. 14's reference panel: estimate - gauge)
 GAUGE_LABEL = "log's gauge"
@@ -325,37 +326,6 @@ def gauge_summary(t_s, soc, gauge, source: str | None) -> dict:
             "rms_error": float(np.sqrt(np.mean(e * e))) if e.size else None}
 
 
-def write_report(out, log: BatteryLog, cfg: Config, run, s: dict, figures: bool = True, mcap: bool = True) -> None:
-    with staged_output(out) as d:
-        (d / "summary.json").write_text(dumps(s) + "\n")
-        cols = {"t_s": log.t_s, "current_a": log.current_a, "voltage_v": log.voltage_v,
-                "voltage_est_v": run.v_est, "soc_est": run.soc, "soc_est_std": np.sqrt(run.soc_var)}
-        if log.gauge_soc is not None:
-            cols["soc_gauge"] = log.gauge_soc  # the log's own battery gauge (reference)
-        if log.temperature_c is not None:
-            cols["temperature_c"] = log.temperature_c
-        write_timeseries(d / "timeseries.csv", cols)
-        from ..html_report import flight_page, have_plotly
-        if have_plotly():  # the interactive post-flight page, self-contained (plotly.js inside)
-            (d / "report.html").write_text(flight_page(log, cfg, run, s), encoding="utf-8")
-        if mcap:  # input and results, ROS 2 typed, for Foxglove / ros2 bag play
-            from ..results_mcap import write_results_bag
-            write_results_bag(d / "results", log, cfg, run, s)
-        if figures:
-            from .. import figures as F
-            bp = cfg.battery
-            preds = [p.to_dict() | {"_alpha": p.extra.get("_alpha")} for p in run.predictions]
-            dec = next((e["t_s"] for e in s["events"] if e["name"] == EV_DECISION), None)
-            curves = {f"{run.kind.upper()} estimate": run.soc}
-            if log.gauge_soc is not None:
-                curves[GAUGE_LABEL] = log.gauge_soc
-            F.write_all(d, ocv=OCV(bp), soc_svt=s["soc_svt"], svt_v=cfg.prognosis.svt_v_per_cell * bp.cells,
-                        eod_v=bp.v_eod_per_cell * bp.cells, t_s=log.t_s, current_a=log.current_a,
-                        voltage_v=log.voltage_v, voltage_est_v=run.v_est,
-                        soc_curves=curves, soc_for_fig8=run.soc, soc_truth_key=GAUGE_LABEL,
-                        predictions=preds, soc_est_primary=run.soc, decision_t_s=dec)
-
-
 def format_predictions(s: dict) -> str:
     lines = [f"{'t [min]':>8} {'FE [s]':>9} {'RMT [s]':>9} {'SoC':>6}  note"]
     for p in s["predictions"]:
@@ -408,7 +378,8 @@ def run(a) -> int:
             write_state_file(a.health_out, st)
             s["health_state_out"] = st
     if a.out:
-        write_report(a.out, log, cfg, runres, s, figures=not a.no_figures, mcap=not a.no_mcap)
+        write_report(a.out, replay_report(log, cfg, runres, s, mcap=not a.no_mcap, gauge_label=GAUGE_LABEL),
+                     figures=not a.no_figures)
     if a.json:
         sys.stdout.write(dumps(s) + "\n")
     else:

@@ -4,14 +4,12 @@ from __future__ import annotations
 import argparse
 import sys
 
-import numpy as np
 
-from ..core.battery import OCV
 from ..core.experiment import run_experiment
 from ..core.mission import Truth
 from ..core.params import load_config
-from ..core.prognosis import EV_DECISION
-from ..report import dumps, staged_output, write_timeseries
+from ..report import dumps, write_report
+from ..run_report import experiment_report
 from ..truth import add_truth_args, estimator_config, fly, spec_from_args
 
 
@@ -83,34 +81,6 @@ def format_table(summary: dict, estimator: str) -> str:
     return "\n".join(lines)
 
 
-def write_report(out, res, figures: bool = True) -> dict:
-    """summary.json, timeseries.csv and figures of an ExperimentResult into ``out`` (staged)."""
-    s = res.summary()
-    m = res.mission
-    ekf, cc = res.runs["ekf"], res.runs["coulomb"]
-    with staged_output(out) as d:
-        (d / "summary.json").write_text(dumps(s) + "\n")
-        write_timeseries(d / "timeseries.csv", {
-            "t_s": m.t_s, "current_a": m.current_a, "voltage_v": m.voltage_v,
-            "voltage_est_v": res.primary.v_est, "soc_true": m.soc_true, "soc_ekf": ekf.soc,
-            "soc_cc": cc.soc, "soc_ekf_std": np.sqrt(ekf.soc_var), "current_true_a": m.current_true_a,
-            "voltage_true_v": m.voltage_true_v, "speed_mps": m.speed_mps, "duty": m.duty,
-            **({"temperature_c": m.extra["temperature_c"]} if "temperature_c" in m.extra else {}),
-        })
-        if figures:
-            from .. import figures as F
-            bp = res.cfg.battery
-            preds = [p.to_dict() | {"_alpha": p.extra.get("_alpha")} for p in res.primary.predictions]
-            dec = next((e["t_s"] for e in s["events"] if e["name"] == EV_DECISION), None)
-            F.write_all(d, ocv=OCV(bp), soc_svt=m.soc_svt, svt_v=res.cfg.prognosis.svt_v_per_cell * bp.cells,
-                        eod_v=bp.v_eod_per_cell * bp.cells, t_s=m.t_s, current_a=m.current_a,
-                        voltage_v=m.voltage_v, voltage_est_v=res.primary.v_est,
-                        soc_curves={"true SoC": m.soc_true, "EKF": ekf.soc, "Coulomb counting": cc.soc},
-                        soc_for_fig8=m.soc_true, predictions=preds, soc_est_primary=res.primary.soc,
-                        true_fe_s=m.true_fe_s, pos_m=m.pos_m, decision_t_s=dec)
-    return s
-
-
 def run(a) -> int:
     cfg = load_config(a.config)
     truth = truth_from_args(a)
@@ -126,7 +96,7 @@ def run(a) -> int:
     res = run_experiment(cfg, truth, seed=a.seed, noise=a.noise, model=not a.no_model, power_profile=profile,
                          mission=mission)
     if a.out:
-        s = write_report(a.out, res, figures=not a.no_figures)
+        s = write_report(a.out, experiment_report(res), figures=not a.no_figures)
     else:
         s = res.summary()
     if a.json:

@@ -12,13 +12,10 @@ from __future__ import annotations
 
 import sys
 
-import numpy as np
-
 from ..cli import UserError
-from ..core.battery import OCV
 from ..core.params import load_config
-from ..core.prognosis import EV_DECISION
-from ..report import dumps, staged_output, write_timeseries
+from ..report import dumps, write_report
+from ..run_report import stack_report
 from ..truth import estimator_config, spec_from_args
 from .simulate import add_common_sim_args, truth_from_args
 
@@ -110,7 +107,11 @@ def run_with_config(a, cfg) -> int:
         print(f"warning: the stack stopped before the prognosis processed the last sample "
               f"(messages: {s['messages']})", file=sys.stderr)
     if a.out:
-        write_report(a.out, res, s, cfg, figures=not a.no_figures)
+        try:
+            report = stack_report(res, s, cfg)
+        except ValueError as e:
+            raise UserError(str(e)) from None
+        write_report(a.out, report, figures=not a.no_figures)
     if a.json:
         sys.stdout.write(dumps(s) + "\n")
     elif not a.quiet:
@@ -120,39 +121,3 @@ def run_with_config(a, cfg) -> int:
         if a.out:
             print(f"report written to {a.out}")
     return 0 if res.complete else 1
-
-
-def write_report(out, res, s: dict, cfg, figures: bool = True) -> None:
-    """summary.json, timeseries.csv and the paper's figures from what the graph published (staged)."""
-    r = res.record
-    n = len(r.t_stamp_ns)
-    if n == 0:
-        raise UserError("stack: no battery_estimate received, nothing to report")
-    t0 = r.t_stamp_ns[0]
-    t = np.array([(x - t0) / 1e9 for x in r.t_stamp_ns])
-
-    def col(xs):
-        a = np.full(n, np.nan)
-        m = min(n, len(xs))
-        a[:m] = xs[:m]
-        return a
-    soc_true, soc_est, v_model = col(r.soc_true), col(r.soc_est), col(r.voltage_model_v)
-    kind = cfg.estimator.kind
-    with staged_output(out) as d:
-        (d / "summary.json").write_text(dumps(s) + "\n")
-        write_timeseries(d / "timeseries.csv", {
-            "t_s": t, "current_a": np.array(r.current_a), "voltage_v": np.array(r.voltage_v),
-            "voltage_est_v": v_model, "soc_true": soc_true, f"soc_{'cc' if kind == 'coulomb' else kind}": soc_est,
-        })
-        if figures:
-            from .. import figures as F
-            bp = cfg.battery
-            preds = [p | {"_alpha": p.get("alpha")} for p in r.predictions]
-            dec = next((e["t_s"] for e in s["events"] if e["name"] == EV_DECISION), None)
-            label = {"ekf": "EKF", "coulomb": "Coulomb counting"}[kind]
-            F.write_all(d, ocv=OCV(bp), soc_svt=s["soc_svt"], svt_v=cfg.prognosis.svt_v_per_cell * bp.cells,
-                        eod_v=bp.v_eod_per_cell * bp.cells, t_s=t, current_a=np.array(r.current_a),
-                        voltage_v=np.array(r.voltage_v), voltage_est_v=v_model,
-                        soc_curves={"true SoC": soc_true, f"{label} (battery_estimate)": soc_est},
-                        soc_for_fig8=soc_true, predictions=preds, soc_est_primary=soc_est,
-                        true_fe_s=s["true_fe_s"], pos_m=None, decision_t_s=dec)

@@ -23,7 +23,6 @@ from __future__ import annotations
 
 import math
 import pathlib
-import shutil
 import struct
 from typing import Iterable
 
@@ -436,7 +435,6 @@ def write_bag(path, streams: Iterable[tuple[str, str, Iterable]], storage: str =
     ``qos``: {topic: (reliability, durability, depth)} offered QoS for the metadata.
     Returns the number of messages written.  Refuses to overwrite an existing path.
     """
-    import heapq
 
     from rosbags.rosbag2 import StoragePlugin, Writer
     if storage not in STORAGES:
@@ -451,26 +449,31 @@ def write_bag(path, streams: Iterable[tuple[str, str, Iterable]], storage: str =
             yield ns, j, msg
 
     count = 0
-    writer = Writer(path, version=9, storage_plugin=plugin)
+    from ..atomic import staged_path
+    with staged_path(path) as tmp:  # written under a staging name, renamed into place on success only
+        count = _write_streams(Writer(tmp, version=9, storage_plugin=plugin), streams, ts, qos, tagged)
+    return count
+
+
+def _write_streams(writer, streams, ts, qos, tagged) -> int:
+    """Open ``writer``, write the streams merged in time order, close it; the message count."""
+    import heapq
+    count = 0
+    writer.open()
     try:
-        writer.open()
-        try:
-            conns = []
-            iters = []
-            for j, (topic, msgtype, msgs) in enumerate(streams):
-                q = (qos or {}).get(topic)
-                conns.append(writer.add_connection(topic, msgtype, typestore=ts,
-                                                   offered_qos_profiles=[_qos(*q)] if q else ()))
-                iters.append(tagged(j, msgs))
-            ser = ts.serialize_cdr
-            for ns, j, msg in heapq.merge(*iters, key=lambda x: (x[0], x[1])):
-                writer.write(conns[j], ns, ser(msg, conns[j].msgtype))
-                count += 1
-        finally:
-            writer.close()
-    except BaseException:
-        shutil.rmtree(path, ignore_errors=True)  # never leave a half-written bag
-        raise
+        conns = []
+        iters = []
+        for j, (topic, msgtype, msgs) in enumerate(streams):
+            q = (qos or {}).get(topic)
+            conns.append(writer.add_connection(topic, msgtype, typestore=ts,
+                                               offered_qos_profiles=[_qos(*q)] if q else ()))
+            iters.append(tagged(j, msgs))
+        ser = ts.serialize_cdr
+        for ns, j, msg in heapq.merge(*iters, key=lambda x: (x[0], x[1])):
+            writer.write(conns[j], ns, ser(msg, conns[j].msgtype))
+            count += 1
+    finally:
+        writer.close()
     return count
 
 

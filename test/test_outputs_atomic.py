@@ -1,0 +1,154 @@
+"""All-or-nothing outputs (issue 12 item 6): one move into place, signals clean up, reused --out, precision."""
+from __future__ import annotations
+
+import csv
+import json
+import os
+import signal
+import subprocess
+import sys
+import time
+
+import numpy as np
+import pytest
+
+from uav_prognosis.atomic import MARKER, OutputError, staged_dir, staged_path
+from uav_prognosis.report import SUMMARY_KEYS, RunReport, write_report, write_timeseries
+
+CLI = [sys.executable, "-m", "uav_prognosis.cli"]
+SHORT = ["--config"]
+
+
+def _short_yaml(tmp_path):
+    import yaml
+    f = tmp_path / "short.yaml"
+    f.write_text(yaml.safe_dump({"battery": {"capacity_ah": 1.5}, "mission": {"sample_rate_hz": 10.0, "segment_s": 10.0},
+                                 "prognosis": {"initial_delay_s": 5.0, "update_period_s": 10.0}}))
+    return f
+
+
+def _report(tag: str, n: int = 5) -> RunReport:
+    s = {k: [] for k in SUMMARY_KEYS} | {"tag": tag}
+    return RunReport(s, {"t_s": np.arange(n, dtype=float), "x": np.ones(n)}, None,
+                     [lambda d, tag=tag: (d / f"only_{tag}.txt").write_text(tag)])
+
+
+def test_reused_out_holds_only_the_new_run(tmp_path):
+    out = tmp_path / "out"
+    write_report(out, _report("first"))
+    assert (out / "only_first.txt").exists() and (out / MARKER).exists()
+    write_report(out, _report("second"))
+    names = sorted(p.name for p in out.iterdir())
+    assert names == sorted([MARKER, "only_second.txt", "summary.json", "timeseries.csv"])
+    assert json.loads((out / "summary.json").read_text())["tag"] == "second"
+    assert not [p for p in tmp_path.iterdir() if p.name.startswith(".")]  # no staging left
+
+
+def test_failure_keeps_the_previous_report_whole(tmp_path):
+    out = tmp_path / "out"
+    write_report(out, _report("first"))
+    before = {p.name: p.read_bytes() for p in out.iterdir()}
+    bad = _report("second")
+    bad.extras.append(lambda d: (_ for _ in ()).throw(RuntimeError("disk full")))
+    with pytest.raises(RuntimeError):
+        write_report(out, bad)
+    assert {p.name: p.read_bytes() for p in out.iterdir()} == before
+    assert not [p for p in tmp_path.iterdir() if p.name.startswith(".")]
+
+
+def test_a_foreign_folder_is_never_replaced(tmp_path):
+    (tmp_path / "mine.txt").write_text("keep")
+    with pytest.raises(OutputError, match="not a uav-prognosis report"):
+        with staged_dir(tmp_path):
+            pass
+    assert (tmp_path / "mine.txt").read_text() == "keep"
+
+
+def test_stale_staging_of_a_dead_process_is_removed(tmp_path):
+    dead = subprocess.run([sys.executable, "-c", "import os; print(os.getpid())"], capture_output=True,
+                          text=True).stdout.strip()
+    stale = tmp_path / f".out.staging-{dead}-abc"
+    stale.mkdir()
+    write_report(tmp_path / "out", _report("x"))
+    assert not stale.exists()
+
+
+def test_times_after_10000_s_keep_full_precision(tmp_path):
+    t = 10_000.0 + 0.01 * np.arange(2000)
+    write_timeseries(tmp_path / "ts.csv", {"t_s": t, "v": np.full(t.size, 15.123456789)})
+    with open(tmp_path / "ts.csv") as f:
+        rows = list(csv.DictReader(f))
+    back = np.array([float(r["t_s"]) for r in rows])
+    assert np.array_equal(back, t) and len(set(back)) == t.size
+
+
+def test_staged_path_renames_on_success_only(tmp_path):
+    p = tmp_path / "bag"
+    with pytest.raises(KeyError):
+        with staged_path(p) as tmp:
+            tmp.mkdir()
+            raise KeyError("stop")
+    assert not p.exists() and not list(tmp_path.iterdir())
+    with staged_path(p) as tmp:
+        tmp.mkdir()
+        (tmp / "a").write_text("1")
+    assert (p / "a").read_text() == "1" and [x.name for x in tmp_path.iterdir()] == ["bag"]
+
+
+def _wait_for(cond, timeout_s: float) -> bool:
+    end = time.monotonic() + timeout_s
+    while time.monotonic() < end:
+        if cond():
+            return True
+        time.sleep(0.005)
+    return False
+
+
+@pytest.mark.parametrize("sig", [signal.SIGTERM, signal.SIGINT])
+def test_signal_during_a_report_leaves_nothing(tmp_path, sig):
+    """simulate --out stopped by SIGTERM / SIGINT while the report is being staged: no staging folder
+    stays, the previous report is untouched."""
+    cfg = _short_yaml(tmp_path)
+    out = tmp_path / "out"
+    r = subprocess.run([*CLI, "simulate", "--config", str(cfg), "--out", str(out), "--no-figures"],
+                       capture_output=True, text=True, timeout=120)
+    assert r.returncode == 0, r.stderr
+    before = {p.name: p.read_bytes() for p in out.iterdir()}
+    proc = subprocess.Popen([*CLI, "simulate", "--config", str(cfg), "--out", str(out), "--seed", "3"],
+                            stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, text=True)
+    staged = lambda: [p for p in tmp_path.iterdir() if p.name.startswith(".out.staging-")]  # noqa: E731
+    assert _wait_for(lambda: staged() or proc.poll() is not None, 120), "no staging seen"
+    if proc.poll() is not None:
+        pytest.skip("the report was written before the signal could be sent")
+    proc.send_signal(sig)
+    proc.wait(timeout=60)
+    assert proc.returncode != 0
+    assert not [p for p in tmp_path.iterdir() if p.name.startswith(".")], list(tmp_path.iterdir())
+    assert {p.name: p.read_bytes() for p in out.iterdir()} == before
+
+
+def test_convert_stopped_by_sigterm_leaves_no_bag(tmp_path):
+    from uav_prognosis.logs.synthetic import synthetic_flight
+    log = synthetic_flight(3000, 200, soc0=0.97, seed=1)
+    src = tmp_path / "log.csv"
+    with open(src, "w") as f:
+        f.write("time_s,voltage_v,current_a\n")
+        for a, b, c in zip(log.t_s, log.voltage_v, log.current_a):
+            f.write(f"{a:.3f},{b:.4f},{c:.3f}\n")
+    bag = tmp_path / "bag"
+    proc = subprocess.Popen([*CLI, "convert", str(src), str(bag), "--capacity-ah", "10", "--cells", "4"],
+                            stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, text=True)
+    partial = lambda: [p for p in tmp_path.iterdir() if p.name.startswith(".bag.partial-")]  # noqa: E731
+    assert _wait_for(lambda: partial() or proc.poll() is not None, 120)
+    if proc.poll() is not None:
+        pytest.skip("the bag was written before the signal could be sent")
+    proc.send_signal(signal.SIGTERM)
+    proc.wait(timeout=60)
+    if proc.returncode == 0:  # it finished first: then the bag is whole
+        assert (bag / "metadata.yaml").exists() and not partial()
+        pytest.skip("the bag was written before the signal arrived")
+    assert not bag.exists() and not partial()
+    r = subprocess.run([*CLI, "convert", str(src), str(bag), "--capacity-ah", "10", "--cells", "4"],
+                       capture_output=True, text=True, timeout=120)
+    assert r.returncode == 0, r.stderr  # the name is free: a new bag is written
+    assert (bag / "metadata.yaml").exists()
