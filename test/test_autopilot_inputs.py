@@ -257,3 +257,23 @@ def test_px4_battery_status_gives_the_clean_flights_answers(ros, msg_packages, f
     assert est.logic.estimator.skipped["bad_voltage"] == 3  # voltage_v 0 = unknown before the data
     # PX4's µs since boot are the estimates' stamps
     assert probe.stamps == [r.fields["timestamp"] * 1000 for r in recs if r.pack == "1" and r.clean_index is not None]
+
+
+# --------------------------------------------------------------------------- bags played into the nodes
+@pytest.mark.parametrize("style", ["px4", "mavros", "ardupilot"])
+def test_autopilot_bag_played_into_the_nodes_gives_the_clean_flights_answers(ros, msg_packages, flight, reference,
+                                                                             tmp_path, style):
+    """The bag written the way the autopilot publishes, played by bag_player (its stored bytes)."""
+    from uav_prognosis.logs.rosbag import write_autopilot_bag
+    from uav_prognosis.nodes.bag_player import BagPlayerNode
+    msg_packages()  # px4_msgs for the PX4 bag
+    bag = tmp_path / style
+    recs = autopilot_records(*flight, style)
+    write_autopilot_bag(bag, recs)
+    over = {"input.type": "px4_battery_status"} if style.startswith("px4") else {}
+    over["input_queue_depth"] = 2 * len(recs)  # played 100x faster than flown: the best-effort queue holds it all
+    est, pro, probe, socs, fes = graph(ros, remap=None if style.startswith("px4") else recs[0].topic, **over)
+    player = ros.add(BagPlayerNode(bag, rate=100.0, clock=False, wait_for_subscribers_s=10.0, context=ros.context))
+    assert ros.spin_until(lambda: player.done, 60.0), f"played {player.played}/{player.total}"
+    check_same_as_clean(ros, est, pro, socs, fes, reference)
+    assert sum(est.selector.seen.values()) == len(recs)  # nothing lost on the best-effort input

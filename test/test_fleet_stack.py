@@ -1,0 +1,30 @@
+"""A fleet on one graph (issue 10, item 6): 3 namespaced vehicles in one DDS domain, one process each,
+every vehicle's FE equal to its own offline run (`bench/bench_fleet.py` runs 10)."""
+from __future__ import annotations
+
+import pytest
+
+pytest.importorskip("rclpy")
+
+from uav_prognosis.nodes.fleet_graph import run_fleet  # noqa: E402
+
+from test_stack import short_yaml  # noqa: E402,F401 (fixture)
+
+
+def test_three_vehicles_on_one_graph_match_their_offline_runs(short_yaml, ros):
+    probe = ros.node("fleet_probe")  # on the fleet's domain: it sees every vehicle's nodes at once
+    seen = set()
+
+    def watch():
+        ros.executor.spin_once(timeout_sec=0.05)
+        seen.update(f"{ns.rstrip('/')}/{n}" for n, ns in probe.get_node_names_and_namespaces())
+    res = run_fleet(3, domain_id=ros.domain_id, config=str(short_yaml), seed0=5, timeout_s=300, watch=watch)
+    assert {f"/uav{k}/{n}" for k in (1, 2, 3) for n in ("sim_propulsion", "battery_estimator", "prognosis")} <= seen
+    assert [v["namespace"] for v in res.vehicles] == ["/uav1", "/uav2", "/uav3"]
+    for v in res.vehicles:
+        assert v["lost"] == 0 and v["missing"] == 0 and v["predictions_compared"] >= 3, v
+        # the SoC crosses the graph as BatteryState.percentage (float32): equal to 1e-4 relative
+        assert v["max_rel_diff"] < 1e-4, v
+    # three different flights (seeds), not one vehicle's answers three times
+    fe = [tuple(p["fe_s"] for p in v["summary"]["predictions"]) for v in res.vehicles]
+    assert len(set(fe)) == 3

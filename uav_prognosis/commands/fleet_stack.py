@@ -1,0 +1,41 @@
+"""``uav-prognosis fleet-stack``: N simulated vehicles on one ROS 2 graph, each against its offline run."""
+from __future__ import annotations
+
+import sys
+
+from ..report import dumps
+
+
+def register(sub) -> None:
+    p = sub.add_parser("fleet-stack", help="N namespaced vehicles (simulator, estimator, prognosis) in one DDS domain, "
+                                           "one process each; every FE against the vehicle's offline run",
+                       description=__doc__)
+    p.add_argument("--vehicles", type=int, default=3, metavar="N", help="number of vehicles (default 3)")
+    p.add_argument("--config", metavar="FILE", help="core configuration for every vehicle (as for simulate)")
+    p.add_argument("--seed", type=int, default=0, help="vehicle K flies seed SEED+K-1 (default 0)")
+    p.add_argument("--domain-id", type=int, default=None, metavar="N", help="the fleet's ROS_DOMAIN_ID")
+    p.add_argument("--processes", action="store_true", help="each vehicle's nodes as three processes")
+    p.add_argument("--executor", choices=("events", "single"), default="events")
+    p.add_argument("--timeout", type=float, default=1800.0, metavar="S")
+    p.add_argument("--json", action="store_true", help="print the result as JSON")
+    p.set_defaults(func=run)
+
+
+def run(a) -> int:
+    from ..nodes.fleet_graph import run_fleet
+    from ..nodes.graph import default_domain_id
+    if a.vehicles < 1:
+        print("error: --vehicles must be at least 1", file=sys.stderr)
+        return 2
+    res = run_fleet(a.vehicles, domain_id=a.domain_id if a.domain_id is not None else default_domain_id(),
+                    config=a.config, seed0=a.seed, processes=a.processes, executor=a.executor, timeout_s=a.timeout)
+    if a.json:
+        sys.stdout.write(dumps(res.to_dict()) + "\n")
+        return 0
+    for v in res.vehicles:
+        print(f"{v['namespace']:6} seed {v['seed']:3d}: {v['samples']} samples, {v['predictions_compared']} FE "
+              f"compared with its offline run, max relative difference {100 * v['max_rel_diff']:.2e} %, "
+              f"{v['missing']} missing, {v['lost']} lost")
+    print(f"fleet of {len(res.vehicles)}: max relative FE difference {100 * res.max_rel_diff:.2e} %; "
+          f"{res.wall_s:.1f} s wall, {res.cpu_s:.1f} s CPU")
+    return 0

@@ -1,0 +1,113 @@
+"""A fleet on one ROS 2 graph: N namespaced vehicles in one DDS domain, one OS process each.
+
+Every vehicle is ``uav-prognosis stack --namespace uavK --seed S+K`` (its simulator, estimator,
+prognosis and a collector, in its own process) and all of them share one ``ROS_DOMAIN_ID`` on
+loopback, so they see each other's graph (``/uav1/...``, ``/uav2/...``; ``/diagnostics`` is
+shared and told apart by name).  ``processes=True`` runs each vehicle's nodes as three processes.
+:func:`run_fleet` returns each vehicle's summary next to its own offline run (the core pipeline,
+``simulate``'s), and the largest relative FE difference between the two.
+"""
+from __future__ import annotations
+
+import json
+import os
+import subprocess
+import sys
+import time
+from dataclasses import dataclass, field
+
+
+@dataclass
+class FleetResult:
+    vehicles: list[dict] = field(default_factory=list)  # {namespace, seed, summary, offline_fe, max_rel_diff}
+    wall_s: float = 0.0
+    cpu_s: float = 0.0  # children's CPU time (user + system)
+
+    @property
+    def max_rel_diff(self) -> float:
+        return max((v["max_rel_diff"] for v in self.vehicles), default=float("nan"))
+
+    def to_dict(self) -> dict:
+        return {"vehicles": [{k: v[k] for k in ("namespace", "seed", "predictions_compared", "max_rel_diff",
+                                                 "missing", "samples", "lost")} for v in self.vehicles],
+                "max_rel_diff": self.max_rel_diff, "wall_s": self.wall_s, "cpu_s": self.cpu_s}
+
+
+def offline_fe(cfg, seed: int) -> dict:
+    """{(t_s, order): fe_s} of the core pipeline (EKF, WLS) on the vehicle's own simulated flight."""
+    from ..core.experiment import run_experiment
+    from ..core.mission import Truth
+    s = run_experiment(cfg, Truth(), seed=seed, noise=None, model=False).summary()
+    return {(p["t_s"], p["order"]): p["fe_s"] for p in s["predictions"]
+            if p["estimator"] == "ekf" and p["method"] == "wls"}
+
+
+def compare(summary: dict, ref: dict) -> tuple[int, float, int]:
+    """(predictions compared, largest relative FE difference, offline predictions the graph lacks)."""
+    diffs = [abs(p["fe_s"] - ref[(p["t_s"], p["order"])]) / ref[(p["t_s"], p["order"])]
+             for p in summary["predictions"] if p["fe_s"] is not None and ref.get((p["t_s"], p["order"]))]
+    missing = len({k for k, v in ref.items() if v is not None} - {(p["t_s"], p["order"]) for p in summary["predictions"]})
+    return len(diffs), max(diffs, default=float("nan")), missing
+
+
+def run_fleet(n: int, *, domain_id: int, config: str | None = None, seed0: int = 0, processes: bool = False,
+              executor: str = "events", timeout_s: float = 1800.0, watch=None) -> FleetResult:
+    """``watch()``, if given, is called about every 50 ms while the vehicles fly (e.g. to look at the graph)."""
+    import tempfile
+    from ..core.params import load_config
+    cfg = load_config(config)
+    env = dict(os.environ, ROS_DOMAIN_ID=str(domain_id), ROS_AUTOMATIC_DISCOVERY_RANGE="LOCALHOST")
+    procs, files = [], []
+    tmp = tempfile.TemporaryDirectory(prefix="uav-prognosis-fleet-")
+    t0 = time.perf_counter()
+    c0 = os.times()
+    try:
+        for k in range(n):
+            cmd = [sys.executable, "-m", "uav_prognosis.cli", "stack", "--namespace", f"uav{k + 1}",
+                   "--seed", str(seed0 + k), "--domain-id", str(domain_id), "--json", "--quiet",
+                   "--executor", executor, "--timeout", str(timeout_s), "--no-figures"]
+            if config:
+                cmd += ["--config", str(config)]
+            if processes:
+                cmd.append("--processes")
+            out = open(os.path.join(tmp.name, f"uav{k + 1}.json"), "w+")
+            err = open(os.path.join(tmp.name, f"uav{k + 1}.err"), "w+")
+            files.append((out, err))
+            procs.append(subprocess.Popen(cmd, env=env, stdout=out, stderr=err, text=True))
+        deadline = time.monotonic() + timeout_s + 60
+        while any(p.poll() is None for p in procs):
+            if time.monotonic() > deadline:
+                raise RuntimeError(f"the fleet did not finish within {timeout_s + 60:g} s")
+            if watch is not None:
+                watch()
+            time.sleep(0.05) if watch is None else None
+        outs = []
+        for out, err in files:
+            out.seek(0)
+            err.seek(0)
+            outs.append((out.read(), err.read()))
+    finally:
+        for out, err in files:
+            out.close()
+            err.close()
+        tmp.cleanup()
+        for p in procs:
+            if p.poll() is None:
+                p.send_signal(2)
+                try:
+                    p.wait(timeout=10)
+                except subprocess.TimeoutExpired:
+                    p.kill()
+    c1 = os.times()
+    res = FleetResult(wall_s=time.perf_counter() - t0,
+                      cpu_s=(c1.children_user - c0.children_user) + (c1.children_system - c0.children_system))
+    for k, (p, (out, err)) in enumerate(zip(procs, outs)):
+        if p.returncode != 0:
+            raise RuntimeError(f"vehicle uav{k + 1} failed (exit {p.returncode}): {err.strip()[-1500:]}")
+        s = json.loads(out)
+        ref = offline_fe(cfg, seed0 + k)
+        n_cmp, worst, missing = compare(s, ref)
+        res.vehicles.append({"namespace": f"/uav{k + 1}", "seed": seed0 + k, "summary": s, "offline_fe": ref,
+                             "predictions_compared": n_cmp, "max_rel_diff": worst, "missing": missing,
+                             "samples": s.get("samples"), "lost": s.get("messages", {}).get("lost")})
+    return res
