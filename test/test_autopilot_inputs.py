@@ -205,7 +205,7 @@ def test_wrong_pack_is_a_diagnostics_error_and_no_estimate(ros, flight):
 
     def error_seen():
         return any(st.level == conv.DIAG_ERROR and "per cell" in st.message for a in diags for st in a.status
-                   if st.name.endswith(": input"))
+                   if st.name == est.diag_name)
     assert ros.spin_until(error_seen, 5.0)
     assert socs == [] and est.logic.estimator.skipped["pack_mismatch"] > 0
 
@@ -219,7 +219,7 @@ def test_input_that_stops_goes_stale_and_slow_input_warns(ros, flight):
     probe.create_subscription(DiagnosticArray, "/diagnostics", diags.append, RELIABLE)
     pub = probe.create_publisher(BatteryState, "battery_state", BEST_EFFORT)
     ros.spin_for_matches(pub)
-    levels = lambda: [st.level for a in diags for st in a.status if st.name.endswith(": input")]  # noqa: E731
+    levels = lambda: [st.level for a in diags for st in a.status if st.name == est.diag_name]  # noqa: E731
     assert ros.spin_until(lambda: conv.DIAG_STALE in levels(), 5.0)  # nothing yet
     for r in recs[:10]:  # about 3 Hz: below min_rate_hz
         pub.publish(conv.record_to_msg(r))
@@ -229,7 +229,7 @@ def test_input_that_stops_goes_stale_and_slow_input_warns(ros, flight):
     assert ros.spin_until(lambda: conv.DIAG_WARN in levels(), 2.0), levels()
     diags.clear()
     assert ros.spin_until(lambda: levels() and levels()[-1] == conv.DIAG_STALE, 3.0)  # input stopped
-    st = [st for a in diags for st in a.status if st.name.endswith(": input")][-1]
+    st = [st for a in diags for st in a.status if st.name == est.diag_name][-1]
     vals = conv.diagnostic_values(DiagnosticArray(status=[st]))
     assert float(vals["age_s"]) > 0.5 and "no battery input for" in st.message
 

@@ -106,7 +106,8 @@ def test_prognosis_diagnostics_go_stale_when_the_input_stops(ros):
                                             "typed_outputs": "off"})
     diags = []
     probe.create_subscription(DiagnosticArray, "/diagnostics", diags.append, RELIABLE)
-    levels = lambda: [st.level for a in diags for st in a.status if st.name.endswith("/prognosis")]  # noqa: E731
+    mine = pro.logic.diag_name  # this node's status only (another test's graph may share the domain)
+    levels = lambda: [st.level for a in diags for st in a.status if st.name == mine]  # noqa: E731
     assert ros.spin_until(lambda: conv.DIAG_STALE in levels(), 3.0)  # nothing received yet
     feed_line(ros, pro, pub, 5)
     diags.clear()
@@ -115,7 +116,7 @@ def test_prognosis_diagnostics_go_stale_when_the_input_stops(ros):
     diags.clear()
     assert ros.spin_until(lambda: levels() and levels()[-1] == conv.DIAG_STALE, 3.0)
     assert time.monotonic() - t_stop >= 0.35
-    st = [st for a in diags for st in a.status if st.name.endswith("/prognosis")][-1]
+    st = [st for a in diags for st in a.status if st.name == mine][-1]
     assert "no battery_estimate for" in st.message
 
 
