@@ -236,7 +236,7 @@ def print_flights(rows) -> None:
         ch = r.get("chained")
         chs = f"{ch['worst']:.3f}/{ch['rms']:.3f} {ch['cap_est']:.3f}" if ch else ""
         d = r.get("ekf_default")
-        chs += f" | default ekf {d['worst']:.3f}/{d['rms']:.3f}" if d else ""
+        chs += f" | default ekf {d['worst']:.3f}/{d['rms']:.3f} rise {d['rise']:.3f}" if d else ""
         print(f"{r['flight']:<16} {a['worst']:6.3f}/{a['rms']:.3f} {a['cov']:5.2f} {a['rise']:5.3f} | "
               f"{b['worst']:8.3f}/{b['rms']:.3f} {b['cov']:5.2f} {b['rise']:.3f}/{b['rise_after_warmup']:.3f} | "
               f"{r['cap_est']:8.3f} "
