@@ -45,9 +45,20 @@ def write_timeseries(path: pathlib.Path, columns: dict[str, np.ndarray]) -> None
     (17 significant digits: the stamps read back exactly, no two rows share a t_s after 10,000 s),
     the other columns with 10 significant digits (beyond every sensor's resolution)."""
     names = list(columns)
-    data = np.column_stack([np.asarray(columns[k], dtype=float) for k in names])
+    cols = [np.asarray(columns[k]) for k in names]
+    n = len(cols[0]) if cols else 0
+    if any(len(c) != n for c in cols):
+        raise ValueError(f"timeseries columns of different lengths: {[len(c) for c in cols]}")
     fmt = ["%.17g" if (k == "t_s" or k.endswith("_s")) else "%.10g" for k in names]
-    np.savetxt(path, data, delimiter=",", header=",".join(names), comments="", fmt=fmt)
+    with open(path, "w") as f:
+        f.write(",".join(names) + "\n")
+        # in blocks: a log of millions of rows never needs its whole table as one matrix
+        for k0 in range(0, n, _TIMESERIES_BLOCK):
+            block = np.column_stack([c[k0:k0 + _TIMESERIES_BLOCK].astype(float) for c in cols])
+            np.savetxt(f, block, delimiter=",", fmt=fmt)
+
+
+_TIMESERIES_BLOCK = 1 << 16
 
 
 #: the keys every run summary (simulate, replay, stack) has, with the same meaning
