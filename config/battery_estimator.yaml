@@ -5,7 +5,7 @@
 # bad value is refused at start-up and at run time with the reason.
 #   ros2 run uav_prognosis battery_estimator --ros-args --params-file config/battery_estimator.yaml
 # Keyed /** (any node name, any namespace): it still applies under -r __ns:=/uav1 or a renamed node.
-# Generated from uav_prognosis/nodes/params.py: python -m uav_prognosis.nodes.params --write
+# Generated from uav_prognosis/nodes/specs.py: python -m uav_prognosis.param_files --write
 #
 # battery.* is the model the estimator believes (not the simulated truth).
 # Any parameter may change at run time: the estimator is rebuilt carrying its state

@@ -5,7 +5,7 @@
 # bad value is refused at start-up and at run time with the reason.
 #   ros2 run uav_prognosis prognosis --ros-args --params-file config/prognosis.yaml
 # Keyed /** (any node name, any namespace): it still applies under -r __ns:=/uav1 or a renamed node.
-# Generated from uav_prognosis/nodes/params.py: python -m uav_prognosis.nodes.params --write
+# Generated from uav_prognosis/nodes/specs.py: python -m uav_prognosis.param_files --write
 #
 # battery.* maps the SVT and end of discharge (volts per cell) to SoC through the OCV.
 # prognosis.polynomial_order is published on flight_endurance / remaining_mission_time;

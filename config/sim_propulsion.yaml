@@ -5,7 +5,7 @@
 # bad value is refused at start-up and at run time with the reason.
 #   ros2 run uav_prognosis sim_propulsion --ros-args --params-file config/sim_propulsion.yaml
 # Keyed /** (any node name, any namespace): it still applies under -r __ns:=/uav1 or a renamed node.
-# Generated from uav_prognosis/nodes/params.py: python -m uav_prognosis.nodes.params --write
+# Generated from uav_prognosis/nodes/specs.py: python -m uav_prognosis.param_files --write
 #
 # The mission (core: uav_prognosis.core.mission.simulate_mission) is computed at start-up
 # from the battery/vehicle/mission/noise/truth parameters and the seed, then published
@@ -75,7 +75,7 @@
       climb_rate_mps: 2.0
       # circle radius (pi r^2 = 785,400 m^2); unit: m; range: [1, 10000]; default: 500.0; read-only at run time
       radius_m: 500.0
-      # cyclic cruise speeds, one per segment; unit: m/s; default: the value below; read-only at run time
+      # cyclic cruise speeds, one per segment; unit: m/s; range: each in [0, 60]; default: the value below; read-only at run time
       speed_profile_mps: [8.0, 11.0, 6.0, 10.0, 12.0, 7.0]
       # duration of each speed segment; unit: s; range: [1, 3600]; default: 60.0; read-only at run time
       segment_s: 60.0
@@ -102,11 +102,11 @@
       # safety voltage threshold per cell (OCV); unit: V; range: [1.5, 4.5]; default: 3.65; read-only at run time
       svt_v_per_cell: 3.65
     truth:
-      # true state of health of the simulated pack (the estimator does not know it); unit: -; range: (0.0, 1.0]; default: 1.0; read-only at run time
+      # true state of health of the simulated pack (the estimator does not know it); unit: -; range: (0, 1]; default: 1.0; read-only at run time
       soh: 1.0
-      # true factor on the pack resistances (the estimator does not know it); unit: -; range: (0.0, 10.0]; default: 1.0; read-only at run time
+      # true factor on the pack resistances (the estimator does not know it); unit: -; range: (0, 10]; default: 1.0; read-only at run time
       resistance_scale: 1.0
-      # SoC the simulated pack starts at (the estimator still believes estimator.initial_soc); unit: -; range: (0.0, 1.0]; default: 1.0; read-only at run time
+      # SoC the simulated pack starts at (the estimator still believes estimator.initial_soc); unit: -; range: (0, 1]; default: 1.0; read-only at run time
       initial_soc: 1.0
       # the simulated pack: ecm = the built-in equivalent circuit, pybamm = a PyBaMM cell model (extra 'pybamm'; truth.soh / truth.resistance_scale / truth.initial_soc apply through its degradation parameters); unit: -; range: one of 'ecm', 'pybamm'; default: "ecm"; read-only at run time
       model: "ecm"
@@ -135,7 +135,7 @@
     frame_id: "battery"
     # publish as that autopilot does instead of battery_state: topic (fmu/out/battery_status[_v1], mavros/battery, ap/battery), type, stamps, 'unknown' messages first, a second pack interleaved, ArduPilot's clock switch (logs/autopilot.py); unit: -; range: one of 'battery_state', 'px4', 'px4_v1', 'mavros', 'ardupilot'; default: "battery_state"; read-only at run time
     output_style: "battery_state"
-    # stamp of the first sample (seconds since the epoch); 0 = the wall clock at start; unit: s; range: [0.0, 4000000000.0]; default: 0.0; read-only at run time
+    # stamp of the first sample (seconds since the epoch); 0 = the wall clock at start; unit: s; range: [0.0, 2147483647.0]; default: 0.0; read-only at run time
     start_stamp_s: 0.0
     # BatteryState topic whose stamps acknowledge published samples (used while it has a publisher); '' = no pacing; unit: -; default: "battery_estimate"; read-only at run time
     pace_topic: "battery_estimate"

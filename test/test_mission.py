@@ -73,5 +73,5 @@ def test_noise_is_seeded(nominal):
 def test_aged_truth_flies_shorter(nominal):
     aged = simulate_mission(Config(), Truth(soh=0.85, resistance_scale=1.3), seed=0)
     assert aged.true_fe_s < 0.88 * nominal.true_fe_s
-    with pytest.raises(ParameterError, match="true_soh"):
+    with pytest.raises(ParameterError, match="truth.soh"):
         Truth(soh=1.5)

@@ -20,7 +20,7 @@ from uav_prognosis import ros_conversions as conv  # noqa: E402
 from uav_prognosis.core.estimators import make_estimator  # noqa: E402
 from uav_prognosis.core.mission import simulate_mission  # noqa: E402
 from uav_prognosis.core.params import Config  # noqa: E402
-from uav_prognosis.nodes import params as node_params  # noqa: E402
+from uav_prognosis import param_files  # noqa: E402
 from uav_prognosis.nodes.battery_estimator import BatteryEstimatorNode  # noqa: E402
 from uav_prognosis.nodes.prognosis import PrognosisNode  # noqa: E402
 from uav_prognosis.nodes.sim_propulsion import SimPropulsionNode  # noqa: E402
@@ -362,16 +362,16 @@ def test_real_time_factor_paces_the_simulation(ros):
 
 def test_node_yaml_files_match_the_descriptors():
     for name in NODES:
-        text = (node_params.CONFIG_DIR / f"{name}.yaml").read_text()
-        assert text == node_params.node_yaml(name), (
-            f"config/{name}.yaml is out of date: run  python -m uav_prognosis.nodes.params --write")
+        text = (param_files.CONFIG_DIR / f"{name}.yaml").read_text()
+        assert text == param_files.node_yaml(name), (
+            f"config/{name}.yaml is out of date: run  {param_files.REGENERATE}")
 
 
 @pytest.mark.parametrize("ns", [None, "/uav1"])
 def test_params_file_loads_into_the_node(ros, tmp_path, ns):
     """config/<node>.yaml is keyed /**: it applies under -r __ns:=/uav1 too."""
     import yaml
-    d = yaml.safe_load((node_params.CONFIG_DIR / "prognosis.yaml").read_text())
+    d = yaml.safe_load((param_files.CONFIG_DIR / "prognosis.yaml").read_text())
     d["/**"]["ros__parameters"]["prognosis"]["r2_min"] = 0.95
     f = tmp_path / "p.yaml"
     f.write_text(yaml.safe_dump(d))

@@ -98,3 +98,10 @@ def test_health_tuning_is_a_real_validated_field(name, attr):
     assert f"\n  {name}: " in (root / "config" / "uav_prognosis.yaml").read_text()
     assert f"estimator.{name}" in {s.name for s in NODES["battery_estimator"].specs()}
     assert f"\n      {name}: " in (root / "config" / "battery_estimator.yaml").read_text()
+
+
+def test_generated_parameter_files_are_in_sync():
+    """config/*.yaml are generated from the metadata (uav_prognosis.param_files); no rclpy needed."""
+    from uav_prognosis import param_files
+    assert param_files.stale() == [], f"run {param_files.REGENERATE}"
+    assert param_files.main(["--check"]) == 0

@@ -69,8 +69,8 @@ def test_json_and_truth_flags():
 
 
 @pytest.mark.parametrize("args, needle", [
-    (["--true-soh", "1.5"], "true_soh"),
-    (["--true-resistance-scale", "-1"], "true_resistance_scale"),
+    (["--true-soh", "1.5"], "truth.soh"),
+    (["--true-resistance-scale", "-1"], "truth.resistance_scale"),
 ])
 def test_bad_flags_one_line_nonzero_nothing_written(tmp_path, args, needle):
     out = tmp_path / "out"

@@ -179,7 +179,7 @@ def test_demo_prints_updates_and_writes_figures(short_yaml, tmp_path, node_test_
 
 def test_stack_bad_options_one_line_error(short_yaml):
     for args, needle in ((["--real-time-factor", "-1"], "--real-time-factor"),
-                         (["--true-soh", "1.5"], "true_soh")):
+                         (["--true-soh", "1.5"], "truth.soh")):
         r = subprocess.run([*CLI, "stack", "--config", str(short_yaml), *args], capture_output=True, text=True)
         assert r.returncode == 2 and needle in r.stderr and "Traceback" not in r.stderr, r.stderr
 

@@ -13,7 +13,7 @@ import importlib
 import pkgutil
 import sys
 
-from . import commands
+from . import argtypes, commands
 from .core.params import ParameterError
 
 
@@ -22,7 +22,7 @@ class UserError(Exception):
 
 
 def build_parser() -> argparse.ArgumentParser:
-    ap = argparse.ArgumentParser(prog="uav-prognosis",
+    ap = argtypes.ArgumentParser(prog="uav-prognosis",
                                  description="Li-Po SoC estimation and flight-endurance prognosis for multirotor UAVs")
     sub = ap.add_subparsers(dest="command", metavar="COMMAND")
     sub.required = True
@@ -35,7 +35,10 @@ def build_parser() -> argparse.ArgumentParser:
 
 def main(argv=None) -> int:
     ap = build_parser()
-    args = ap.parse_args(argv)
+    try:
+        args = ap.parse_args(argv)
+    except SystemExit as e:  # --help (0) or a bad argument (2, one error: line printed)
+        return e.code if isinstance(e.code, int) else 2
     try:
         return int(args.func(args) or 0)
     except (UserError, ParameterError, ValueError, OSError) as e:

@@ -29,6 +29,7 @@ import sys
 
 import numpy as np
 
+from .. import argtypes
 from ..cli import UserError
 from ..core import aging
 from ..core.battery import OCV
@@ -50,7 +51,8 @@ def register(sub) -> None:
                        description=__doc__, formatter_class=__import__("argparse").RawDescriptionHelpFormatter)
     p.add_argument("--data", default=str(DEFAULT_DATA), help="the NASA B0005 CSV (default: ../shared/data/...)")
     p.add_argument("--cycles", default="1,50,100,168", help="cycles to replay (default 1,50,100,168)")
-    p.add_argument("--v-cut", type=float, default=V_CUT, help="cut-off voltage [V] (default 2.7)")
+    p.add_argument("--v-cut", type=argtypes.number("--v-cut", 0, 5, lo_open=True, unit="V"), default=V_CUT,
+                   help="cut-off voltage [V] (default 2.7)")
     p.add_argument("--out", metavar="DIR", help="write summary.json and fig06/fig07 PNGs here")
     p.add_argument("--no-figures", action="store_true")
     p.add_argument("--json", action="store_true", help="print the summary as JSON")
@@ -70,6 +72,11 @@ def replay_cycle(cyc, c0_ah: float, soh: float, v_cut: float) -> dict:
     i_load = float(np.median(log.current_a[loaded]))
     s_cut = aging.cutoff_soc(bp, v_cut, i_load)
     ocv = OCV(bp)
+    if not 0.0 < s_cut < 1.0:
+        drop = (bp.r_int_ohm + bp.r_d_ohm) * i_load
+        raise UserError(f"--v-cut = {v_cut:g} V: the cell model under the cycle's {i_load:.2f} A load reaches it "
+                        f"{'only empty' if s_cut <= 0 else 'already full'}; allowed between "
+                        f"{ocv.voltage(0.0) - drop:.2f} and {ocv.voltage(1.0) - drop:.2f} V")
     cfg = Config(battery=bp)
     cfg = Config(battery=bp, prognosis=cfg.prognosis.replace(svt_v_per_cell=ocv.voltage(s_cut)))
     soc0 = ocv.soc_from_voltage(float(log.voltage_v[0]))  # the first row is at rest
@@ -138,7 +145,8 @@ def format_table(s: dict) -> str:
 
     for r in s["replays"]:
         t = r["soh_given"]["true_t_cut_s"]
-        lines.append(f"{r['cycle']:>5} {r['capacity_ah']:>7.3f} {r['soh']:>6.3f} {t:>9.0f} | {cells(r['soh_given'])} | "
+        tt = "  not hit" if t is None else f"{t:>9.0f}"
+        lines.append(f"{r['cycle']:>5} {r['capacity_ah']:>7.3f} {r['soh']:>6.3f} {tt} | {cells(r['soh_given'])} | "
                      f"{cells(r['soh_nominal'])}")
     return "\n".join(lines)
 

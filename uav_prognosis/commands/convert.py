@@ -11,6 +11,7 @@ from __future__ import annotations
 
 import sys
 
+from .. import argtypes
 from ..logs import read_log
 from ..logs.rosbag import STORAGES, write_battery_bag
 from .replay import add_input_args
@@ -22,9 +23,9 @@ def register(sub) -> None:
     add_input_args(p)
     p.add_argument("output", metavar="OUTPUT_BAG", help="bag directory to create (must not exist)")
     p.add_argument("--storage", choices=STORAGES, default="mcap", help="rosbag2 storage (default mcap, as Jazzy's ros2 bag)")
-    p.add_argument("--topic-out", default="battery_state", help="topic to write (default battery_state)")
-    p.add_argument("--cells", type=int, metavar="N", help="cell count to record (default: from the log)")
-    p.add_argument("--capacity-ah", type=float, metavar="X", help="design capacity to record (default: from the log)")
+    p.add_argument("--topic-out", type=argtypes.ros_topic, default="battery_state", help="topic to write (default battery_state)")
+    p.add_argument("--cells", type=argtypes.field("battery.cells"), metavar="N", help="cell count to record (default: from the log)")
+    p.add_argument("--capacity-ah", type=argtypes.field("battery.capacity_ah"), metavar="X", help="design capacity to record (default: from the log)")
     p.add_argument("--chemistry", choices=("lipo", "lihv", "liion"), help="technology to record")
     p.set_defaults(func=run)
 
@@ -32,14 +33,10 @@ def register(sub) -> None:
 def run(a) -> int:
     log = read_log(a.input, a.format, a.topic, a.instance, getattr(a, "columns", None))
     if a.cells is not None:
-        if not 1 <= a.cells <= 24:
-            raise ValueError(f"--cells = {a.cells} is out of range: allowed [1, 24]")
         log.cells = a.cells
         if log.cell_voltage_v is not None and log.cell_voltage_v.shape[1] != a.cells:
             log.cell_voltage_v = None
     if a.capacity_ah is not None:
-        if not 0 < a.capacity_ah <= 1000:
-            raise ValueError(f"--capacity-ah = {a.capacity_ah} is out of range: allowed (0, 1000]")
         log.capacity_ah = a.capacity_ah
     for w in log.warnings:
         print(f"warning: {w}", file=sys.stderr)

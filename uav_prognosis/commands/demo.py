@@ -10,6 +10,7 @@ from __future__ import annotations
 
 import argparse
 
+from .. import argtypes
 from ..core.params import load_config
 from . import stack
 
@@ -18,10 +19,10 @@ def register(sub) -> None:
     p = sub.add_parser("demo", help="the three ROS 2 nodes on the simulated mission (what `make demo` runs)",
                        description=__doc__)
     p.add_argument("--out", metavar="DIR", default="out/demo", help="report folder (default out/demo)")
-    p.add_argument("--seed", type=int, default=0)
-    p.add_argument("--real-time-factor", type=float, default=20.0, metavar="X",
+    p.add_argument("--seed", type=argtypes.node_param("sim_propulsion", "seed"), default=0)
+    p.add_argument("--real-time-factor", type=argtypes.node_param("sim_propulsion", "real_time_factor"), default=20.0, metavar="X",
                    help="simulated seconds per wall second; 0 = as fast as possible (default 20)")
-    p.add_argument("--sample-rate-hz", type=float, default=10.0, metavar="HZ",
+    p.add_argument("--sample-rate-hz", type=argtypes.field("mission.sample_rate_hz"), default=10.0, metavar="HZ",
                    help="BatteryState rate of the simulator (default 10; the paper's 100 takes longer)")
     p.add_argument("--processes", action="store_true", help="one OS process per node")
     p.add_argument("--config", metavar="FILE", help="YAML configuration (as for simulate)")

@@ -20,6 +20,7 @@ import pathlib
 import sys
 import tempfile
 
+from .. import argtypes
 from ..core.fitting import fit_ecm
 from ..core.params import ParameterError
 from ..logs import read_log
@@ -31,11 +32,12 @@ def register(sub) -> None:
     p = sub.add_parser("fit", help="fit the battery model to a pulse/HPPC test and write a parameter YAML",
                        description=__doc__, formatter_class=__import__("argparse").RawDescriptionHelpFormatter)
     add_input_args(p)
-    p.add_argument("--cells", type=int, default=None, metavar="N",
+    p.add_argument("--cells", type=argtypes.field("battery.cells"), default=None, metavar="N",
                    help="cells in series in the measured voltage (default: from the log, else 1)")
-    p.add_argument("--pack-cells", type=int, default=None, metavar="M", help="cells of the written pack (default N)")
-    p.add_argument("--order", type=int, default=6, help="OCV polynomial order (default 6, as the defaults)")
-    p.add_argument("--capacity-ah", type=float, metavar="X",
+    p.add_argument("--pack-cells", type=argtypes.field("battery.cells"), default=None, metavar="M",
+                   help="cells of the written pack (default N)")
+    p.add_argument("--order", type=argtypes.number("--order", 1, 10, integer=True), default=6, help="OCV polynomial order (default 6, as the defaults)")
+    p.add_argument("--capacity-ah", type=argtypes.field("battery.capacity_ah"), metavar="X",
                    help="capacity [Ah] if the test does not go from full to empty (default: charge drawn)")
     p.add_argument("--out", metavar="FILE", help="write the parameter YAML (config format) here")
     p.add_argument("--ros-params", metavar="FILE", help="write the same as a ROS 2 parameters file for the nodes")
@@ -79,7 +81,11 @@ def run(a) -> int:
     res = fit_ecm(log.t_s, log.voltage_v / cells, log.current_a, order=a.order, capacity_ah=a.capacity_ah)
     for w in res.warnings:
         print(f"warning: {w}", file=sys.stderr)
-    bp = res.battery_params(pack)
+    try:
+        bp = res.battery_params(pack)
+    except ParameterError as e:  # the fitted model is not one the package can use
+        hint = "; try a lower --order" if "ocv_lambdas" in str(e) else ""
+        raise ParameterError(f"the fitted model is not usable: {e}{hint}") from None
     summary = {"source": str(a.input), "samples": res.samples, "cells_measured": cells, "pack_cells": pack,
                "per_cell": {"capacity_ah": res.capacity_ah, "r_int_ohm": res.r_int_ohm, "r_d_ohm": res.r_d_ohm,
                             "c_d_f": res.c_d_f, "tau_s": res.tau_s, "ocv_lambdas": list(res.lambdas),

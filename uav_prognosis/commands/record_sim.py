@@ -32,9 +32,9 @@ def register(sub) -> None:
     add_common_sim_args(p)
     p.add_argument("output", metavar="OUTPUT_BAG", help="bag directory to create (must not exist)")
     p.add_argument("--storage", choices=STORAGES, default="mcap", help="rosbag2 storage (default mcap, as Jazzy's ros2 bag)")
-    p.add_argument("--start-stamp-s", type=float, default=DEFAULT_START_STAMP_S, metavar="T",
+    p.add_argument("--start-stamp-s", type=argtypes.node_param("sim_propulsion", "start_stamp_s"), default=DEFAULT_START_STAMP_S, metavar="T",
                    help=f"stamp of the first sample [s] (default {DEFAULT_START_STAMP_S:.0f})")
-    p.add_argument("--duration-s", type=float, metavar="T", help="keep only the first T seconds of the mission")
+    p.add_argument("--duration-s", type=argtypes.number("--duration-s", 0, None, lo_open=True, unit="s"), metavar="T", help="keep only the first T seconds of the mission")
     p.set_defaults(func=run)
 
 
@@ -52,8 +52,6 @@ def mission_logs(cfg, m, start_stamp_s: float, duration_s: float | None = None):
 
 
 def run(a) -> int:
-    if not np.isfinite(a.start_stamp_s) or a.start_stamp_s < 0:
-        raise ValueError(f"--start-stamp-s = {a.start_stamp_s}: must be a finite time >= 0")
     cfg = load_config(a.config)
     truth = truth_from_args(a)
     spec = spec_from_args(a, truth)

@@ -29,6 +29,7 @@ import sys
 
 import numpy as np
 
+from .. import argtypes
 from ..cli import UserError
 from ..core import chemistry
 from ..core.battery import OCV
@@ -62,7 +63,8 @@ def add_read_args(p) -> None:
     """The options that say how to read a log (replay, batch, convert, fit)."""
     p.add_argument("--format", choices=FORMATS, help="input format (default: detected)")
     p.add_argument("--topic", help="rosbag2: the BatteryState topic (default: the only one)")
-    p.add_argument("--instance", type=int, metavar="N", help="ulog/dataflash: battery instance (default: first)")
+    p.add_argument("--instance", type=argtypes.number("--instance", 0, 255, integer=True), metavar="N",
+                   help="ulog/dataflash: battery instance (default: first)")
     p.add_argument("--battery", metavar="ID",
                    help="the pack of a log with several (rosbag2: MAVROS location id<N> -> N, ArduPilot frame_id, "
                         "PX4 id; ulog/dataflash: the instance); default the first; the summary lists the packs")
@@ -75,8 +77,8 @@ def add_read_args(p) -> None:
 
 def add_pack_args(p) -> None:
     p.add_argument("--config", metavar="FILE", help="YAML configuration (sections battery, estimator, prognosis, ...)")
-    p.add_argument("--capacity-ah", type=float, metavar="X", help="pack capacity C_0 [Ah] (default: from the log)")
-    p.add_argument("--cells", type=int, metavar="N", help="cells in series (default: from the log)")
+    p.add_argument("--capacity-ah", type=argtypes.field("battery.capacity_ah"), metavar="X", help="pack capacity C_0 [Ah] (default: from the log)")
+    p.add_argument("--cells", type=argtypes.field("battery.cells"), metavar="N", help="cells in series (default: from the log)")
     p.add_argument("--chemistry", choices=chemistry.CHEMISTRIES,
                    help="OCV preset: lipo (4.20 V full), lihv (4.35 V full), liion (default: lipo)")
 
@@ -86,11 +88,11 @@ def register(sub) -> None:
                        description=__doc__, formatter_class=__import__("argparse").RawDescriptionHelpFormatter)
     add_input_args(p)
     add_pack_args(p)
-    p.add_argument("--initial-soc", type=float, metavar="X",
+    p.add_argument("--initial-soc", type=argtypes.field("estimator.initial_soc"), metavar="X",
                    help="SoC at the first sample (default: first resting voltage through the OCV)")
     g = p.add_mutually_exclusive_group()
-    g.add_argument("--svt-v-per-cell", type=float, metavar="V", help="safety voltage threshold per cell (OCV)")
-    g.add_argument("--threshold-soc", type=float, metavar="X", help="predict the time to this SoC instead of the SVT")
+    g.add_argument("--svt-v-per-cell", type=argtypes.field("prognosis.svt_v_per_cell"), metavar="V", help="safety voltage threshold per cell (OCV)")
+    g.add_argument("--threshold-soc", type=argtypes.number("--threshold-soc", 0, 1, lo_open=True, hi_open=True), metavar="X", help="predict the time to this SoC instead of the SVT")
     p.add_argument("--health-in", metavar="FILE",
                    help="health state file of the pack's last flight (JSON: capacity, resistance, SoC at its "
                         "end): start from it (implies estimator ekf_health)")

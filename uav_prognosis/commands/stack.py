@@ -12,6 +12,7 @@ from __future__ import annotations
 
 import sys
 
+from .. import argtypes
 from ..cli import UserError
 from ..core.params import load_config
 from ..report import dumps, write_report
@@ -29,16 +30,16 @@ def register(sub) -> None:
 
 
 def add_stack_args(p, default_rtf: float) -> None:
-    p.add_argument("--real-time-factor", type=float, default=default_rtf, metavar="X",
+    p.add_argument("--real-time-factor", type=argtypes.node_param("sim_propulsion", "real_time_factor"), default=default_rtf, metavar="X",
                    help=f"simulated seconds per wall second; 0 = as fast as the graph keeps up (default {default_rtf:g})")
-    p.add_argument("--namespace", default="", metavar="NS", help="ROS namespace of the vehicle (default none)")
+    p.add_argument("--namespace", type=argtypes.ros_namespace, default="", metavar="NS", help="ROS namespace of the vehicle (default none)")
     p.add_argument("--processes", action="store_true", help="one OS process per node (default: all in this one)")
     p.add_argument("--executor", choices=("events", "single"), default="events",
                    help="rclpy executor: events (EventsExecutor, default: ~4x less CPU per message) or single "
                         "(SingleThreadedExecutor); with --processes also the nodes' ($UAV_PROGNOSIS_EXECUTOR)")
-    p.add_argument("--domain-id", type=int, default=None, metavar="N",
+    p.add_argument("--domain-id", type=argtypes.number("--domain-id", 0, 232, integer=True), default=None, metavar="N",
                    help="ROS_DOMAIN_ID (default: $ROS_DOMAIN_ID, else one derived from the process id in 34-37)")
-    p.add_argument("--timeout", type=float, default=3600.0, metavar="S", help="give up after S wall seconds")
+    p.add_argument("--timeout", type=argtypes.number("--timeout", 0, 1e7, lo_open=True, unit="s"), default=3600.0, metavar="S", help="give up after S wall seconds")
     p.add_argument("--out", metavar="DIR", help="write summary.json, timeseries.csv and figures here")
     p.add_argument("--json", action="store_true", help="print the summary as JSON to stdout")
     p.add_argument("--no-figures", action="store_true", help="skip the PNG figures")
@@ -70,10 +71,6 @@ def run(a) -> int:
 
 def run_with_config(a, cfg) -> int:
     truth = truth_from_args(a)
-    if a.real_time_factor < 0 or a.real_time_factor > 1000:
-        raise UserError(f"--real-time-factor {a.real_time_factor}: allowed [0, 1000] (0 = as fast as possible)")
-    if a.domain_id is not None and not 0 <= a.domain_id <= 232:
-        raise UserError(f"--domain-id {a.domain_id}: allowed [0, 232]")
     try:
         from ..nodes import graph
     except ImportError as e:

@@ -17,26 +17,12 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from .battery import LiPoBattery
-from .params import Config
+from .params import Config, TruthParams
 from .prognosis import eod_soc, svt_soc
 from .propulsion import Hexarotor
 
 
-@dataclass
-class Truth:
-    """What only the simulator knows."""
-    soh: float = 1.0
-    resistance_scale: float = 1.0
-    initial_soc: float = 1.0
-
-    def __post_init__(self):
-        from .params import ParameterError
-        if not (0.0 < self.soh <= 1.0) or not math.isfinite(self.soh):
-            raise ParameterError(f"true_soh = {self.soh!r} is out of range: allowed (0, 1]")
-        if not (0.0 < self.resistance_scale <= 10.0):
-            raise ParameterError(f"true_resistance_scale = {self.resistance_scale!r} is out of range: allowed (0, 10]")
-        if not (0.0 < self.initial_soc <= 1.0):
-            raise ParameterError(f"true_initial_soc = {self.initial_soc!r} is out of range: allowed (0, 1]")
+Truth = TruthParams  # what only the simulator knows (validated like every parameter section)
 
 
 @dataclass

@@ -25,8 +25,11 @@ import pathlib
 from dataclasses import dataclass, field
 from typing import Any, Mapping
 
+import numpy as np
+
 from .estimator_base import estimator_kinds
 
+_OCV_GRID = np.linspace(0.0, 1.0, 4001)  # the grid core/battery.py's OCV inverts on
 _OCV_DEFAULT = json.loads((pathlib.Path(__file__).with_name("ocv_default.json")).read_text())
 
 
@@ -35,9 +38,9 @@ class ParameterError(ValueError):
 
 
 def _p(default, unit: str, lo=None, hi=None, *, lo_open=False, hi_open=False, doc: str = "",
-       choices=None, factory=None):
+       choices=None, factory=None, min_len=None):
     md = {"unit": unit, "lo": lo, "hi": hi, "lo_open": lo_open, "hi_open": hi_open,
-          "doc": doc, "choices": choices}
+          "doc": doc, "choices": choices, "min_len": min_len}
     if factory is not None:
         return field(default_factory=factory, metadata=md)
     return field(default=default, metadata=md)
@@ -52,26 +55,90 @@ def describe_range(md: Mapping[str, Any]) -> str:
     return f"{left}{'-inf' if lo is None else lo}, {'inf' if hi is None else hi}{right}"
 
 
-def _check_number(name: str, value, md) -> float:
+#: value kinds (the ROS parameter types): every field and node parameter has one
+KINDS = ("double", "integer", "bool", "string", "double_array", "integer_array")
+
+
+def field_kind(f: dataclasses.Field) -> str:
+    """The kind of a dataclass field, from its annotation."""
+    return {"int": "integer", "bool": "bool", "str": "string", "tuple": "double_array"}.get(str(f.type), "double")
+
+
+def _number(value):
     if isinstance(value, str):
         # PyYAML reads exponents without a dot ("1e-9") as strings
         try:
-            value = float(value)
+            return float(value)
         except ValueError:
-            pass
+            return value
+    return value
+
+
+def _in_range(v: float, md: Mapping[str, Any]) -> bool:
+    lo, hi = md.get("lo"), md.get("hi")
+    if not math.isfinite(v):
+        return False
+    if lo is not None and (v < lo or (md.get("lo_open") and v == lo)):
+        return False
+    if hi is not None and (v > hi or (md.get("hi_open") and v == hi)):
+        return False
+    return True
+
+
+def _unit(md) -> str:
+    return f" {md['unit']}" if md.get("unit") and md["unit"] not in ("1", "") else ""
+
+
+def validate_value(name: str, value, md: Mapping[str, Any], kind: str):
+    """The one range validator: ``value`` of parameter ``name`` against its metadata
+    (``lo``/``hi``/``lo_open``/``hi_open``/``choices``/``min_len``) and kind (:data:`KINDS`).
+
+    Every entry point (config files, CLI flags, node start-up and SetParameters) goes through
+    it, so the same value gets the same answer and message everywhere.  Returns the value
+    normalised (int, float, bool, str or tuple of floats/ints); raises ParameterError.
+    """
+    if md.get("choices"):
+        if isinstance(value, bool) or value not in md["choices"]:
+            raise ParameterError(f"{name} = {value!r} is not allowed: {describe_range(md)}")
+        return value
+    if kind == "bool":
+        if not isinstance(value, bool):
+            raise ParameterError(f"{name}: expected true or false, got {value!r}")
+        return value
+    if kind == "string":
+        if not isinstance(value, str):
+            raise ParameterError(f"{name}: expected a string, got {value!r}")
+        return value
+    if kind in ("double_array", "integer_array"):
+        elem = "integer" if kind == "integer_array" else "double"
+        n = md.get("min_len") or 0
+        rng = (f" each in {describe_range(md)}{_unit(md)}" if md.get("lo") is not None or md.get("hi") is not None
+               else "")
+        what = f"a list of {'at least ' + str(n) + ' ' if n > 1 else ''}{'integers' if elem == 'integer' else 'numbers'}"
+        if isinstance(value, (str, bytes)) or not hasattr(value, "__len__") or len(value) < max(n, 1 if n else 0):
+            raise ParameterError(f"{name}: expected {what}{rng}, got {value!r}")
+        out = []
+        for x in value:
+            x = _number(x)
+            ok = not isinstance(x, bool) and isinstance(x, (int, float)) and (
+                elem == "double" or float(x).is_integer()) and _in_range(float(x), md)
+            if not ok:
+                raise ParameterError(f"{name}: expected {what}{rng}, got {value!r}")
+            out.append(int(x) if elem == "integer" else float(x))
+        return tuple(out)
+    value = _number(value)
+    if kind == "integer":
+        if isinstance(value, bool) or not (isinstance(value, int) or (
+                isinstance(value, float) and value.is_integer())):
+            raise ParameterError(f"{name}: expected an integer in {describe_range(md)}, got {value!r}")
+        if not _in_range(float(value), md):
+            raise ParameterError(f"{name} = {value!r}{_unit(md)} is out of range: allowed {describe_range(md)}")
+        return int(value)
     if isinstance(value, bool) or not isinstance(value, (int, float)):
         raise ParameterError(f"{name}: expected a number in {describe_range(md)}, got {value!r}")
-    v = float(value)
-    lo, hi = md.get("lo"), md.get("hi")
-    bad = not math.isfinite(v)
-    if lo is not None and (v < lo or (md.get("lo_open") and v == lo)):
-        bad = True
-    if hi is not None and (v > hi or (md.get("hi_open") and v == hi)):
-        bad = True
-    if bad:
-        unit = f" {md['unit']}" if md.get("unit") and md["unit"] != "1" else ""
-        raise ParameterError(f"{name} = {value!r}{unit} is out of range: allowed {describe_range(md)}")
-    return v
+    if not _in_range(float(value), md):
+        raise ParameterError(f"{name} = {value!r}{_unit(md)} is out of range: allowed {describe_range(md)}")
+    return float(value)
 
 
 class _Validated:
@@ -81,24 +148,8 @@ class _Validated:
 
     def __post_init__(self):
         for f in dataclasses.fields(self):
-            md = f.metadata
             name = f"{self._section}.{f.name}" if self._section else f.name
-            value = getattr(self, f.name)
-            if md.get("choices"):
-                if value not in md["choices"]:
-                    raise ParameterError(f"{name} = {value!r} is not allowed: {describe_range(md)}")
-            elif isinstance(f.default, int) and not isinstance(f.default, bool) and f.type in ("int", int):
-                if isinstance(value, bool) or not isinstance(value, int) and not (
-                        isinstance(value, float) and value.is_integer()):
-                    raise ParameterError(f"{name}: expected an integer in {describe_range(md)}, got {value!r}")
-                _check_number(name, value, md)
-                object.__setattr__(self, f.name, int(value))
-            elif isinstance(f.default, bool):
-                if not isinstance(value, bool):
-                    raise ParameterError(f"{name}: expected true or false, got {value!r}")
-            elif isinstance(f.default, (int, float)) and (md.get("lo") is not None or md.get("hi") is not None
-                                                          or md.get("unit")):
-                object.__setattr__(self, f.name, _check_number(name, value, md))
+            object.__setattr__(self, f.name, validate_value(name, getattr(self, f.name), f.metadata, field_kind(f)))
         self._check()
 
     def _check(self):  # cross-field checks in subclasses
@@ -139,7 +190,7 @@ class BatteryParams(_Validated):
     r_int_ohm: float = _p(0.032, "ohm", 0, 10, doc="pack ohmic resistance R_int (4 x 8 mOhm)")
     r_d_ohm: float = _p(0.020, "ohm", 0, 10, lo_open=True, doc="pack RC-pair resistance R_d (4 x 5 mOhm)")
     c_d_f: float = _p(1500.0, "F", 0, 1e7, lo_open=True, doc="pack RC-pair capacitance C_d (tau = R_d C_d = 30 s)")
-    ocv_lambdas: tuple = _p(None, "V", doc="per-cell OCV polynomial lambda_0..lambda_n (eq. 3)",
+    ocv_lambdas: tuple = _p(None, "V", doc="per-cell OCV polynomial lambda_0..lambda_n (eq. 3)", min_len=2,
                             factory=lambda: tuple(_OCV_DEFAULT["lambdas"]))
     ocv_lambda_ln: float = _p(_OCV_DEFAULT["lambda_ln"], "V", -1e3, 1e3,
                               doc="per-cell coefficient of SoC*ln(SoC) (eq. 3 has 1.0)")
@@ -157,13 +208,17 @@ class BatteryParams(_Validated):
     r_ref_temp_c: float = _p(25.0, "degC", -40, 80, doc="temperature at which r_int_ohm and r_d_ohm hold")
 
     def _check(self):
-        lam = self.ocv_lambdas
-        if not isinstance(lam, (list, tuple)) or len(lam) < 2 or not all(
-                isinstance(x, (int, float)) and not isinstance(x, bool) and math.isfinite(x) for x in lam):
-            raise ParameterError(f"battery.ocv_lambdas: expected a list of at least 2 finite numbers, got {lam!r}")
-        object.__setattr__(self, "ocv_lambdas", tuple(float(x) for x in lam))
         if self.v_eod_per_cell >= self.v_full_per_cell:
-            raise ParameterError("battery.v_eod_per_cell must be below battery.v_full_per_cell")
+            raise ParameterError(f"battery.v_eod_per_cell = {self.v_eod_per_cell!r} V must be below "
+                                 f"battery.v_full_per_cell = {self.v_full_per_cell!r} V")
+        # the OCV must rise with the SoC to be inverted (voltage -> SoC: SVT, EoD, initial SoC)
+        s = _OCV_GRID
+        v = np.polyval(self.ocv_lambdas[::-1], s) + self.ocv_lambda_ln * s * np.log(np.maximum(s, 1e-4))
+        bad = np.flatnonzero(~(np.diff(v) > 0.0))
+        if len(bad):
+            raise ParameterError(
+                f"battery.ocv_lambdas: the OCV is not strictly increasing in SoC (flat or falling from SoC "
+                f"{s[bad[0]]:.3f} to {s[bad[-1] + 1]:.3f}); it must rise monotonically on [0, 1]")
 
     @property
     def capacity_total_ah(self) -> float:
@@ -210,7 +265,7 @@ class MissionParams(_Validated):
     altitude_m: float = _p(20.0, "m", 0, 1000, lo_open=True, doc="cruise altitude")
     climb_rate_mps: float = _p(2.0, "m/s", 0, 20, lo_open=True, doc="take-off climb rate")
     radius_m: float = _p(500.0, "m", 1, 10000, doc="circle radius (pi r^2 = 785,400 m^2)")
-    speed_profile_mps: tuple = _p(None, "m/s", doc="cyclic cruise speeds, one per segment",
+    speed_profile_mps: tuple = _p(None, "m/s", 0, 60, doc="cyclic cruise speeds, one per segment", min_len=1,
                                   factory=lambda: (8.0, 11.0, 6.0, 10.0, 12.0, 7.0))
     segment_s: float = _p(60.0, "s", 1, 3600, doc="duration of each speed segment")
     accel_mps2: float = _p(0.8, "m/s^2", 0, 10, lo_open=True, doc="tangential acceleration between speeds")
@@ -220,11 +275,11 @@ class MissionParams(_Validated):
     max_time_s: float = _p(7200.0, "s", 10, 86400, doc="hard limit on the flight duration")
 
     def _check(self):
-        sp = self.speed_profile_mps
-        if not isinstance(sp, (list, tuple)) or not sp or not all(
-                isinstance(x, (int, float)) and 0 <= x <= 60 for x in sp):
-            raise ParameterError(f"mission.speed_profile_mps: expected speeds in [0, 60] m/s, got {sp!r}")
-        object.__setattr__(self, "speed_profile_mps", tuple(float(x) for x in sp))
+        if 1.0 / self.sample_rate_hz > self.segment_s:
+            raise ParameterError(
+                f"mission.sample_rate_hz = {self.sample_rate_hz!r} Hz is too low: a sample every "
+                f"{1.0 / self.sample_rate_hz:g} s is longer than a speed segment (mission.segment_s = "
+                f"{self.segment_s:g} s); allowed >= {1.0 / self.segment_s:.6g} Hz")
 
 
 @dataclass(frozen=True)
@@ -340,6 +395,19 @@ class PrognosisParams(_Validated):
                         doc="WLS weights R^-1: uniform, or 1/Var(SoC) from the EKF")
 
 
+@dataclass(frozen=True)
+class TruthParams(_Validated):
+    """What only the simulator knows (the estimator is not told): the simulated pack's truth."""
+    _section = "truth"
+    soh: float = _p(1.0, "1", 0, 1, lo_open=True,
+                    doc="true state of health of the simulated pack (the estimator does not know it)")
+    resistance_scale: float = _p(1.0, "1", 0, 10, lo_open=True,
+                                 doc="true factor on the pack resistances (the estimator does not know it)")
+    initial_soc: float = _p(1.0, "1", 0, 1, lo_open=True,
+                            doc="SoC the simulated pack starts at (the estimator still believes "
+                                "estimator.initial_soc)")
+
+
 SECTIONS = {
     "battery": BatteryParams,
     "vehicle": VehicleParams,
@@ -359,11 +427,24 @@ class Config:
     estimator: EstimatorParams = field(default_factory=EstimatorParams)
     prognosis: PrognosisParams = field(default_factory=PrognosisParams)
 
+    def __post_init__(self):
+        check_config(self)
+
     def to_dict(self) -> dict:
         return {k: getattr(self, k).to_dict() for k in SECTIONS}
 
     def with_overrides(self, overrides: Mapping[str, Mapping[str, Any]]) -> "Config":
         return config_from_dict(overrides, base=self)
+
+
+def check_config(cfg: "Config") -> None:
+    """Checks across sections (each section checks its own fields when it is built)."""
+    b, p = cfg.battery, cfg.prognosis
+    if not (b.v_eod_per_cell < p.svt_v_per_cell < b.v_full_per_cell):
+        raise ParameterError(
+            f"prognosis.svt_v_per_cell = {p.svt_v_per_cell!r} V is out of range: allowed "
+            f"({b.v_eod_per_cell:g}, {b.v_full_per_cell:g}), between battery.v_eod_per_cell and "
+            f"battery.v_full_per_cell")
 
 
 def _section_from_dict(name: str, cls, values: Mapping[str, Any], base=None):

@@ -77,6 +77,8 @@ class WlsPolynomial:
     since the last prediction.
     """
 
+    T_SCALE = T_SCALE  # time is divided by this inside the sums (module docstring)
+
     def __init__(self, order: int, weighted: bool = True):
         if order < 1:
             raise ValueError(f"polynomial order must be >= 1, got {order}")

@@ -40,8 +40,8 @@ WLS_LOAD_CORR_S = 240.0
 def wls_sigma_parts(prognoser, alpha: np.ndarray, fe_s: float, t_a: float, soc_var: float = 0.0,
                     load=None, corr_s: float = WLS_CORR_S, ocv=None, soc_now: float | None = None) -> dict | None:
     """Standard deviations [s] of the FE from the state, the fit and the load (None if flat)."""
-    from .prognosis import T_SCALE
     poly = prognoser.poly
+    T_SCALE = poly.T_SCALE  # the polynomial's time scale (read off it: no import of core.prognosis)
     m = poly.order
     tau = fe_s / T_SCALE
     # slope of the polynomial at the crossing [SoC per s]

@@ -32,9 +32,14 @@ import sys
 import time
 
 import rclpy
+from rclpy.exceptions import NameValidationException
 from rclpy.executors import ExternalShutdownException, SingleThreadedExecutor
 from rclpy.node import Node
 from rclpy.qos import QoSProfile, ReliabilityPolicy
+
+from .. import argtypes
+from ..core.params import ParameterError
+from .base import RCLError, check_params_files, rcl_message
 
 CLOCK_TOPIC = "/clock"
 
@@ -181,15 +186,16 @@ class BagPlayerNode(Node):
 
 
 def build_parser() -> argparse.ArgumentParser:
-    ap = argparse.ArgumentParser(prog="bag_player", description=__doc__.splitlines()[0],
+    ap = argtypes.ArgumentParser(prog="bag_player", description=__doc__.splitlines()[0],
                                  epilog="ROS arguments go after --ros-args (e.g. -r __ns:=/uav1).")
     ap.add_argument("bag", help="rosbag2 directory (sqlite3 or mcap)")
-    ap.add_argument("--rate", type=float, default=1.0, help="playback speed factor (default 1)")
-    ap.add_argument("--topics", nargs="+", metavar="T", help="play only these topics (default: all)")
+    ap.add_argument("--rate", type=argtypes.number("--rate", 0, 1e4, lo_open=True), default=1.0, help="playback speed factor (default 1)")
+    ap.add_argument("--topics", nargs="+", metavar="T", type=argtypes.ros_topic, help="play only these topics (default: all)")
     ap.add_argument("--no-clock", action="store_true", help="do not publish /clock")
-    ap.add_argument("--clock-hz", type=float, default=50.0, help="/clock rate between messages (default 50, wall)")
-    ap.add_argument("--queue-depth", type=int, default=1000, help="publisher queue depth (default 1000)")
-    ap.add_argument("--wait-for-subscribers", type=float, default=0.0, metavar="S",
+    ap.add_argument("--clock-hz", type=argtypes.number("--clock-hz", 0, 1000, lo_open=True, unit="Hz"), default=50.0, help="/clock rate between messages (default 50, wall)")
+    ap.add_argument("--queue-depth", type=argtypes.number("--queue-depth", 1, 100000, integer=True), default=1000, help="publisher queue depth (default 1000)")
+    ap.add_argument("--wait-for-subscribers", type=argtypes.number("--wait-for-subscribers", 0, 86400, unit="s"),
+                    default=0.0, metavar="S",
                     help="wait up to S s until every topic has a subscriber (default: do not wait)")
     return ap
 
@@ -199,7 +205,12 @@ def main(argv=None) -> int:
     ros_args = argv[argv.index("--ros-args"):] if "--ros-args" in argv else []
     user = argv[1:argv.index("--ros-args")] if "--ros-args" in argv else argv[1:]
     a = build_parser().parse_args(user)
-    rclpy.init(args=[argv[0], *ros_args])
+    try:
+        check_params_files(argv)
+        rclpy.init(args=[argv[0], *ros_args])
+    except (ParameterError, RCLError) as e:  # a bad --ros-args
+        print(f"error: bag_player: {rcl_message(e)}", file=sys.stderr)
+        return 2
     node = None
     try:
         node = BagPlayerNode(a.bag, a.rate, a.topics, not a.no_clock, a.clock_hz, a.queue_depth,
@@ -210,7 +221,7 @@ def main(argv=None) -> int:
             ex.spin_once(timeout_sec=0.05)
     except (KeyboardInterrupt, ExternalShutdownException):
         pass
-    except BagError as e:
+    except (BagError, NameValidationException) as e:
         print(f"error: {e}", file=sys.stderr)
         return 2
     finally:

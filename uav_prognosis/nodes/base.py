@@ -9,14 +9,18 @@ from typing import Any, Callable
 
 import rclpy
 from rcl_interfaces.msg import SetParametersResult
-from rclpy.exceptions import ParameterException
+from rclpy.exceptions import NameValidationException, ParameterException
+from rclpy.impl.implementation_singleton import rclpy_implementation as _rclpy
 from rclpy.executors import ExternalShutdownException, SingleThreadedExecutor
 from rclpy.node import Node
+from rclpy.parameter import Parameter
 from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy
 
 from ..core.params import ParameterError
 from .params import ParamSpec
-from .specs import NodeInfo
+from .specs import NodeInfo, all_parameter_names
+
+RCLError = _rclpy.RCLError
 
 
 def best_effort_qos(depth: int) -> QoSProfile:
@@ -128,11 +132,24 @@ class RateMonitor:
         return (len(q) - 1) / span if span > 0 else None
 
 
+#: parameters rclpy itself may be given (not the node's own): never "unknown"
+ROS_OWN_PARAMETERS = ("use_sim_time", "start_type_description_service")
+
+
 class AdapterNode(Node):
     """A Node whose parameters come from :mod:`specs`; a change is applied or refused with a reason.
 
-    Subclasses implement ``_configure(values, changed)``: build what the values define,
-    raising ParameterError/ValueError to refuse (nothing is changed then).
+    Every value -- from ``--params-file``/``-p`` at start-up or a SetParameters call at run time
+    -- is checked by the core's validator (``ParamSpec.check``: the same metadata, ranges and
+    messages as ``--config`` and the CLI flags) before rclpy's descriptor checks see it, then
+    the subclass's ``_configure(values, changed)`` builds what the values define (raising
+    ParameterError/ValueError refuses the change, with the cross-field checks of the core
+    Config).  A name no node of the package has is an error at start-up (a typo); a name of
+    another of the package's nodes (a shared ``/**`` file) is ignored with a warning.
+
+    The base constructor only declares and checks: a subclass calls :meth:`start_parameters`
+    in its own ``__init__`` once its attributes exist (never from here, so ``_configure``
+    never runs on a half-built object).
     """
 
     INFO: NodeInfo
@@ -140,12 +157,51 @@ class AdapterNode(Node):
     def __init__(self, **kwargs):
         super().__init__(self.INFO.name, **kwargs)
         self.specs: dict[str, ParamSpec] = {s.name: s for s in self.INFO.specs()}
+        self._check_overrides()
         for s in self.specs.values():
             self.declare_parameter(s.name, s.default, s.descriptor())
         self.warn = ThrottledWarnings(self.get_logger().warning)
+        self._refused: dict[str, str] = {}
+        self.add_pre_set_parameters_callback(self._pre_set_parameters)
+
+    def _check_overrides(self) -> None:
+        """Start-up values: refuse unknown names and bad values with the core's messages."""
+        others = all_parameter_names()
+        for name, p in list(self._parameter_overrides.items()):
+            spec = self.specs.get(name)
+            if spec is None:
+                if name in ROS_OWN_PARAMETERS or name.startswith("qos_overrides."):
+                    continue
+                if name in others:
+                    self.get_logger().warning(f"parameter {name} is not one of {self.INFO.name}'s: ignored")
+                    continue
+                raise ParameterError(f"{name}: unknown parameter of {self.INFO.name} "
+                                     f"(see {self.INFO.name} --help or config/{self.INFO.name}.yaml)")
+            value = spec.check(_plain(p.value))
+            self._parameter_overrides[name] = Parameter(name, value=_ros_value(value, spec.kind))
+
+    def _pre_set_parameters(self, params: list) -> list:
+        """Run time: check each value with the core's validator before rclpy's descriptor checks
+        (whose messages differ). A refused value is replaced by the current one and the refusal
+        remembered, so the change fails in :meth:`_on_set_parameters` with the core's message
+        and nothing is applied (rclpy calls this once per set request)."""
+        self._refused = {}
+        out = []
+        for p in params:
+            spec = self.specs.get(p.name)
+            if spec is None:
+                out.append(p)
+                continue
+            try:
+                out.append(Parameter(p.name, value=_ros_value(spec.check(_plain(p.value)), spec.kind)))
+            except ParameterError as e:
+                self._refused[p.name] = str(e)
+                out.append(self.get_parameter(p.name))
+        return out
+
+    def start_parameters(self) -> None:
+        """Apply the start-up values (``_configure`` with every name) and accept changes from now on."""
         values = self.param_values()
-        for s in self.specs.values():
-            s.check(values[s.name])
         self._configure(values, set(values))
         self.add_on_set_parameters_callback(self._on_set_parameters)
 
@@ -159,6 +215,11 @@ class AdapterNode(Node):
         return out
 
     def _on_set_parameters(self, params) -> SetParametersResult:
+        refused, self._refused = self._refused, {}
+        if refused:
+            reason = "; ".join(refused.values())
+            self.get_logger().warning(f"parameter change refused: {reason}")
+            return SetParametersResult(successful=False, reason=reason)
         changed = {p.name: p.value for p in params if p.name in self.specs}
         if not changed:
             return SetParametersResult(successful=True)
@@ -166,8 +227,6 @@ class AdapterNode(Node):
         for k, v in changed.items():
             values[k] = list(v) if type(v).__name__ == "array" or isinstance(v, tuple) else v
         try:
-            for k in changed:
-                self.specs[k].check(values[k])
             self._configure(values, set(changed))
         except (ParameterError, ValueError) as e:
             self.get_logger().warning(f"parameter change refused: {e}")
@@ -183,6 +242,56 @@ class AdapterNode(Node):
         return self.get_clock().now().nanoseconds
 
 
+def _plain(v):
+    """A parameter value as plain Python (rclpy gives arrays as array.array)."""
+    return list(v) if type(v).__name__ == "array" or isinstance(v, tuple) else v
+
+
+def _ros_value(v, kind: str):
+    """The validated value in the parameter's ROS type (an integer given for a double is a double,
+    as in a YAML --config)."""
+    if kind == "double":
+        return float(v)
+    if kind == "double_array":
+        return [float(x) for x in v]
+    if kind == "integer_array":
+        return [int(x) for x in v]
+    return v
+
+
+def check_params_files(argv: list[str]) -> None:
+    """Every ``--params-file FILE`` after ``--ros-args`` must be a readable YAML mapping (rcl's own
+    messages for these are a traceback); the names and values in it are checked by the node."""
+    args = argv[argv.index("--ros-args") + 1:] if "--ros-args" in argv else []
+    for k, a in enumerate(args):
+        if a != "--params-file":
+            continue
+        if k + 1 >= len(args):
+            raise ParameterError("--params-file: expected a file name")
+        f = args[k + 1]
+        try:
+            with open(f, encoding="utf-8") as fh:
+                text = fh.read()
+        except (OSError, UnicodeDecodeError) as e:
+            raise ParameterError(f"--params-file {f}: {getattr(e, 'strerror', None) or e}") from None
+        import yaml
+        try:
+            data = yaml.safe_load(text)
+        except yaml.YAMLError as e:
+            raise ParameterError(f"--params-file {f}: not valid YAML: {str(e).splitlines()[0]}") from None
+        if not isinstance(data, dict) or not all(
+                isinstance(v, dict) and isinstance(v.get("ros__parameters"), dict) for v in data.values()):
+            raise ParameterError(f"--params-file {f}: expected a mapping NODE_NAME (or /**): "
+                                 "{ros__parameters: {NAME: VALUE, ...}}")
+
+
+def rcl_message(e: Exception) -> str:
+    """One line of an rcl error (they carry the C source locations after a comma)."""
+    msg = str(e).strip().splitlines()[0] if str(e).strip() else type(e).__name__
+    msg = msg.removeprefix("failed to initialize rcl: ")
+    return msg.split(", at /")[0]
+
+
 def _wants_help(argv: list[str]) -> bool:
     user = argv[1:argv.index("--ros-args")] if "--ros-args" in argv else argv[1:]
     return "-h" in user or "--help" in user
@@ -194,7 +303,12 @@ def run_node(cls, argv: list[str] | None = None) -> int:
     if _wants_help(argv):
         print(cls.INFO.help_text())
         return 0
-    rclpy.init(args=argv)
+    try:
+        check_params_files(argv)
+        rclpy.init(args=argv)
+    except (ParameterError, RCLError) as e:  # an unreadable --params-file, a bad --ros-args
+        print(f"error: {cls.INFO.name}: {rcl_message(e)}", file=sys.stderr)
+        return 2
     node = None
     try:
         node = cls()
@@ -214,7 +328,8 @@ def run_node(cls, argv: list[str] | None = None) -> int:
         # fail inside rclpy's C++ layer ("Unable to convert call argument"): a clean stop too
         if rclpy.ok():
             raise
-    except (ParameterError, ValueError, ParameterException) as e:  # a bad value given at start-up
+    except (ParameterError, ValueError, ParameterException, NameValidationException) as e:
+        # a bad value given at start-up, or a bad name (namespace, remapping)
         print(f"error: {cls.INFO.name}: {e}", file=sys.stderr)
         return 2
     finally:

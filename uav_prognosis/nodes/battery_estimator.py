@@ -295,10 +295,11 @@ class BatteryEstimatorNode(AdapterNode):
     INFO = NODES["battery_estimator"]
 
     def __init__(self, **kwargs):
+        super().__init__(**kwargs)
         self.logic: EstimatorLogic | None = None
         self.logics: dict[str, EstimatorLogic] = {}  # pack.mode per_pack: one estimator per pack id
         self._values: dict[str, Any] = {}
-        super().__init__(**kwargs)
+        self.start_parameters()
         v = self.param_values()
         self.errors = ThrottledWarnings(self.get_logger().error)
         self.logic.error = self.errors

@@ -307,9 +307,10 @@ class PrognosisNode(AdapterNode):
     INFO = NODES["prognosis"]
 
     def __init__(self, **kwargs):
+        super().__init__(**kwargs)
         self.logic: PrognosisLogic | None = None
         self._diag_timer = None
-        super().__init__(**kwargs)
+        self.start_parameters()
         v = self.param_values()
         self.pub_diag = self.create_publisher(DiagnosticArray, "/diagnostics", reliable_qos(10))
         self.pubs = {

@@ -40,8 +40,9 @@ class SimPropulsionNode(AdapterNode):
     INFO = NODES["sim_propulsion"]
 
     def __init__(self, **kwargs):
-        self._ready = False
         super().__init__(**kwargs)
+        self._ready = False
+        self.start_parameters()
         v = self.param_values()
         cfg = config_from_values(v)
         truth = Truth(v["truth.soh"], v["truth.resistance_scale"], v["truth.initial_soc"])

@@ -10,7 +10,8 @@ from __future__ import annotations
 from dataclasses import dataclass
 from typing import Callable
 
-from .params import ParamSpec, section_specs
+from ..core.params import TruthParams
+from .params import ParamSpec, dataclass_specs, section_specs
 
 
 @dataclass(frozen=True)
@@ -42,12 +43,7 @@ def sim_propulsion_specs() -> list[ParamSpec]:
         *section_specs("mission", read_only=ro),
         *section_specs("noise", read_only=ro),
         *section_specs("prognosis", only=("svt_v_per_cell",), read_only=ro),
-        ParamSpec("truth.soh", 1.0, "double", "1", 0.0, 1.0, lo_open=True, read_only=ro,
-                  doc="true state of health of the simulated pack (the estimator does not know it)"),
-        ParamSpec("truth.resistance_scale", 1.0, "double", "1", 0.0, 10.0, lo_open=True, read_only=ro,
-                  doc="true factor on the pack resistances (the estimator does not know it)"),
-        ParamSpec("truth.initial_soc", 1.0, "double", "1", 0.0, 1.0, lo_open=True, read_only=ro,
-                  doc="SoC the simulated pack starts at (the estimator still believes estimator.initial_soc)"),
+        *dataclass_specs(TruthParams, read_only=ro),
         ParamSpec("truth.model", "ecm", "string", read_only=ro, choices=("ecm", "pybamm"),
                   doc="the simulated pack: ecm = the built-in equivalent circuit, pybamm = a PyBaMM cell model "
                       "(extra 'pybamm'; truth.soh / truth.resistance_scale / truth.initial_soc apply through its "
@@ -75,7 +71,7 @@ def sim_propulsion_specs() -> list[ParamSpec]:
                   doc="publish as that autopilot does instead of battery_state: topic (fmu/out/battery_status[_v1], "
                       "mavros/battery, ap/battery), type, stamps, 'unknown' messages first, a second pack "
                       "interleaved, ArduPilot's clock switch (logs/autopilot.py)"),
-        ParamSpec("start_stamp_s", 0.0, "double", "s", 0.0, 4.0e9, read_only=ro,
+        ParamSpec("start_stamp_s", 0.0, "double", "s", 0.0, float(2**31 - 1), read_only=ro,
                   doc="stamp of the first sample (seconds since the epoch); 0 = the wall clock at start"),
         ParamSpec("pace_topic", "battery_estimate", "string", read_only=ro,
                   doc="BatteryState topic whose stamps acknowledge published samples (used while it has a "
@@ -265,3 +261,8 @@ NODES = {
         "prognosis.additional_orders only on ~/prediction. Changes at run time keep the fit\n"
         "when its inputs (order, initial delay) are unchanged, otherwise it restarts."),
 }
+
+
+def all_parameter_names() -> set[str]:
+    """Every parameter name of every node of the package (a shared ``/**`` file may hold any)."""
+    return {s.name for n in NODES.values() for s in n.specs()}
