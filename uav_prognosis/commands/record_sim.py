@@ -17,6 +17,7 @@ from __future__ import annotations
 
 import numpy as np
 
+from .. import argtypes
 from ..truth import fly, spec_from_args
 from ..core.params import load_config
 from ..logs.base import finalize
