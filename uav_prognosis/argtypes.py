@@ -29,12 +29,15 @@ class ArgumentParser(argparse.ArgumentParser):
         self.exit(2, f"error: {message} (usage: {self.prog} --help)\n")
 
 
-def _typed(name: str, md: dict, kind: str) -> Callable[[str], Any]:
+def _typed(name: str, md: dict, kind: str, anonymous: bool = False) -> Callable[[str], Any]:
     def parse(text: str):
         try:
             return validate_value(name, text, md, kind)
         except ParameterError as e:
-            raise argparse.ArgumentTypeError(str(e)) from None
+            msg = str(e)
+            if anonymous:  # argparse names the flag already ("argument --v-cut: 0.0 V is out of range")
+                msg = msg[len(name):].lstrip(" :=") if msg.startswith(name) else msg
+            raise argparse.ArgumentTypeError(msg) from None
     parse.__name__ = kind  # argparse names the type in some messages
     return parse
 
@@ -57,7 +60,7 @@ def number(name: str, lo: float | None = None, hi: float | None = None, *, lo_op
            hi_open: bool = False, integer: bool = False, unit: str = "") -> Callable[[str], Any]:
     """A finite number (or integer) in a range, for flags that set no parameter."""
     md = {"lo": lo, "hi": hi, "lo_open": lo_open, "hi_open": hi_open, "unit": unit}
-    return _typed(name, md, "integer" if integer else "double")
+    return _typed(name, md, "integer" if integer else "double", anonymous=True)
 
 
 # ROS 2 names (rcl's rules, design article "Topic and Service name mapping"): tokens of

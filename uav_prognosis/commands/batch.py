@@ -16,6 +16,7 @@ from __future__ import annotations
 import argparse
 import sys
 
+from .. import argtypes
 from .replay import add_pack_args, add_read_args
 
 
@@ -26,15 +27,15 @@ def register(sub) -> None:
     p.add_argument("--out", required=True, metavar="DIR", help="output folder (per-flight results, tables)")
     add_read_args(p)
     add_pack_args(p)
-    p.add_argument("--initial-soc", type=float, metavar="X", help="SoC at the first sample of every log "
+    p.add_argument("--initial-soc", type=argtypes.field("estimator.initial_soc"), metavar="X", help="SoC at the first sample of every log "
                    "(default: first resting voltage through the OCV)")
     g = p.add_mutually_exclusive_group()
-    g.add_argument("--svt-v-per-cell", type=float, metavar="V", help="safety voltage threshold per cell (OCV)")
-    g.add_argument("--threshold-soc", type=float, metavar="X", help="predict the time to this SoC instead of the SVT")
+    g.add_argument("--svt-v-per-cell", type=argtypes.field("prognosis.svt_v_per_cell"), metavar="V", help="safety voltage threshold per cell (OCV)")
+    g.add_argument("--threshold-soc", type=argtypes.number("--threshold-soc", 0, 1, lo_open=True, hi_open=True), metavar="X", help="predict the time to this SoC instead of the SVT")
     p.add_argument("--model", action="store_true", help="also the model-based predictor (as replay --model)")
     p.add_argument("--power-profile", metavar="FILE", help="mission power profile (as replay --power-profile)")
     c = p.add_mutually_exclusive_group()
-    c.add_argument("--workers", type=int, metavar="N", help="local cluster worker processes (default: CPU count)")
+    c.add_argument("--workers", type=argtypes.number("--workers", 1, 1024, integer=True), metavar="N", help="local cluster worker processes (default: CPU count)")
     c.add_argument("--scheduler", metavar="ADDRESS", help="use a running Dask scheduler, e.g. tcp://127.0.0.1:8786")
     p.add_argument("--packs", metavar="FILE", help="pack mapping for logs that do not name their pack: YAML "
                    "PATTERN: PACK or PATTERN: {pack: P, aircraft: A} (glob on the path or name, or a SHA-256 prefix)")

@@ -34,6 +34,7 @@ import time
 
 import numpy as np
 
+from .. import argtypes
 from ..core import metrics as M
 from ..core.estimator_base import estimator_kinds
 from ..core.health import health_of
@@ -247,7 +248,7 @@ def register(sub) -> None:
     p = sub.add_parser("evaluate", help="run every predictor over the scenario set and print PHM metrics",
                        description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     p.add_argument("--config", metavar="FILE", help="YAML configuration (as for simulate)")
-    p.add_argument("--seeds", type=int, default=5, metavar="N", help="seeds per scenario (default 5)")
+    p.add_argument("--seeds", type=argtypes.number("--seeds", 1, 10000, integer=True), default=5, metavar="N", help="seeds per scenario (default 5)")
     p.add_argument("--scenarios", default=None, metavar="LIST",
                    help=f"comma-separated subset of {','.join(ECM_SCENARIOS)} (with --truth pybamm also "
                         "cold, hot, cold_soak; default: " + ",".join(SCENARIOS) + ", with --truth pybamm "
@@ -259,7 +260,7 @@ def register(sub) -> None:
     p.add_argument("--pybamm-model", default="SPMe", choices=("SPMe", "DFN"), help="--truth pybamm: model")
     p.add_argument("--estimator", default="ekf_health", choices=estimator_kinds(),
                    help="estimator all predictors run on (default ekf_health)")
-    p.add_argument("--jobs", type=int, default=min(2, os.cpu_count() or 1), metavar="N",
+    p.add_argument("--jobs", type=argtypes.number("--jobs", 1, 256, integer=True), default=min(2, os.cpu_count() or 1), metavar="N",
                    help="worker processes (default 2)")
     p.add_argument("--json", action="store_true", help="print the result as JSON to stdout")
     p.add_argument("--out", metavar="DIR", help="also write evaluate.json and the power profile here")

@@ -477,9 +477,11 @@ def load_config(path: str | pathlib.Path | None, base: Config | None = None) -> 
         return base or Config()
     p = pathlib.Path(path)
     try:
-        text = p.read_text()
+        text = p.read_text(encoding="utf-8")
     except OSError as e:
         raise ParameterError(f"config file {p}: {e.strerror or e}") from None
+    except UnicodeDecodeError:
+        raise ParameterError(f"config file {p}: not a text (UTF-8) file") from None
     try:
         import yaml
         data = yaml.safe_load(text)
