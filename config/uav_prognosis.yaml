@@ -152,7 +152,7 @@ estimator:
   # ekf_health: largest rise of the SoC during a discharge (noise); a larger rise is projected away; range [0, 1]
   health_soc_rise_tol: 0.005
   # ekf_health: health state file (JSON: capacity, resistance, SoC and their std at its stamp) read at start and written as the flight goes (battery_estimator node; replay: --health-in/--health-out); empty: none; range [-inf, inf]
-  health_state_file: 
+  health_state_file: ""
   # ekf_health: below this C-rate the pack is at rest (the SoC may rise) [1/h]; range [0, 10]
   health_rest_c: 0.05
 

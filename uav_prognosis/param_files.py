@@ -52,7 +52,7 @@ def core_yaml() -> str:
             elif isinstance(default, (list, tuple)):
                 val = "[" + ", ".join(repr(x) for x in default) + "]"
             elif isinstance(default, str):
-                val = default
+                val = default or '""'
             else:
                 val = repr(default)
             u = f" [{unit}]" if unit and unit != "1" else ""

@@ -106,6 +106,8 @@ def validate_value(name: str, value, md: Mapping[str, Any], kind: str):
             raise ParameterError(f"{name}: expected true or false, got {value!r}")
         return value
     if kind == "string":
+        if value is None:  # YAML: an empty value
+            return ""
         if not isinstance(value, str):
             raise ParameterError(f"{name}: expected a string, got {value!r}")
         return value
