@@ -56,6 +56,9 @@ TEXTS = ["", " ", "x", "bad ns!", "uav1", "/uav1", "a//b", "1abc", "~/x", "__x",
 #: flags whose value is a file or folder to read
 #: arguments that make a run of the flight log valid (the synthetic log states no capacity)
 BASE_ARGS = {c: ["--capacity-ah", "11", "--cells", "4"] for c in ("replay", "fit", "convert", "batch")}
+#: appended after the drawn flags (argparse checks every occurrence, the last one wins): evaluate's
+#: worker pool forks, which is not safe in a process with DDS threads (the other tests' nodes)
+LAST_ARGS = {"evaluate": ["--jobs", "1"]}
 READ_FLAGS = {"--config", "--data", "--power-profile", "--packs", "input", "inputs"}
 #: flags whose value is something to write
 WRITE_FLAGS = {"--out", "--ros-params", "--figure", "output"}
@@ -246,6 +249,7 @@ def argv_cases(draw, files: Files, commands: list[str] | None = None) -> list[st
     if "--out" in {a.flag for a in opts} and "--out" in argv and "--no-figures" in {a.flag for a in opts}:
         if draw(st.floats(0, 1)) < 0.8:
             argv.append("--no-figures")  # figures cost seconds; a few cases still draw them
+    argv += LAST_ARGS.get(name, [])
     if draw(st.floats(0, 1)) < 0.03:
         argv.append(draw(st.sampled_from(["--bogus", "-x", "--help"])))
     return argv + (["--"] if pos and any(p.startswith("-") and p != "-" for p in pos) else []) + pos
