@@ -16,7 +16,7 @@ junk text, ROS names, and files -- a small valid flight log, valid and broken YA
 configurations (generated from the parameter metadata: every field at a boundary, beyond it,
 of the wrong type; unknown keys), empty/binary/directory/missing paths.  The valid files keep
 every run short (a 60 s mission, a 300 s log).  ``--truth pybamm`` and commands that start a
-ROS graph or a cluster (stack, demo, batch) are only run with at least one invalid argument
+ROS graph or a cluster (stack, demo, batch, fleet-stack) are only run with at least one invalid argument
 (they would take seconds to minutes per case otherwise; their valid paths have their own tests).
 """
 from __future__ import annotations
@@ -40,7 +40,7 @@ from uav_prognosis.core.params import SECTIONS
 
 CASE_TIMEOUT_S = 120.0
 #: commands whose valid runs are expensive (ROS graph, Dask cluster): fuzzed with >= 1 bad argument
-EXPENSIVE = {"stack", "demo", "batch"}
+EXPENSIVE = {"stack", "demo", "batch", "fleet-stack"}
 #: choices never drawn (each run takes minutes)
 SLOW_CHOICES = {("--truth", "pybamm")}
 #: config keys that set the length of a run: only short or invalid values are drawn

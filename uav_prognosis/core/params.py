@@ -134,7 +134,7 @@ def validate_value(name: str, value, md: Mapping[str, Any], kind: str):
                 isinstance(value, float) and value.is_integer())):
             raise ParameterError(f"{name}: expected an integer in {describe_range(md)}, got {value!r}")
         if not _in_range(float(value), md):
-            raise ParameterError(f"{name} = {value!r}{_unit(md)} is out of range: allowed {describe_range(md)}")
+            raise ParameterError(f"{name} = {int(value)!r}{_unit(md)} is out of range: allowed {describe_range(md)}")
         return int(value)
     if isinstance(value, bool) or not isinstance(value, (int, float)):
         raise ParameterError(f"{name}: expected a number in {describe_range(md)}, got {value!r}")
