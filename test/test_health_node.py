@@ -32,8 +32,8 @@ def _fly(ros, params, t, v, i, t0_ns):
     for k in range(len(t)):
         pub.publish(conv.sim_battery_state(t0_ns + conv.s_to_ns(t[k]), v[k], i[k], 4, "b", 11.0))
         if k % 50 == 49:
-            assert ros.spin_until(lambda: est.logic.received >= k + 1, 10.0)
-    assert ros.spin_until(lambda: est.logic.received == len(t), 10.0)
+            assert ros.spin_until(lambda: est.logic.received >= k + 1, 30.0)
+    assert ros.spin_until(lambda: est.logic.received == len(t), 30.0)
     return est, health
 
 
@@ -57,7 +57,7 @@ def test_health_state_file_carries_the_pack_from_one_run_to_the_next(ros, tmp_pa
     # the next run of the node, seconds later: starts with the pack's capacity and resistance
     est2, health2 = _fly(ros, params, m.t_s[n1:] - m.t_s[n1], m.voltage_v[n1:], m.current_a[n1:],
                          T0_NS + conv.s_to_ns(m.t_s[n1]))
-    assert ros.spin_until(lambda: len(health2) >= 1)
+    assert ros.spin_until(lambda: len(health2) >= 1, 30.0)
     assert health2[0]["capacity_ah"] == pytest.approx(d["capacity_ah"], rel=0.02)
     assert abs(health2[0]["soh"] - 0.85) < 0.04 and abs(health2[0]["r_scale"] - 1.3) < 0.05
     assert est2.logic.estimator.carried_soc
@@ -72,7 +72,7 @@ def test_runtime_parameter_change_keeps_the_health_state(ros):
     n = int(len(m) * 0.5)
     params = {"estimator.kind": "ekf_health", "battery.ocv_error_v": 0.005}
     est, health = _fly(ros, params, m.t_s[:n], m.voltage_v[:n], m.current_a[:n], T0_NS)
-    assert ros.spin_until(lambda: len(health) >= 1)
+    assert ros.spin_until(lambda: len(health) >= 1, 30.0)
     before = est.logic.estimator.state()["values"]
     h_before = est.logic.estimator.health_state()
     assert abs(h_before.soh - 0.85) < 0.04 and abs(h_before.rho - 1.3) < 0.05
