@@ -37,6 +37,7 @@ bench: $(STAMP)
 	$(PY) bench/bench_replay.py
 	$(PY) bench/bench_nodes.py
 	$(PY) bench/bench_eval.py
+	$(PY) bench/bench_pybamm.py
 
 clean:
 	rm -rf out build install log .pytest_cache
