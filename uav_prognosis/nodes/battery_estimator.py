@@ -188,9 +188,10 @@ class EstimatorLogic:
             m = conv.float64(x)
             if m is not None:
                 pubs.append((topic, m))
-        h = health_of(self.estimator)  # ekf_health only: capacity and resistance found in flight
-        if h is not None and self.last_ns is not None and (
-                self._health_ns is None or self.last_ns - self._health_ns >= 1_000_000_000):
+        # ekf_health only: capacity and resistance found in flight (looked at once a second: it costs)
+        due = self.last_ns is not None and (self._health_ns is None or self.last_ns - self._health_ns >= 1_000_000_000)
+        h = health_of(self.estimator) if due else None
+        if h is not None:
             self._health_ns = self.last_ns
             vals = {"stamp_s": self.last_ns / 1e9, "capacity_ah": h.capacity_ah, "capacity_std_ah": h.capacity_std_ah,
                     "soh": h.soh, "r_int_ohm": h.r_int_ohm, "r_int_std_ohm": h.r_int_std_ohm,
