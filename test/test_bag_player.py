@@ -35,7 +35,10 @@ DOMAIN = 40 + os.getpid() % 20  # the data helper's range
 os.environ["ROS_AUTOMATIC_DISCOVERY_RANGE"] = "LOCALHOST"
 T0_S = 1_700_000_000.0
 SETTINGS = {"battery.capacity_ah": 11.0, "battery.cells": 4, "estimator.initial_soc": 0.97,
-            "prognosis.update_period_s": 20.0, "prognosis.initial_delay_s": 10.0}
+            "prognosis.update_period_s": 20.0, "prognosis.initial_delay_s": 10.0,
+            # played faster than flown into a best-effort input: a queue that holds the whole bag, so a
+            # loaded machine's late timer tick (a burst) loses nothing
+            "input_queue_depth": 2000}
 
 
 @pytest.fixture
@@ -81,7 +84,8 @@ def test_played_bag_gives_the_offline_replay_fe_rmt(graph, bag):
     assert graph.spin_until(lambda: player.done, 30.0), f"played {player.played}/{player.total}"
     primary = lambda: [p for p in preds if p["primary"]]  # noqa: E731
     assert graph.spin_until(lambda: len(primary()) >= len(ref) and est.logic.published == len(log), 10.0), \
-        (len(primary()), len(ref), est.logic.published, len(log))
+        (dict(est.logic.estimator.skipped), est.logic.received, len(primary()), len(ref), est.logic.published,
+         len(log))
     got = primary()
     assert len(got) == len(ref)
     for g, r in zip(got, ref):
