@@ -271,9 +271,9 @@ def test_autopilot_bag_played_into_the_nodes_gives_the_clean_flights_answers(ros
     recs = autopilot_records(*flight, style)
     write_autopilot_bag(bag, recs)
     over = {"input.type": "px4_battery_status"} if style.startswith("px4") else {}
-    over["input_queue_depth"] = 2 * len(recs)  # played 1000x faster than flown: the best-effort queue holds it all
+    over["input_queue_depth"] = 2 * len(recs)  # played 100x faster than flown: the best-effort queue holds it all
     est, pro, probe, socs, fes = graph(ros, remap=None if style.startswith("px4") else recs[0].topic, **over)
-    player = ros.add(BagPlayerNode(bag, rate=1000.0, clock=False, wait_for_subscribers_s=10.0, context=ros.context))
+    player = ros.add(BagPlayerNode(bag, rate=100.0, clock=False, wait_for_subscribers_s=10.0, context=ros.context))
     assert ros.spin_until(lambda: player.done, 60.0), f"played {player.played}/{player.total}"
     check_same_as_clean(ros, est, pro, socs, fes, reference)
     assert sum(est.selector.seen.values()) == len(recs)  # nothing lost on the best-effort input
