@@ -87,7 +87,7 @@ def test_every_preset_runs_under_ros2_launch(colcon_workspace, msg_packages, tmp
     msgs = msg_packages()
     (tmp_path / "sim.yaml").write_text(SIM)
     (tmp_path / "all.yaml").write_text(ALL)
-    base = 40 + os.getpid() % 40 * 4  # four private domains (40-199), none of the other tests' 10-39
+    base = 40 + os.getpid() % 15 * 4  # four private domains in 40-99 (Linux: keep <= 101), not the tests' 10-39
     runs, probes = {}, {}
     try:
         for k, ap in enumerate(PRESETS):  # listening before anything starts: FE is not latched
