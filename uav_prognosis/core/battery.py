@@ -131,3 +131,14 @@ class LiPoBattery:
         if disc <= 0.0:
             return e / (2.0 * self.r_int)
         return (e - math.sqrt(disc)) / (2.0 * self.r_int)
+
+
+def svt_soc(battery: BatteryParams, prognosis) -> float:
+    """SoC at which the OCV equals the SVT (``prognosis.svt_v_per_cell``, volts per cell) -- the
+    paper's Fig. 11 (here, beside the OCV, so the predictors need not import core/prognosis.py)."""
+    return OCV(battery).soc_from_cell_voltage(prognosis.svt_v_per_cell)
+
+
+def eod_soc(battery: BatteryParams) -> float:
+    """SoC at which the OCV equals the end-of-discharge voltage per cell."""
+    return OCV(battery).soc_from_cell_voltage(battery.v_eod_per_cell)

@@ -177,4 +177,12 @@ class ResistanceEKF(BatteryEKF):
                            math.sqrt(self.p22) * f * self.r_int0, rho * self.r_d0, self.battery.soh)
 
 
-__all__ = ["ResistanceEKF", "resistance_factor"]
+def make_ekf(battery: BatteryParams, est: EstimatorParams, initial_soc: float | None = None) -> BatteryEKF:
+    """Registry factory of kind "ekf": the plain EKF, or with ``estimator.adapt_resistance`` the EKF
+    that also tracks the resistance scale (here, so core/estimators.py does not import this module)."""
+    if est.adapt_resistance:
+        return ResistanceEKF(battery, est, initial_soc)
+    return BatteryEKF(battery, est, initial_soc)
+
+
+__all__ = ["ResistanceEKF", "make_ekf", "resistance_factor"]

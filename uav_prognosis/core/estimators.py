@@ -142,10 +142,3 @@ class BatteryEKF(EstimatorBase):
             self.p00, self.p01 = soc_var, 0.0
 
 
-def make_ekf(battery: BatteryParams, est: EstimatorParams, initial_soc: float | None = None) -> BatteryEKF:
-    """Registry factory of kind "ekf": the plain EKF, or with ``estimator.adapt_resistance`` the EKF
-    that also tracks the resistance scale (core/ekf_adaptive.py)."""
-    if est.adapt_resistance:
-        from .ekf_adaptive import ResistanceEKF
-        return ResistanceEKF(battery, est, initial_soc)
-    return BatteryEKF(battery, est, initial_soc)

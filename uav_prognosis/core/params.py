@@ -27,7 +27,7 @@ from typing import Any, Mapping
 
 import numpy as np
 
-from .estimator_base import estimator_kinds
+from .estimator_registry import estimator_kinds
 
 _OCV_GRID = np.linspace(0.0, 1.0, 4001)  # the grid core/battery.py's OCV inverts on
 _OCV_DEFAULT = json.loads((pathlib.Path(__file__).with_name("ocv_default.json")).read_text())

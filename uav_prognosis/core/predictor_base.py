@@ -103,7 +103,7 @@ def build_predictors(cfg, selection=None, **options) -> list[Predictor]:
 
     ``options`` go to the factories that take them (``power_profile`` for ``model_profile``).
     """
-    from .prognosis import svt_soc
+    from .battery import svt_soc
     selection = list(selection) if selection is not None else default_selection(cfg)
     if len(set(selection)) != len(selection):
         raise ValueError(f"predictors {selection}: each label once")

@@ -17,7 +17,7 @@ from dataclasses import asdict, dataclass, field
 
 import numpy as np
 
-from .battery import OCV
+from .battery import eod_soc, svt_soc  # noqa: F401 (re-exported: core.prognosis.svt_soc)
 from .params import BatteryParams, PrognosisParams
 from .predictor_base import PredictContext, Predictor
 
@@ -290,15 +290,6 @@ class ThresholdMonitor:
 
     def reset(self) -> None:
         self.fired = set()
-
-
-def svt_soc(battery: BatteryParams, prognosis: PrognosisParams) -> float:
-    """SoC at which the OCV equals the SVT (volts per cell) -- the paper's Fig. 11."""
-    return OCV(battery).soc_from_cell_voltage(prognosis.svt_v_per_cell)
-
-
-def eod_soc(battery: BatteryParams) -> float:
-    return OCV(battery).soc_from_cell_voltage(battery.v_eod_per_cell)
 
 
 _NOTHING: tuple = ((), ())  # no predictions, no events
