@@ -57,11 +57,8 @@ MIN_THRESHOLD_T_S = 60.0
 
 def default_predictor() -> str:
     """The label of the predictor ``replay`` uses by default (marked in the table)."""
-    try:
-        from uav_prognosis.core.prognosis import DEFAULT_PREDICTOR
-        return DEFAULT_PREDICTOR
-    except ImportError:
-        return "wls2"
+    from uav_prognosis.core.params import PrognosisParams
+    return PrognosisParams().default_predictor
 
 
 def discover(root: pathlib.Path = FLIGHTS) -> list[dict]:

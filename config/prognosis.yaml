@@ -43,6 +43,8 @@
     prognosis:
       # order m of the prediction polynomial (eq. 12); unit: -; range: [1, 4]; default: 2
       polynomial_order: 2
+      # the predictor whose FE is the answer (flight_endurance, "primary": true): the model-based one measured best on the real flights; the WLS orders stay computed and reported; unit: -; range: one of 'model', 'wls1', 'wls2'; default: "model"
+      default_predictor: "model"
       # t_p: samples before it are not fitted; unit: s; range: [0, 3600]; default: 30.0
       initial_delay_s: 30.0
       # time between predictions (paper: 60 s); unit: s; range: [0.1, 3600]; default: 60.0

@@ -160,6 +160,8 @@ estimator:
 prognosis:
   # order m of the prediction polynomial (eq. 12); range [1, 4]
   polynomial_order: 2
+  # the predictor whose FE is the answer (flight_endurance, "primary": true): the model-based one measured best on the real flights; the WLS orders stay computed and reported; range one of 'model', 'wls1', 'wls2'
+  default_predictor: model
   # t_p: samples before it are not fitted [s]; range [0, 3600]
   initial_delay_s: 30.0
   # time between predictions (paper: 60 s) [s]; range [0.1, 3600]

@@ -38,7 +38,8 @@ SETTINGS = {"battery.capacity_ah": 11.0, "battery.cells": 4, "estimator.initial_
             "prognosis.update_period_s": 20.0, "prognosis.initial_delay_s": 10.0,
             # played faster than flown into a best-effort input: a queue that holds the whole bag, so a
             # loaded machine's late timer tick (a burst) loses nothing
-            "input_queue_depth": 2000}
+            "input_queue_depth": 2000,
+            "prognosis.default_predictor": "wls2"}  # the node's and replay's WLS must agree exactly
 
 
 @pytest.fixture
@@ -60,7 +61,8 @@ def bag(tmp_path_factory):
 
 def offline(bag):
     cfg = Config().with_overrides({"battery": {"capacity_ah": 11.0, "cells": 4},
-                                   "prognosis": {"update_period_s": 20.0, "initial_delay_s": 10.0}})
+                                   "prognosis": {"update_period_s": 20.0, "initial_delay_s": 10.0,
+                                                 "default_predictor": "wls2"}})
     log = read_log(bag)
     _, s = replay_log(log, cfg, 0.97)
     return log, s
@@ -68,7 +70,7 @@ def offline(bag):
 
 def test_played_bag_gives_the_offline_replay_fe_rmt(graph, bag):
     log, s = offline(bag)
-    ref = [p for p in s["predictions"]]
+    ref = [p for p in s["predictions"] if p["primary"]]
     assert len(ref) >= 5 and any(p["fe_s"] is not None for p in ref)
     params = [Parameter(k, value=v) for k, v in SETTINGS.items()] + [Parameter("use_sim_time", value=True)]
     est = graph.add(BatteryEstimatorNode(context=graph.context, parameter_overrides=params))

@@ -187,8 +187,9 @@ def _soc_msg(t_ns: int, soc: float) -> BatteryState:
 
 
 def test_latched_event_reaches_a_late_subscriber_and_diagnostics(ros):
-    pro = ros.add(PrognosisNode(context=ros.context, parameter_overrides=[
-        Parameter("prognosis.initial_delay_s", value=0.0), Parameter("prognosis.update_period_s", value=5.0)]))
+    pro = ros.add(PrognosisNode(context=ros.context, parameter_overrides=[  # SoC-only input: the WLS answers
+        Parameter("prognosis.initial_delay_s", value=0.0), Parameter("prognosis.update_period_s", value=5.0),
+        Parameter("prognosis.default_predictor", value="wls2")]))
     probe = ros.node()
     pub = probe.create_publisher(BatteryState, "battery_estimate", RELIABLE)
     diag = Inbox(probe, DiagnosticArray, "/diagnostics")
@@ -232,7 +233,8 @@ def test_latched_event_reaches_a_late_subscriber_and_diagnostics(ros):
 
 def test_prognosis_parameter_change_keeps_or_restarts_the_fit(ros):
     """r2_min/update period change at run time: the fit is kept; a new order: that fit starts afresh."""
-    over = [Parameter("prognosis.initial_delay_s", value=0.0), Parameter("prognosis.update_period_s", value=5.0)]
+    over = [Parameter("prognosis.initial_delay_s", value=0.0), Parameter("prognosis.update_period_s", value=5.0),
+            Parameter("prognosis.default_predictor", value="wls2")]  # the WLS fit is what is tested
     a = ros.add(PrognosisNode(context=ros.context, parameter_overrides=over))
     ref = PrognosisNode(context=ros.context, parameter_overrides=over, namespace="ref")
     ros.add(ref)

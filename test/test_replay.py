@@ -40,8 +40,12 @@ def test_replay_equals_the_core_pipeline(flight_csv, capsys):
     cfg = Config(battery=BatteryParams(capacity_ah=log.capacity_ah, cells=4))
     csv = np.loadtxt(p, delimiter=",", skiprows=1)
     ref = run_offline(cfg, csv[:, 0] - csv[0, 0], csv[:, 1], csv[:, 2], initial_soc=0.95)
-    assert len(s["predictions"]) == len(ref.predictions) >= 10
-    for got, want in zip(s["predictions"], ref.predictions):
+    # replay reports WLS 1, WLS 2 and the model predictor; the default (primary) is the model's
+    assert s["default_predictor"] == "model"
+    assert all(p["primary"] == (p["method"] == "model") for p in s["predictions"])
+    wls2 = [p for p in s["predictions"] if p["method"] == "wls" and p["order"] == 2]
+    assert len(wls2) == len(ref.predictions) >= 10
+    for got, want in zip(wls2, ref.predictions):
         assert got["t_s"] == want.t_s and got["method"] == "wls"
         assert got["fe_s"] == want.fe_s and got["rmt_s"] == want.rmt_s and got["soc"] == want.soc
     assert s["final_soc"] == ref.soc[-1]

@@ -124,7 +124,8 @@ def test_stack_json_agrees_with_simulate_and_writes_the_report(short_yaml, tmp_p
     ref = json.loads(sim.stdout)
     assert st["true_fe_s"] == pytest.approx(ref["true_fe_s"])
     want = {(p["t_s"], p["order"]): p for p in ref["predictions"] if p["estimator"] == "ekf" and p["method"] == "wls"}
-    got = {(p["t_s"], p["order"]): p for p in st["predictions"]}
+    # the node's model predictor (the default, from battery_estimate) is compared by bench_nodes, not here
+    got = {(p["t_s"], p["order"]): p for p in st["predictions"] if p["method"] == "wls"}
     assert set(got) == set(want)
     n = 0
     for k, p in want.items():
@@ -168,7 +169,7 @@ def test_demo_prints_updates_and_writes_figures(short_yaml, tmp_path, node_test_
                        capture_output=True, text=True, env=env, timeout=180)
     assert r.returncode == 0, r.stderr
     lines = r.stdout.splitlines()
-    fe_lines = [x for x in lines if "FE2 =" in x and "RMT2 =" in x]
+    fe_lines = [x for x in lines if "FEm =" in x and "RMTm =" in x]  # the default predictor: model
     assert len(fe_lines) >= 10 and any("event at" in x and "svt_reached" in x for x in lines)
     assert "loopback only" in lines[0]
     s = json.loads((out / "summary.json").read_text())

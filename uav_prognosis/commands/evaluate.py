@@ -224,7 +224,8 @@ def evaluate(cfg: Config, scenarios=SCENARIOS, seeds: int = 5, estimator: str = 
         if tmp is not None:
             tmp.cleanup()
     results.sort(key=lambda r: (r["scenario"], r["seed"]))
-    out = {"scenarios": {}, "health": {}, "events": {}}
+    # the predictor replay, simulate and the prognosis node answer with (prognosis.default_predictor)
+    out = {"default_predictor": cfg.prognosis.default_predictor, "scenarios": {}, "health": {}, "events": {}}
     keys = list(dict.fromkeys(r["scenario"] for r in sorted(results, key=lambda r: (
         [tr.get("set") for tr in truths].index(r["scenario"].split("@")[1]) if "@" in r["scenario"] else 0,
         scenarios.index(r["scenario"].split("@")[0])))))
@@ -268,7 +269,8 @@ def register(sub) -> None:
 
 
 def format_tables(res: dict) -> str:
-    lines = []
+    lines = [f"default predictor (replay, simulate, the prognosis node): {res['default_predictor']}"] \
+        if res.get("default_predictor") else []
     hdr = (f"{'scenario':<18} {'predictor':<14} {'cov90':>6} {'cov90>3m':>8} {'a-l':>5} {'RA':>6} {'CRA':>6} "
            f"{'PH [s]':>7} {'conv[s]':>8} {'max|e|>mid':>10} {'max|e|>2m':>9}")
     lines.append(hdr)

@@ -36,7 +36,7 @@ from ..core.battery import OCV
 from ..core.params import BatteryParams, Config, ParameterError, load_config
 from ..core.metrics import gauge_step_times, soc_vs_gauge_steps
 from ..core.pipeline import run_offline
-from ..core.prognosis import svt_soc
+from ..core.prognosis import mark_primary, prediction_label, svt_soc
 from ..logs import FORMATS, BatteryLog, read_log
 from ..report import dumps, write_report
 from ..run_report import replay_report
@@ -105,8 +105,11 @@ def register(sub) -> None:
                    help="skip DIR/results/ (input, estimate, predictions, events as a ROS 2 MCAP bag)")
     p.add_argument("--no-progress", action="store_true", help="no progress bar even on a terminal")
     p.add_argument("--model", action="store_true",
-                   help="also the model-based predictor under the recent average power (method \"model\", "
-                        "core/model_predictor.py) beside the WLS polynomial")
+                   help="kept for old command lines: the model-based predictor (method \"model\", "
+                        "core/model_predictor.py) now always runs beside the WLS orders 1 and 2")
+    p.add_argument("--predictor", choices=("model", "wls1", "wls2"),
+                   help="the default predictor, whose predictions are \"primary\" (default: "
+                        "prognosis.default_predictor, \"model\": best on the real flights, README \"Real flights\")")
     p.add_argument("--power-profile", metavar="FILE",
                    help="mission power profile (CSV t_s,power_w): also the model-based predictor under that plan")
     p.set_defaults(func=run)
@@ -287,7 +290,12 @@ class ProgressBar:
 def replay_log(log: BatteryLog, cfg: Config, initial_soc: float, progress=None, predictors=None,
                health_in: dict | None = None):
     """Run the pipeline over the log; returns (OfflineRun, summary dict).  ``health_in``: a health
-    state file's object (ekf_health) to start from."""
+    state file's object (ekf_health) to start from.  ``predictors`` default to every one replay
+    reports: WLS orders 1 and 2 and the model-based predictor; the summary marks the default
+    predictor's (``prognosis.default_predictor``) predictions ``"primary": true``."""
+    if predictors is None:
+        from ..core.predictor_base import build_predictors
+        predictors = build_predictors(cfg, ["wls1", "wls2", "model"])
     run = run_offline(cfg, log.t_s, log.voltage_v, log.current_a, initial_soc=initial_soc, progress=progress,
                       predictors=predictors, health_in=health_in, t_start_s=log.t0_s,
                       t_start_is_epoch=log.t0_is_epoch, temperature_c=log.temperature_c)
@@ -300,6 +308,7 @@ def replay_log(log: BatteryLog, cfg: Config, initial_soc: float, progress=None, 
         "initial_soc": initial_soc,
         "final_soc": final,
         "soc_svt": svt_soc(cfg.battery, cfg.prognosis),
+        "default_predictor": default_predictor(cfg, run.predictions),
         "predictions": [p.to_dict() for p in run.predictions],
         "events": [e.to_dict() for e in run.events],
         "skipped": run.skipped,
@@ -307,12 +316,20 @@ def replay_log(log: BatteryLog, cfg: Config, initial_soc: float, progress=None, 
         "warnings": list(log.warnings),
         "parameters": cfg.to_dict(),
     }
+    mark_primary(s["predictions"], s["default_predictor"])
     if log.gauge_soc is not None:
         s["gauge"] = gauge_summary(log.t_s, run.soc, log.gauge_soc, log.gauge_source)
     if log.temperature_c is not None:
         tc = log.temperature_c[np.isfinite(log.temperature_c)]
         s["temperature_c"] = {"first": float(tc[0]), "min": float(tc.min()), "max": float(tc.max())}
     return run, s
+
+
+def default_predictor(cfg: Config, predictions) -> str:
+    """The configured default predictor if it ran, else the configured WLS order."""
+    labels = {prediction_label(p) for p in predictions}
+    d = cfg.prognosis.default_predictor
+    return d if d in labels or not labels else f"wls{cfg.prognosis.polynomial_order}"
 
 
 def gauge_summary(t_s, soc, gauge, source: str | None) -> dict:
@@ -329,8 +346,11 @@ def gauge_summary(t_s, soc, gauge, source: str | None) -> dict:
 
 
 def format_predictions(s: dict) -> str:
-    lines = [f"{'t [min]':>8} {'FE [s]':>9} {'RMT [s]':>9} {'SoC':>6}  note"]
+    """The default predictor's predictions (``--json`` has every predictor's)."""
+    lines = [f"{'t [min]':>8} {'FE [s]':>9} {'RMT [s]':>9} {'SoC':>6}  note ({s.get('default_predictor', '')})"]
     for p in s["predictions"]:
+        if not p.get("primary", True):
+            continue
         if p["fe_s"] is None:
             lines.append(f"{p['t_s'] / 60:>8.1f} {'-':>9} {'-':>9} {p['soc']:>6.3f}  {p.get('reason', '')}")
         else:
@@ -358,13 +378,14 @@ def run(a) -> int:
     for w in log.warnings:
         print(f"warning: {w}", file=sys.stderr)
     bar = ProgressBar() if (not a.no_progress and sys.stderr.isatty() and len(log) > 20000) else None
+    if a.predictor:
+        cfg = cfg.with_overrides({"prognosis": {"default_predictor": a.predictor}})
     predictors = None
-    if a.model or a.power_profile:
+    if a.power_profile:
         from ..core.power_profile import PowerProfile
-        from ..core.predictor_base import build_predictors, default_selection
-        profile = PowerProfile.from_csv(a.power_profile) if a.power_profile else None
-        predictors = build_predictors(cfg, default_selection(cfg, None, a.model, profile is not None),
-                                      power_profile=profile)
+        from ..core.predictor_base import build_predictors
+        predictors = build_predictors(cfg, ["wls1", "wls2", "model", "model_profile"],
+                                      power_profile=PowerProfile.from_csv(a.power_profile))
     from ..core.health import write_state_file
     health_in = read_health_state(a.health_in) if a.health_in else None
     runres, s = replay_log(log, cfg, soc0, bar, predictors, health_in)

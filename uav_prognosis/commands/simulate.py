@@ -58,8 +58,9 @@ def format_table(summary: dict, estimator: str) -> str:
             continue
         rows.setdefault(p["t_s"], {})[p["order"] if p["method"] == "wls" else "m"] = p
     true_fe = summary["true_fe_s"]
-    lines = [f"estimator {estimator}; true FE {true_fe:.1f} s ({true_fe / 60:.2f} min)" if true_fe
-             else f"estimator {estimator}; the truth did not reach the SVT",
+    dp = f"; default predictor {summary['default_predictor']}" if "default_predictor" in summary else ""
+    lines = [f"estimator {estimator}{dp}; true FE {true_fe:.1f} s ({true_fe / 60:.2f} min)" if true_fe
+             else f"estimator {estimator}{dp}; the truth did not reach the SVT",
              f"{'t [min]':>8} {'FE1 [s]':>9} {'RMT1 [s]':>9} {'err1':>7} {'FE2 [s]':>9} {'RMT2 [s]':>9} "
              f"{'err2':>7} {'true FE':>8} {'FEm [s]':>9} {'5-95 % [s]':>13} {'errm':>7}"]
 

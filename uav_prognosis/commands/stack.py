@@ -15,6 +15,7 @@ import sys
 from .. import argtypes
 from ..cli import UserError
 from ..core.params import load_config
+from ..core.prognosis import prediction_label
 from ..report import dumps, write_report
 from ..run_report import stack_report
 from ..truth import estimator_config, spec_from_args
@@ -50,9 +51,9 @@ def _printer(stream):
     def on_prediction(p: dict, rec) -> None:
         if not p.get("primary"):
             return
-        m = p["order"]
+        m = p["order"] if p.get("method") == "wls" else "m"  # FE2: WLS order 2, FEm: the model predictor
         if p.get("fe_s") is None:
-            print(f"t = {p['t_s']:7.1f} s  order {m}: no prediction ({p.get('reason')})", file=stream, flush=True)
+            print(f"t = {p['t_s']:7.1f} s  {prediction_label(p)}: no prediction ({p.get('reason')})", file=stream, flush=True)
             return
         tf = rec.true_fe_s
         err = f"  ({100 * (p['fe_s'] - tf) / tf:+.1f} % vs true FE)" if tf else ""

@@ -10,6 +10,7 @@ from .mission import MissionResult, Truth, simulate_mission
 from .params import Config
 from .pipeline import OfflineRun, run_offline
 from .predictor_base import build_predictors, default_selection
+from .prognosis import prediction_label
 
 ESTIMATORS = ("ekf", "coulomb")
 ORDERS = (1, 2)
@@ -33,7 +34,14 @@ class ExperimentResult:
         for kind in self.runs:
             preds.extend(p.to_dict() for p in self.runs[kind].predictions)
         preds.sort(key=lambda p: (p["t_s"], p["estimator"] != self.cfg.estimator.kind, p["order"]))
+        # the default predictor of the configured estimator is "primary" (as the node's ~/prediction)
+        labels = {prediction_label(p) for p in self.primary.predictions}
+        default = self.cfg.prognosis.default_predictor
+        default = default if default in labels else f"wls{self.cfg.prognosis.polynomial_order}"
+        for p in preds:
+            p["primary"] = p["estimator"] == self.cfg.estimator.kind and prediction_label(p) == default
         return {
+            "default_predictor": default,
             "true_fe_s": m.true_fe_s,
             "true_eod_s": m.true_eod_s,
             "soc_svt": m.soc_svt,

@@ -387,6 +387,10 @@ class PrognosisParams(_Validated):
     """WLS polynomial prognosis (eqs. 12-13, Algorithm 2) and thresholds."""
     _section = "prognosis"
     polynomial_order: int = _p(2, "1", 1, 4, doc="order m of the prediction polynomial (eq. 12)")
+    default_predictor: str = _p("model", "", choices=("model", "wls1", "wls2"),
+                                doc="the predictor whose FE is the answer (flight_endurance, \"primary\": true): "
+                                    "the model-based one measured best on the real flights; the WLS orders stay "
+                                    "computed and reported")
     initial_delay_s: float = _p(30.0, "s", 0, 3600, doc="t_p: samples before it are not fitted")
     update_period_s: float = _p(60.0, "s", 0.1, 3600, doc="time between predictions (paper: 60 s)")
     r2_min: float = _p(0.9, "1", 0, 1, doc="lower end of the R^2 gate [r2_min, 1]")

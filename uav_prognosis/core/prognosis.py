@@ -51,6 +51,21 @@ class Prediction:
         return d
 
 
+def prediction_label(p) -> str:
+    """The predictor a prediction (object or dict) comes from: "wls1", "wls2", "model", ..."""
+    d = p if isinstance(p, dict) else {"method": p.method, "order": p.order, **p.extra}
+    if d.get("method") == "wls":
+        return f"wls{d.get('order')}"
+    return str(d.get("predictor") or d.get("method"))
+
+
+def mark_primary(predictions: list[dict], default: str) -> list[dict]:
+    """Set ``"primary"`` on prediction dicts: true for the default predictor's (``default_predictor``)."""
+    for d in predictions:
+        d["primary"] = prediction_label(d) == default
+    return predictions
+
+
 @dataclass
 class Event:
     t_s: float

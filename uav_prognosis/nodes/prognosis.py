@@ -8,15 +8,16 @@ conversions and the bad-input policy; the Node wires topics and parameters.
 Times are seconds since the first estimate this node received (after start-up or
 a restart).  Published:
 
-- ``flight_endurance``, ``remaining_mission_time`` (Float64, s): the primary order's
-  accepted predictions only, so never NaN and never an FE before the time it was made.
+- ``flight_endurance``, ``remaining_mission_time`` (Float64, s): the default predictor's
+  (``prognosis.default_predictor``: ``model``, else ``wls1``/``wls2``) accepted predictions only,
+  so never NaN and never an FE before the time it was made; ``"primary": true`` on ``~/prediction``.
 - ``~/prediction`` (String, JSON): every prediction of every order, accepted or not,
   with its 5 % / 95 % bounds ``fe_lo_s``, ``fe_hi_s`` (core/uncertainty.py).
-- with ``model.enabled``, the model-based predictor's (method ``model``) predictions on
-  ``~/prediction`` too: the battery model from battery_estimate's SoC and capacity (ekf_health
+- the model-based predictor's (method ``model``; with ``model.enabled`` also when it is not the
+  default) predictions on ``~/prediction`` too: the battery model from battery_estimate's SoC and capacity (ekf_health
   estimates it in flight) and the sag it shows, under the recent average power.
-- ``~/flight_endurance_bounds`` (Float64MultiArray ``[fe_lo_s, fe_s, fe_hi_s]``): the primary
-  order's accepted FE with its bounds; the load term of the bounds comes from the power
+- ``~/flight_endurance_bounds`` (Float64MultiArray ``[fe_lo_s, fe_s, fe_hi_s]``): the default
+  predictor's accepted FE with its bounds; the load term of the bounds comes from the power
   (voltage x current) of ``battery_estimate``.
 - ``prognosis_event`` (String, JSON, TRANSIENT_LOCAL, last 10).
 - ``/diagnostics`` (DiagnosticArray): at each update and every ``diagnostics_period_s``.
@@ -43,7 +44,7 @@ from ..core.model_predictor import ObservedState
 from ..core.params import Config
 from ..core.pipeline import PrognosisStage
 from ..core.predictor_base import build_predictors
-from ..core.prognosis import EV_DECISION, EV_EOD, EV_SVT, Event, Prediction
+from ..core.prognosis import EV_DECISION, EV_EOD, EV_SVT, Event, Prediction, prediction_label
 from .base import (AdapterNode, ThrottledWarnings,
                    best_effort_qos, latched_qos, reliable_qos, run_node, typed_outputs)
 from .params import config_from_values
@@ -124,7 +125,12 @@ class PrognosisLogic:
         prior = cfg.estimator.health_initial_capacity_std if cfg.estimator.kind == "ekf_health" else None
         self.observed = ObservedState(cfg.battery, settings.model_soc_std, settings.model_capacity_std_rel,
                                       kappa_prior_std=prior)
-        labels = [f"wls{o}" for o in self.orders(cfg, settings)] + (["model"] if settings.model_enabled else [])
+        self.default_label = cfg.prognosis.default_predictor
+        labels = [f"wls{o}" for o in self.orders(cfg, settings)]
+        if settings.model_enabled or self.default_label == "model":
+            labels.append("model")
+        if self.default_label not in labels:  # e.g. wls1 without that order configured: the primary order
+            self.default_label = labels[0]
         return PrognosisStage(cfg, build_predictors(cfg, labels), state_source=self.observed.model_state)
 
     def _restart_clock(self) -> None:
@@ -246,12 +252,11 @@ class PrognosisLogic:
         self.used += 1
         # stamps as received; the flight's start in the current clock (stamp_s - t0_stamp_s = t_s)
         out = PrognosisOutput(raw, self.t0_ns + self.clock.offset_ns, events=list(events))
-        primary_label = self.engine.predictors[0].label
         for p in preds:
             if p.fe_s is not None and not (math.isfinite(p.fe_s) and p.fe_s >= p.t_s):
                 # the core guarantees FE >= t_a; a violation must not reach a pilot
                 p.accepted, p.fe_s, p.rmt_s, p.reason = False, None, None, "invalid"
-            primary = p.extra.get("predictor") == primary_label
+            primary = prediction_label(p) == self.default_label  # prognosis.default_predictor
             out.predictions.append((p, primary))
             if primary:
                 self.last_primary = p
@@ -271,7 +276,7 @@ class PrognosisLogic:
             "rmt_s": p.rmt_s if p and p.accepted else None,
             "soc": self.last_soc,
             "r2": p.r2 if p else None,
-            "order": self.engine.predictors[0].order,
+            "order": p.order if p else None,
             "t_s": self.last_t_s,
             "prediction_t_s": p.t_s if p else None,
             "actionable": EV_DECISION in fired,
