@@ -206,13 +206,14 @@ def test_prognosis_node_logic_runs_the_model_predictor_on_an_aged_pack():
 
 
 def test_replay_selects_the_model_predictor(tmp_path):
-    """``replay --model --power-profile`` adds the model and model_profile predictors beside the
-    WLS (the profile one within 2 % from minute 5 on a noiseless flight); without the flags
-    replay stays WLS only."""
+    """``replay --power-profile`` adds the model_profile predictor beside WLS 1/2 and the model
+    (the profile one within 2 % from minute 5 on a noiseless flight); without it replay runs WLS
+    1/2 and the model, the default (primary) predictor."""
     import json
 
     from uav_prognosis.cli import main
     from uav_prognosis.core.mission import simulate_mission
+    from uav_prognosis.core.prognosis import prediction_label
 
     m = simulate_mission(CFG, None, seed=0, noise=False)
     k = np.arange(0, len(m), 50)  # 2 Hz is plenty here
@@ -223,13 +224,16 @@ def test_replay_selects_the_model_predictor(tmp_path):
     write_power_profile(plan, m.t_s, m.current_true_a * m.voltage_true_v)
     import contextlib
     import io
-    for args, want in ((["--model", "--power-profile", str(plan)], {"wls", "model"}), ([], {"wls"})):
+    for args, want in ((["--model", "--power-profile", str(plan)], {"wls1", "wls2", "model", "model_profile"}),
+                       ([], {"wls1", "wls2", "model"})):
         buf = io.StringIO()
         with contextlib.redirect_stdout(buf):
             assert main(["replay", str(log), "--format", "csv", "--cells", "4", "--capacity-ah", "11",
                          "--initial-soc", "1.0", "--json", *args]) == 0
         s = json.loads(buf.getvalue())
-        assert {p["method"] for p in s["predictions"]} == want
+        assert {prediction_label(p) for p in s["predictions"]} == want
+        assert s["default_predictor"] == "model" and all(p["primary"] == (p["predictor"] == "model")
+                                                         for p in s["predictions"])
         if args:
             prof = [p for p in s["predictions"] if p.get("predictor") == "model_profile" and p["fe_s"]]
             late = [p for p in prof if p["t_s"] >= 300]

@@ -1,0 +1,69 @@
+"""Real flights with the default options (bench/bench_flights.py): the figures README's "Real flights"
+table reports, pinned so a regression fails.  Skips without ../shared/data/flights."""
+import importlib.util
+import pathlib
+
+import pytest
+
+ROOT = pathlib.Path(__file__).resolve().parents[1]
+_spec = importlib.util.spec_from_file_location("bench_flights", ROOT / "bench" / "bench_flights.py")
+B = importlib.util.module_from_spec(_spec)
+_spec.loader.exec_module(B)
+
+#: measured with `python bench/bench_flights.py` (ekf, the default predictor "model"):
+#: flight -> (worst |SoC - gauge| at the gauge's 5 % steps, threshold-event error [s] (None: no
+#: threshold step after the first minute, or never fired), RUL error [%] at 25/50/75 % of the time
+#: to the threshold)
+PINNED = {
+    "mini2": (0.120, None, (28, 33, 67)),
+    "phantom3_0": (0.098, None, None),
+    "phantom3_1": (0.028, 14, (-3, 2, 5)),
+    "phantom3_2": (0.046, 65, (18, 23, 51)),
+    "phantom3_3": (0.018, 15, (None, 27, 30)),
+    "phantom3_4": (0.030, None, None),
+    "phantom3_5": (0.023, 10, (-5, -16, -22)),
+    "phantom3_6": (0.047, -41, (None, -50, -92)),
+    "phantom3_7": (0.021, 35, (22, 22, 44)),
+    "phantom4pro": (0.009, 0, (None, -2, 5)),
+}
+SOC_TOL = 0.01  # SoC points of 1
+RUL_TOL = 10.0  # percentage points
+EVENT_TOL = 20.0  # s
+
+
+@pytest.fixture(scope="module")
+def results():
+    if not B.FLIGHTS.is_dir():
+        pytest.skip(f"real flights not present ({B.FLIGHTS}; ../shared is absent)")
+    return {r["flight"]: r for r in B.score_all(estimators=("ekf",))}
+
+
+def test_every_flight_is_read_and_scored(results):
+    assert set(results) == set(PINNED)
+    assert results["mini2"]["threshold_pct"] == 20 and results["phantom3_1"]["threshold_pct"] == 45
+    assert results["phantom3_2"]["threshold_pct"] == results["phantom3_5"]["threshold_pct"] == 30
+    assert {r["format"] for r in results.values()} == {"csv", "dji", "txtlog"}
+    assert B.default_predictor() == "model"
+
+
+@pytest.mark.parametrize("flight", sorted(PINNED))
+def test_default_options_do_not_regress(results, flight):
+    soc, ev, rul = PINNED[flight]
+    e = results[flight]["estimators"]["ekf"]
+    assert e["soc_worst"] <= soc + SOC_TOL, e["soc_worst"]
+    if ev is not None:
+        assert e["event_error_s"] is not None and abs(e["event_error_s"] - ev) <= EVENT_TOL, e["event_error_s"]
+    if rul is not None:
+        got = e["rul"]["model"]
+        for want, x in zip(rul, got):
+            if want is not None:
+                assert x is not None and abs(x) <= abs(want) + RUL_TOL, (got, rul)
+
+
+def test_targets_met_where_they_were(results):
+    t = B.targets(list(results.values()))
+    soc_ok = {f for f, v in t.items() if v["soc_within_0.05"]}
+    assert soc_ok >= set(PINNED) - {"mini2", "phantom3_0"}
+    assert {f for f, v in t.items() if v["rul_within_10pct_50_75"]} >= {"phantom3_1", "phantom4pro"}
+    early = {f for f, v in t.items() if v["event_not_early_30s"] is False}
+    assert early <= {"phantom3_6"}
