@@ -8,8 +8,8 @@ gauge and temperature), configured by ``replay``'s own option handling
 the capacity and cell count only where the log lacks them (the Mini 2's ``truth.json``
 spec), ``--chemistry lihv`` for the Mini 2 (a 4.4 V/cell pack, as the issue's command
 line), and ``--threshold-soc`` = the flight's threshold.  Every estimator (ekf,
-ekf_health, coulomb) runs with the WLS predictors (order 1 and 2) and the model-based
-predictor; the default predictor of ``replay`` is marked.
+ekf_health, coulomb) runs with the WLS predictors (order 1 and 2), the model-based
+predictor and the PX4-style baseline (px4); the default predictor of ``replay`` is marked.
 
 Scored against the aircraft's own gauge (a coulomb counter with a learned capacity: a
 good reference, not a truth):
@@ -108,7 +108,7 @@ def score_flight(fl: dict, estimators=ESTIMATORS) -> dict:
            "gauge": [max(steps), min(steps)], "threshold_pct": thr_pct,
            "threshold_t_s": t_thr if scored else None, "initial_soc": soc0,
            "options": fl["options"], "estimators": {}}
-    predictors_for = lambda: build_predictors(cfg, ["wls1", "wls2", "model"])  # noqa: E731
+    predictors_for = lambda: build_predictors(cfg, ["wls1", "wls2", "model", "px4"])  # noqa: E731
     for kind in estimators:
         run = run_offline(cfg, log.t_s, log.voltage_v, log.current_a, estimator_kind=kind,
                           initial_soc=soc0, predictors=predictors_for(),
@@ -171,14 +171,14 @@ def format_table(results: list[dict]) -> str:
     lines = [f"default predictor: {dp} (marked *); RUL error in % at 25/50/75 % of the time to the threshold; "
              f"event error in s (negative = early)",
              f"{'flight':<12} {'gauge %':>8} {'thr':>4} {'estimator':<11} {'SoC worst':>9} {'RMS':>6} "
-             f"{'event s':>8}  " + "  ".join(f"{lab:>16}" for lab in ("wls1", "wls2", "model"))]
+             f"{'event s':>8}  " + "  ".join(f"{lab:>16}" for lab in ("wls1", "wls2", "model", "px4"))]
     for r in results:
         for kind, e in r["estimators"].items():
             ev = e["event_error_s"]
             evs = _f(ev) if ev is not None else ("-" if r["threshold_t_s"] is None
                                                  else f"none>{e['event_none_after_s']:.0f}")
             cells = []
-            for lab in ("wls1", "wls2", "model"):
+            for lab in ("wls1", "wls2", "model", "px4"):
                 v = e["rul"].get(lab)
                 mark = "*" if lab == dp else " "
                 cells.append(f"{mark}{'/'.join(_f(x) for x in v):>15}" if v else f"{'-':>16}")
