@@ -29,6 +29,7 @@ demo: $(STAMP)
 	$(VENV)/bin/uav-prognosis demo --out out/demo
 
 test: $(STAMP)
+	$(VENV)/bin/ruff check .
 	$(PY) -m pytest -q test
 
 # the benchmarks that print the figures in the README (ProgPy side by side: bench/progpy/run.sh)

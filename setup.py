@@ -71,6 +71,7 @@ setup(
         "fleet": ["dask[distributed]", "pyarrow", "plotly"],
         "test": [
             "pytest",
+            "ruff",
             "hypothesis",
             "colcon-core",
             "colcon-ros",

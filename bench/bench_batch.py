@@ -176,7 +176,7 @@ def run_dask(logs: pathlib.Path, out: pathlib.Path, workers: int) -> dict:
         sched0 = client.run_on_scheduler(time.process_time)
         res = B.run_batch([logs], out, OPTS, client=client)
         main_cpu = time.process_time() - t_cpu
-        sched_cpu = client.run_on_scheduler(time.process_time) - sched0
+        _sched_cpu = client.run_on_scheduler(time.process_time) - sched0
         per_worker = [c - cpu0[w] for w, c in client.run(time.process_time).items()]
         rss = sorted(client.run(_maxrss_mb).values())
     return {"wall_s": res.wall_s, "cpu_s": main_cpu + sum(per_worker), "worker_cpu_s": sum(per_worker),

@@ -148,6 +148,7 @@ def section_cost():
             best = min(best, time.perf_counter() - t0)
         print(f"   {name:<26} {1e6 * best / len(t):6.2f} us/sample")
     from filterpy.kalman import ExtendedKalmanFilter
+
     from uav_prognosis.core.battery import OCV
     ocv = OCV(cfg.battery)
     f = ExtendedKalmanFilter(2, 1, 1)

@@ -25,12 +25,12 @@ sys.path.insert(0, str(pathlib.Path(__file__).resolve().parents[1]))
 
 from uav_prognosis.commands.evaluate import evaluate, format_tables  # noqa: E402
 from uav_prognosis.core.estimators import make_estimator  # noqa: E402
-from uav_prognosis.core.mission import simulate_mission  # noqa: E402
 from uav_prognosis.core.load import AverageForecast, ProfileForecast  # noqa: E402
+from uav_prognosis.core.mission import simulate_mission  # noqa: E402
 from uav_prognosis.core.model_predictor import ModelPredictor  # noqa: E402
-from uav_prognosis.core.power_profile import PowerProfile  # noqa: E402
 from uav_prognosis.core.params import Config  # noqa: E402
 from uav_prognosis.core.pipeline import OnlinePipeline  # noqa: E402
+from uav_prognosis.core.power_profile import PowerProfile  # noqa: E402
 from uav_prognosis.core.prognosis import svt_soc  # noqa: E402
 
 

@@ -31,7 +31,6 @@ from __future__ import annotations
 
 import argparse
 import json
-import math
 import pathlib
 import sys
 from types import SimpleNamespace
@@ -43,8 +42,8 @@ sys.path.insert(0, str(ROOT))
 
 from uav_prognosis.commands.replay import prepare  # noqa: E402
 from uav_prognosis.core.metrics import gauge_step_times, soc_vs_gauge_steps  # noqa: E402
-from uav_prognosis.core.predictor_base import build_predictors  # noqa: E402
 from uav_prognosis.core.pipeline import run_offline  # noqa: E402
+from uav_prognosis.core.predictor_base import build_predictors  # noqa: E402
 from uav_prognosis.core.prognosis import EV_SVT  # noqa: E402
 from uav_prognosis.logs import read_log  # noqa: E402
 

@@ -31,9 +31,9 @@ import numpy as np
 ROOT = pathlib.Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))
 
-from uav_prognosis.core.estimators import make_estimator
-from uav_prognosis.core.params import load_config
-from uav_prognosis.logs.base import BatteryLog
+from uav_prognosis.core.estimators import make_estimator  # noqa: E402
+from uav_prognosis.core.params import load_config  # noqa: E402
+from uav_prognosis.logs.base import BatteryLog  # noqa: E402
 
 FLIGHTS = ROOT.parent / "shared" / "data" / "flights"
 P3_CHAINS = ((3, 1, 0), (7, 4, 2))
@@ -142,8 +142,8 @@ def rul_errors(f, cfg, soc0, kind, health_in=None) -> dict | None:
     RUL step (the latest accepted prediction at or before each point; predictions every 10 s)."""
     from uav_prognosis.core.battery import OCV
     from uav_prognosis.core.metrics import gauge_step_times
-    from uav_prognosis.core.predictor_base import build_predictors, default_selection
     from uav_prognosis.core.pipeline import run_offline
+    from uav_prognosis.core.predictor_base import build_predictors, default_selection
     log = f["log"]
     steps = ({int(round(100 * g)): float(t) for t, g in zip(f["g_t"], f["g_soc"])} if f["name"] == "dji_mini2"
              else gauge_step_times(f["g_t"], f["g_soc"]))

@@ -61,7 +61,6 @@ def main() -> int:
             ps = ps or sets[0]
             fe = next((m["true_fe_s"] for m in d.values() if m.get("true_fe_s")), None)
             if fe is None:
-                ev = res["parameters"]
                 print(f"{ps:<12} {name:<16} {'none':>8}  (the pack never reached the SVT: it collapsed under the load)")
                 continue
             cells = []

@@ -16,12 +16,12 @@ import pytest
 
 rclpy = pytest.importorskip("rclpy")
 
+from conftest import RosGraph  # noqa: E402
 from rclpy.parameter import Parameter  # noqa: E402
 from rclpy.qos import QoSProfile, ReliabilityPolicy  # noqa: E402
 from rosgraph_msgs.msg import Clock  # noqa: E402
 from std_msgs.msg import Float64, String  # noqa: E402
 
-from conftest import RosGraph  # noqa: E402
 from uav_prognosis.commands.replay import replay_log  # noqa: E402
 from uav_prognosis.core.params import Config  # noqa: E402
 from uav_prognosis.logs import read_log  # noqa: E402

@@ -16,7 +16,7 @@ def test_ocv_matches_eq3_and_pack_scaling():
     p = BatteryParams()
     o = OCV(p)
     for s in (0.05, 0.3, 0.77, 1.0):
-        cell = sum(l * s ** i for i, l in enumerate(p.ocv_lambdas)) + p.ocv_lambda_ln * s * math.log(s)
+        cell = sum(lam * s ** i for i, lam in enumerate(p.ocv_lambdas)) + p.ocv_lambda_ln * s * math.log(s)
         assert o.voltage(s) == pytest.approx(p.cells * cell, rel=1e-12)
     assert o.voltage(0.0) == pytest.approx(p.cells * p.ocv_lambdas[0])  # s ln s -> 0
     assert o.monotone

@@ -5,11 +5,10 @@ from __future__ import annotations
 
 import os
 
+import cli_fuzz as fz
 import pytest
 from hypothesis import HealthCheck, assume, given, settings
 from hypothesis import strategies as st
-
-import cli_fuzz as fz
 
 EXAMPLES = int(os.environ.get("UAVP_FUZZ_EXAMPLES", "250"))
 

@@ -7,7 +7,6 @@ from __future__ import annotations
 
 import os
 import pathlib
-import shutil
 import signal
 import subprocess
 import sys
@@ -57,8 +56,8 @@ def test_colcon_installs_the_executables_where_ros2_run_looks(workspace, node_te
 
 
 def test_installed_battery_estimator_runs_on_a_private_domain(workspace, ros):
-    from sensor_msgs.msg import BatteryState
     from rclpy.qos import QoSProfile, ReliabilityPolicy
+    from sensor_msgs.msg import BatteryState
     exe = workspace / "install" / "uav_prognosis" / "lib" / "uav_prognosis" / "battery_estimator"
     p = subprocess.Popen([str(exe), "--ros-args", "-p", "battery.capacity_ah:=5.0"],
                          env=_install_env(workspace, ros.domain_id), cwd=workspace, stdout=subprocess.PIPE,

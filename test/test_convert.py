@@ -74,6 +74,7 @@ def test_record_sim_bag_has_measured_and_truth(tmp_path, capsys):
     # noise only on the measured topic; both discharge positive after reading
     assert 0 < np.std(meas.voltage_v - truth.voltage_v) < 0.2 and np.mean(truth.current_a) > 5
     from rosbags.rosbag2 import Reader
+
     from uav_prognosis.logs.rosbag import typestore
     ts = typestore()
     with Reader(bag) as r:

@@ -5,11 +5,11 @@ import pytest
 
 pytest.importorskip("rclpy")
 
+from test_stack import short_cfg  # noqa: E402
+
 from uav_prognosis.core.mission import Truth  # noqa: E402
 from uav_prognosis.nodes import graph  # noqa: E402
 from uav_prognosis.nodes.base import DEFAULT_EXECUTOR  # noqa: E402
-
-from test_stack import short_cfg  # noqa: E402
 
 
 def test_events_executor_gives_the_same_stack_answers(node_test_domain):

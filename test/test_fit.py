@@ -102,6 +102,7 @@ def test_fit_ros_params_file_configures_the_nodes(tmp_path, capsys):
     import os
 
     import rclpy
+
     from uav_prognosis.nodes.battery_estimator import BatteryEstimatorNode
     from uav_prognosis.nodes.prognosis import PrognosisNode
     bp = BatteryParams(cells=1, capacity_ah=2.0, r_int_ohm=0.030, r_d_ohm=0.020, c_d_f=2000.0)

@@ -6,12 +6,12 @@ import pytest
 
 pytest.importorskip("rclpy")
 
-from uav_prognosis.nodes.fleet_graph import run_fleet  # noqa: E402
-
 from test_stack import short_yaml  # noqa: E402,F401 (fixture)
 
+from uav_prognosis.nodes.fleet_graph import run_fleet  # noqa: E402
 
-def test_three_vehicles_on_one_graph_match_their_offline_runs(short_yaml, ros):
+
+def test_three_vehicles_on_one_graph_match_their_offline_runs(short_yaml, ros):  # noqa: F811 (the fixture)
     probe = ros.node("fleet_probe")  # on the fleet's domain: it sees every vehicle's nodes at once
     seen = set()
 

@@ -7,8 +7,15 @@ import numpy as np
 import pytest
 
 from uav_prognosis.core.baselines import Px4StyleBaseline
-from uav_prognosis.core.estimator_base import (ESTIMATOR_KINDS, EstimatorBase, ModelState, estimator_column,
-                                               estimator_kinds, estimator_label, make_estimator)
+from uav_prognosis.core.estimator_base import (
+    ESTIMATOR_KINDS,
+    EstimatorBase,
+    ModelState,
+    estimator_column,
+    estimator_kinds,
+    estimator_label,
+    make_estimator,
+)
 from uav_prognosis.core.mission import Truth, simulate_mission
 from uav_prognosis.core.params import Config, EstimatorParams
 from uav_prognosis.core.pipeline import run_offline

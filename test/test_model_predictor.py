@@ -9,9 +9,9 @@ from uav_prognosis.core.battery import LiPoBattery
 from uav_prognosis.core.estimator_base import configured_model_state, make_estimator
 from uav_prognosis.core.load import AverageForecast, LoadTracker, ProfileForecast
 from uav_prognosis.core.model_predictor import ModelPredictor
+from uav_prognosis.core.params import Config, ParameterError
 from uav_prognosis.core.power_profile import PowerProfile, write_power_profile
 from uav_prognosis.core.predictor_base import PredictContext
-from uav_prognosis.core.params import Config, ParameterError
 from uav_prognosis.core.prognosis import svt_soc
 
 CFG = Config()

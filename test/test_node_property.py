@@ -16,7 +16,8 @@ import math
 import pytest
 
 pytest.importorskip("rclpy")
-from hypothesis import HealthCheck, given, settings, strategies as st  # noqa: E402
+from hypothesis import HealthCheck, given, settings  # noqa: E402
+from hypothesis import strategies as st
 from sensor_msgs.msg import BatteryState  # noqa: E402
 
 from uav_prognosis import ros_conversions as conv  # noqa: E402

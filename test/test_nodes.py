@@ -9,18 +9,18 @@ import pytest
 
 rclpy = pytest.importorskip("rclpy")
 
+from diagnostic_msgs.msg import DiagnosticArray  # noqa: E402
 from rclpy.parameter import Parameter  # noqa: E402
 from rclpy.qos import DurabilityPolicy, QoSProfile, ReliabilityPolicy  # noqa: E402
 from rosgraph_msgs.msg import Clock  # noqa: E402
 from sensor_msgs.msg import BatteryState  # noqa: E402
 from std_msgs.msg import Float64, String  # noqa: E402
-from diagnostic_msgs.msg import DiagnosticArray  # noqa: E402
 
+from uav_prognosis import param_files  # noqa: E402
 from uav_prognosis import ros_conversions as conv  # noqa: E402
 from uav_prognosis.core.estimators import make_estimator  # noqa: E402
 from uav_prognosis.core.mission import simulate_mission  # noqa: E402
 from uav_prognosis.core.params import Config  # noqa: E402
-from uav_prognosis import param_files  # noqa: E402
 from uav_prognosis.nodes.battery_estimator import BatteryEstimatorNode  # noqa: E402
 from uav_prognosis.nodes.prognosis import PrognosisNode  # noqa: E402
 from uav_prognosis.nodes.sim_propulsion import SimPropulsionNode  # noqa: E402

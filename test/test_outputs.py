@@ -57,7 +57,7 @@ def test_typed_prediction_and_event_messages(ros, msg_packages):
     msg_packages()
     from uav_prognosis_msgs.msg import Prediction, PrognosisEvent
     pro, probe, pub = prognosis_rig(ros, typed_outputs="on")
-    typed, js, events = [], [], []
+    typed, js = [], []
     probe.create_subscription(Prediction, "prognosis/prediction_msg", typed.append, RELIABLE)
     probe.create_subscription(String, "prognosis/prediction", lambda m: js.append(json.loads(m.data)), RELIABLE)
     feed_line(ros, pro, pub, 61)

@@ -1,8 +1,16 @@
 """Parameter validation refuses nonsense with a message naming the parameter and range."""
 import pytest
 
-from uav_prognosis.core.params import (BatteryParams, Config, EstimatorParams, MissionParams, ParameterError,
-                                       PrognosisParams, config_from_dict, load_config)
+from uav_prognosis.core.params import (
+    BatteryParams,
+    Config,
+    EstimatorParams,
+    MissionParams,
+    ParameterError,
+    PrognosisParams,
+    config_from_dict,
+    load_config,
+)
 
 
 @pytest.mark.parametrize("kw, name", [

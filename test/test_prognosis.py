@@ -4,8 +4,17 @@ import pytest
 
 from uav_prognosis.core.params import BatteryParams, PrognosisParams
 from uav_prognosis.core.predictor_base import PredictContext
-from uav_prognosis.core.prognosis import (EV_DECISION, EV_EOD, EV_R2, EV_SVT, PrognosisEngine, WlsPolynomial,
-                                          WlsPrognoser, first_crossing, svt_soc)
+from uav_prognosis.core.prognosis import (
+    EV_DECISION,
+    EV_EOD,
+    EV_R2,
+    EV_SVT,
+    PrognosisEngine,
+    WlsPolynomial,
+    WlsPrognoser,
+    first_crossing,
+    svt_soc,
+)
 
 
 @pytest.mark.parametrize("order", [1, 2, 3])

@@ -151,6 +151,7 @@ def test_console_script_never_prints_a_traceback(tmp_path):
 
 def test_progress_bar_reaches_100_percent():
     import io
+
     from uav_prognosis.commands.replay import ProgressBar, replay_log
     log = synthetic_flight(400, 100, seed=1)  # 40,001 samples: the bar updates every 16,384
     buf = io.StringIO()

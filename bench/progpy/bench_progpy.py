@@ -35,15 +35,14 @@ import time
 import warnings
 
 import numpy as np
-
 from progpy.models import BatteryCircuit
 from progpy.predictors import MonteCarlo, UnscentedTransformPredictor
 from progpy.state_estimators import UnscentedKalmanFilter
 
 from uav_prognosis.core.baselines import Px4StyleBaseline
 from uav_prognosis.core.fitting import fit_ecm
-from uav_prognosis.core.mission import simulate_mission
 from uav_prognosis.core.load import AverageForecast
+from uav_prognosis.core.mission import simulate_mission
 from uav_prognosis.core.model_predictor import ModelPredictor
 from uav_prognosis.core.params import Config, EstimatorParams, PrognosisParams
 from uav_prognosis.core.pipeline import OnlinePipeline
@@ -173,7 +172,7 @@ def run_ours(cfg: Config, meas, kind: str = "ekf_health"):
     px4 = Px4StyleBaseline(cfg.battery, s_svt, update_period_s=120.0, first_prediction_s=120.0)
     t_upd = 0.0
     t_pred = {"wls2": [], "model": []}
-    step, est = pipe.step, pipe.estimator
+    est = pipe.estimator
     for t, v, i in zip(meas["t"].tolist(), meas["v"].tolist(), meas["i"].tolist()):
         if t >= pipe.engine.next_update_s:  # time the predictions separately from the update
             c = time.process_time()
@@ -219,7 +218,7 @@ def run_progpy(meas, pred_times, n_mc: int = 100, mc: bool = True):
     res = {"progpy_ut": [], "progpy_mc": []}
     cost_pred = {"progpy_ut": [], "progpy_mc": []}
     win = []
-    pi = 0
+    pi, i_prev = 0, 0.0
     for k, (t, v, i, temp) in enumerate(zip(meas["t"], meas["v"], meas["i"], meas["temp"])):
         win.append((t, v * i))
         while win and win[0][0] < t - 300.0:

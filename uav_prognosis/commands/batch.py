@@ -27,15 +27,19 @@ def register(sub) -> None:
     p.add_argument("--out", required=True, metavar="DIR", help="output folder (per-flight results, tables)")
     add_read_args(p)
     add_pack_args(p)
-    p.add_argument("--initial-soc", type=argtypes.field("estimator.initial_soc"), metavar="X", help="SoC at the first sample of every log "
+    p.add_argument("--initial-soc", type=argtypes.field("estimator.initial_soc"), metavar="X",
+                   help="SoC at the first sample of every log "
                    "(default: first resting voltage through the OCV)")
     g = p.add_mutually_exclusive_group()
-    g.add_argument("--svt-v-per-cell", type=argtypes.field("prognosis.svt_v_per_cell"), metavar="V", help="safety voltage threshold per cell (OCV)")
-    g.add_argument("--threshold-soc", type=argtypes.number("--threshold-soc", 0, 1, lo_open=True, hi_open=True), metavar="X", help="predict the time to this SoC instead of the SVT")
+    g.add_argument("--svt-v-per-cell", type=argtypes.field("prognosis.svt_v_per_cell"), metavar="V",
+                   help="safety voltage threshold per cell (OCV)")
+    g.add_argument("--threshold-soc", type=argtypes.number("--threshold-soc", 0, 1, lo_open=True, hi_open=True),
+                   metavar="X", help="predict the time to this SoC instead of the SVT")
     p.add_argument("--model", action="store_true", help="also the model-based predictor (as replay --model)")
     p.add_argument("--power-profile", metavar="FILE", help="mission power profile (as replay --power-profile)")
     c = p.add_mutually_exclusive_group()
-    c.add_argument("--workers", type=argtypes.number("--workers", 1, 1024, integer=True), metavar="N", help="local cluster worker processes (default: CPU count)")
+    c.add_argument("--workers", type=argtypes.number("--workers", 1, 1024, integer=True), metavar="N",
+                   help="local cluster worker processes (default: CPU count)")
     c.add_argument("--scheduler", metavar="ADDRESS", help="use a running Dask scheduler, e.g. tcp://127.0.0.1:8786")
     p.add_argument("--packs", metavar="FILE", help="pack mapping for logs that do not name their pack: YAML "
                    "PATTERN: PACK or PATTERN: {pack: P, aircraft: A} (glob on the path or name, or a SHA-256 prefix)")
@@ -43,7 +47,8 @@ def register(sub) -> None:
                    help="every flight starts from the pack as configured (default: a pack's health state is carried "
                         "from one flight to the next in time order; needs estimator.kind ekf_health)")
     p.add_argument("--force", action="store_true", help="redo logs already done in DIR")
-    p.add_argument("--no-reports", action="store_true", help="no HTML pages (DIR/flights/*/report.html, DIR/fleet.html)")
+    p.add_argument("--no-reports", action="store_true",
+                   help="no HTML pages (DIR/flights/*/report.html, DIR/fleet.html)")
     p.add_argument("--standalone-reports", action="store_true",
                    help="plotly.js inside every flight page (about 4.8 MB each; default: one DIR/plotly.min.js)")
     p.add_argument("--json", action="store_true",

@@ -22,10 +22,14 @@ def register(sub) -> None:
                        description=__doc__)
     add_input_args(p)
     p.add_argument("output", metavar="OUTPUT_BAG", help="bag directory to create (must not exist)")
-    p.add_argument("--storage", choices=STORAGES, default="mcap", help="rosbag2 storage (default mcap, as Jazzy's ros2 bag)")
-    p.add_argument("--topic-out", type=argtypes.ros_topic, default="battery_state", help="topic to write (default battery_state)")
-    p.add_argument("--cells", type=argtypes.field("battery.cells"), metavar="N", help="cell count to record (default: from the log)")
-    p.add_argument("--capacity-ah", type=argtypes.field("battery.capacity_ah"), metavar="X", help="design capacity to record (default: from the log)")
+    p.add_argument("--storage", choices=STORAGES, default="mcap",
+                   help="rosbag2 storage (default mcap, as Jazzy's ros2 bag)")
+    p.add_argument("--topic-out", type=argtypes.ros_topic, default="battery_state",
+                   help="topic to write (default battery_state)")
+    p.add_argument("--cells", type=argtypes.field("battery.cells"), metavar="N",
+                   help="cell count to record (default: from the log)")
+    p.add_argument("--capacity-ah", type=argtypes.field("battery.capacity_ah"), metavar="X",
+                   help="design capacity to record (default: from the log)")
     p.add_argument("--chemistry", choices=("lipo", "lihv", "liion"), help="technology to record")
     p.set_defaults(func=run)
 

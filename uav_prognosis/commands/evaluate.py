@@ -44,10 +44,15 @@ from ..core.pipeline import OnlinePipeline
 from ..core.power_profile import PowerProfile, write_power_profile
 from ..core.predictor_base import build_predictors
 from ..report import dumps
-
 from ..truth import scenarios as _sc
-from ..truth.scenarios import ECM_SCENARIOS, BASE as SCENARIOS, decimate, scenario_flight, scenario_names, \
-    wind_steps  # noqa: F401  (decimate, wind_steps: kept importable from here)
+from ..truth.scenarios import BASE as SCENARIOS
+from ..truth.scenarios import (
+    ECM_SCENARIOS,
+    scenario_flight,
+    scenario_names,
+    wind_steps,  # noqa: F401  (decimate, wind_steps: kept importable from here)
+)
+
 PREDICTORS = ("wls1", "wls2", "model", "model_profile", "px4")
 ALPHA, LAMBDA, ALPHA_PH = 0.2, 0.5, 0.05
 
@@ -235,7 +240,9 @@ def evaluate(cfg: Config, scenarios=SCENARIOS, seeds: int = 5, estimator: str = 
         out["health"][s] = runs[0]["health"]
         out["events"][s] = [e for r in runs for e in r["events"]]
     out["parameters"] = {"seeds": seeds, "estimator": estimator, "truth": truth,
-                         **({"pybamm_sets": list(pybamm_sets), "pybamm_model": pybamm_model} if truth == "pybamm" else {}), "alpha": ALPHA, "lambda": LAMBDA,
+                         **({"pybamm_sets": list(pybamm_sets), "pybamm_model": pybamm_model} if truth == "pybamm"
+                            else {}),
+                         "alpha": ALPHA, "lambda": LAMBDA,
                          "alpha_prognostic_horizon": ALPHA_PH, "bounds": "5 % and 95 %",
                          "config": cfg.to_dict()}
     out["timing"] = {"wall_s": wall, "jobs": jobs,
@@ -249,7 +256,8 @@ def register(sub) -> None:
     p = sub.add_parser("evaluate", help="run every predictor over the scenario set and print PHM metrics",
                        description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     p.add_argument("--config", metavar="FILE", help="YAML configuration (as for simulate)")
-    p.add_argument("--seeds", type=argtypes.number("--seeds", 1, 10000, integer=True), default=5, metavar="N", help="seeds per scenario (default 5)")
+    p.add_argument("--seeds", type=argtypes.number("--seeds", 1, 10000, integer=True), default=5, metavar="N",
+                   help="seeds per scenario (default 5)")
     p.add_argument("--scenarios", default=None, metavar="LIST",
                    help=f"comma-separated subset of {','.join(ECM_SCENARIOS)} (with --truth pybamm also "
                         "cold, hot, cold_soak; default: " + ",".join(SCENARIOS) + ", with --truth pybamm "

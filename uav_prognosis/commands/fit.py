@@ -36,7 +36,8 @@ def register(sub) -> None:
                    help="cells in series in the measured voltage (default: from the log, else 1)")
     p.add_argument("--pack-cells", type=argtypes.field("battery.cells"), default=None, metavar="M",
                    help="cells of the written pack (default N)")
-    p.add_argument("--order", type=argtypes.number("--order", 1, 10, integer=True), default=6, help="OCV polynomial order (default 6, as the defaults)")
+    p.add_argument("--order", type=argtypes.number("--order", 1, 10, integer=True), default=6,
+                   help="OCV polynomial order (default 6, as the defaults)")
     p.add_argument("--capacity-ah", type=argtypes.field("battery.capacity_ah"), metavar="X",
                    help="capacity [Ah] if the test does not go from full to empty (default: charge drawn)")
     p.add_argument("--out", metavar="FILE", help="write the parameter YAML (config format) here")

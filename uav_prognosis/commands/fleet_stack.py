@@ -11,22 +11,26 @@ def register(sub) -> None:
     p = sub.add_parser("fleet-stack", help="N namespaced vehicles (simulator, estimator, prognosis) in one DDS domain, "
                                            "one process each; every FE against the vehicle's offline run",
                        description=__doc__)
-    p.add_argument("--vehicles", type=argtypes.number("--vehicles", 1, 100, integer=True), default=3, metavar="N", help="number of vehicles (default 3)")
+    p.add_argument("--vehicles", type=argtypes.number("--vehicles", 1, 100, integer=True), default=3, metavar="N",
+                   help="number of vehicles (default 3)")
     p.add_argument("--config", metavar="FILE", help="core configuration for every vehicle (as for simulate)")
-    p.add_argument("--seed", type=argtypes.node_param("sim_propulsion", "seed"), default=0, help="vehicle K flies seed SEED+K-1 (default 0)")
-    p.add_argument("--domain-id", type=argtypes.number("--domain-id", 0, 232, integer=True), default=None, metavar="N", help="the fleet's ROS_DOMAIN_ID")
+    p.add_argument("--seed", type=argtypes.node_param("sim_propulsion", "seed"), default=0,
+                   help="vehicle K flies seed SEED+K-1 (default 0)")
+    p.add_argument("--domain-id", type=argtypes.number("--domain-id", 0, 232, integer=True), default=None, metavar="N",
+                   help="the fleet's ROS_DOMAIN_ID")
     p.add_argument("--processes", action="store_true", help="each vehicle's nodes as three processes")
     p.add_argument("--executor", choices=("events", "single"), default="events")
-    p.add_argument("--timeout", type=argtypes.number("--timeout", 0, 1e7, lo_open=True, unit="s"), default=1800.0, metavar="S")
+    p.add_argument("--timeout", type=argtypes.number("--timeout", 0, 1e7, lo_open=True, unit="s"), default=1800.0,
+                   metavar="S")
     p.add_argument("--json", action="store_true", help="print the result as JSON")
     p.set_defaults(func=run)
 
 
 def run(a) -> int:
-    from ..nodes.fleet_graph import run_fleet
-    from ..nodes.graph import default_domain_id
     from ..cli import UserError
     from ..core.params import load_config
+    from ..nodes.fleet_graph import run_fleet
+    from ..nodes.graph import default_domain_id
     load_config(a.config)  # a bad file: one error line here, not in every vehicle's process
     try:
         res = run_fleet(a.vehicles, domain_id=a.domain_id if a.domain_id is not None else default_domain_id(),

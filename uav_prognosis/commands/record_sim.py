@@ -18,10 +18,10 @@ from __future__ import annotations
 import numpy as np
 
 from .. import argtypes
-from ..truth import fly, spec_from_args
 from ..core.params import load_config
 from ..logs.base import finalize
 from ..logs.rosbag import BATTERY_STATE, STORAGES, battery_messages, typestore, write_bag
+from ..truth import fly, spec_from_args
 from .simulate import add_common_sim_args, truth_from_args
 
 DEFAULT_START_STAMP_S = 1_700_000_000.0
@@ -32,10 +32,12 @@ def register(sub) -> None:
                        description=__doc__, formatter_class=__import__("argparse").RawDescriptionHelpFormatter)
     add_common_sim_args(p)
     p.add_argument("output", metavar="OUTPUT_BAG", help="bag directory to create (must not exist)")
-    p.add_argument("--storage", choices=STORAGES, default="mcap", help="rosbag2 storage (default mcap, as Jazzy's ros2 bag)")
+    p.add_argument("--storage", choices=STORAGES, default="mcap",
+                   help="rosbag2 storage (default mcap, as Jazzy's ros2 bag)")
     p.add_argument("--start-stamp-s", type=argtypes.node_param("sim_propulsion", "start_stamp_s"), default=DEFAULT_START_STAMP_S, metavar="T",
                    help=f"stamp of the first sample [s] (default {DEFAULT_START_STAMP_S:.0f})")
-    p.add_argument("--duration-s", type=argtypes.number("--duration-s", 0, None, lo_open=True, unit="s"), metavar="T", help="keep only the first T seconds of the mission")
+    p.add_argument("--duration-s", type=argtypes.number("--duration-s", 0, None, lo_open=True, unit="s"), metavar="T",
+                   help="keep only the first T seconds of the mission")
     p.set_defaults(func=run)
 
 

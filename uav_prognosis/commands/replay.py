@@ -33,8 +33,8 @@ from .. import argtypes
 from ..cli import UserError
 from ..core import chemistry
 from ..core.battery import OCV
-from ..core.params import BatteryParams, Config, ParameterError, load_config
 from ..core.metrics import gauge_step_times, soc_vs_gauge_steps
+from ..core.params import BatteryParams, Config, ParameterError, load_config
 from ..core.pipeline import run_offline
 from ..core.prognosis import mark_primary, prediction_label, svt_soc
 from ..logs import FORMATS, BatteryLog, read_log
@@ -77,8 +77,10 @@ def add_read_args(p) -> None:
 
 def add_pack_args(p) -> None:
     p.add_argument("--config", metavar="FILE", help="YAML configuration (sections battery, estimator, prognosis, ...)")
-    p.add_argument("--capacity-ah", type=argtypes.field("battery.capacity_ah"), metavar="X", help="pack capacity C_0 [Ah] (default: from the log)")
-    p.add_argument("--cells", type=argtypes.field("battery.cells"), metavar="N", help="cells in series (default: from the log)")
+    p.add_argument("--capacity-ah", type=argtypes.field("battery.capacity_ah"), metavar="X",
+                   help="pack capacity C_0 [Ah] (default: from the log)")
+    p.add_argument("--cells", type=argtypes.field("battery.cells"), metavar="N",
+                   help="cells in series (default: from the log)")
     p.add_argument("--chemistry", choices=chemistry.CHEMISTRIES,
                    help="OCV preset: lipo (4.20 V full), lihv (4.35 V full), liion (default: lipo)")
 
@@ -91,8 +93,10 @@ def register(sub) -> None:
     p.add_argument("--initial-soc", type=argtypes.field("estimator.initial_soc"), metavar="X",
                    help="SoC at the first sample (default: first resting voltage through the OCV)")
     g = p.add_mutually_exclusive_group()
-    g.add_argument("--svt-v-per-cell", type=argtypes.field("prognosis.svt_v_per_cell"), metavar="V", help="safety voltage threshold per cell (OCV)")
-    g.add_argument("--threshold-soc", type=argtypes.number("--threshold-soc", 0, 1, lo_open=True, hi_open=True), metavar="X", help="predict the time to this SoC instead of the SVT")
+    g.add_argument("--svt-v-per-cell", type=argtypes.field("prognosis.svt_v_per_cell"), metavar="V",
+                   help="safety voltage threshold per cell (OCV)")
+    g.add_argument("--threshold-soc", type=argtypes.number("--threshold-soc", 0, 1, lo_open=True, hi_open=True),
+                   metavar="X", help="predict the time to this SoC instead of the SVT")
     p.add_argument("--health-in", metavar="FILE",
                    help="health state file of the pack's last flight (JSON: capacity, resistance, SoC at its "
                         "end): start from it (implies estimator ekf_health)")

@@ -4,7 +4,6 @@ from __future__ import annotations
 import argparse
 import sys
 
-
 from .. import argtypes
 from ..core.experiment import run_experiment
 from ..core.mission import Truth
@@ -18,7 +17,8 @@ def add_common_sim_args(p: argparse.ArgumentParser) -> None:
     """Flags shared by every command that runs the simulator (simulate, stack, record-sim)."""
     p.add_argument("--config", metavar="FILE", help="YAML configuration (sections battery, vehicle, mission, "
                                                     "noise, estimator, prognosis)")
-    p.add_argument("--seed", type=argtypes.node_param("sim_propulsion", "seed"), default=0, help="noise seed (default 0)")
+    p.add_argument("--seed", type=argtypes.node_param("sim_propulsion", "seed"), default=0,
+                   help="noise seed (default 0)")
     p.add_argument("--true-soh", type=argtypes.field("truth.soh"), default=1.0, metavar="X",
                    help="truth only: state of health of the simulated pack, in (0, 1] (default 1)")
     p.add_argument("--true-resistance-scale", type=argtypes.field("truth.resistance_scale"), default=1.0, metavar="X",

@@ -33,14 +33,16 @@ def register(sub) -> None:
 def add_stack_args(p, default_rtf: float) -> None:
     p.add_argument("--real-time-factor", type=argtypes.node_param("sim_propulsion", "real_time_factor"), default=default_rtf, metavar="X",
                    help=f"simulated seconds per wall second; 0 = as fast as the graph keeps up (default {default_rtf:g})")
-    p.add_argument("--namespace", type=argtypes.ros_namespace, default="", metavar="NS", help="ROS namespace of the vehicle (default none)")
+    p.add_argument("--namespace", type=argtypes.ros_namespace, default="", metavar="NS",
+                   help="ROS namespace of the vehicle (default none)")
     p.add_argument("--processes", action="store_true", help="one OS process per node (default: all in this one)")
     p.add_argument("--executor", choices=("events", "single"), default="events",
                    help="rclpy executor: events (EventsExecutor, default: ~4x less CPU per message) or single "
                         "(SingleThreadedExecutor); with --processes also the nodes' ($UAV_PROGNOSIS_EXECUTOR)")
     p.add_argument("--domain-id", type=argtypes.number("--domain-id", 0, 232, integer=True), default=None, metavar="N",
                    help="ROS_DOMAIN_ID (default: $ROS_DOMAIN_ID, else one derived from the process id in 34-37)")
-    p.add_argument("--timeout", type=argtypes.number("--timeout", 0, 1e7, lo_open=True, unit="s"), default=3600.0, metavar="S", help="give up after S wall seconds")
+    p.add_argument("--timeout", type=argtypes.number("--timeout", 0, 1e7, lo_open=True, unit="s"), default=3600.0,
+                   metavar="S", help="give up after S wall seconds")
     p.add_argument("--out", metavar="DIR", help="write summary.json, timeseries.csv and figures here")
     p.add_argument("--json", action="store_true", help="print the summary as JSON to stdout")
     p.add_argument("--no-figures", action="store_true", help="skip the PNG figures")

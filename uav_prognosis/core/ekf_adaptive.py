@@ -35,7 +35,6 @@ from .battery import resistance_factor
 from .estimators import BatteryEKF, Estimate
 from .params import BatteryParams, EstimatorParams
 
-
 #: iterated update: at most this many linearisations, when the innovation exceeds this many
 #: (squared) standard deviations of its prediction
 IEKF_MAX_ITER = 6

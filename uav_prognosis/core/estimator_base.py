@@ -188,5 +188,12 @@ class EstimatorBase:
 
 # the registry lives in a module of its own that imports nothing of the package (core/params.py
 # reads the kinds from it; this module imports core/battery.py, which imports core/params.py)
-from .estimator_registry import (ESTIMATOR_KINDS, EstimatorKind, estimator_column, estimator_kinds,  # noqa: E402,F401
-                                 estimator_label, make_estimator, register_estimator)
+from .estimator_registry import (  # noqa: E402,F401
+    ESTIMATOR_KINDS,
+    EstimatorKind,
+    estimator_column,
+    estimator_kinds,
+    estimator_label,
+    make_estimator,
+    register_estimator,
+)

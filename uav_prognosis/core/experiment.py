@@ -3,8 +3,6 @@ from __future__ import annotations
 
 from dataclasses import dataclass
 
-import numpy as np
-
 from .metrics import rmse
 from .mission import MissionResult, Truth, simulate_mission
 from .params import Config

@@ -21,7 +21,6 @@ from .params import Config, TruthParams
 from .prognosis import eod_soc, svt_soc
 from .propulsion import Hexarotor
 
-
 Truth = TruthParams  # what only the simulator knows (validated like every parameter section)
 
 

@@ -29,6 +29,7 @@ import math
 import numpy as np
 
 from .predictor_base import Z90  # noqa: F401  (one Z90 for every predictor's bounds)
+
 #: correlation time of the SoC-estimate residuals about the fitted polynomial [s]
 WLS_CORR_S = 120.0
 #: correlation time given to the load spread for the WLS bounds [s]: longer than the

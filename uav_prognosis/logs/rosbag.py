@@ -29,8 +29,7 @@ from typing import Iterable
 import numpy as np
 
 from ..core.timeline import DEFAULT_SWITCH_S, continue_across_switches
-from .autopilot import (MAVROS_UNKNOWN_CURRENT_A, MAVROS_UNKNOWN_VOLTAGE_V, is_mavros_unknown, pack_id,
-                        reported_cells)
+from .autopilot import MAVROS_UNKNOWN_CURRENT_A, MAVROS_UNKNOWN_VOLTAGE_V, is_mavros_unknown, pack_id, reported_cells
 from .base import BatteryLog, LogError, finalize
 
 BATTERY_STATE = "sensor_msgs/msg/BatteryState"

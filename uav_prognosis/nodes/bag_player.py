@@ -189,11 +189,15 @@ def build_parser() -> argparse.ArgumentParser:
     ap = argtypes.ArgumentParser(prog="bag_player", description=__doc__.splitlines()[0],
                                  epilog="ROS arguments go after --ros-args (e.g. -r __ns:=/uav1).")
     ap.add_argument("bag", help="rosbag2 directory (sqlite3 or mcap)")
-    ap.add_argument("--rate", type=argtypes.number("--rate", 0, 1e4, lo_open=True), default=1.0, help="playback speed factor (default 1)")
-    ap.add_argument("--topics", nargs="+", metavar="T", type=argtypes.ros_topic, help="play only these topics (default: all)")
+    ap.add_argument("--rate", type=argtypes.number("--rate", 0, 1e4, lo_open=True), default=1.0,
+                    help="playback speed factor (default 1)")
+    ap.add_argument("--topics", nargs="+", metavar="T", type=argtypes.ros_topic,
+                    help="play only these topics (default: all)")
     ap.add_argument("--no-clock", action="store_true", help="do not publish /clock")
-    ap.add_argument("--clock-hz", type=argtypes.number("--clock-hz", 0, 1000, lo_open=True, unit="Hz"), default=50.0, help="/clock rate between messages (default 50, wall)")
-    ap.add_argument("--queue-depth", type=argtypes.number("--queue-depth", 1, 100000, integer=True), default=1000, help="publisher queue depth (default 1000)")
+    ap.add_argument("--clock-hz", type=argtypes.number("--clock-hz", 0, 1000, lo_open=True, unit="Hz"), default=50.0,
+                    help="/clock rate between messages (default 50, wall)")
+    ap.add_argument("--queue-depth", type=argtypes.number("--queue-depth", 1, 100000, integer=True), default=1000,
+                    help="publisher queue depth (default 1000)")
     ap.add_argument("--wait-for-subscribers", type=argtypes.number("--wait-for-subscribers", 0, 86400, unit="s"),
                     default=0.0, metavar="S",
                     help="wait up to S s until every topic has a subscriber (default: do not wait)")

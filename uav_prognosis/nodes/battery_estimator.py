@@ -44,11 +44,18 @@ from ..core.estimator_base import make_estimator
 from ..core.health import health_of, read_state_file, write_state_file
 from ..core.packcheck import PackCheck, PackCheckSettings
 from ..core.params import Config
-from .base import (AdapterNode, RateMonitor, ThrottledWarnings,
-                   best_effort_qos, latched_qos, reliable_qos, run_node, typed_outputs)
+from .base import (
+    AdapterNode,
+    RateMonitor,
+    ThrottledWarnings,
+    best_effort_qos,
+    latched_qos,
+    reliable_qos,
+    run_node,
+    typed_outputs,
+)
 from .params import config_from_values
 from .specs import NODES
-
 
 #: estimator.health_state_file is rewritten at most this often (stamps), and when the node stops
 HEALTH_FILE_PERIOD_NS = 10_000_000_000

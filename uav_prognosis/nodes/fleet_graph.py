@@ -54,6 +54,7 @@ def run_fleet(n: int, *, domain_id: int, config: str | None = None, seed0: int =
               executor: str = "events", timeout_s: float = 1800.0, watch=None) -> FleetResult:
     """``watch()``, if given, is called about every 50 ms while the vehicles fly (e.g. to look at the graph)."""
     import tempfile
+
     from ..core.params import load_config
     cfg = load_config(config)
     env = dict(os.environ, ROS_DOMAIN_ID=str(domain_id), ROS_AUTOMATIC_DISCOVERY_RANGE="LOCALHOST")
