@@ -168,3 +168,16 @@ def test_malformed_or_missing_params_file_exits_2(tmp_path, capsys):
         rc = run_node(BatteryEstimatorNode, ["battery_estimator", "--ros-args", "--params-file", str(f)])
         err = capsys.readouterr().err
         assert rc == 2 and err.count("\n") == 1 and needle in err and "Traceback" not in err, err
+
+
+@pytest.mark.parametrize("args, needle", [
+    (["--queue-depth", "-1"], "argument --queue-depth: -1 is out of range: allowed [1, 100000]"),
+    (["--topics", "bad topic!"], "'bad topic!' is not a ROS 2 topic name"),
+    (["--rate", "nan"], "argument --rate: nan is out of range"),
+])
+def test_bag_player_refuses_bad_arguments_with_one_line(tmp_path, capsys, args, needle):
+    from uav_prognosis.nodes import bag_player
+    with pytest.raises(SystemExit) as e:
+        bag_player.main(["bag_player", str(tmp_path), *args])
+    err = capsys.readouterr().err
+    assert e.value.code == 2 and err.count("\n") == 1 and err.startswith("error: ") and needle in err, err
