@@ -21,11 +21,10 @@ and reliable publishers).  Parameters: the package's config/<node>.yaml (keyed /
 import os
 
 from ament_index_python.packages import get_package_share_directory
+from launch import LaunchDescription
 from launch.actions import DeclareLaunchArgument, OpaqueFunction
 from launch.substitutions import LaunchConfiguration
 from launch_ros.actions import Node
-
-from launch import LaunchDescription
 
 PRESETS = {  # autopilot: (battery_estimator input.type, its battery_state remap, simulator output_style)
     "sim": ("battery_state", "battery_state", "battery_state"),
