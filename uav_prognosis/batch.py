@@ -310,10 +310,14 @@ def local_cluster(workers: int):
     """
     import logging
 
+    import dask
     from distributed import LocalCluster
-    return LocalCluster(n_workers=workers, threads_per_worker=1, processes=True, host="127.0.0.1",
-                        dashboard_address=None, silence_logs=logging.ERROR,
-                        worker_dashboard_address=None, scheduler_kwargs={"dashboard_address": "127.0.0.1:0"})
+    # the workers' statistical profiler samples every thread's stack every 10 ms: CPU time taken from
+    # the replays for a dashboard that is off (the nannies pass this config to the worker processes)
+    with dask.config.set({"distributed.worker.profile.enabled": False}):
+        return LocalCluster(n_workers=workers, threads_per_worker=1, processes=True, host="127.0.0.1",
+                            dashboard_address=None, silence_logs=logging.ERROR,
+                            worker_dashboard_address=None, scheduler_kwargs={"dashboard_address": "127.0.0.1:0"})
 
 
 def default_workers() -> int:
