@@ -88,6 +88,16 @@
       health_block_s: 0.5
       # ekf_health: V_d process noise of the 'pack as configured' companion filter (kappa = rho = 1); unit: V^2 per q_ref_dt_s; range: [0, 1]; default: 1.0e-07
       health_nominal_q_vd: 1.0e-07
+      # a pack voltage below this per cell is not a measurement (dropout, wrong cell count): skipped and counted; unit: V; range: [0.5, 4.5]; default: 2.0
+      min_v_per_cell: 2.0
+      # a pack voltage more than this per cell above full charge is not a measurement (3.4e38 sentinel, 65.535 V): skipped and counted; unit: V; range: [0.0, 2.0]; default: 0.3
+      max_v_above_full_per_cell: 0.3
+      # a current above this many times capacity_ah (either sign) is not a measurement (1e6 A, wrong units): skipped and counted; unit: 1/h; range: [1.0, 1000.0]; default: 50.0
+      max_c_rate: 50.0
+      # innovation gate: a sample whose normalised squared innovation y^2/S exceeds this is skipped and counted (36: 6 sigma); unit: -; range: [1.0, 1000000000000.0]; default: 36.0
+      gate_chi2: 36.0
+      # samples failing the gate for this long (at least 3) mean the model, not the sample, is wrong (pack swap, sustained sag): the filter is widened and said so; unit: s; range: [0.0, 3600.0]; default: 2.0
+      gate_reset_s: 2.0
       # ekf_health: the resistance scale is adapted once the block-mean current has stepped by this C-rate (dV/dI needs a current change); unit: 1/h; range: [0, 10]; default: 0.05
       health_r_min_step_c: 0.05
       # ekf_health: largest rise of the SoC during a discharge (noise); a larger rise is projected away; unit: -; range: [0, 1]; default: 0.005
@@ -104,8 +114,12 @@
     pack_swap_v_per_cell: 0.3
     # consecutive samples above pack_swap_v_per_cell before the SoC is re-initialised from the voltage; unit: samples; range: [1, 1000]; default: 3
     pack_swap_samples: 3
-    # a stamp this much later than the last one is a clock-source switch (ArduPilot: boot time -> GPS time): the time base continues, the gap is not integrated; unit: s; range: [1.0, 10000000000.0]; default: 1000000.0
-    clock_switch_s: 1000000.0
+    # a stamp more than this later than the last one is a clock-source switch (ArduPilot: boot time -> GPS time) or a gap: the time base continues one sample period on, the gap is not integrated (taken back if the next stamps continue the old time base); unit: s; range: [1.0, 10000000000.0]; default: 60.0
+    clock_switch_s: 60.0
+    # samples that must follow a jump back (or unset stamps in a row before the node clock is used) before it is believed; until then they are skipped, so one bad stamp changes nothing; unit: samples; range: [1, 1000]; default: 3
+    stamp_confirm_samples: 3
+    # the jump up of V + R_int I must also hold this long (besides pack_swap_samples in a row); unit: s; range: [0.0, 600.0]; default: 1.0
+    pack_swap_hold_s: 1.0
     # wall-clock period of the input status on /diagnostics; 0 = none; unit: s; range: [0.0, 3600.0]; default: 1.0; read-only at run time
     diagnostics_period_s: 1.0
     # also publish uav_prognosis_msgs types (~/prediction_msg, prognosis_event_msg, ~/health_msg): auto = when the package is importable; unit: -; range: one of 'auto', 'on', 'off'; default: "auto"; read-only at run time

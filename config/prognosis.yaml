@@ -57,6 +57,10 @@
       decision_threshold_soc: 0.6
       # no crossing within this horizon: no FE; unit: s; range: [1, 86400]; default: 7200.0
       horizon_s: 7200.0
+      # an event fires only when its condition has held this long (debounce); a single glitch never raises or clears it; unit: s; range: [0.0, 600.0]; default: 2.0
+      event_hold_s: 2.0
+      # ... and for at least this many samples; unit: samples; range: [1, 100000]; default: 3
+      event_min_samples: 3
       # further polynomial orders fitted and published on ~/prediction only; unit: -; range: each in [1, 4]; default: [1]
       additional_orders: [1]
     model:
@@ -68,9 +72,11 @@
       capacity_std_rel: 0.03
     # a stamp this much older than the last one restarts the prognosis; unit: s; range: (0.0, 86400.0]; default: 1.0
     time_jump_reset_s: 1.0
-    # a stamp this much later than the last one is a clock-source switch (ArduPilot: boot time -> GPS time): the prognosis time line continues across it; unit: s; range: [1.0, 10000000000.0]; default: 1000000.0
-    clock_switch_s: 1000000.0
-    # an SoC rise this large between estimates (a new pack) restarts the prognosis; unit: -; range: (0.0, 1.0]; default: 0.1
+    # a stamp more than this later than the last one is a clock-source switch or a gap: the prognosis time line continues across it, the gap is not counted; unit: s; range: [1.0, 10000000000.0]; default: 60.0
+    clock_switch_s: 60.0
+    # estimates that must follow a jump back (or unset stamps in a row) before it is believed; unit: samples; range: [1, 1000]; default: 3
+    stamp_confirm_samples: 3
+    # an SoC change this large from the last used estimate is held as suspect (skipped) unless it lasts prognosis.event_hold_s and prognosis.event_min_samples; a lasting rise (a new pack) restarts the prognosis; unit: -; range: (0.0, 1.0]; default: 0.1
     soc_jump_reset: 0.1
     # diagnostics level WARN when the RMT falls below this; unit: s; range: [0.0, 86400.0]; default: 120.0
     rmt_warn_s: 120.0

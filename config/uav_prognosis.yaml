@@ -147,6 +147,16 @@ estimator:
   health_block_s: 0.5
   # ekf_health: V_d process noise of the 'pack as configured' companion filter (kappa = rho = 1) [V^2 per q_ref_dt_s]; range [0, 1]
   health_nominal_q_vd: 1e-07
+  # a pack voltage below this per cell is not a measurement (dropout, wrong cell count): skipped and counted [V]; range [0.5, 4.5]
+  min_v_per_cell: 2.0
+  # a pack voltage more than this per cell above full charge is not a measurement (3.4e38 sentinel, 65.535 V): skipped and counted [V]; range [0.0, 2.0]
+  max_v_above_full_per_cell: 0.3
+  # a current above this many times capacity_ah (either sign) is not a measurement (1e6 A, wrong units): skipped and counted [1/h]; range [1.0, 1000.0]
+  max_c_rate: 50.0
+  # innovation gate: a sample whose normalised squared innovation y^2/S exceeds this is skipped and counted (36: 6 sigma); range [1.0, 1000000000000.0]
+  gate_chi2: 36.0
+  # samples failing the gate for this long (at least 3) mean the model, not the sample, is wrong (pack swap, sustained sag): the filter is widened and said so [s]; range [0.0, 3600.0]
+  gate_reset_s: 2.0
   # ekf_health: the resistance scale is adapted once the block-mean current has stepped by this C-rate (dV/dI needs a current change) [1/h]; range [0, 10]
   health_r_min_step_c: 0.05
   # ekf_health: largest rise of the SoC during a discharge (noise); a larger rise is projected away; range [0, 1]
@@ -176,3 +186,7 @@ prognosis:
   horizon_s: 7200.0
   # WLS weights R^-1: uniform, or 1/Var(SoC) from the EKF; range one of 'uniform', 'variance'
   weighting: uniform
+  # an event fires only when its condition has held this long (debounce); a single glitch never raises or clears it [s]; range [0.0, 600.0]
+  event_hold_s: 2.0
+  # ... and for at least this many samples [samples]; range [1, 100000]
+  event_min_samples: 3

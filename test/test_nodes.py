@@ -210,7 +210,10 @@ def test_latched_event_reaches_a_late_subscriber_and_diagnostics(ros):
                             durability=DurabilityPolicy.TRANSIENT_LOCAL))
     assert ros.spin_until(lambda: len(late.msgs) >= 1)
     ev = json.loads(late.msgs[0].data)
-    assert ev["name"] == "decision_threshold_crossed" and ev["t_s"] == pytest.approx(11.0)
+    # debounced: reported once the condition has held prognosis.event_hold_s
+    hold = pro.logic.cfg.prognosis.event_hold_s
+    assert ev["name"] == "decision_threshold_crossed" and ev["t_s"] == pytest.approx(11.0 + hold)
+    assert "held since 11.0 s" in ev["detail"]
     # a line: FE where the line meets SoC(SVT)
     soc_svt = pro.logic.engine.soc_svt
     t_svt = (0.705 - soc_svt) / 0.01
@@ -292,15 +295,18 @@ def test_bad_input_is_skipped_and_the_node_keeps_running(ros, flight):
     for k in range(9, 30):
         pub.publish(battery_msg(s[k], v[k], i[k]))
     assert ros.spin_until(lambda: len(out.msgs) == expected + 21)
-    soc_late = out.msgs[-1].percentage
-    pub.publish(battery_msg(s[0], v[0], i[0]))
+    # ... and stay back: believed after stamp_confirm_samples more (one stamp back alone is skipped)
+    n_conf = est.logic.settings.stamp_confirm_samples
+    for k in range(n_conf + 1):
+        pub.publish(battery_msg(s[k], v[k], i[k]))
     assert ros.spin_until(lambda: len(out.msgs) == expected + 22)
     assert est.logic.resets["time_jump"] == 1
-    assert out.msgs[-1].percentage > soc_late  # back at the start of the flight
+    # back at the start of the flight: a fresh estimator from estimator.initial_soc
+    assert est.logic.estimator.samples == 1 and conv.stamp_to_ns(out.msgs[-1].header.stamp) == s[n_conf]
 
 
 def test_pack_swap_reinitialises_the_soc(ros):
-    """Half-empty pack replaced by a full one in flight: the voltage jumps up by ~2 V."""
+    """Half-empty pack replaced by a full one in flight: the voltage jumps up by ~2 V and stays."""
     est, probe, pub, out = estimator_rig(ros, **{"estimator.initial_soc": 0.5})
     ocv = est.logic.ocv
     r = est.logic.r_int
@@ -308,11 +314,15 @@ def test_pack_swap_reinitialises_the_soc(ros):
     v_half = ocv.voltage(0.5) - r * i_draw
     v_full = ocv.voltage(0.98) - r * i_draw
     k = 0
-    for v in [v_half] * 20 + [v_full] * 5:
+    for v in [v_half] * 20 + [v_full] * 20:
         pub.publish(battery_msg(T0_NS + k * 10**8, v, i_draw))
         k += 1
-        ros.spin_until(lambda: len(out.msgs) == k, 5.0)
-    assert len(out.msgs) == 25
+        ros.spin_until(lambda: est.logic.received == k, 5.0)
+    # the swap must last pack_swap_hold_s (1 s = 10 samples here); until then the new voltage fails
+    # the estimator's innovation gate: those samples are skipped, counted, not published
+    held = est.logic.estimator.skipped["innovation_gate"]
+    assert 3 <= held <= 11
+    assert ros.spin_until(lambda: len(out.msgs) == 40 - held)
     assert out.msgs[19].percentage == pytest.approx(0.5, abs=0.02)
     assert est.logic.resets["pack_swap"] == 1
     assert out.msgs[-1].percentage == pytest.approx(0.98, abs=0.03)

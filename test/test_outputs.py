@@ -75,7 +75,8 @@ def test_typed_prediction_and_event_messages(ros, msg_packages):
                               QoSProfile(depth=10, reliability=ReliabilityPolicy.RELIABLE,
                                          durability=DurabilityPolicy.TRANSIENT_LOCAL))
     assert ros.spin_until(lambda: late, 5.0)
-    assert late[0].name == PrognosisEvent.DECISION_THRESHOLD_CROSSED and 10.5 <= late[0].t_s <= 11.0
+    hold = pro.logic.cfg.prognosis.event_hold_s  # debounced: reported once the condition held this long
+    assert late[0].name == PrognosisEvent.DECISION_THRESHOLD_CROSSED and 10.5 + hold <= late[0].t_s <= 11.0 + hold
 
 
 def test_health_message_from_the_health_estimate(msg_packages):

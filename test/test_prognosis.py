@@ -95,8 +95,9 @@ def test_engine_schedule_events_and_actionable():
     names = [e.name for e in eng.events]
     assert names == [EV_DECISION, EV_SVT, EV_EOD]
     t_dec = eng.events[0].t_s
-    assert t_dec == pytest.approx(0.4 * 1300, abs=1)
-    assert eng.events[1].t_s == pytest.approx((1 - s_svt) * 1300, abs=1)
+    # debounced: each fires event_hold_s after its condition began to hold
+    assert t_dec == pytest.approx(0.4 * 1300 + p.event_hold_s, abs=1)
+    assert eng.events[1].t_s == pytest.approx((1 - s_svt) * 1300 + p.event_hold_s, abs=1)
     for pr in eng.predictions:
         assert pr.actionable == (pr.t_s >= t_dec)
         if pr.accepted:

@@ -37,6 +37,7 @@ from ..core.metrics import gauge_step_times, soc_vs_gauge_steps
 from ..core.params import BatteryParams, Config, ParameterError, load_config
 from ..core.pipeline import run_offline
 from ..core.prognosis import mark_primary, prediction_label, svt_soc
+from ..core.robust import check_log_plausibility, check_time_units
 from ..logs import FORMATS, BatteryLog, read_log
 from ..report import dumps, write_report
 from ..run_report import replay_report
@@ -142,7 +143,13 @@ def _resting_voltage(log: BatteryLog, capacity_ah: float) -> tuple[float, float,
         v = log.voltage_v[sel][within]
         i = log.current_a[sel][within]
         return float(np.median(v)), float(np.median(i)), True
-    return float(log.voltage_v[0]), float(log.current_a[0]), False
+    # not at rest: the first sample that agrees with the median of the first few (a glitch in the
+    # very first sample must not set the SoC)
+    v5, i5 = log.voltage_v[:5], log.current_a[:5]
+    vm, im = float(np.median(v5)), float(np.median(np.abs(i5)))
+    ok = (np.abs(v5 - vm) <= 0.1 * abs(vm)) & np.isfinite(i5) & (np.abs(i5) < 1e3 * max(1.0, abs(im)))
+    k = int(np.argmax(ok)) if ok.any() else 0
+    return float(v5[k]), float(i5[k]), False
 
 
 def infer_cells(v_rest: float, v_full_cell: float) -> list[int]:
@@ -291,6 +298,43 @@ class ProgressBar:
             self.stream.flush()
 
 
+def check_units(log: BatteryLog) -> list[str]:
+    """Time in ns, us or ms instead of s: converted (warnings returned); an implausible rate: refused."""
+    f, warn, err = check_time_units(log.t_s)
+    if err:
+        raise UserError(f"{log.source}: {err}")
+    if f != 1.0:  # divided by the integer 1000, 1e6, 1e9: the round trip from seconds is exact
+        d = round(1.0 / f)
+        log.t_s = log.t_s / d
+        log.t0_s /= d
+    return [warn] if warn else []
+
+
+def check_plausible(log: BatteryLog, cfg: Config) -> list[str]:
+    """The log against the configured pack's plausibility limits (core/robust.py): most samples
+    outside them stop the command with a hint (wrong --cells? wrong units?), a few are warned of."""
+    warns, err = check_log_plausibility(log.voltage_v, log.current_a, log.t_s, cfg.battery, cfg.estimator)
+    if err:
+        raise UserError(f"{log.source}: {err}")
+    return warns
+
+
+def run_notes(run) -> list[str]:
+    """Warnings about what the estimator skipped or changed while running (the console's view)."""
+    out = []
+    gated = run.skipped.get("innovation_gate", 0)
+    if gated:
+        out.append(f"{gated} samples failed the innovation gate (estimator.gate_chi2) and were skipped")
+    shown = 0
+    for t, key, text in run.notices:
+        if key == "filter_widened" and shown < 5:
+            out.append(f"at {t:.1f} s: {text}")
+            shown += 1
+    if run.widened > shown:
+        out.append(f"filter widened {run.widened} times in all")
+    return out
+
+
 def replay_log(log: BatteryLog, cfg: Config, initial_soc: float, progress=None, predictors=None,
                health_in: dict | None = None):
     """Run the pipeline over the log; returns (OfflineRun, summary dict).  ``health_in``: a health
@@ -317,6 +361,7 @@ def replay_log(log: BatteryLog, cfg: Config, initial_soc: float, progress=None, 
         "events": [e.to_dict() for e in run.events],
         "skipped": run.skipped,
         "gaps": run.gaps,
+        "filter_widened": run.widened,
         "warnings": list(log.warnings),
         "parameters": cfg.to_dict(),
     }
@@ -374,11 +419,13 @@ def read_health_state(path) -> dict:
 
 def run(a) -> int:
     log = read_log(a.input, a.format, a.topic, a.instance, getattr(a, "columns", None), getattr(a, "battery", None))
+    log.warnings.extend(check_units(log))
     cfg, soc0, notes, src = prepare(log, a)
     if (a.health_in or a.health_out) and cfg.estimator.kind != "ekf_health":
         cfg = cfg.with_overrides({"estimator": {"kind": "ekf_health"}})
         notes.append("--health-in/--health-out: estimator ekf_health (the health filter)")
     log.warnings.extend(notes)
+    log.warnings.extend(check_plausible(log, cfg))
     for w in log.warnings:
         print(f"warning: {w}", file=sys.stderr)
     bar = ProgressBar() if (not a.no_progress and sys.stderr.isatty() and len(log) > 20000) else None
@@ -395,6 +442,9 @@ def run(a) -> int:
     runres, s = replay_log(log, cfg, soc0, bar, predictors, health_in)
     if bar:
         bar.done()
+    for w in run_notes(runres):
+        print(f"warning: {w}", file=sys.stderr)
+        s["warnings"].append(w)
     s["sources"] = src
     if a.health_in or a.health_out:
         est = runres.estimator

@@ -59,6 +59,7 @@ class ResistanceEKF(BatteryEKF):
         self._gate_var = est.adapt_soc_std_gate ** 2
         self._r0 = self.r
         self._bn, self._bv, self._bi, self._bt0 = 0, 0.0, 0.0, 0.0
+        self._g_n, self._g_s, self._g_e, self._g_c0 = -1, None, 0.0, 0.0  # the gate's OCV linearisation
 
     def predict(self, dt: float, i: float) -> None:
         a = math.exp(-dt / self.tau)
@@ -133,9 +134,29 @@ class ResistanceEKF(BatteryEKF):
         self.rho = self.rho_min if rho < self.rho_min else (self.rho_max if rho > self.rho_max else rho)
         self.r_int = f * self.rho * self.r_int0  # what v_est and the node's health report use
 
+    def _sample_innovation(self, v: float, i: float) -> tuple[float, float]:
+        """(y, S) of one sample against the state now (the shared innovation gate, estimators._Base),
+        with the sample's own measurement variance; the OCV is linearised once per block."""
+        if self._g_n != self._bt0 or self._g_s is None:  # once per block
+            self._g_n, self._g_s = self._bt0, self.soc
+            self._g_e, self._g_c0 = self.ocv.voltage(self.soc), self.ocv.slope(self.soc)
+        c0 = self._g_c0
+        c2 = -self.temp_factor * self.r_int0 * i
+        y = v - (self._g_e + c0 * (self.soc - self._g_s) - self.v_d + c2 * self.rho)
+        S = (c0 * c0 * self.p00 - 2.0 * c0 * self.p01 + self.p11 + c2 * c2 * self.p22
+             + 2.0 * c0 * c2 * self.p02 - 2.0 * c2 * self.p12 + self._r0)
+        return y, S
+
+    def _widen(self, y: float, S: float) -> None:
+        super()._widen(y, S)
+        self.p02 = self.p12 = 0.0  # (rho keeps its variance; the cross terms go with the widening)
+        self._g_s = None
+
     def update(self, t_s: float, v: float, i: float) -> Estimate | None:
         dt = self._admit(t_s, v, i)
         if dt is None:
+            return None
+        if self.t_last is not None and not self._gate(t_s, *self._sample_innovation(v, i)):
             return None
         if dt:
             self.predict(dt, self.i_last)

@@ -82,14 +82,25 @@ class EstimatorBase:
     kind = ""
     #: dynamic attributes of the subclass (everything a rebuild must carry)
     STATE_FIELDS: tuple[str, ...] = ()
-    _BASE_FIELDS = ("t_last", "i_last", "samples", "gaps", "skipped", "temperature_c", "temp_factor")
+    _BASE_FIELDS = ("t_last", "i_last", "samples", "gaps", "skipped", "temperature_c", "temp_factor",
+                    "widened", "_fail_t0", "_fail_n")
 
     def __init__(self, battery, est):
         from .battery import OCV
+        from .robust import Plausibility
         self.battery = battery
         self.est = est
         self.capacity_as = 3600.0 * battery.capacity_total_ah
         self.ocv = OCV(battery)
+        # plausibility limits of the configured pack and the innovation gate (core/robust.py)
+        self.plausibility = pl = Plausibility.of(battery, est)
+        self._vlo, self._vhi, self._imax = pl.v_min, pl.v_max, pl.i_max
+        self._gate2 = est.gate_chi2
+        self._fail_t0: float | None = None
+        self._fail_n = 0
+        self.widened = 0
+        self.max_chi2 = 0.0  # largest normalised innovation folded in (diagnostics)
+        self.notices: list[tuple[float, str, str]] = []  # (t_s, key, sentence), drained by the caller
         self.skipped: Counter = Counter()
         self.gaps = 0
         self.samples = 0
@@ -151,6 +162,11 @@ class EstimatorBase:
         return st
 
     # -- sample admission (shared by every kind) ------------------------------------------------
+    #: at least this many consecutive gate failures (and estimator.gate_reset_s) before widening
+    GATE_RESET_MIN_SAMPLES = 3
+    #: notices kept for the caller to drain (a flight that never drains them stays bounded)
+    MAX_NOTICES = 1000
+
     def _usable(self, t_s: float, v: float, i: float) -> str | None:
         if not (math.isfinite(t_s)):
             return "bad_time"
@@ -160,11 +176,29 @@ class EstimatorBase:
             return "bad_current"
         if self.t_last is not None and t_s <= self.t_last:
             return "non_increasing_time"
+        if not (self._vlo <= v <= self._vhi):
+            return "implausible_voltage"
+        if not (-self._imax <= i <= self._imax):
+            return "implausible_current"
         return None
+
+    def plausible(self, v: float, i: float) -> str | None:
+        """None if (v, i) could be a measurement of this pack, else why not (the skip reason)."""
+        if not math.isfinite(v) or v <= 0.0:
+            return "bad_voltage"
+        if not math.isfinite(i):
+            return "bad_current"
+        return self.plausibility.why_not(v, i)
+
+    def _notice(self, t_s: float, key: str, text: str) -> None:
+        if len(self.notices) < self.MAX_NOTICES:
+            self.notices.append((t_s, key, text))
 
     def _admit(self, t_s: float, v: float, i: float) -> float | None:
         """Check a sample: None if it is skipped (and counted), else the time since the last
-        accepted sample (0.0 for the first; later ones are > 0, time must increase)."""
+        accepted sample (0.0 for the first; later ones are > 0, time must increase; a gap
+        longer than ``max_dt_s`` is counted and noticed).  Jumps of the clock never get here
+        as a gap: the time base (:class:`~uav_prognosis.core.robust.StampGate`) re-anchors them."""
         why = self._usable(t_s, v, i)
         if why:
             self.skipped[why] += 1
@@ -174,7 +208,42 @@ class EstimatorBase:
         dt = t_s - self.t_last
         if dt > self.est.max_dt_s:
             self.gaps += 1
+            self._notice(t_s, "gap", f"{dt:.3g} s without a usable sample (integrated with the last current)")
         return dt
+
+    def _gate(self, t_s: float, y: float, S: float) -> int:
+        """The chi-square innovation gate: 1 to fold the sample in, 2 if so after widening, 0 to skip.
+
+        A failure is skipped and counted; failures lasting ``gate_reset_s`` (and at least
+        GATE_RESET_MIN_SAMPLES) mean the model, not the sample, is wrong: the filter is widened
+        (:meth:`_widen`), the sample let in, and a notice says so.
+        """
+        c2 = y * y / S if S > 0.0 else math.inf
+        if c2 <= self._gate2:
+            self._fail_n = 0
+            if c2 > self.max_chi2:
+                self.max_chi2 = c2
+            return 1
+        if self._fail_n == 0:
+            self._fail_t0 = t_s
+        self._fail_n += 1
+        if self._fail_n >= self.GATE_RESET_MIN_SAMPLES and t_s - self._fail_t0 >= self.est.gate_reset_s:
+            self._widen(y, S)
+            self.widened += 1
+            self._notice(t_s, "filter_widened",
+                         f"{self._fail_n} samples over {t_s - self._fail_t0:.3g} s failed the innovation gate "
+                         f"(last innovation {y:+.3g} V, chi2 {c2:.3g} > {self._gate2:g}): the model, not the "
+                         "sample, is wrong (pack swap? sustained sag?): filter widened")
+            self._fail_n = 0
+            return 2
+        self.skipped["innovation_gate"] += 1
+        if self._fail_n == 1:
+            self._notice(t_s, "innovation_gate", f"innovation {y:+.3g} V (chi2 {c2:.3g} > {self._gate2:g}): "
+                                                 "sample skipped")
+        return 0
+
+    def _widen(self, y: float, S: float) -> None:  # pragma: no cover - every gated estimator defines it
+        raise NotImplementedError
 
     def _accepted(self, t_s: float, i: float) -> None:
         self.t_last = t_s

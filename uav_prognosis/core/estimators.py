@@ -10,9 +10,16 @@ The RC pair is discretised exactly (``a = exp(-Ts / (R_d C_d))``); forward Euler
 as in eq. 14 is its first-order expansion and is unstable for Ts > 2 R_d C_d,
 which a 1 Hz log with a gap would hit.
 
-Unusable samples (non-finite or non-positive voltage, non-finite current or time,
-time not increasing) are skipped and counted in :attr:`skipped`, never folded into
-the estimate.
+Unusable samples are skipped and counted in :attr:`skipped`, never folded into the
+estimate: non-finite or non-positive voltage, non-finite current or time, time not
+increasing, a voltage or current outside the pack's plausibility limits
+(:class:`~uav_prognosis.core.robust.Plausibility`: volts per cell, C-rate), and a sample
+whose innovation fails the chi-square gate (``estimator.gate_chi2``).  Failures of the
+gate that last ``estimator.gate_reset_s`` mean the model, not the sample, is wrong (a
+pack swap, a sustained sag): the filter is widened (its covariance inflated so the
+innovation fits) and the sample folded in; :attr:`notices` says so.  A gap longer than
+``estimator.max_dt_s`` is integrated but counted; clock jumps are the time base's
+(:class:`~uav_prognosis.core.robust.StampGate`): re-anchored, never integrated.
 """
 from __future__ import annotations
 
@@ -25,19 +32,46 @@ _Base = EstimatorBase  # the shared base (kept under its old name for subclasses
 
 
 class CoulombCounter(EstimatorBase):
-    """SoC(t) = SoC(t0) - 1/(3600 C_T) * integral I dt   (eq. 1)."""
+    """SoC(t) = SoC(t0) - 1/(3600 C_T) * integral I dt   (eq. 1).
+
+    Its gate: the voltage residual V - (OCV(SoC) - R_int I) of a sample against the running
+    mean of the accepted residuals (time constant ``RESID_TAU_S``), with the variance of the
+    measurement plus the residuals' own running spread: a wrong initial SoC or resistance
+    shifts the residual slowly and passes; a spike (a glitch in V or in I) does not.
+    Widening re-anchors the running residual.
+    """
 
     kind = "coulomb"
-    STATE_FIELDS = ("soc",)
+    STATE_FIELDS = ("soc", "_res", "_res_var")
+    RESID_TAU_S = 1.0
 
     def __init__(self, battery: BatteryParams, est: EstimatorParams, initial_soc: float | None = None):
         super().__init__(battery, est)
         self.soc = est.initial_soc if initial_soc is None else float(initial_soc)
+        self.r = est.effective_covariances()[2]
+        self._res: float | None = None  # running residual
+        self._res_var = 0.0  # running variance of (residual - running residual)
+
+    def _widen(self, y: float, S: float) -> None:
+        self._res = None
+        self._res_var = 0.0
 
     def update(self, t_s: float, v: float, i: float) -> Estimate | None:
         dt = self._admit(t_s, v, i)
         if dt is None:
             return None
+        v_model = self.ocv.voltage(self.soc) - self.battery.r_int_ohm * i
+        res = v - v_model
+        if self._res is not None:
+            y = res - self._res
+            if not self._gate(t_s, y, self.r + self._res_var):
+                return None
+            if self._res is not None:  # (None again when the gate just widened)
+                a = 1.0 - math.exp(-dt / self.RESID_TAU_S) if dt else 1.0
+                self._res += a * y
+                self._res_var += a * (y * y - self._res_var)
+        if self._res is None:
+            self._res = res
         if dt:
             s = self.soc - self.i_last * dt / self.capacity_as
             self.soc = 0.0 if s < 0.0 else (1.0 if s > 1.0 else s)
@@ -96,9 +130,9 @@ class BatteryEKF(EstimatorBase):
         self.p01 *= a
         self.p11 = a * a * self.p11 + self._qv * dt
 
-    def correct(self, v: float, i: float, r: float | None = None) -> None:
-        """Measurement update with terminal voltage v and current i (r: this measurement's
-        noise variance, default the configured R; a mean of n samples has R / n)."""
+    def innovation(self, v: float, i: float, r: float | None = None) -> tuple[float, float, float, float, float]:
+        """(y, S, c0, P C^T) of a measurement v at current i against the prior state (r: this
+        measurement's noise variance, default the configured R; a mean of n samples has R / n)."""
         s = self.soc
         c0 = self.ocv.slope(s)  # C = [dOCV/dSoC, -1]
         h = self.ocv.voltage(s) - self.v_d - self.r_int * i
@@ -106,32 +140,64 @@ class BatteryEKF(EstimatorBase):
         pc0 = p00 * c0 - p01  # P C^T
         pc1 = p01 * c0 - p11
         S = c0 * pc0 - pc1 + (self.r if r is None else r)  # C P C^T + R
+        return v - h, S, c0, pc0, pc1
+
+    def correct(self, v: float, i: float, r: float | None = None, innov=None) -> None:
+        """Measurement update with terminal voltage v and current i (r as in :meth:`innovation`)."""
+        y, S, c0, pc0, pc1 = self.innovation(v, i, r) if innov is None else innov
         k0 = pc0 / S
         k1 = pc1 / S
-        y = v - h
         self.last_innovation = y
-        s += k0 * y
+        s = self.soc + k0 * y
         self.v_d += k1 * y
-        # P = P - K S K^T: the symmetric form of (I - K C) P; it keeps P symmetric
-        # by construction (Joseph's form costs 3x more and buys nothing at 2 states).
-        self.p00 = max(p00 - k0 * k0 * S, 1e-14)
-        self.p01 = p01 - k0 * k1 * S
-        self.p11 = max(p11 - k1 * k1 * S, 1e-14)
+        # Joseph form P = (I - K C) P (I - K C)^T + K R K^T: symmetric and positive definite
+        # whatever the rounding (P - K S K^T, its algebraic equal, is not when K S K^T ~ P)
+        p00, p01, p11 = self.p00, self.p01, self.p11
+        r = self.r if r is None else r
+        a00, a01, a10, a11 = 1.0 - k0 * c0, k0, -k1 * c0, 1.0 + k1  # I - K C, C = [c0, -1]
+        b00 = a00 * p00 + a01 * p01  # (I - K C) P
+        b01 = a00 * p01 + a01 * p11
+        b10 = a10 * p00 + a11 * p01
+        b11 = a10 * p01 + a11 * p11
+        q00 = b00 * a00 + b01 * a01 + k0 * k0 * r
+        q01 = b00 * a10 + b01 * a11 + k0 * k1 * r
+        q11 = b10 * a10 + b11 * a11 + k1 * k1 * r
+        q00 = q00 if q00 > 1e-14 else 1e-14
+        q11 = q11 if q11 > 1e-14 else 1e-14
+        lim = 0.999999 * math.sqrt(q00 * q11)  # keep the correlation inside (-1, 1)
+        self.p00, self.p01, self.p11 = q00, (q01 if -lim < q01 < lim else math.copysign(lim, q01)), q11
         # the SoC is physically bounded; clamping keeps a bad sample from
         # driving the OCV polynomial outside its fitted range
         self.soc = 0.0 if s < 0.0 else (1.0 if s > 1.0 else s)
+
+    def _widen(self, y: float, S: float) -> None:
+        """Inflate P so that the innovation y fits (chi2 ~ 1/2), split between SoC and V_d."""
+        c0 = self.ocv.slope(self.soc)
+        extra = max(y * y - S, 0.0)
+        self.p00 += extra / (c0 * c0) if c0 > 1e-9 else 0.0
+        self.p00 = min(self.p00, 1.0)
+        self.p11 += extra
+        self.p01 = 0.0
 
     def update(self, t_s: float, v: float, i: float) -> Estimate | None:
         dt = self._admit(t_s, v, i)
         if dt is None:
             return None
         if dt:
+            prior = (self.soc, self.v_d, self.p00, self.p01, self.p11)
             self.predict(dt, self.i_last)
-        self.correct(v, i)
+        innov = self.innovation(v, i)
+        g = self._gate(t_s, innov[0], innov[1])
+        if not g:
+            if dt:  # a skipped sample leaves no trace: back to the state before it
+                self.soc, self.v_d, self.p00, self.p01, self.p11 = prior
+            return None
+        if g == 2:
+            innov = self.innovation(v, i)  # the gate has just widened P: the gain from the new P
+        self.correct(v, i, innov=innov)
         self._accepted(t_s, i)
         return Estimate(t_s, self.soc, self.p00, self.v_d,
                         self.ocv.voltage(self.soc) - self.v_d - self.r_int * i)
-
 
     def model_state(self) -> ModelState:
         return configured_model_state(self.soc, self.p00, self.v_d)

@@ -166,6 +166,8 @@ class HealthEKF(EstimatorBase):
         # (eq. 14's plain EKF, fed the same block means, with its own V_d process noise)
         self.nominal = BatteryEKF(battery, est.replace(profile="custom", q_soc=q_soc, q_vd=est.health_nominal_q_vd,
                                                        r_v2=r), self.s)
+        self._g_upd = -1  # block update the gate's OCV linearisation was made at
+        self._g_s = self._g_e = self._g_c0 = 0.0
 
     @property
     def soc(self) -> float:
@@ -346,12 +348,43 @@ class HealthEKF(EstimatorBase):
             self.p33 = max(self.p33 - u3 * u3 * iS, 1e-14)
         return rho, kap
 
+    def _sample_innovation(self, dt: float, v: float, i: float) -> tuple[float, float]:
+        """(y, S) of one sample against the state counted on to it (the shared gate, estimators._Base).
+
+        The OCV is linearised about the state of the last block update (recomputed once per
+        block), so the gate costs a few multiplications per sample."""
+        if self._g_upd != self.updates:
+            self._g_upd = self.updates
+            self._g_s = self.s
+            self._g_e, self._g_c0 = self._ocv(self.s)
+        c0 = self._g_c0
+        soc = self.s - self.kappa * (self._q + self.i_last * dt - self._q_state) / self.capacity_as
+        c2 = self.r_int0 * i
+        y = v - (self._g_e + c0 * (soc - self._g_s) - self.v_d - self.rho * c2)
+        S = c0 * c0 * self.p00 - 2.0 * c0 * self.p01 + self.p11 + c2 * c2 * self.p22 + self.r
+        return y, S
+
+    def _widen(self, y: float, S: float) -> None:
+        """Inflate the SoC and V_d variances (of both filters) so the innovation y fits."""
+        c0 = self._g_c0 if self._g_upd == self.updates else self._ocv(self.s)[1]
+        extra = max(y * y - S, 0.0)
+        ds = min(extra / (c0 * c0), 1.0) if c0 > 1e-9 else 0.0
+        self.p00 += ds
+        self.p11 += extra
+        self.p01 = self.p02 = self.p03 = self.p12 = self.p13 = 0.0
+        nom = self.nominal
+        nom.p00 += ds
+        nom.p11 += extra
+        nom.p01 = 0.0
+
     def update(self, t_s: float, v: float, i: float) -> Estimate | None:
         dt = self._admit(t_s, v, i)
         if dt is None:
             return None
         if self._carried is not None:
             self._take_carried_soc(v, i)
+        if self.t_last is not None and not self._gate(t_s, *self._sample_innovation(dt, v, i)):
+            return None
         if dt:
             self._q += self.i_last * dt  # counted charge (ZOH, as eq. 1)
             self._dt_last = dt

@@ -351,6 +351,21 @@ class EstimatorParams(_Validated):
     health_nominal_q_vd: float = _p(1e-7, "V^2 per q_ref_dt_s", 0, 1,
                                     doc="ekf_health: V_d process noise of the 'pack as configured' companion "
                                         "filter (kappa = rho = 1)")
+    min_v_per_cell: float = _p(2.0, "V", 0.5, 4.5,
+                               doc="a pack voltage below this per cell is not a measurement (dropout, wrong cell "
+                                   "count): skipped and counted")
+    max_v_above_full_per_cell: float = _p(0.3, "V", 0.0, 2.0,
+                                          doc="a pack voltage more than this per cell above full charge is not a "
+                                              "measurement (3.4e38 sentinel, 65.535 V): skipped and counted")
+    max_c_rate: float = _p(50.0, "1/h", 1.0, 1000.0,
+                           doc="a current above this many times capacity_ah (either sign) is not a measurement "
+                               "(1e6 A, wrong units): skipped and counted")
+    gate_chi2: float = _p(36.0, "1", 1.0, 1e12,
+                          doc="innovation gate: a sample whose normalised squared innovation y^2/S exceeds this "
+                              "is skipped and counted (36: 6 sigma)")
+    gate_reset_s: float = _p(2.0, "s", 0.0, 3600.0,
+                             doc="samples failing the gate for this long (at least 3) mean the model, not the "
+                                 "sample, is wrong (pack swap, sustained sag): the filter is widened and said so")
 
     health_r_min_step_c: float = _p(0.05, "1/h", 0, 10,
                                     doc="ekf_health: the resistance scale is adapted once the block-mean current "
@@ -399,6 +414,11 @@ class PrognosisParams(_Validated):
     horizon_s: float = _p(7200.0, "s", 1, 86400, doc="no crossing within this horizon: no FE")
     weighting: str = _p("uniform", "", choices=("uniform", "variance"),
                         doc="WLS weights R^-1: uniform, or 1/Var(SoC) from the EKF")
+    event_hold_s: float = _p(2.0, "s", 0.0, 600.0,
+                             doc="an event fires only when its condition has held this long (debounce); a single "
+                                 "glitch never raises or clears it")
+    event_min_samples: int = _p(3, "samples", 1, 100000,
+                                doc="... and for at least this many samples")
 
 
 @dataclass(frozen=True)

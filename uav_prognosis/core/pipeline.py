@@ -161,6 +161,9 @@ class OfflineRun:
     health: object = None  # HealthState at the end (estimator kind ekf_health), else None
     estimator: object = None  # the estimator at the end (e.g. for its health state file)
     final_soc: float | None = None  # the last estimate's SoC, at full precision
+    #: (t_s, key, sentence) the estimator reported: gate failures, a widened filter, gaps
+    notices: list = field(default_factory=list)
+    widened: int = 0
 
 
 def run_offline(cfg: Config, t_s, v, i, estimator_kind: str | None = None, orders=None,
@@ -222,4 +225,4 @@ def run_offline(cfg: Config, t_s, v, i, estimator_kind: str | None = None, order
             out[ok] = out[fill[ok]]
     return OfflineRun(pipe.kind, trel, soc, var, vest, pipe.engine.predictions, pipe.engine.events,
                       dict(pipe.skipped), pipe.estimator.gaps, health_of(pipe.estimator), pipe.estimator,
-                      None if last is None else last.soc)
+                      None if last is None else last.soc, list(pipe.estimator.notices), pipe.estimator.widened)

@@ -20,6 +20,7 @@ import numpy as np
 from .battery import eod_soc, svt_soc  # noqa: F401 (re-exported: core.prognosis.svt_soc)
 from .params import BatteryParams, PrognosisParams
 from .predictor_base import PredictContext, Predictor
+from .robust import Debouncer
 
 T_SCALE = 1000.0
 
@@ -277,10 +278,18 @@ def make_wls(cfg, soc_svt: float, label: str, **_options) -> WlsPrognoser:
 
 
 class ThresholdMonitor:
-    """Decision threshold, SVT and end-of-discharge events on the estimated SoC (each once)."""
+    """Decision threshold, SVT and end-of-discharge events on the estimated SoC, debounced, each once.
+
+    An event fires when the SoC has been at or below its level for ``event_hold_s`` and at
+    least ``event_min_samples`` samples (:class:`~uav_prognosis.core.robust.Debouncer`): one
+    glitch (an SoC of 0.0 in one message) neither raises an alarm nor clears a pending one.
+    ``event_hold_s: 0`` and ``event_min_samples: 1`` give the undebounced behaviour.
+    """
 
     def __init__(self, p: PrognosisParams, soc_svt: float, soc_eod: float):
         self.levels = [(EV_DECISION, p.decision_threshold_soc), (EV_SVT, soc_svt), (EV_EOD, soc_eod)]
+        self._deb = {name: Debouncer(p.event_hold_s, p.event_min_samples) for name, _ in self.levels}
+        self._pending = False
         self.fired = set()
 
     @property
@@ -292,19 +301,28 @@ class ThresholdMonitor:
         self._fired = set(names)
         self._top = max((lv for name, lv in self.levels if name not in self._fired), default=-math.inf)
 
+    def _event(self, name: str, level: float, t_s: float, soc: float) -> Event:
+        since = self._deb[name].since
+        held = f", held since {since:.1f} s" if since is not None and since < t_s else ""
+        return Event(t_s, name, f"estimated SoC {soc:.4f} <= {level:.4f}{held}")
+
     def check(self, t_s: float, soc: float) -> list[Event]:
-        if soc > self._top:  # above every level not yet fired: nothing to do (the per-sample case)
+        if soc > self._top and not self._pending:  # above every level not yet fired, nothing pending
             return []
         out = []
         for name, level in self.levels:
-            if name not in self._fired and soc <= level:
-                out.append(Event(t_s, name, f"estimated SoC {soc:.4f} <= {level:.4f}"))
+            if name not in self._fired and self._deb[name].update(t_s, soc <= level):
+                out.append(self._event(name, level, t_s, soc))
         if out:
             self.fired = self._fired | {e.name for e in out}
+        self._pending = any(d.pending for d in self._deb.values())
         return out
 
     def reset(self) -> None:
         self.fired = set()
+        for d in self._deb.values():
+            d.reset()
+        self._pending = False
 
 
 _NOTHING: tuple = ((), ())  # no predictions, no events
@@ -342,8 +360,9 @@ class PrognosisEngine:
             context=None) -> tuple[list[Prediction], list[Event]]:
         for add in self._adders:
             add(t_s, soc, soc_var, v, i)
-        if soc <= self.monitor._top:  # at or below a level not yet fired
-            events = self.monitor.check(t_s, soc)
+        mon = self.monitor
+        if soc <= mon._top or mon._pending:  # at or below a level not yet fired, or a debounce running
+            events = mon.check(t_s, soc)
         elif t_s < self.next_update_s:
             return _NOTHING  # the per-sample case
         else:

@@ -20,6 +20,8 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
+from ..core.robust import clean_times
+
 
 class LogError(ValueError):
     """The input cannot be read as a battery log; the message says why (one line)."""
@@ -29,6 +31,7 @@ class LogError(ValueError):
 DROP_REASONS = {
     "bad_time": "non-finite time",
     "time_backwards": "time going backwards or repeated",
+    "bad_stamp": "a lone time far ahead of its neighbours",
     "bad_voltage": "non-finite or non-positive voltage",
     "bad_current": "non-finite or unknown current",
     "disconnected": "battery reported not connected",
@@ -129,6 +132,13 @@ def finalize(t, v, i, *, fmt: str, source: str, sign: float = 1.0, valid=None,
         raise LogError(f"{source}: the current has no finite values in {n_in} rows; "
                        f"the estimator needs the battery current")
     drop(~np.isfinite(i), "bad_current")
+    # a lone stamp far ahead: dropped; a forward jump the next rows follow (a clock-source switch):
+    # the time base re-anchored, the gap not integrated (core/robust.py; None: no forward jump)
+    fixed = clean_times(t, keep)
+    if fixed is not None:
+        t, keep, tdrop, tnotes = fixed
+        dropped.update(tdrop)
+        warnings = list(warnings or []) + tnotes
     # time going backwards: keep only rows after the running maximum of the kept times before
     # them (one scratch array, no concatenation: this runs on logs of tens of millions of rows)
     run_max = np.where(keep, t, -np.inf)

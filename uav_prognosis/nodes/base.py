@@ -17,6 +17,7 @@ from rclpy.parameter import Parameter
 from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy
 
 from ..core.params import ParameterError
+from ..core.robust import StampDecision, StampGate
 from .params import ParamSpec
 from .specs import NodeInfo, all_parameter_names
 
@@ -136,6 +137,56 @@ class RateMonitor:
 ROS_OWN_PARAMETERS = ("use_sim_time", "start_type_description_service")
 
 
+class TimeBase:
+    """The stamp gate both nodes share (:class:`uav_prognosis.core.robust.StampGate`) and what they say.
+
+    Header stamps in (integer ns, None when unset), seconds on a continuous time base out.
+    Unset stamps (0/0) from the start (a driver that never stamps) take the node clock; among
+    set ones they are skipped, and only more than ``confirm`` in a row switch to the node
+    clock -- itself a clock switch the gate re-anchors, so the node clock and the stamps are
+    never mixed (issue 12: one unset stamp made the node publish an FE of 97,319,737 s).  Every decision that is not a plain
+    sample is reported (throttled, one key per kind) and counted in :attr:`counts`.
+    """
+
+    #: warning keys (stable: tests and users grep them)
+    KEYS = {"non_increasing_time": "stale_stamp", "restart": "time_jump", "time_jump_forward": "clock_switch"}
+    #: decisions not worth a warning of their own (the jump that led to them was said)
+    QUIET = ("clock_switch",)
+
+    def __init__(self, topic: str, warn: ThrottledWarnings, back_s: float, forward_s: float, confirm: int):
+        self.topic = topic
+        self.warn = warn
+        self.gate = StampGate(back_s, forward_s, confirm, restart_back=True)
+        self.unset_run = 0
+        self.node_clock = False
+
+    def configure(self, back_s: float, forward_s: float, confirm: int) -> None:
+        self.gate.configure(back_s, forward_s, confirm)
+
+    @property
+    def counts(self) -> dict:
+        return {**self.gate.counts, "messages_missing_est": self.gate.missing}
+
+    def admit(self, stamp_ns: int | None, now_ns: Callable[[], int]) -> StampDecision:
+        if stamp_ns is None:
+            self.unset_run += 1
+            stamped_before = self.gate.last_ns is not None and not self.node_clock
+            if stamped_before and self.unset_run <= self.gate.confirm:
+                self.warn("unset_stamp", f"{self.topic}: header stamp not set (0/0) among set ones: skipped (after "
+                                         f"{self.gate.confirm} in a row the node clock is used)")
+                return self.gate.admit(None)
+            self.node_clock = True
+            self.warn.once("unset_stamp", f"{self.topic}: header stamps not set; using the node clock (said once)")
+            stamp_ns = now_ns()
+        else:
+            self.unset_run = 0
+            self.node_clock = False
+        d = self.gate.admit(stamp_ns)
+        if d.reason and d.reason not in self.QUIET:
+            self.warn(self.KEYS.get(d.reason, d.reason), f"{self.topic}: {d.text}")
+        return d
+
+
 class AdapterNode(Node):
     """A Node whose parameters come from :mod:`specs`; a change is applied or refused with a reason.
 
@@ -236,6 +287,24 @@ class AdapterNode(Node):
 
     def _configure(self, values: dict[str, Any], changed: set[str]) -> None:
         raise NotImplementedError
+
+    #: messages the middleware reports lost on this node's subscriptions (rclpy's message-lost event)
+    lost = 0
+
+    def lost_events(self) -> dict:
+        """``event_callbacks`` for create_subscription counting message-lost events (where the RMW
+        reports them; a KEEP_LAST queue that overflows locally is not reported by Fast DDS: the
+        stamp gate estimates those from gaps in the stamps, ``stamps_messages_missing_est``)."""
+        try:
+            from rclpy.event_handler import SubscriptionEventCallbacks
+        except ImportError:  # pragma: no cover - older rclpy
+            return {}
+        return {"event_callbacks": SubscriptionEventCallbacks(message_lost=self._on_message_lost)}
+
+    def _on_message_lost(self, info) -> None:
+        n = int(getattr(info, "total_count_change", 0) or 0)
+        self.lost += n
+        self.warn("message_lost", f"the middleware lost {n} message(s) on an input ({self.lost} in all)")
 
     def now_ns(self) -> int:
         """The node clock (sim time under use_sim_time): the fallback for unset stamps."""

@@ -44,10 +44,12 @@ from ..core.estimator_base import make_estimator
 from ..core.health import health_of, read_state_file, write_state_file
 from ..core.packcheck import PackCheck, PackCheckSettings
 from ..core.params import Config
+from ..core.robust import Debouncer
 from .base import (
     AdapterNode,
     RateMonitor,
     ThrottledWarnings,
+    TimeBase,
     best_effort_qos,
     latched_qos,
     reliable_qos,
@@ -69,15 +71,18 @@ class EstimatorSettings:
     time_jump_reset_s: float = 1.0
     pack_swap_v_per_cell: float = 0.3
     pack_swap_samples: int = 3
-    clock_switch_s: float = 1.0e6
+    clock_switch_s: float = 60.0
     pack_check: PackCheckSettings = PackCheckSettings()
     pack_check_withhold: bool = True
+    stamp_confirm_samples: int = 3
+    pack_swap_hold_s: float = 1.0
 
     @classmethod
     def from_values(cls, v: dict[str, Any]) -> "EstimatorSettings":
         pc = PackCheckSettings(bool(v["pack_check.enabled"]), float(v["pack_check.capacity_tolerance"]))
         return cls(bool(v["ignore_present"]), float(v["time_jump_reset_s"]), float(v["pack_swap_v_per_cell"]),
-                   int(v["pack_swap_samples"]), float(v["clock_switch_s"]), pc, bool(v["pack_check.withhold"]))
+                   int(v["pack_swap_samples"]), float(v["clock_switch_s"]), pc, bool(v["pack_check.withhold"]),
+                   int(v["stamp_confirm_samples"]), float(v["pack_swap_hold_s"]))
 
 
 @dataclass
@@ -115,18 +120,19 @@ class EstimatorLogic:
         self.jump_ns = conv.s_to_ns(settings.time_jump_reset_s)
         self.swap_v = settings.pack_swap_v_per_cell * cfg.battery.cells
         self.pack_check = PackCheck(cfg.battery, settings.pack_check)
-        old, self.clock = getattr(self, "clock", None), conv.ClockSwitch(conv.s_to_ns(settings.clock_switch_s))
-        if old is not None:  # a run-time change keeps the time line
-            self.clock.offset_ns, self.clock.last_raw, self.clock.last_dt_ns = old.offset_ns, old.last_raw, old.last_dt_ns
-            self.clock.switches = old.switches
+        tb = (settings.time_jump_reset_s, settings.clock_switch_s, settings.stamp_confirm_samples)
+        if getattr(self, "timebase", None) is None:
+            self.timebase = TimeBase("battery_state", self.warn, *tb)
+        else:  # a run-time change keeps the time line
+            self.timebase.configure(*tb)
 
     def _restart_clock(self) -> None:
-        self.t0_ns: int | None = None
         self.last_ns: int | None = None
-        self.swap_run = 0
+        self.last_t_s: float | None = None
+        self._swap = Debouncer(self.settings.pack_swap_hold_s, self.settings.pack_swap_samples, strict=True)
         self.level_v: float | None = None  # smoothed V + R_int I before any suspected jump
         self.was_absent = False
-        self._health_ns: int | None = None  # stamp of the last ~/health message
+        self._health_t: float | None = None  # time of the last ~/health message
 
     def reconfigure(self, cfg: Config, settings: EstimatorSettings) -> None:
         new = make_estimator(cfg.battery, cfg.estimator)
@@ -165,20 +171,25 @@ class EstimatorLogic:
         self.resets[why] += 1
         self._restart_clock()
 
-    def _pack_swapped(self, v_comp: float) -> bool:
+    def _pack_swapped(self, t_s: float, v_comp: float) -> bool:
         """A jump up of the voltage corrected for the ohmic drop that persists: a new pack.
 
         V + R_int I is continuous through load steps (the model's ohmic drop) and drifts
-        slowly with the SoC and V_d; a fresh pack makes it jump by ~0.5 V per cell.
+        slowly with the SoC and V_d; a fresh pack makes it jump by ~0.5 V per cell.  Only
+        plausible samples get here, and the jump must hold for ``pack_swap_hold_s`` and
+        ``pack_swap_samples`` samples in a row (one sample after ``present = false``): one
+        glitch never re-initialises the SoC.
         """
         if self.level_v is None:
             self.level_v = v_comp
             return False
-        if v_comp - self.level_v > self.swap_v:
-            self.swap_run += 1
-            return self.was_absent or self.swap_run >= self.settings.pack_swap_samples
-        self.swap_run = 0
-        self.level_v += 0.2 * (v_comp - self.level_v)
+        up = v_comp - self.level_v > self.swap_v
+        if up and self.was_absent:
+            return True
+        if self._swap.update(t_s, up):
+            return True
+        if not up:
+            self.level_v += 0.2 * (v_comp - self.level_v)
         return False
 
     @property
@@ -196,10 +207,10 @@ class EstimatorLogic:
             if m is not None:
                 pubs.append((topic, m))
         # ekf_health only: capacity and resistance found in flight (looked at once a second: it costs)
-        due = self.last_ns is not None and (self._health_ns is None or self.last_ns - self._health_ns >= 1_000_000_000)
+        due = self.last_ns is not None and (self._health_t is None or not 0.0 <= self.last_t_s - self._health_t < 1.0)
         h = health_of(self.estimator) if due else None
         if h is not None:
-            self._health_ns = self.last_ns
+            self._health_t = self.last_t_s
             vals = {"stamp_s": self.last_ns / 1e9, "capacity_ah": h.capacity_ah, "capacity_std_ah": h.capacity_std_ah,
                     "soh": h.soh, "r_int_ohm": h.r_int_ohm, "r_int_std_ohm": h.r_int_std_ohm,
                     "r_scale": h.rho}
@@ -219,29 +230,32 @@ class EstimatorLogic:
             self.warn("not_present", "battery_state: present = false, samples skipped until the pack is back")
             self.was_absent = True
             return None
-        stamp = s.stamp_ns
-        if stamp is None:
-            self.warn.once("unset_stamp", "battery_state: header stamp not set; using the node clock "
-                                          "(said once)")
-            stamp = now_ns()
         v, i = s.voltage_v, s.i_draw_a
+        skipped = self.estimator.skipped
         if s.sentinels:
             self.warn("unknown_marker", f"battery_state: {' and '.join(s.sentinels)} carry the driver's 'unknown' "
                                         "number (MAVROS before BATTERY_STATUS: 65.535 V, +0.01 A): skipped")
-            self.estimator.skipped["unknown_marker"] += 1
+            skipped["unknown_marker"] += 1
             return None
         if not (math.isfinite(v) and v > 0.0):
             self.warn("bad_voltage", f"battery_state: voltage {v!r} V is not a positive finite number: skipped")
-            self.estimator.skipped["bad_voltage"] += 1
+            skipped["bad_voltage"] += 1
             return None
         if math.isnan(i):
             self.warn("current_unmeasured", "battery_state: current unmeasured (NaN): skipped, "
                                             "the estimator needs the current")
-            self.estimator.skipped["bad_current"] += 1
+            skipped["bad_current"] += 1
             return None
         if not math.isfinite(i):
             self.warn("bad_current", f"battery_state: current {msg.current!r} A is not finite: skipped")
-            self.estimator.skipped["bad_current"] += 1
+            skipped["bad_current"] += 1
+            return None
+        why = self.estimator.plausible(v, i)  # volts per cell and C-rate of the configured pack
+        if why:
+            pl = self.estimator.plausibility
+            self.warn(why, f"battery_state: {v:.6g} V, {i:.6g} A is not a measurement of this pack "
+                           f"({pl.describe(self.cfg.battery.cells, self.cfg.battery.capacity_ah)}): skipped")
+            skipped[why] += 1
             return None
         problems = self.pack_check.update(v + self.r_int * i, s.cells, s.design_capacity_ah)
         if problems:
@@ -249,51 +263,60 @@ class EstimatorLogic:
                        + (" -- no estimate until it does (pack_check.withhold)" if self.settings.pack_check_withhold
                           else ""))
             if self.settings.pack_check_withhold:
-                self.estimator.skipped["pack_mismatch"] += 1
+                skipped["pack_mismatch"] += 1
                 return None
-        raw = stamp
-        stamp = self.clock.map(raw)  # continuous across a clock-source switch (ArduPilot boot -> GPS time)
-        if self.last_ns is not None and stamp <= self.last_ns:
-            if self.last_ns - stamp >= self.jump_ns:
-                self.warn("time_jump", f"battery_state: stamp jumped back {(self.last_ns - stamp) / 1e9:.3f} s "
-                                       "(bag restarted?): estimator restarted")
-                self.reset("time_jump")
-                self.clock.reset()
-                stamp = raw
-            else:
-                self.warn("stale_stamp", "battery_state: duplicate or out-of-order stamp: skipped")
-                self.estimator.skipped["non_increasing_time"] += 1
-                return None
-        if self._pack_swapped(v + self.r_int * i):
+        d = self.timebase.admit(s.stamp_ns, now_ns)  # the shared stamp gate (nodes/base.py)
+        if d.t_s is None:
+            skipped[d.reason] += 1
+            return None
+        if d.reason == "restart":  # the stamps went back and stayed: a bag played again
+            self.reset("time_jump")
+        elif d.reason == "clock_switch":  # a forward jump that the next samples confirmed
+            self.resets["clock_switch"] += 1
+        t = d.t_s
+        if self._pack_swapped(t, v + self.r_int * i):
             soc0 = self.ocv.soc_from_voltage(v + self.r_int * i)
             self.warn("pack_swap", f"battery_state: voltage jumped up {v + self.r_int * i - self.level_v:.2f} V "
-                                   f"(new pack?): SoC re-initialised to {soc0:.3f} from the voltage")
+                                   f"and stayed (new pack?): SoC re-initialised to {soc0:.3f} from the voltage")
             self.reset("pack_swap", initial_soc=soc0)
         self.was_absent = False
-        if self.t0_ns is None:
-            self.t0_ns = stamp
+        raw = s.stamp_ns if s.stamp_ns is not None else now_ns()
         if self._health_in is not None and self.estimator.t_last is None:
             # the pack's last flight (estimator.health_state_file), from the first sample's stamp on
-            self.estimator.load_state(self._health_in, stamp / 1e9, stamp > EPOCH_NS)
+            self.estimator.load_state(self._health_in, raw / 1e9, raw > EPOCH_NS)
             self._health_in = None
         if s.temperature_c == s.temperature_c:  # BatteryState.temperature: the resistance follows it
             self.estimator.set_temperature(s.temperature_c)
-        est = self.estimator.update(conv.rel_s(stamp, self.t0_ns), v, i)
+        est = self.estimator.update(t, v, i)
+        self._report_notices()
         if est is None:  # the core refused it (counted in estimator.skipped)
             return None
-        jump_ns = raw - self.clock.last_raw if self.clock.last_raw is not None else 0
-        if self.clock.commit(raw):
-            self.resets["clock_switch"] += 1
-            self.warn("clock_switch", f"battery_state: stamp jumped {jump_ns / 1e9:.6g} s forward "
-                                      "(clock source switched, e.g. boot time -> GPS time): time base continued, "
-                                      "the gap is not integrated")
-        self.last_ns = stamp
+        raw = s.stamp_ns if s.stamp_ns is not None else now_ns()
+        self.last_ns, self.last_t_s = raw, t
         cap = est.capacity_ah  # estimated in flight by ekf_health; else the configured C_T
         if cap is None or not (math.isfinite(cap) and cap > 0.0):
             cap = self.capacity_total_ah
         out = conv.estimate_to_battery_state(msg, raw, est.soc, cap, self.cfg.battery.capacity_ah, self.reuse)
         self.published += 1
         return EstimateOutput(out, est.soc, est.v_est_v)
+
+    def _report_notices(self) -> None:
+        """The estimator's notices (innovation gate, filter widened, gaps) as throttled warnings."""
+        notes = self.estimator.notices
+        if notes:
+            for _t, key, text in notes:
+                self.warn(key, f"battery_state: {text}")
+            notes.clear()
+
+    def counters(self) -> dict:
+        """Every skipped input and every restart, by kind (the diagnostics' values)."""
+        e = self.estimator
+        return {**{f"skipped_{k}": n for k, n in sorted(e.skipped.items()) if n},
+                **{f"stamps_{k}": n for k, n in sorted(self.timebase.counts.items())
+                   if n or k == "messages_missing_est"},
+                **{f"restarts_{k}": n for k, n in sorted(self.resets.items()) if n},
+                "filter_widened": e.widened, "gaps": e.gaps,
+                "skipped_other_pack": getattr(self, "skipped_other_pack", 0)}
 
 
 PLOT_ONLY = frozenset(("~/soc", "~/voltage_model"))
@@ -334,9 +357,11 @@ class BatteryEstimatorNode(AdapterNode):
         depth = best_effort_qos(v["input_queue_depth"])
         if self.input_type == "px4_battery_status":
             px4_type = conv.px4_battery_status_type()  # imported here only: the package runs without px4_msgs
-            self.subs = [self.create_subscription(px4_type, t, self._on_px4, depth) for t in conv.PX4_TOPICS]
+            self.subs = [self.create_subscription(px4_type, t, self._on_px4, depth, **self.lost_events())
+                         for t in conv.PX4_TOPICS]
         else:
-            self.subs = [self.create_subscription(BatteryState, "battery_state", self._on_battery_state, depth)]
+            self.subs = [self.create_subscription(BatteryState, "battery_state", self._on_battery_state, depth,
+                                                  **self.lost_events())]
         self.stale_s = float(v["diagnostics.stale_s"])
         self.min_rate_hz = float(v["diagnostics.min_rate_hz"])
         period = float(v["diagnostics_period_s"])
@@ -433,8 +458,8 @@ class BatteryEstimatorNode(AdapterNode):
                 "v_per_cell": pc.v_per_cell, "cells_configured": lg.cfg.battery.cells,
                 "cells_reported": pc.cells_reported, "design_capacity_ah": pc.design_capacity_ah,
                 "capacity_configured_ah": lg.cfg.battery.capacity_ah, "soc": lg.soc if lg.published else None,
-                "clock_switches": lg.clock.switches,
-                **{f"skipped_{k}": n for k, n in sorted(lg.estimator.skipped.items()) if n}}
+                "clock_switches": lg.resets["clock_switch"], "messages_lost": self.lost,
+                **lg.counters()}
         if not pc.ok:
             return conv.DIAG_ERROR, "pack does not match the configuration: " + "; ".join(pc.problems), vals
         if age is None:

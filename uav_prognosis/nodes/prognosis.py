@@ -45,7 +45,8 @@ from ..core.params import Config
 from ..core.pipeline import PrognosisStage
 from ..core.predictor_base import build_predictors
 from ..core.prognosis import EV_DECISION, EV_EOD, EV_SVT, Event, Prediction, prediction_label
-from .base import AdapterNode, ThrottledWarnings, best_effort_qos, latched_qos, reliable_qos, run_node, typed_outputs
+from ..core.robust import Debouncer
+from .base import AdapterNode, ThrottledWarnings, TimeBase, best_effort_qos, latched_qos, reliable_qos, run_node, typed_outputs
 from .params import config_from_values
 from .specs import NODES
 
@@ -61,16 +62,17 @@ class PrognosisSettings:
     model_enabled: bool = False  # the model-based predictor beside the WLS orders
     model_soc_std: float = 0.02
     model_capacity_std_rel: float = 0.03
-    clock_switch_s: float = 1.0e6
+    clock_switch_s: float = 60.0
     rmt_period_s: float = 1.0
     stale_s: float = 5.0
+    stamp_confirm_samples: int = 3
 
     @classmethod
     def from_values(cls, v: dict[str, Any]) -> "PrognosisSettings":
         return cls(tuple(int(x) for x in v["prognosis.additional_orders"]), float(v["time_jump_reset_s"]),
                    float(v["soc_jump_reset"]), float(v["rmt_warn_s"]), bool(v["model.enabled"]),
                    float(v["model.soc_std"]), float(v["model.capacity_std_rel"]), float(v["clock_switch_s"]),
-                   float(v["rmt_period_s"]), float(v["diagnostics.stale_s"]))
+                   float(v["rmt_period_s"]), float(v["diagnostics.stale_s"]), int(v["stamp_confirm_samples"]))
 
 
 @dataclass
@@ -100,10 +102,12 @@ class PrognosisLogic:
         self.skipped: Counter = Counter()
         self.received = 0
         self.used = 0
+        self.lost = 0  # the node's message-lost count (rclpy event), for the diagnostics
         self.cfg = cfg
         self.settings = settings
         self.stage = self._new_stage(cfg, settings)
-        self.clock = conv.ClockSwitch(conv.s_to_ns(settings.clock_switch_s))
+        self.timebase = TimeBase("battery_estimate", warn, settings.time_jump_reset_s, settings.clock_switch_s,
+                                 settings.stamp_confirm_samples)
         self._restart_clock()
 
     @staticmethod
@@ -134,6 +138,10 @@ class PrognosisLogic:
 
     def _restart_clock(self) -> None:
         self.t0_ns: int | None = None
+        self.t0_s: float | None = None  # time base at the engine's start (its t = 0)
+        # an SoC far from the last used one is suspect until it lasts (a new pack), strictly in a row
+        p = self.cfg.prognosis
+        self._soc_change = Debouncer(p.event_hold_s, p.event_min_samples, strict=True)
         self.last_ns: int | None = None
         self.last_soc: float | None = None
         self.last_t_s: float | None = None
@@ -150,7 +158,7 @@ class PrognosisLogic:
         fresh = new.carry_from(old)
         if self.last_t_s is not None and cfg.prognosis.update_period_s != self.cfg.prognosis.update_period_s:
             new.engine.next_update_s = self.last_t_s + cfg.prognosis.update_period_s
-        self.clock.switch_ns = conv.s_to_ns(settings.clock_switch_s)
+        self.timebase.configure(settings.time_jump_reset_s, settings.clock_switch_s, settings.stamp_confirm_samples)
         if fresh and self.t0_ns is not None:
             self.warn("fit_restarted", f"prognosis: fit of {fresh} starts afresh from the next estimate")
         self.stage, self.cfg, self.settings = new, cfg, settings
@@ -201,35 +209,40 @@ class PrognosisLogic:
         self.received += 1
         self.last_rx_s = self.clock_s()
         s = conv.battery_estimate_to_soc(msg)
-        stamp = s.stamp_ns
-        if stamp is None:
-            self.warn.once("unset_stamp", "battery_estimate: header stamp not set; using the node clock (said once)")
-            stamp = now_ns()
         soc = s.soc
         if not (math.isfinite(soc) and 0.0 <= soc <= 1.0):
             self.warn("bad_soc", f"battery_estimate: percentage {soc!r} is not an SoC in [0, 1]: skipped")
             self.skipped["bad_soc"] += 1
             return None
-        raw = stamp
-        stamp = self.clock.map(raw)  # continuous across a clock-source switch (ArduPilot boot -> GPS time)
-        if self.last_ns is not None and stamp <= self.last_ns:
-            if self.last_ns - stamp >= conv.s_to_ns(self.settings.time_jump_reset_s):
-                self.warn("time_jump", f"battery_estimate: stamp jumped back {(self.last_ns - stamp) / 1e9:.3f} s: "
-                                       "prognosis restarted")
-                self.reset("time_jump")
-                self.clock.reset()
-                stamp = raw
-            else:
-                self.warn("stale_stamp", "battery_estimate: duplicate or out-of-order stamp: skipped")
-                self.skipped["non_increasing_time"] += 1
+        d = self.timebase.admit(s.stamp_ns, now_ns)  # the shared stamp gate (nodes/base.py)
+        if d.t_s is None:
+            self.skipped[d.reason] += 1
+            return None
+        if d.reason == "restart":
+            self.reset("time_jump")
+        elif d.reason == "clock_switch":  # a forward jump the next estimates confirmed
+            self.resets["clock_switch"] += 1
+        if self.last_soc is not None:
+            jump = abs(soc - self.last_soc) >= self.settings.soc_jump_reset
+            if self._soc_change.update(d.t_s, jump):
+                if soc > self.last_soc:
+                    self.warn("soc_jump", f"battery_estimate: SoC rose {self.last_soc:.3f} -> {soc:.3f} and stayed "
+                                          "(new pack?): prognosis restarted")
+                    self.reset("soc_jump")
+                else:
+                    self.warn("soc_drop", f"battery_estimate: SoC fell {self.last_soc:.3f} -> {soc:.3f} and stayed: "
+                                          "taken")
+                    self._soc_change.reset()
+            elif jump:
+                self.warn("soc_outlier", f"battery_estimate: SoC {soc:.3f} far from the last {self.last_soc:.3f}: "
+                                         "skipped unless it lasts")
+                self.skipped["soc_outlier"] += 1
                 return None
-        if self.last_soc is not None and soc - self.last_soc >= self.settings.soc_jump_reset:
-            self.warn("soc_jump", f"battery_estimate: SoC rose {self.last_soc:.3f} -> {soc:.3f} (new pack?): "
-                                  "prognosis restarted")
-            self.reset("soc_jump")
-        if self.t0_ns is None:
+        stamp = s.stamp_ns if s.stamp_ns is not None else now_ns()
+        if self.t0_s is None:
+            self.t0_s = d.t_s
             self.t0_ns = stamp
-        t = conv.rel_s(stamp, self.t0_ns)
+        t = d.t_s - self.t0_s
         eng = self.engine
         period = eng.p.update_period_s
         if t - eng.next_update_s > 2 * period:
@@ -243,14 +256,10 @@ class PrognosisLogic:
         self.observed.update(t, soc, self.last_capacity_ah, smp.voltage_v, smp.i_draw_a)
         # the SoC variance is the assumed model.soc_std: battery_estimate carries none
         preds, events = self.stage.step(t, soc, self.observed.p00, smp.voltage_v, smp.i_draw_a)
-        if self.clock.commit(raw):
-            self.resets["clock_switch"] += 1
-            self.warn("clock_switch", "battery_estimate: stamp jumped forward (clock source switched, e.g. boot "
-                                      "time -> GPS time): the prognosis time line continues across it")
         self.last_ns, self.last_soc, self.last_t_s = stamp, soc, t
         self.used += 1
         # stamps as received; the flight's start in the current clock (stamp_s - t0_stamp_s = t_s)
-        out = PrognosisOutput(raw, self.t0_ns + self.clock.offset_ns, events=list(events))
+        out = PrognosisOutput(stamp, stamp - conv.s_to_ns(t), events=list(events))
         for p in preds:
             if p.fe_s is not None and not (math.isfinite(p.fe_s) and p.fe_s >= p.t_s):
                 # the core guarantees FE >= t_a; a violation must not reach a pilot
@@ -283,6 +292,10 @@ class PrognosisLogic:
             "estimates_used": self.used,
             "estimates_skipped": sum(self.skipped.values()),
             "restarts": sum(self.resets.values()),
+            **{f"skipped_{k}": n for k, n in sorted(self.skipped.items()) if n},
+            **{f"stamps_{k}": n for k, n in sorted(self.timebase.counts.items()) if n or k == "messages_missing_est"},
+            **{f"restarts_{k}": n for k, n in sorted(self.resets.items()) if n},
+            "messages_lost": self.lost,
             # battery_estimate.capacity: the usable capacity ekf_health estimates in flight
             "capacity_ah": self.last_capacity_ah,
             "soh": (self.last_capacity_ah / self.design_capacity_ah
@@ -334,7 +347,7 @@ class PrognosisNode(AdapterNode):
                                                                      latched_qos(EVENT_HISTORY))
         qos = {"reliable": reliable_qos, "best_effort": best_effort_qos, "transient_local": latched_qos}
         self.sub = self.create_subscription(BatteryState, "battery_estimate", self._on_estimate,
-                                            qos[v["input_qos"]](v["input_queue_depth"]))
+                                            qos[v["input_qos"]](v["input_queue_depth"]), **self.lost_events())
         self._steady = Clock(clock_type=ClockType.STEADY_TIME)
         self._set_diag_timer(v["diagnostics_period_s"])
 
@@ -362,6 +375,10 @@ class PrognosisNode(AdapterNode):
             self.pub_diag.publish(self.logic.diagnostics_msg(self.now_ns))
         except Exception as e:  # the boundary
             self.warn("internal", f"diagnostics failed: {e!r}")
+
+    def _on_message_lost(self, info) -> None:
+        super()._on_message_lost(info)
+        self.logic.lost = self.lost
 
     def _on_estimate(self, msg: BatteryState) -> None:
         try:

@@ -138,9 +138,15 @@ def battery_estimator_specs() -> list[ParamSpec]:
                       "that is a mismatch"),
         ParamSpec("pack_check.withhold", True, "bool",
                   doc="publish no estimate while the pack does not match the configuration"),
-        ParamSpec("clock_switch_s", 1.0e6, "double", "s", 1.0, 1.0e10,
-                  doc="a stamp this much later than the last one is a clock-source switch (ArduPilot: boot "
-                      "time -> GPS time): the time base continues, the gap is not integrated"),
+        ParamSpec("clock_switch_s", 60.0, "double", "s", 1.0, 1.0e10,
+                  doc="a stamp more than this later than the last one is a clock-source switch (ArduPilot: boot "
+                      "time -> GPS time) or a gap: the time base continues one sample period on, the gap is not "
+                      "integrated (taken back if the next stamps continue the old time base)"),
+        ParamSpec("stamp_confirm_samples", 3, "integer", "samples", 1, 1000,
+                  doc="samples that must follow a jump back (or unset stamps in a row before the node clock is "
+                      "used) before it is believed; until then they are skipped, so one bad stamp changes nothing"),
+        ParamSpec("pack_swap_hold_s", 1.0, "double", "s", 0.0, 600.0,
+                  doc="the jump up of V + R_int I must also hold this long (besides pack_swap_samples in a row)"),
         ParamSpec("diagnostics.stale_s", 5.0, "double", "s", 0.0, 3600.0, lo_open=True,
                   doc="/diagnostics STALE when the selected pack's last sample is older than this"),
         ParamSpec("diagnostics.min_rate_hz", 0.5, "double", "Hz", 0.0, 10000.0,
@@ -197,11 +203,15 @@ def prognosis_specs() -> list[ParamSpec]:
                   doc="relative standard deviation of battery_estimate.capacity for the model's bounds"),
         ParamSpec("time_jump_reset_s", 1.0, "double", "s", 0.0, 86400.0, lo_open=True,
                   doc="a stamp this much older than the last one restarts the prognosis"),
-        ParamSpec("clock_switch_s", 1.0e6, "double", "s", 1.0, 1.0e10,
-                  doc="a stamp this much later than the last one is a clock-source switch (ArduPilot: boot "
-                      "time -> GPS time): the prognosis time line continues across it"),
+        ParamSpec("clock_switch_s", 60.0, "double", "s", 1.0, 1.0e10,
+                  doc="a stamp more than this later than the last one is a clock-source switch or a gap: the "
+                      "prognosis time line continues across it, the gap is not counted"),
+        ParamSpec("stamp_confirm_samples", 3, "integer", "samples", 1, 1000,
+                  doc="estimates that must follow a jump back (or unset stamps in a row) before it is believed"),
         ParamSpec("soc_jump_reset", 0.1, "double", "1", 0.0, 1.0, lo_open=True,
-                  doc="an SoC rise this large between estimates (a new pack) restarts the prognosis"),
+                  doc="an SoC change this large from the last used estimate is held as suspect (skipped) unless it "
+                      "lasts prognosis.event_hold_s and prognosis.event_min_samples; a lasting rise (a new pack) "
+                      "restarts the prognosis"),
         ParamSpec("rmt_warn_s", 120.0, "double", "s", 0.0, 86400.0,
                   doc="diagnostics level WARN when the RMT falls below this"),
         ParamSpec("diagnostics_period_s", 1.0, "double", "s", 0.0, 3600.0,

@@ -1,0 +1,126 @@
+"""Reliability property suite (issue 12, item 8): single glitches, bursts, stamp faults and unit
+mistakes injected into real DJI flights and the simulator (uav_prognosis/faults.py).
+
+Asserted for every injection (from 30 s into the flight on), as ``replay`` runs the flight: the FE
+at minute 8 moves by at most 1 % -- or, where the estimator is that sensitive to one sample simply
+missing, by no more than when the faulty samples are left out (+0.2 %) -- and no event fires that
+the clean flight does not fire (or fires later); a unit mistake is either converted (the same
+answer) or refused with a message naming the likely mistake.
+"""
+import functools
+import math
+
+import pytest
+from hypothesis import HealthCheck, given, settings
+from hypothesis import strategies as st
+
+from uav_prognosis import faults
+
+pytestmark = pytest.mark.filterwarnings("ignore::RuntimeWarning")
+
+
+@functools.lru_cache(maxsize=None)
+def _flights():
+    out = [faults.simulated_flight(rate_hz=10.0)]
+    # the real flights long enough for a minute-8 FE (the shorter Phantom 3 records have none)
+    real = {f.name: f for f in faults.dji_flights()}
+    out += [real[n] for n in ("dji_mini2", "phantom3_1", "phantom3_2") if n in real]
+    return out
+
+
+@functools.lru_cache(maxsize=None)
+def _clean(k: int):
+    fl = _flights()[k]
+    return fl, faults.answer(fl, fl.t, fl.v, fl.i)
+
+
+def _index(fl, ref, u: float) -> int:
+    """A sample index between faults.SETTLE_S (30 s) into the flight and the evaluation time, from u in [0, 1)."""
+    import numpy as np
+    k0 = faults.first_index(fl)  # from 30 s into the flight (see faults.SETTLE_S)
+    k_max = int(np.searchsorted(fl.t - fl.t[0], ref.t_eval_s))
+    return k0 + int(u * (k_max - k0 - 1))
+
+
+def _check(fl, ref, got, what, k, n=1):
+    """FE at minute 8 within 1 % of the clean flight's -- or, where the estimator is that sensitive
+    to a sample simply missing (the 1 Hz Phantom 3 records: up to 2.4 % for one sample), within
+    0.2 % of the flight with the faulty samples left out: the fault is rejected as if absent."""
+    assert got.refused is None, f"{what}: refused: {got.refused}"
+    mv = faults.fe_move(ref, got)
+    early = faults.early_events(ref, got)
+    if mv <= 0.01 and not early:
+        return
+    gone = faults.answer(fl, *faults.drop_samples(fl.t, fl.v, fl.i, k, n), t_eval_s=ref.t_eval_s)
+    assert mv <= max(0.01, faults.fe_move(ref, gone) + 0.002), \
+        (f"{what}: FE at {ref.t_eval_s:.0f} s moved {100 * mv:.3f} % ({ref.fe_s} -> {got.fe_s}); "
+         f"without the sample {100 * faults.fe_move(ref, gone):.3f} %")
+    early = [e for e in early if e in faults.early_events(gone, got)]  # earlier than without the sample too
+    assert not early, f"{what}: early events {early} (clean {ref.events}, without the sample {gone.events})"
+
+
+values = st.one_of(st.sampled_from(faults.VOLTAGE_GLITCHES + faults.CURRENT_GLITCHES),
+                   st.floats(allow_nan=True, allow_infinity=True, width=32))
+FLIGHT = st.integers(0, 3)
+SETTINGS = settings(max_examples=12, deadline=None, suppress_health_check=list(HealthCheck), derandomize=True)
+
+
+def test_the_flights_are_there_and_have_a_minute_8_fe():
+    assert len(_flights()) == 4, "the DJI flights of ../shared/data/flights are missing"
+    for k in range(4):
+        fl, ref = _clean(k)
+        assert ref.refused is None and ref.fe_s is not None and abs(ref.t_eval_s - faults.EVAL_T_S) < 30, fl.name
+
+
+@SETTINGS
+@given(FLIGHT, st.floats(0, 0.999), st.sampled_from("vi"), values)
+def test_one_glitch_in_voltage_or_current(kf, u, which, value):
+    fl, ref = _clean(kf)
+    k = _index(fl, ref, u)
+    got = faults.answer(fl, *faults.glitch_value(fl.t, fl.v, fl.i, k, which, value), t_eval_s=ref.t_eval_s)
+    _check(fl, ref, got, f"{fl.name}: {which}[{k}] = {value!r}", k)
+
+
+@SETTINGS
+@given(FLIGHT, st.floats(0, 0.999), st.sampled_from(faults.STAMP_FAULTS))
+def test_one_stamp_fault(kf, u, kind):
+    fl, ref = _clean(kf)
+    k = _index(fl, ref, u)
+    got = faults.answer(fl, *faults.stamp_fault(fl.t, fl.v, fl.i, k, kind), t_eval_s=ref.t_eval_s)
+    _check(fl, ref, got, f"{fl.name}: t[{k}] {kind}", k)
+
+
+@SETTINGS
+@given(FLIGHT, st.floats(0, 0.999), st.floats(0.0, 1.0), st.sampled_from("vi"),
+       st.sampled_from(faults.VOLTAGE_GLITCHES[:8] + faults.CURRENT_GLITCHES[:6]))
+def test_a_burst_of_up_to_one_second(kf, u, dur, which, value):
+    fl, ref = _clean(kf)
+    k = _index(fl, ref, u)
+    import numpy as np
+    dt = float(np.median(np.diff(fl.t)))
+    n = max(1, int(dur / dt))
+    got = faults.answer(fl, *faults.burst(fl.t, fl.v, fl.i, k, n, which, value), t_eval_s=ref.t_eval_s)
+    _check(fl, ref, got, f"{fl.name}: {which}[{k}:{k + n}] = {value!r}", k, n)
+
+
+@pytest.mark.parametrize("kind", faults.UNIT_MISTAKES)
+def test_unit_mistakes_are_converted_or_refused(kind):
+    for kf in range(4):
+        fl, ref = _clean(kf)
+        got = faults.answer(fl, *faults.unit_mistake(fl.t, fl.v, fl.i, kind), t_eval_s=ref.t_eval_s)
+        if kind in ("ms", "us", "ns"):  # time: recognised and converted, the same answer
+            assert got.refused is None and any(f"looks like {kind}" in w for w in got.warnings), fl.name
+            assert got.fe_s == pytest.approx(ref.fe_s, rel=1e-6)
+            assert [n for _, n in got.events] == [n for _, n in ref.events]
+            assert [t for t, _ in got.events] == pytest.approx([t for t, _ in ref.events], abs=1e-3)
+        else:  # mA / mV: refused with the likely mistake named
+            assert got.refused and ("wrong units" in got.refused or "wrong --cells" in got.refused), fl.name
+
+
+def test_fe_move_and_early_events_are_measured_right():
+    a = faults.Answer(fe_s=1000.0, events=[(600.0, "decision_threshold_crossed")])
+    assert faults.fe_move(a, faults.Answer(fe_s=1011.0)) == pytest.approx(0.011)
+    assert faults.fe_move(a, faults.Answer(fe_s=None)) == math.inf
+    assert faults.early_events(a, faults.Answer(events=[(100.0, "svt_reached")])) == [(100.0, "svt_reached")]
+    assert faults.early_events(a, faults.Answer(events=[(590.0, "decision_threshold_crossed")]))
+    assert not faults.early_events(a, faults.Answer(events=[(600.5, "decision_threshold_crossed")]))
