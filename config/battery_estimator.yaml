@@ -94,8 +94,8 @@
       max_v_above_full_per_cell: 0.3
       # a current above this many times capacity_ah (either sign) is not a measurement (1e6 A, wrong units): skipped and counted; unit: 1/h; range: [1.0, 1000.0]; default: 50.0
       max_c_rate: 50.0
-      # innovation gate: a sample whose normalised squared innovation y^2/S exceeds this is skipped and counted (36: 6 sigma); unit: -; range: [1.0, 1000000000000.0]; default: 36.0
-      gate_chi2: 36.0
+      # innovation gate: a sample whose normalised squared innovation y^2/S exceeds this is skipped and counted (50: 7 sigma; the model's own mismatch reaches about 6); unit: -; range: [1.0, 1000000000000.0]; default: 50.0
+      gate_chi2: 50.0
       # samples failing the gate for this long (at least 3) mean the model, not the sample, is wrong (pack swap, sustained sag): the filter is widened and said so; unit: s; range: [0.0, 3600.0]; default: 2.0
       gate_reset_s: 2.0
       # ekf_health: the resistance scale is adapted once the block-mean current has stepped by this C-rate (dV/dI needs a current change); unit: 1/h; range: [0, 10]; default: 0.05

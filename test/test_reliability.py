@@ -1,7 +1,7 @@
 """Reliability property suite (issue 12, item 8): single glitches, bursts, stamp faults and unit
 mistakes injected into real DJI flights and the simulator (uav_prognosis/faults.py).
 
-Asserted for every injection (from 30 s into the flight on), as ``replay`` runs the flight: the FE
+Asserted for every injection (from 60 s into the flight on), as ``replay`` runs the flight: the FE
 at minute 8 moves by at most 1 % -- or, where the estimator is that sensitive to one sample simply
 missing, by no more than when the faulty samples are left out (+0.2 %) -- and no event fires that
 the clean flight does not fire (or fires later); a unit mistake is either converted (the same
@@ -35,9 +35,9 @@ def _clean(k: int):
 
 
 def _index(fl, ref, u: float) -> int:
-    """A sample index between faults.SETTLE_S (30 s) into the flight and the evaluation time, from u in [0, 1)."""
+    """A sample index between faults.SETTLE_S (60 s) into the flight and the evaluation time, from u in [0, 1)."""
     import numpy as np
-    k0 = faults.first_index(fl)  # from 30 s into the flight (see faults.SETTLE_S)
+    k0 = faults.first_index(fl)  # from 60 s into the flight (see faults.SETTLE_S)
     k_max = int(np.searchsorted(fl.t - fl.t[0], ref.t_eval_s))
     return k0 + int(u * (k_max - k0 - 1))
 

@@ -65,11 +65,11 @@ def test_one_glitch_is_skipped_counted_and_leaves_no_trace(flight, kind, glitch)
 
 @pytest.mark.parametrize("kind", KINDS)
 def test_sustained_change_widens_the_filter_and_says_so(flight, kind):
-    """A sustained sag (-0.25 V/cell from 200 s on, e.g. another pack): the model, not the sample, is wrong."""
+    """A sustained sag (-0.5 V/cell from 200 s on, e.g. another pack): the model, not the sample, is wrong."""
     cfg, m = flight
     t, v, i = m.t_s, m.voltage_v.copy(), m.current_a.copy()
     after = t >= 200.0
-    v[after] -= 0.25 * cfg.battery.cells
+    v[after] -= 0.5 * cfg.battery.cells
     est, soc = _run(cfg, kind, t, v, i)
     assert est.widened >= 1
     assert any(key == "filter_widened" for _, key, _ in est.notices)

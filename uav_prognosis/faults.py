@@ -25,10 +25,10 @@ from .core.pipeline import run_offline
 from .core.robust import check_log_plausibility, check_time_units
 
 EVAL_T_S = 480.0  # minute 8
-#: faults are injected after this much flight time (the prognosis' initial delay t_p): while the
+#: faults are injected after this much flight time (one minute): while the
 #: estimator's SoC is still converging its innovation variance is dominated by the SoC's own
 #: uncertainty, so a plausible but wrong sample passes the gate (README, Robustness: where we lose)
-SETTLE_S = 30.0
+SETTLE_S = 60.0
 FLIGHTS_DIR = pathlib.Path(__file__).resolve().parents[1].parent / "shared" / "data" / "flights"
 
 

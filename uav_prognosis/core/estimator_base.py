@@ -83,7 +83,7 @@ class EstimatorBase:
     #: dynamic attributes of the subclass (everything a rebuild must carry)
     STATE_FIELDS: tuple[str, ...] = ()
     _BASE_FIELDS = ("t_last", "i_last", "samples", "gaps", "skipped", "temperature_c", "temp_factor",
-                    "widened", "_fail_t0", "_fail_n")
+                    "widened", "_fail_t0", "_fail_n", "max_chi2", "notices")
 
     def __init__(self, battery, est):
         from .battery import OCV

@@ -360,9 +360,9 @@ class EstimatorParams(_Validated):
     max_c_rate: float = _p(50.0, "1/h", 1.0, 1000.0,
                            doc="a current above this many times capacity_ah (either sign) is not a measurement "
                                "(1e6 A, wrong units): skipped and counted")
-    gate_chi2: float = _p(36.0, "1", 1.0, 1e12,
+    gate_chi2: float = _p(50.0, "1", 1.0, 1e12,
                           doc="innovation gate: a sample whose normalised squared innovation y^2/S exceeds this "
-                              "is skipped and counted (36: 6 sigma)")
+                              "is skipped and counted (50: 7 sigma; the model's own mismatch reaches about 6)")
     gate_reset_s: float = _p(2.0, "s", 0.0, 3600.0,
                              doc="samples failing the gate for this long (at least 3) mean the model, not the "
                                  "sample, is wrong (pack swap, sustained sag): the filter is widened and said so")
