@@ -46,7 +46,16 @@ from ..core.pipeline import PrognosisStage
 from ..core.predictor_base import build_predictors
 from ..core.prognosis import EV_DECISION, EV_EOD, EV_SVT, Event, Prediction, prediction_label
 from ..core.robust import Debouncer
-from .base import AdapterNode, ThrottledWarnings, TimeBase, best_effort_qos, latched_qos, reliable_qos, run_node, typed_outputs
+from .base import (
+    AdapterNode,
+    ThrottledWarnings,
+    TimeBase,
+    best_effort_qos,
+    latched_qos,
+    reliable_qos,
+    run_node,
+    typed_outputs,
+)
 from .params import config_from_values
 from .specs import NODES
 
