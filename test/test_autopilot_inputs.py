@@ -19,7 +19,7 @@ from diagnostic_msgs.msg import DiagnosticArray  # noqa: E402
 from rclpy.parameter import Parameter  # noqa: E402
 from rclpy.qos import QoSProfile, ReliabilityPolicy  # noqa: E402
 from sensor_msgs.msg import BatteryState  # noqa: E402
-from std_msgs.msg import Float64  # noqa: E402
+from std_msgs.msg import Float64, Float64MultiArray  # noqa: E402
 
 from uav_prognosis import ros_conversions as conv  # noqa: E402
 from uav_prognosis.core.mission import simulate_mission  # noqa: E402
@@ -61,9 +61,20 @@ def logic_reference(msgs, prog: dict | None):
         return [o.soc for o in outs], None
     v = _values("prognosis", **prog)
     pl = PrognosisLogic(config_from_values(v), PrognosisSettings.from_values(v), quiet)
-    wire = (deserialize_message(serialize_message(o.msg), BatteryState) for o in outs)
-    fes = [p.fe_s for p in (pl.on_battery_estimate(m, lambda: 0) for m in wire)
-           if p is not None and p.fe_s is not None]
+    # what the graph's prognosis gets: battery_estimate and, before it, the estimator's battery_model_state
+    est2 = EstimatorLogic(config_from_values(_values("battery_estimator")), EstimatorSettings.from_values(
+        _values("battery_estimator")), quiet)
+    fes = []
+    for m in msgs:
+        pubs = dict(est2.messages(m, lambda: 0))
+        if "battery_estimate" not in pubs:
+            continue
+        pl.on_model_state(deserialize_message(serialize_message(pubs["battery_model_state"]), Float64MultiArray),
+                          lambda: 0)
+        p = pl.on_battery_estimate(deserialize_message(serialize_message(pubs["battery_estimate"]), BatteryState),
+                                   lambda: 0)
+        if p is not None and p.fe_s is not None:
+            fes.append(p.fe_s)
     return [o.soc for o in outs], fes
 
 

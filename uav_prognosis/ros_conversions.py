@@ -441,3 +441,47 @@ def health_msg(cls, stamp_ns: int, h):
     m.capacity_ah, m.capacity_std_ah, m.soh = _nan(h.capacity_ah), _nan(h.capacity_std_ah), _nan(h.soh)
     m.r_int_ohm, m.r_int_std_ohm, m.r_scale = _nan(h.r_int_ohm), _nan(h.r_int_std_ohm), _nan(h.rho)
     return m
+
+
+# --------------------------------------------------------------------------- model state (estimator -> prognosis)
+#: layout of ``battery_model_state`` (std_msgs/Float64MultiArray, one per battery_estimate, same stamp):
+#: what the prognosis stage needs from the estimator at full precision (NaN: not estimated / none)
+MODEL_STATE_FIELDS = ("stamp_sec", "stamp_nanosec", "soc", "soc_var", "v_d", "r_scale", "kappa",
+                      "cov_soc_r_scale", "cov_soc_kappa", "var_r_scale", "cov_r_scale_kappa", "var_kappa",
+                      "kappa_prior_std", "soc_nominal", "soc_nominal_var", "capacity_ah")
+
+
+def model_state_msg(stamp_ns: int, ms):
+    """The estimator's ModelState (core/estimator_base.py) as ``battery_model_state``."""
+    from std_msgs.msg import Float64MultiArray, MultiArrayDimension, MultiArrayLayout
+    sec, nsec = divmod(int(stamp_ns), NS_PER_S)
+    c = ms.cov
+
+    def opt(x):
+        return math.nan if x is None else float(x)
+    data = [float(sec), float(nsec), float(ms.soc), float(c[0, 0]), float(ms.v_d), float(ms.rho), float(ms.kappa),
+            float(c[0, 1]), float(c[0, 2]), float(c[1, 1]), float(c[1, 2]), float(c[2, 2]),
+            opt(ms.kappa_prior_std), opt(ms.soc_nominal), opt(ms.soc_nominal_var), opt(ms.capacity_ah)]
+    n = len(MODEL_STATE_FIELDS)
+    return Float64MultiArray(layout=MultiArrayLayout(dim=[MultiArrayDimension(label="model_state", size=n, stride=n)]),
+                             data=data)
+
+
+def model_state_from_msg(msg):
+    """(stamp_ns, ModelState) of a ``battery_model_state`` message, or None if it is not one."""
+    import numpy as np
+
+    from .core.estimator_base import ModelState
+    d = list(msg.data)
+    if len(d) != len(MODEL_STATE_FIELDS) or not all(math.isfinite(x) for x in d[:12]):
+        return None
+    f = dict(zip(MODEL_STATE_FIELDS, d))
+    stamp = int(f["stamp_sec"]) * NS_PER_S + int(f["stamp_nanosec"])
+    cov = np.array([[f["soc_var"], f["cov_soc_r_scale"], f["cov_soc_kappa"]],
+                    [f["cov_soc_r_scale"], f["var_r_scale"], f["cov_r_scale_kappa"]],
+                    [f["cov_soc_kappa"], f["cov_r_scale_kappa"], f["var_kappa"]]])
+
+    def opt(k):
+        return None if math.isnan(f[k]) else f[k]
+    return stamp, ModelState(f["soc"], f["v_d"], f["r_scale"], f["kappa"], cov, opt("soc_nominal"),
+                             opt("soc_nominal_var"), opt("kappa_prior_std"), opt("capacity_ah"))

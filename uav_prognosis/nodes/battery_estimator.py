@@ -36,7 +36,7 @@ from typing import Any, Callable
 
 from diagnostic_msgs.msg import DiagnosticArray
 from sensor_msgs.msg import BatteryState
-from std_msgs.msg import Float64, String
+from std_msgs.msg import Float64, Float64MultiArray, String
 
 from .. import ros_conversions as conv
 from ..core.battery import OCV
@@ -202,6 +202,9 @@ class EstimatorLogic:
         if out is None:
             return []
         pubs: list[tuple[str, Any]] = [("battery_estimate", out.msg)]
+        # the estimator's model state at full precision, same stamp: the prognosis stage's input
+        pubs.append(("battery_model_state",
+                     conv.model_state_msg(conv.stamp_to_ns(out.msg.header.stamp), self.estimator.model_state())))
         for topic, x in (("~/soc", out.soc), ("~/voltage_model", out.v_model_v)):
             m = conv.float64(x)
             if m is not None:
@@ -343,6 +346,8 @@ class BatteryEstimatorNode(AdapterNode):
         # this one, a restarted prognosis) can still get the estimates it missed
         self.pub_estimate = self.create_publisher(BatteryState, "battery_estimate", latched_qos(self._out_depth))
         self.pubs = {"battery_estimate": self.pub_estimate,
+                     "battery_model_state": self.create_publisher(Float64MultiArray, "battery_model_state",
+                                                                  latched_qos(self._out_depth)),
                      "~/health": self.create_publisher(String, "~/health", reliable_qos(10)),
                      "~/soc": self.create_publisher(Float64, "~/soc", reliable_qos(100)),
                      "~/voltage_model": self.create_publisher(Float64, "~/voltage_model", reliable_qos(100))}
@@ -403,6 +408,8 @@ class BatteryEstimatorNode(AdapterNode):
             self.pack_pubs[key] = {
                 "battery_estimate": self.create_publisher(BatteryState, f"{tok}/battery_estimate",
                                                           latched_qos(self._out_depth)),
+                "battery_model_state": self.create_publisher(Float64MultiArray, f"{tok}/battery_model_state",
+                                                             latched_qos(self._out_depth)),
                 "~/soc": self.create_publisher(Float64, f"{tok}/soc", reliable_qos(100)),
                 "~/voltage_model": self.create_publisher(Float64, f"{tok}/voltage_model", reliable_qos(100)),
                 "~/health": self.create_publisher(String, f"{tok}/health", reliable_qos(10))}

@@ -30,7 +30,7 @@ from __future__ import annotations
 
 import math
 import time
-from collections import Counter
+from collections import Counter, OrderedDict, deque
 from dataclasses import dataclass, field
 from typing import Any, Callable
 
@@ -60,6 +60,8 @@ from .params import config_from_values
 from .specs import NODES
 
 EVENT_HISTORY = 10
+MODEL_STATE_KEEP = 512  # battery_model_state messages kept for pairing
+MODEL_STATE_WAIT = 50  # estimates held at most while their model state is on the way
 
 
 @dataclass(frozen=True)
@@ -114,6 +116,10 @@ class PrognosisLogic:
         self.lost = 0  # the node's message-lost count (rclpy event), for the diagnostics
         self.cfg = cfg
         self.settings = settings
+        self._model_states: OrderedDict = OrderedDict()  # stamp_ns -> ModelState (battery_model_state)
+        self._pending: deque = deque()  # estimates waiting for their model state
+        self.model_state_seen = False
+        self._ms_now = None
         self.stage = self._new_stage(cfg, settings)
         self.timebase = TimeBase("battery_estimate", warn, settings.time_jump_reset_s, settings.clock_switch_s,
                                  settings.stamp_confirm_samples)
@@ -143,7 +149,7 @@ class PrognosisLogic:
             labels.append("model")
         if self.default_label not in labels:  # e.g. wls1 without that order configured: the primary order
             self.default_label = labels[0]
-        return PrognosisStage(cfg, build_predictors(cfg, labels), state_source=self.observed.model_state)
+        return PrognosisStage(cfg, build_predictors(cfg, labels), state_source=self._state_now)
 
     def _restart_clock(self) -> None:
         self.t0_ns: int | None = None
@@ -177,8 +183,46 @@ class PrognosisLogic:
         self.resets[why] += 1
         self._restart_clock()
 
+    # -- the estimator's model state (battery_model_state), paired with battery_estimate by stamp ----
+    def on_model_state(self, msg, now_ns: Callable[[], int]) -> list[tuple[str, Any]]:
+        """A ``battery_model_state``: kept for the estimate of the same stamp; publishes what the
+        estimates that were waiting for it give."""
+        r = conv.model_state_from_msg(msg)
+        if r is None:
+            self.warn("bad_model_state", "battery_model_state: not the documented layout: ignored")
+            return []
+        self.model_state_seen = True
+        self._model_states[r[0]] = r[1]
+        while len(self._model_states) > MODEL_STATE_KEEP:
+            self._model_states.popitem(last=False)
+        return self._drain(now_ns)
+
     def messages(self, msg: BatteryState, now_ns: Callable[[], int]) -> list[tuple[str, Any]]:
-        """What the node publishes for one estimate: (topic, message) pairs -- never a NaN."""
+        """What the node publishes for one estimate: (topic, message) pairs -- never a NaN.
+
+        Once the estimator's ``battery_model_state`` is seen, an estimate waits (at most
+        MODEL_STATE_WAIT estimates) for the model state of its stamp, so the prognosis stage gets
+        exactly what it gets offline (``replay``); without it, the state observed from
+        battery_estimate (ObservedState) stands in."""
+        if not self.model_state_seen and not self._pending:
+            return self._process(msg, now_ns)
+        self._pending.append(msg)
+        return self._drain(now_ns)
+
+    def _drain(self, now_ns) -> list[tuple[str, Any]]:
+        pubs: list[tuple[str, Any]] = []
+        while self._pending:
+            st = conv.stamp_to_ns(self._pending[0].header.stamp)
+            if st in self._model_states or st is None or len(self._pending) > MODEL_STATE_WAIT:
+                pubs += self._process(self._pending.popleft(), now_ns)
+            else:
+                break
+        return pubs
+
+    def _state_now(self):
+        return self._ms_now if self._ms_now is not None else self.observed.model_state()
+
+    def _process(self, msg: BatteryState, now_ns: Callable[[], int]) -> list[tuple[str, Any]]:
         out = self.on_battery_estimate(msg, now_ns)
         if out is None:
             return []
@@ -223,6 +267,7 @@ class PrognosisLogic:
             self.warn("bad_soc", f"battery_estimate: percentage {soc!r} is not an SoC in [0, 1]: skipped")
             self.skipped["bad_soc"] += 1
             return None
+        self._ms_now = self._model_states.pop(s.stamp_ns, None) if s.stamp_ns is not None else None
         d = self.timebase.admit(s.stamp_ns, now_ns)  # the shared stamp gate (nodes/base.py)
         if d.t_s is None:
             self.skipped[d.reason] += 1
@@ -264,7 +309,11 @@ class PrognosisLogic:
         self.design_capacity_ah = dcap if math.isfinite(dcap) and dcap > 0 else None
         self.observed.update(t, soc, self.last_capacity_ah, smp.voltage_v, smp.i_draw_a)
         # the SoC variance is the assumed model.soc_std: battery_estimate carries none
-        preds, events = self.stage.step(t, soc, self.observed.p00, smp.voltage_v, smp.i_draw_a)
+        ms = self._ms_now
+        if ms is not None:  # the estimator's own SoC and variance at full precision
+            preds, events = self.stage.step(t, ms.soc, ms.soc_var, smp.voltage_v, smp.i_draw_a)
+        else:
+            preds, events = self.stage.step(t, soc, self.observed.p00, smp.voltage_v, smp.i_draw_a)
         self.last_ns, self.last_soc, self.last_t_s = stamp, soc, t
         self.used += 1
         # stamps as received; the flight's start in the current clock (stamp_s - t0_stamp_s = t_s)
