@@ -23,7 +23,8 @@ import time
 
 sys.path.insert(0, str(pathlib.Path(__file__).resolve().parents[1]))
 
-from uav_prognosis.commands.evaluate import evaluate, format_tables  # noqa: E402
+from uav_prognosis.commands.evaluate import format_tables  # noqa: E402
+from uav_prognosis.evaluation import evaluate  # noqa: E402
 from uav_prognosis.core.estimators import make_estimator  # noqa: E402
 from uav_prognosis.core.load import AverageForecast, ProfileForecast  # noqa: E402
 from uav_prognosis.core.mission import simulate_mission  # noqa: E402

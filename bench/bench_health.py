@@ -71,7 +71,7 @@ def load_flights() -> list[dict]:
 
 def pack_config(log: BatteryLog, **opts):
     """(cfg, initial SoC) for a log as ``replay`` sets it up (options as replay's flags)."""
-    from uav_prognosis.commands.replay import prepare
+    from uav_prognosis.log_replay import prepare
     a = SimpleNamespace(config=CONFIG, capacity_ah=None, cells=None, chemistry=None, initial_soc=None,
                         svt_v_per_cell=None, threshold_soc=None)
     for k, v in opts.items():
@@ -245,7 +245,8 @@ def print_flights(rows) -> None:
 
 # -- scenarios -----------------------------------------------------------------------------------
 def scenario_rows(seeds: int) -> list[dict]:
-    from uav_prognosis.commands.evaluate import SCENARIOS, decimate, scenario_setup
+    from uav_prognosis.evaluation import SCENARIOS, scenario_setup
+    from uav_prognosis.truth.scenarios import decimate
     from uav_prognosis.core.mission import simulate_mission
     cfg = load_config(CONFIG)
     rows = []

@@ -20,7 +20,7 @@ import time
 
 sys.path.insert(0, str(pathlib.Path(__file__).resolve().parents[1]))
 
-from uav_prognosis.commands.evaluate import evaluate  # noqa: E402
+from uav_prognosis.evaluation import evaluate  # noqa: E402
 from uav_prognosis.core.params import Config  # noqa: E402
 
 MAIN = ("nominal", "aged", "cold", "hot")

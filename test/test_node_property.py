@@ -139,6 +139,10 @@ def test_random_battery_state_sequences(msgs, kind):
                 check_estimate(out, now, stamps_in)
                 for ptopic, pout in pro.messages(out, lambda: now):
                     check_prognosis(ptopic, pout)
+            elif topic == "battery_model_state":  # the estimator's model state: never NaN, paired by stamp
+                assert len(out.data) == len(conv.MODEL_STATE_FIELDS) and all(math.isfinite(x) for x in out.data)
+                for ptopic, pout in pro.on_model_state(out, lambda: now):
+                    check_prognosis(ptopic, pout)
             elif topic == "~/health":  # ekf_health: capacity and resistance found in flight
                 h = json.loads(out.data)
                 assert all(_finite(float(v)) for v in h.values()) and h["capacity_ah"] > 0 and h["r_int_ohm"] >= 0

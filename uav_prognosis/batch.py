@@ -197,7 +197,7 @@ def _process(log, multi: bool, path: str, digest: str, opts: dict, out: str, map
     import math
     from types import SimpleNamespace
 
-    from .commands.replay import prepare, replay_log
+    from .log_replay import prepare, replay_log
     from .fleet import flight_row
     from .logbook import between_flights, state_digest
     from .report import dumps

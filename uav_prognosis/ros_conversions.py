@@ -445,43 +445,55 @@ def health_msg(cls, stamp_ns: int, h):
 
 # --------------------------------------------------------------------------- model state (estimator -> prognosis)
 #: layout of ``battery_model_state`` (std_msgs/Float64MultiArray, one per battery_estimate, same stamp):
-#: what the prognosis stage needs from the estimator at full precision (NaN: not estimated / none)
+#: what the prognosis stage needs from the estimator at full precision.  Never NaN: the optional
+#: values (``kappa_prior_std``, ``soc_nominal``, ``soc_nominal_var``, ``capacity_ah``) are -1 when
+#: the estimator has none (it does not learn the capacity, keeps no "as configured" companion).
 MODEL_STATE_FIELDS = ("stamp_sec", "stamp_nanosec", "soc", "soc_var", "v_d", "r_scale", "kappa",
                       "cov_soc_r_scale", "cov_soc_kappa", "var_r_scale", "cov_r_scale_kappa", "var_kappa",
                       "kappa_prior_std", "soc_nominal", "soc_nominal_var", "capacity_ah")
+_MS_N = len(MODEL_STATE_FIELDS)
 
 
-def model_state_msg(stamp_ns: int, ms):
-    """The estimator's ModelState (core/estimator_base.py) as ``battery_model_state``."""
-    from std_msgs.msg import Float64MultiArray, MultiArrayDimension, MultiArrayLayout
+def model_state_msg(stamp_ns: int, ms, reuse=None):
+    """The estimator's ModelState (core/estimator_base.py) as ``battery_model_state`` (``reuse``: a
+    message from an earlier call, refilled)."""
+    if reuse is None:
+        from std_msgs.msg import Float64MultiArray, MultiArrayDimension, MultiArrayLayout
+        reuse = Float64MultiArray(layout=MultiArrayLayout(dim=[MultiArrayDimension(label="model_state", size=_MS_N,
+                                                                                   stride=_MS_N)]))
     sec, nsec = divmod(int(stamp_ns), NS_PER_S)
-    c = ms.cov
+    c = ms.cov.tolist()
 
     def opt(x):
-        return math.nan if x is None else float(x)
-    data = [float(sec), float(nsec), float(ms.soc), float(c[0, 0]), float(ms.v_d), float(ms.rho), float(ms.kappa),
-            float(c[0, 1]), float(c[0, 2]), float(c[1, 1]), float(c[1, 2]), float(c[2, 2]),
-            opt(ms.kappa_prior_std), opt(ms.soc_nominal), opt(ms.soc_nominal_var), opt(ms.capacity_ah)]
-    n = len(MODEL_STATE_FIELDS)
-    return Float64MultiArray(layout=MultiArrayLayout(dim=[MultiArrayDimension(label="model_state", size=n, stride=n)]),
-                             data=data)
+        return -1.0 if x is None else float(x)
+    reuse.data = [float(sec), float(nsec), float(ms.soc), c[0][0], float(ms.v_d), float(ms.rho), float(ms.kappa),
+                  c[0][1], c[0][2], c[1][1], c[1][2], c[2][2],
+                  opt(ms.kappa_prior_std), opt(ms.soc_nominal), opt(ms.soc_nominal_var), opt(ms.capacity_ah)]
+    return reuse
+
+
+def model_state_values(msg) -> tuple[int, list] | None:
+    """(stamp_ns, the values in MODEL_STATE_FIELDS order) of a ``battery_model_state``, or None if it
+    is not one.  Cheap: the ModelState itself is built only when a prediction needs it."""
+    d = msg.data.tolist() if hasattr(msg.data, "tolist") else list(msg.data)
+    if len(d) != _MS_N or not all(math.isfinite(x) for x in d):
+        return None
+    return int(d[0]) * NS_PER_S + int(d[1]), d
+
+
+def model_state_of(d: list):
+    """The ModelState of :func:`model_state_values`' values."""
+    import numpy as np
+
+    from .core.estimator_base import ModelState
+    cov = np.array([[d[3], d[7], d[8]], [d[7], d[9], d[10]], [d[8], d[10], d[11]]])
+
+    def opt(x):
+        return None if x < 0.0 else x
+    return ModelState(d[2], d[4], d[5], d[6], cov, opt(d[13]), opt(d[14]), opt(d[12]), opt(d[15]))
 
 
 def model_state_from_msg(msg):
     """(stamp_ns, ModelState) of a ``battery_model_state`` message, or None if it is not one."""
-    import numpy as np
-
-    from .core.estimator_base import ModelState
-    d = list(msg.data)
-    if len(d) != len(MODEL_STATE_FIELDS) or not all(math.isfinite(x) for x in d[:12]):
-        return None
-    f = dict(zip(MODEL_STATE_FIELDS, d))
-    stamp = int(f["stamp_sec"]) * NS_PER_S + int(f["stamp_nanosec"])
-    cov = np.array([[f["soc_var"], f["cov_soc_r_scale"], f["cov_soc_kappa"]],
-                    [f["cov_soc_r_scale"], f["var_r_scale"], f["cov_r_scale_kappa"]],
-                    [f["cov_soc_kappa"], f["cov_r_scale_kappa"], f["var_kappa"]]])
-
-    def opt(k):
-        return None if math.isnan(f[k]) else f[k]
-    return stamp, ModelState(f["soc"], f["v_d"], f["r_scale"], f["kappa"], cov, opt("soc_nominal"),
-                             opt("soc_nominal_var"), opt("kappa_prior_std"), opt("capacity_ah"))
+    r = model_state_values(msg)
+    return None if r is None else (r[0], model_state_of(r[1]))

@@ -69,7 +69,9 @@ class ModelState:
 
 def configured_model_state(soc: float, soc_var: float, v_d: float = 0.0) -> ModelState:
     """The model state of an estimator that learns neither capacity nor resistance."""
-    return ModelState(soc, v_d, 1.0, 1.0, np.diag([max(soc_var, 0.0), 0.0, 0.0]))
+    cov = np.zeros((3, 3))
+    cov[0, 0] = soc_var if soc_var > 0.0 else 0.0
+    return ModelState(soc, v_d, 1.0, 1.0, cov)
 
 
 class EstimatorBase:

@@ -104,6 +104,7 @@ class EstimatorLogic:
         self.reuse: BatteryState | None = None
         self.info = info
         self.resets: Counter = Counter()
+        self._ms_msg = None
         self.received = 0
         self.published = 0
         self._apply(cfg, settings)
@@ -203,8 +204,9 @@ class EstimatorLogic:
             return []
         pubs: list[tuple[str, Any]] = [("battery_estimate", out.msg)]
         # the estimator's model state at full precision, same stamp: the prognosis stage's input
-        pubs.append(("battery_model_state",
-                     conv.model_state_msg(conv.stamp_to_ns(out.msg.header.stamp), self.estimator.model_state())))
+        self._ms_msg = conv.model_state_msg(conv.stamp_to_ns(out.msg.header.stamp) or 0, self.estimator.model_state(),
+                                            self._ms_msg)  # one reused message
+        pubs.append(("battery_model_state", self._ms_msg))
         for topic, x in (("~/soc", out.soc), ("~/voltage_model", out.v_model_v)):
             m = conv.float64(x)
             if m is not None:

@@ -116,7 +116,7 @@ class PrognosisLogic:
         self.lost = 0  # the node's message-lost count (rclpy event), for the diagnostics
         self.cfg = cfg
         self.settings = settings
-        self._model_states: OrderedDict = OrderedDict()  # stamp_ns -> ModelState (battery_model_state)
+        self._model_states: OrderedDict = OrderedDict()  # stamp_ns -> battery_model_state values
         self._pending: deque = deque()  # estimates waiting for their model state
         self.model_state_seen = False
         self._ms_now = None
@@ -187,7 +187,7 @@ class PrognosisLogic:
     def on_model_state(self, msg, now_ns: Callable[[], int]) -> list[tuple[str, Any]]:
         """A ``battery_model_state``: kept for the estimate of the same stamp; publishes what the
         estimates that were waiting for it give."""
-        r = conv.model_state_from_msg(msg)
+        r = conv.model_state_values(msg)
         if r is None:
             self.warn("bad_model_state", "battery_model_state: not the documented layout: ignored")
             return []
@@ -220,7 +220,7 @@ class PrognosisLogic:
         return pubs
 
     def _state_now(self):
-        return self._ms_now if self._ms_now is not None else self.observed.model_state()
+        return conv.model_state_of(self._ms_now) if self._ms_now is not None else self.observed.model_state()
 
     def _process(self, msg: BatteryState, now_ns: Callable[[], int]) -> list[tuple[str, Any]]:
         out = self.on_battery_estimate(msg, now_ns)
@@ -311,7 +311,7 @@ class PrognosisLogic:
         # the SoC variance is the assumed model.soc_std: battery_estimate carries none
         ms = self._ms_now
         if ms is not None:  # the estimator's own SoC and variance at full precision
-            preds, events = self.stage.step(t, ms.soc, ms.soc_var, smp.voltage_v, smp.i_draw_a)
+            preds, events = self.stage.step(t, ms[2], ms[3], smp.voltage_v, smp.i_draw_a)
         else:
             preds, events = self.stage.step(t, soc, self.observed.p00, smp.voltage_v, smp.i_draw_a)
         self.last_ns, self.last_soc, self.last_t_s = stamp, soc, t
