@@ -121,9 +121,14 @@ def test_signal_during_a_report_leaves_nothing(tmp_path, sig):
         pytest.skip("the report was written before the signal could be sent")
     proc.send_signal(sig)
     proc.wait(timeout=60)
-    assert proc.returncode != 0
     assert not [p for p in tmp_path.iterdir() if p.name.startswith(".")], list(tmp_path.iterdir())
-    assert {p.name: p.read_bytes() for p in out.iterdir()} == before
+    after = {p.name: p.read_bytes() for p in out.iterdir()}
+    if proc.returncode == 0 or after != before:
+        # the signal came after the one move into place: then the new report is whole
+        assert {"summary.json", "timeseries.csv", MARKER} <= set(after) and any(k.startswith("fig") for k in after)
+        assert json.loads(after["summary.json"])["parameters"]["seed"] == 3
+    else:
+        assert after == before  # stopped before the move: the previous report, untouched
 
 
 def test_convert_stopped_by_sigterm_leaves_no_bag(tmp_path):
