@@ -148,10 +148,10 @@ def test_convert_stopped_by_sigterm_leaves_no_bag(tmp_path):
         pytest.skip("the bag was written before the signal could be sent")
     proc.send_signal(signal.SIGTERM)
     proc.wait(timeout=60)
-    if proc.returncode == 0:  # it finished first: then the bag is whole
-        assert (bag / "metadata.yaml").exists() and not partial()
-        pytest.skip("the bag was written before the signal arrived")
-    assert not bag.exists() and not partial()
+    assert not partial()
+    if proc.returncode == 0 or bag.exists():  # the signal came after the one rename: the bag is whole
+        assert (bag / "metadata.yaml").exists()
+        pytest.skip("the bag was in place before the signal arrived")
     r = subprocess.run([*CLI, "convert", str(src), str(bag), "--capacity-ah", "10", "--cells", "4"],
                        capture_output=True, text=True, timeout=120)
     assert r.returncode == 0, r.stderr  # the name is free: a new bag is written
