@@ -406,6 +406,9 @@ class PrognosisNode(AdapterNode):
         qos = {"reliable": reliable_qos, "best_effort": best_effort_qos, "transient_local": latched_qos}
         self.sub = self.create_subscription(BatteryState, "battery_estimate", self._on_estimate,
                                             qos[v["input_qos"]](v["input_queue_depth"]), **self.lost_events())
+        # the estimator's model state (same stamps): the prognosis stage's exact input (see on_model_state)
+        self.sub_state = self.create_subscription(Float64MultiArray, "battery_model_state", self._on_model_state,
+                                                  qos[v["input_qos"]](v["input_queue_depth"]))
         self._steady = Clock(clock_type=ClockType.STEADY_TIME)
         self._set_diag_timer(v["diagnostics_period_s"])
 
@@ -437,6 +440,13 @@ class PrognosisNode(AdapterNode):
     def _on_message_lost(self, info) -> None:
         super()._on_message_lost(info)
         self.logic.lost = self.lost
+
+    def _on_model_state(self, msg) -> None:
+        try:
+            for topic, m in self.logic.on_model_state(msg, self.now_ns):
+                self.pubs[topic].publish(m)
+        except Exception as e:  # the boundary
+            self.warn("internal", f"battery_model_state callback failed: {e!r}")
 
     def _on_estimate(self, msg: BatteryState) -> None:
         try:
