@@ -77,7 +77,8 @@ def fig12_path(path, pos_m):
 
 
 def fig13_current_voltage(path, t_s, current_a, voltage_v, voltage_est_v):
-    t, i, v, ve = _dec(np.asarray(t_s) / 60.0, current_a, voltage_v, voltage_est_v)
+    t, i, v, ve = _dec(t_s, current_a, voltage_v, voltage_est_v)  # thinned first, then scaled
+    t = t / 60.0
     fig, (a1, a2) = plt.subplots(2, 1, figsize=(7, 6), sharex=True)
     a1.plot(t, i, lw=0.6)
     a1.set_ylabel("I_batt [A]")
@@ -101,10 +102,12 @@ def fig14_soc(path, t_s, curves: dict[str, np.ndarray], truth_key="true SoC"):
     else:
         fig, (ax, ax2) = plt.subplots(2, 1, figsize=(7, 6), sharex=True, height_ratios=(2, 1))
     for name, y in curves.items():
-        t, yy = _dec(np.asarray(t_s) / 60.0, y)
+        t, yy = _dec(t_s, y)
+        t = t / 60.0
         (line,) = ax.plot(t, yy, lw=1.0, label=name)
         if ax2 is not None and name != truth_key:
-            _, e = _dec(t_s, np.asarray(y) - truth)
+            _, yk, tk = _dec(t_s, y, truth)
+            e = yk - tk
             ax2.plot(t, e, lw=0.8, color=line.get_color(), label=f"{name} - {truth_key}")
     ax.set_ylabel("SoC")
     names = [k for k in curves if k != truth_key]
@@ -149,7 +152,8 @@ def fig16_17_curves(path, t_s, soc_est, predictions: list[dict], order: int, at_
                     soc_svt=None, fig_no=16):
     """Prediction curves eta(t) made at the given minutes, over the estimated SoC."""
     fig, ax = plt.subplots(figsize=(7, 4))
-    t, y = _dec(np.asarray(t_s) / 60.0, soc_est)
+    t, y = _dec(t_s, soc_est)
+    t = t / 60.0
     ax.plot(t, y, "k-", lw=1.2, label="estimated SoC")
     for m in at_min:
         cands = [p for p in predictions if p.get("order") == order and p.get("_alpha") is not None]

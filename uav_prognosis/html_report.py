@@ -125,17 +125,18 @@ def flight_page(log, cfg, run, summary: dict, js: str = "inline", title: str | N
     t = np.asarray(log.t_s, dtype=float)
     k = _pick(len(t))
     tm = t[k] / 60.0
-    soc = np.asarray(run.soc, dtype=float)
-    sd = np.sqrt(np.maximum(np.nan_to_num(np.asarray(run.soc_var, dtype=float), nan=0.0), 0.0))
+    # the plotted points only (k): a log of millions of rows must not be copied whole several times
+    soc_k = np.asarray(run.soc[k], dtype=float)
+    sd_k = np.sqrt(np.maximum(np.nan_to_num(np.asarray(run.soc_var[k], dtype=float), nan=0.0), 0.0))
     soc_svt = summary.get("soc_svt")
     label = getattr(run, "kind", "estimate")
     # --- SoC
     d_soc = [
-        {"x": tm.tolist(), "y": _num((soc + 2 * sd)[k]), "mode": "lines", "line": {"width": 0}, "showlegend": False,
+        {"x": tm.tolist(), "y": _num(soc_k + 2 * sd_k), "mode": "lines", "line": {"width": 0}, "showlegend": False,
          "hoverinfo": "skip", "name": "+2 sigma"},
-        {"x": tm.tolist(), "y": _num((soc - 2 * sd)[k]), "mode": "lines", "line": {"width": 0}, "fill": "tonexty",
+        {"x": tm.tolist(), "y": _num(soc_k - 2 * sd_k), "mode": "lines", "line": {"width": 0}, "fill": "tonexty",
          "fillcolor": "rgba(31,119,180,0.2)", "name": "2-sigma band", "hoverinfo": "skip"},
-        {"x": tm.tolist(), "y": _num(soc[k]), "mode": "lines", "name": f"SoC estimate ({label})",
+        {"x": tm.tolist(), "y": _num(soc_k), "mode": "lines", "name": f"SoC estimate ({label})",
          "line": {"color": COLORS["est"]}},
     ]
     g = getattr(log, "gauge_soc", None)
@@ -152,8 +153,9 @@ def flight_page(log, cfg, run, summary: dict, js: str = "inline", title: str | N
     evs = summary.get("events", [])
     if evs:
         ex = [e["t_s"] / 60.0 for e in evs]
-        ey = [float(np.interp(e["t_s"], t[np.isfinite(soc)], soc[np.isfinite(soc)])) if np.isfinite(soc).any()
-              else None for e in evs]
+        fin = np.isfinite(run.soc)
+        ts_fin, soc_fin = (t[fin], run.soc[fin]) if fin.any() else (None, None)
+        ey = [float(np.interp(e["t_s"], ts_fin, soc_fin)) if ts_fin is not None else None for e in evs]
         d_soc.append({"x": ex, "y": ey, "mode": "markers+text", "name": "threshold events",
                       "text": [e["name"].replace("_", " ") for e in evs], "textposition": "top right",
                       "marker": {"size": 11, "color": "#000",
@@ -176,7 +178,7 @@ def flight_page(log, cfg, run, summary: dict, js: str = "inline", title: str | N
         if g is not None:
             truth_t, truth_src = _first_crossing(t, np.asarray(g, dtype=float), soc_svt), "gauge"
         if truth_t is None:
-            truth_t, truth_src = _first_crossing(t, soc, soc_svt), "estimate"
+            truth_t, truth_src = _first_crossing(t, run.soc, soc_svt), "estimate"
     d_fe, d_rmt = [], []
     groups: dict[str, list] = {}
     for p in summary.get("predictions", []):
