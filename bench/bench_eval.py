@@ -24,7 +24,6 @@ import time
 sys.path.insert(0, str(pathlib.Path(__file__).resolve().parents[1]))
 
 from uav_prognosis.commands.evaluate import format_tables  # noqa: E402
-from uav_prognosis.evaluation import evaluate  # noqa: E402
 from uav_prognosis.core.estimators import make_estimator  # noqa: E402
 from uav_prognosis.core.load import AverageForecast, ProfileForecast  # noqa: E402
 from uav_prognosis.core.mission import simulate_mission  # noqa: E402
@@ -33,6 +32,7 @@ from uav_prognosis.core.params import Config  # noqa: E402
 from uav_prognosis.core.pipeline import OnlinePipeline  # noqa: E402
 from uav_prognosis.core.power_profile import PowerProfile  # noqa: E402
 from uav_prognosis.core.prognosis import svt_soc  # noqa: E402
+from uav_prognosis.evaluation import evaluate  # noqa: E402
 
 
 def cost(cfg: Config) -> None:

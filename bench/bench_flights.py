@@ -40,11 +40,11 @@ import numpy as np
 ROOT = pathlib.Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))
 
-from uav_prognosis.log_replay import prepare  # noqa: E402
 from uav_prognosis.core.metrics import gauge_step_times, soc_vs_gauge_steps  # noqa: E402
 from uav_prognosis.core.pipeline import run_offline  # noqa: E402
 from uav_prognosis.core.predictor_base import build_predictors  # noqa: E402
 from uav_prognosis.core.prognosis import EV_SVT  # noqa: E402
+from uav_prognosis.log_replay import prepare  # noqa: E402
 from uav_prognosis.logs import read_log  # noqa: E402
 
 FLIGHTS = ROOT.parent / "shared" / "data" / "flights"

@@ -245,9 +245,9 @@ def print_flights(rows) -> None:
 
 # -- scenarios -----------------------------------------------------------------------------------
 def scenario_rows(seeds: int) -> list[dict]:
+    from uav_prognosis.core.mission import simulate_mission
     from uav_prognosis.evaluation import SCENARIOS, scenario_setup
     from uav_prognosis.truth.scenarios import decimate
-    from uav_prognosis.core.mission import simulate_mission
     cfg = load_config(CONFIG)
     rows = []
     for name in SCENARIOS:

@@ -20,8 +20,8 @@ import time
 
 sys.path.insert(0, str(pathlib.Path(__file__).resolve().parents[1]))
 
-from uav_prognosis.evaluation import evaluate  # noqa: E402
 from uav_prognosis.core.params import Config  # noqa: E402
+from uav_prognosis.evaluation import evaluate  # noqa: E402
 
 MAIN = ("nominal", "aged", "cold", "hot")
 EXTRA = ("high_resistance", "real_sensors", "held_fields", "telemetry_1hz", "current_offset", "current_gain_neg")

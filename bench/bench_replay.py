@@ -36,9 +36,9 @@ def main(argv=None) -> int:
         os.sched_setaffinity(0, {min(os.sched_getaffinity(0))})  # one core
     except (AttributeError, OSError):
         pass
-    from uav_prognosis.log_replay import prepare, replay_log
     from uav_prognosis.core.mission import simulate_mission
     from uav_prognosis.core.params import Config
+    from uav_prognosis.log_replay import prepare, replay_log
     from uav_prognosis.logs import read_log
     from uav_prognosis.logs.base import finalize
     from uav_prognosis.logs.rosbag import write_battery_bag

@@ -22,8 +22,8 @@ from rclpy.qos import QoSProfile, ReliabilityPolicy  # noqa: E402
 from rosgraph_msgs.msg import Clock  # noqa: E402
 from std_msgs.msg import Float64, String  # noqa: E402
 
-from uav_prognosis.log_replay import replay_log  # noqa: E402
 from uav_prognosis.core.params import Config  # noqa: E402
+from uav_prognosis.log_replay import replay_log  # noqa: E402
 from uav_prognosis.logs import read_log  # noqa: E402
 from uav_prognosis.logs.rosbag import write_battery_bag  # noqa: E402
 from uav_prognosis.logs.synthetic import synthetic_flight  # noqa: E402

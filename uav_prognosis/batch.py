@@ -197,8 +197,8 @@ def _process(log, multi: bool, path: str, digest: str, opts: dict, out: str, map
     import math
     from types import SimpleNamespace
 
-    from .log_replay import prepare, replay_log
     from .fleet import flight_row
+    from .log_replay import prepare, replay_log
     from .logbook import between_flights, state_digest
     from .report import dumps
     unit = _unit_info(log, path, digest, mapping) | {"health_in_digest": state_digest(state), "health_out": state}

@@ -32,8 +32,19 @@ import sys
 from .. import argtypes
 from ..core.estimator_base import estimator_kinds
 from ..core.params import load_config
-from ..evaluation import (ALPHA, ALPHA_PH, LAMBDA, PREDICTORS, SCENARIOS, evaluate, planned_profile,  # noqa: F401
-                          predictor_metrics, run_one, scenario_setup, wind_steps)
+from ..evaluation import (  # noqa: F401
+    ALPHA,
+    ALPHA_PH,
+    LAMBDA,
+    PREDICTORS,
+    SCENARIOS,
+    evaluate,
+    planned_profile,
+    predictor_metrics,
+    run_one,
+    scenario_setup,
+    wind_steps,
+)
 from ..report import dumps
 from ..truth.scenarios import ECM_SCENARIOS, scenario_names  # noqa: F401
 

@@ -26,17 +26,26 @@ from __future__ import annotations
 
 import sys
 
-
 from .. import argtypes
 from ..cli import UserError
 from ..core import chemistry
 from ..core.params import Config
 from ..core.robust import check_log_plausibility, check_time_units
-from ..log_replay import (GAUGE_LABEL, PackSetupError, default_predictor, explicit_keys, gauge_summary,  # noqa: F401
-                          infer_cells, prepare, replay_log, scale_default_resistances)
+from ..log_replay import (  # noqa: F401
+    GAUGE_LABEL,
+    PackSetupError,
+    default_predictor,
+    explicit_keys,
+    gauge_summary,
+    infer_cells,
+    prepare,
+    replay_log,
+    scale_default_resistances,
+)
 from ..logs import FORMATS, BatteryLog, read_log  # noqa: F401
 from ..report import dumps, write_report
 from ..run_report import replay_report
+
 
 def add_input_args(p) -> None:
     """INPUT and the options that say how to read it (replay, convert, fit)."""
