@@ -74,8 +74,8 @@ def test_no_soc_rise_during_a_discharge_and_capacity_only_where_constrained(rows
 
 @pytest.mark.parametrize("scenario", ["nominal", "aged", "low_rate"])
 def test_scenarios_never_worse_and_honest_sigma(scenario, monkeypatch):
-    from uav_prognosis.commands import evaluate
-    monkeypatch.setattr(evaluate, "SCENARIOS", (scenario,))
+    from uav_prognosis import evaluation  # bench_health reads the scenario list from the library
+    monkeypatch.setattr(evaluation, "SCENARIOS", (scenario,))
     (r,) = B.scenario_rows(1)
     a, b = r["ekf"], r["ekf_health"]
     assert b["rmse"] <= a["rmse"] + TOL, (a["rmse"], b["rmse"])

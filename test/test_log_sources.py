@@ -121,3 +121,24 @@ def test_reader_leaves_callers_arrays_alone():
     i = np.full(10, 5.0)
     log = finalize(t, v, i, fmt="csv", source="x")
     assert t[0] == 100.0 and log.t_s[0] == 0.0 and log.t0_s == 100.0
+
+
+def test_log_formats_come_from_one_registry():
+    """FORMATS, the CSV dialects, detection and dispatch all come from register_format lines."""
+    import uav_prognosis.logs as L
+    assert L.FORMATS == tuple(L._FORMATS) and set(L.CSV_FORMATS) <= set(L.FORMATS)
+    for f in L._FORMATS.values():
+        assert callable(L._resolve(f.reader)), f.name
+        if f.sniff:
+            assert callable(L._resolve(f.sniff)), f.name
+        assert set(f.options) <= {"topic", "instance", "battery", "columns"}
+
+
+def test_a_registered_format_is_read_through_its_line(tmp_path, monkeypatch):
+    import uav_prognosis.logs as L
+    p = tmp_path / "f.csv"
+    _write_csv(p, 100)
+    monkeypatch.setitem(L._FORMATS, "mine", L.LogFormat("mine", ".csvlog:read_plain_csv", ("columns",), csv=True))
+    monkeypatch.setattr(L, "FORMATS", L.FORMATS + ("mine",))
+    log = L.read_log(p, "mine")
+    assert len(log) == 100

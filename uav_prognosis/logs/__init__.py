@@ -24,44 +24,76 @@ columns of any CSV: ``time=t_s,voltage=voltage_v,current=-current_a,gauge=percen
 """
 from __future__ import annotations
 
+import importlib
 import pathlib
+from dataclasses import dataclass
 
 from .base import BatteryLog, LogError, finalize
 
-FORMATS = ("rosbag2", "ulog", "dataflash", "airdata", "dji", "txtlog", "csv", "lab")
-CSV_FORMATS = ("airdata", "dji", "txtlog", "csv", "lab")
+
+@dataclass(frozen=True)
+class LogFormat:
+    """One log format: its reader (``"module:function"`` in this package, imported when used),
+    the reading options it takes (of ``topic``, ``instance``, ``battery``, ``columns``, passed
+    as keywords), and an optional detector ``sniff(path, head) -> name | None`` (``head``: the
+    first 8 KiB, or None for a directory)."""
+    name: str
+    reader: str
+    options: tuple[str, ...] = ()
+    sniff: str | None = None
+    csv: bool = False  # a CSV dialect (``--columns`` applies)
+
+    def read(self, path, **options) -> BatteryLog:
+        return _resolve(self.reader)(path, **options)
+
+
+_FORMATS: dict[str, LogFormat] = {}
+
+
+def register_format(name: str, reader: str, options=(), sniff: str | None = None, csv: bool = False) -> None:
+    """Add a log format: one line below (a new format = a reader module + this line)."""
+    _FORMATS[name] = LogFormat(name, reader, tuple(options), sniff, csv)
+
+
+# The formats, in the order their detectors are tried.
+register_format("rosbag2", ".rosbag:read_bag", ("topic", "battery"), sniff=".rosbag:sniff")
+register_format("ulog", ".ulog:read_ulog", ("instance",), sniff=".ulog:sniff")
+register_format("dataflash", ".dataflash:read_dataflash", ("instance",), sniff=".dataflash:sniff")
+for _name, _fn in (("airdata", "read_airdata"), ("dji", "read_dji_records"), ("txtlog", "read_txtlog"),
+                   ("csv", "read_plain_csv"), ("lab", "read_lab_csv")):
+    register_format(_name, f".csvlog:{_fn}", ("columns",), csv=True)
+_CSV_SNIFF = ".csvlog:sniff"  # one detector for every CSV dialect (it names the dialect)
+
+FORMATS = tuple(_FORMATS)
+CSV_FORMATS = tuple(n for n, f in _FORMATS.items() if f.csv)
+
+
+def _resolve(ref: str):
+    """``"module:function"`` (relative to this package, or absolute) to the function."""
+    mod, fn = ref.split(":")
+    return getattr(importlib.import_module(mod, __name__), fn)
 
 
 def detect_format(path) -> str:
-    from .csvlog import sniff_csv
-    from .dataflash import DF_BINARY_MAGIC, is_text_dataflash
-    from .rosbag import is_bag
-    from .ulog import ULOG_MAGIC
     p = pathlib.Path(path)
     if not p.exists():
         raise LogError(f"{p}: no such file or directory")
-    if is_bag(p):
-        return "rosbag2"
+    head = None
+    if not p.is_dir():
+        try:
+            with open(p, "rb") as f:
+                head = f.read(8192)
+        except OSError as e:
+            raise LogError(f"{p}: {e.strerror or e}") from None
+        if not head:
+            raise LogError(f"{p}: the file is empty")
+    sniffers = [f.sniff for f in _FORMATS.values() if f.sniff] + [_CSV_SNIFF]
+    for ref in sniffers:
+        kind = _resolve(ref)(p, head)
+        if kind:
+            return kind
     if p.is_dir():
         raise LogError(f"{p}: a directory but not a rosbag2 (no metadata.yaml, .db3 or .mcap inside)")
-    try:
-        with open(p, "rb") as f:
-            head = f.read(8192)
-    except OSError as e:
-        raise LogError(f"{p}: {e.strerror or e}") from None
-    if not head:
-        raise LogError(f"{p}: the file is empty")
-    if head.startswith(ULOG_MAGIC[:4]):
-        return "ulog"
-    if head.startswith(DF_BINARY_MAGIC):
-        return "dataflash"
-    if is_text_dataflash(head):
-        return "dataflash"
-    kind = sniff_csv(p)
-    if kind == "nasa":
-        raise LogError(f"{p}: this is the NASA PCoE multi-cycle CSV; use `uav-prognosis aging`")
-    if kind:
-        return kind
     raise LogError(f"{p}: unknown log format (not a rosbag2, ULog, DataFlash log, or a CSV with "
                    f"time_s,voltage_v,current_a / Airdata / DJI / TXTlogToCSVtool / cycler columns); name it with "
                    f"--format, or map the columns with --columns time=...,voltage=...,current=...")
@@ -116,19 +148,12 @@ def _read_local(p: pathlib.Path, fmt, topic, instance, columns, battery=None) ->
             raise LogError(f"--battery {battery!r}: {fmt} battery instances are numbers") from None
     elif battery is not None and fmt != "rosbag2":
         raise LogError(f"--battery applies to rosbag2, ulog and dataflash input, not {fmt}")
-    if fmt == "rosbag2":
-        from .rosbag import read_bag
-        return read_bag(p, topic, battery)
-    if fmt == "ulog":
-        from .ulog import read_ulog
-        return read_ulog(p, instance)
-    if fmt == "dataflash":
-        from .dataflash import read_dataflash
-        return read_dataflash(p, instance)
-    from . import csvlog
-    if p.is_dir():
+    spec = _FORMATS[fmt]
+    if p.is_dir() and fmt != "rosbag2":
         raise LogError(f"{p}: a directory, not a {fmt} file")
-    return csvlog.READERS[fmt](p, columns)
+    given = {"topic": topic, "instance": instance, "battery": battery, "columns": columns}
+    return spec.read(p, **{k: given[k] for k in spec.options})
 
 
-__all__ = ["BatteryLog", "LogError", "FORMATS", "CSV_FORMATS", "detect_format", "read_log", "finalize"]
+__all__ = ["BatteryLog", "LogError", "LogFormat", "FORMATS", "CSV_FORMATS", "register_format", "detect_format",
+           "read_log", "finalize"]

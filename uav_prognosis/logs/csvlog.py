@@ -409,6 +409,16 @@ def sniff_csv(path: pathlib.Path) -> str | None:
     return None
 
 
+def sniff(path, head: bytes | None) -> str | None:
+    """Format detector of every CSV dialect (``logs.register_format``): the header names it."""
+    if head is None:
+        return None
+    kind = sniff_csv(pathlib.Path(path))
+    if kind == "nasa":
+        raise LogError(f"{path}: this is the NASA PCoE multi-cycle CSV; use `uav-prognosis aging`")
+    return kind
+
+
 READERS = {"csv": read_plain_csv, "airdata": read_airdata, "lab": read_lab_csv, "dji": read_dji_records,
            "txtlog": read_txtlog}
 

@@ -75,6 +75,13 @@ def _scale(m, name: str, centi: float) -> float:
     return v * centi if _field_char(m, name) in _INT_CHARS else v
 
 
+def sniff(path, head: bytes | None) -> str | None:
+    """Format detector (``logs.register_format``): binary magic or text ``FMT`` rows."""
+    if head is not None and (head.startswith(DF_BINARY_MAGIC) or is_text_dataflash(head)):
+        return "dataflash"
+    return None
+
+
 def read_dataflash(path, instance: int | None = None) -> BatteryLog:
     path = pathlib.Path(path)
     try:

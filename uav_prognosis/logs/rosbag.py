@@ -137,6 +137,11 @@ def _recover_mcap(d: pathlib.Path):
     return types, msgs, err
 
 
+def sniff(path, head: bytes | None) -> str | None:
+    """Format detector (``logs.register_format``): a bag folder (or its ``.mcap``/``.db3``)."""
+    return "rosbag2" if is_bag(pathlib.Path(path)) else None
+
+
 def read_bag(path, topic: str | None = None, battery: str | None = None) -> BatteryLog:
     """One pack's samples from a bag of BatteryState or PX4 BatteryStatus.
 

@@ -19,6 +19,11 @@ from .base import BatteryLog, LogError, finalize
 ULOG_MAGIC = b"ULog\x01\x12\x35"
 
 
+def sniff(path, head: bytes | None) -> str | None:
+    """Format detector (``logs.register_format``): a PX4 ULog starts with its magic."""
+    return "ulog" if head is not None and head.startswith(ULOG_MAGIC[:4]) else None
+
+
 def read_ulog(path, instance: int | None = None) -> BatteryLog:
     path = pathlib.Path(path)
     try:
