@@ -19,7 +19,7 @@ def test_three_vehicles_on_one_graph_match_their_offline_runs(short_yaml, ros): 
         ros.executor.spin_once(timeout_sec=0.05)
         seen.update(f"{ns.rstrip('/')}/{n}" for n, ns in probe.get_node_names_and_namespaces())
     res = run_fleet(3, domain_id=ros.domain_id, config=str(short_yaml), seed0=5, timeout_s=300, watch=watch)
-    assert {f"/uav{k}/{n}" for k in (1, 2, 3) for n in ("sim_propulsion", "battery_estimator", "prognosis")} <= seen
+    assert {f"/uav{k}/{n}" for k in (1, 2, 3) for n in ("sim_propulsion", "battery_estimator", "prognosis")} <= seen, sorted(seen)
     assert [v["namespace"] for v in res.vehicles] == ["/uav1", "/uav2", "/uav3"]
     for v in res.vehicles:
         assert v["lost"] == 0 and v["missing"] == 0 and v["predictions_compared"] >= 3, v
