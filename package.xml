@@ -29,6 +29,10 @@
   <exec_depend>mcap-ros2-support</exec_depend>
   <!-- pyulog (ULog reader, [logs] extra) has no rosdep key: pip install '.[logs]'; mcap comes with
        mcap-ros2-support -->
+  <!-- uav-prognosis batch, its tables and HTML pages ([fleet] extra: dask[distributed], pyarrow, plotly):
+       rosdistro's rosdep/python.yaml (and base.yaml) has no key for any of them, neither a python3-* nor
+       a -pip one (checked at ros/rosdistro 8468e88c, 2026-08-22), so none is declared here: pip install
+       '.[fleet]'. Without them batch stops with one error line and replay writes no HTML page. -->
 
   <test_depend>python3-pytest</test_depend>
   <test_depend>python3-hypothesis</test_depend>

@@ -17,8 +17,9 @@ ROSDEP_KEYS = {
 #: released ROS 2 Jazzy packages (jazzy/distribution.yaml)
 ROS_PACKAGES = {"rclpy", "sensor_msgs", "std_msgs", "diagnostic_msgs", "rosgraph_msgs", "builtin_interfaces",
                 "rcl_interfaces", "launch", "launch_ros", "ament_index_python"}
-#: pip requirements with no rosdep key at all (documented in package.xml)
-NO_ROSDEP_KEY = {"pyulog", "mcap"}
+#: pip requirements with no rosdep key at all (documented in package.xml); dask, distributed, pyarrow and
+#: plotly (the fleet extra) re-checked at rosdistro 8468e88c (2026-08-22): no key in python.yaml or base.yaml
+NO_ROSDEP_KEY = {"pyulog", "mcap", "dask", "distributed", "pyarrow", "plotly"}
 
 
 @pytest.fixture(scope="module")
@@ -58,7 +59,7 @@ def test_every_dependency_has_a_valid_rosdep_key(package):
     known = set(ROSDEP_KEYS.values()) | ROS_PACKAGES
     assert deps <= known, f"keys not verified against rosdistro: {sorted(deps - known)}"
     kw = _setup_requirements()
-    reqs = list(kw["install_requires"]) + list(kw["extras_require"]["logs"])
+    reqs = list(kw["install_requires"]) + list(kw["extras_require"]["logs"]) + list(kw["extras_require"]["fleet"])
     reqs += [r for r in kw["extras_require"]["test"] if r in ROSDEP_KEYS]
     for r in reqs:
         name = re.split(r"[<>=!~\[ ]", r)[0].lower()
