@@ -24,10 +24,10 @@ PINNED = {
     "phantom3_5": (0.023, 10, (-5, -16, -22)),
     "phantom3_6": (0.047, -41, (None, -50, -92)),
     "phantom3_7": (0.021, 35, (22, 22, 44)),
-    # re-pinned after the innovation gate (estimator.gate_chi2 = 50, issue 12) landed: it skips 10 real
-    # samples at this flight's current steps, and the SoC error grew from 0.009 to 0.034, RUL at 50/75 %
-    # from -2/+5 % to -30/-29 % (gate 100 restores 0.009 but lets a 65.535 A glitch move the FE 5.8 %)
-    "phantom4pro": (0.034, -8, (None, -30, -29)),
+    # the innovation gate (issue 12) counts the current's step variance (core/robust.py::current_step_var):
+    # the 10 rows at 41 s whose voltage shows a load step before the current does are folded in again
+    # (skipped, this flight read 0.034 / -8 s / -30/-29 %)
+    "phantom4pro": (0.009, 2, (None, -2, 5)),
 }
 SOC_TOL = 0.01  # SoC points of 1
 RUL_TOL = 10.0  # percentage points
@@ -67,6 +67,6 @@ def test_targets_met_where_they_were(results):
     t = B.targets(list(results.values()))
     soc_ok = {f for f, v in t.items() if v["soc_within_0.05"]}
     assert soc_ok >= set(PINNED) - {"mini2", "phantom3_0"}
-    assert {f for f, v in t.items() if v["rul_within_10pct_50_75"]} >= {"phantom3_1"}
+    assert {f for f, v in t.items() if v["rul_within_10pct_50_75"]} >= {"phantom3_1", "phantom4pro"}
     early = {f for f, v in t.items() if v["event_not_early_30s"] is False}
     assert early <= {"phantom3_6"}

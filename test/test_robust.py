@@ -57,10 +57,57 @@ def test_one_glitch_is_skipped_counted_and_leaves_no_trace(flight, kind, glitch)
     est, got = _run(cfg, kind, t, v, i)
     assert math.isnan(got[k])  # skipped
     assert sum(est.skipped.values()) == 1
-    assert set(est.skipped) <= {"implausible_voltage", "implausible_current", "innovation_gate"}
+    assert set(est.skipped) <= {"implausible_voltage", "implausible_current", "sentinel_voltage", "sentinel_current",
+                                "innovation_gate"}
     assert est.widened == 0
     assert abs(getattr(est, "v_d", 0.0)) < 5.0  # never the 1e305 of issue 12
     assert np.nanmax(np.abs(got - ref)) < 1e-3
+
+
+def test_sentinel_values_inside_the_limits_are_skipped():
+    """65.535 A is 6C of the 11 Ah pack (inside the C-rate limit) but UINT16_MAX mA; 655.35 A is
+    UINT16_MAX cA; 65.535 V fits a 16S pack.  As text (float64) and as a ROS float32."""
+    cfg = Config()
+    pl = Plausibility.of(cfg.battery, cfg.estimator)
+    assert pl.why_not(15.0, 65.535) == "sentinel_current"
+    assert pl.why_not(15.0, float(np.float32(65.535))) == "sentinel_current"
+    assert pl.why_not(15.0, -32.768) == "sentinel_current"
+    assert pl.why_not(15.0, 65.53) is None and pl.why_not(15.0, 65.54) is None
+    big = Plausibility.of(cfg.battery.replace(cells=16, capacity_ah=22.0), cfg.estimator)
+    assert big.why_not(float(np.float32(65.535)), 20.0) == "sentinel_voltage"
+    assert big.why_not(16 * 3.7, 655.35) == "sentinel_current"  # 30C of 22 Ah
+    assert big.why_not(65.5, 20.0) is None
+    est = make_estimator(cfg.battery, cfg.estimator, "ekf")
+    est.update(0.0, 16.0, 10.0)
+    assert est.update(0.1, 16.0, 65.535) is None and est.skipped["sentinel_current"] == 1
+
+
+def test_a_load_step_seen_in_the_voltage_before_the_current_is_not_an_outlier(monkeypatch):
+    """The Phantom 4 Pro's log updates voltage and current in different rows: at 41 s the voltage shows
+    the throttle cut (+0.87 V) one reading before the current does.  The gate's innovation variance
+    includes the current's own step variance (core/robust.py::current_step_var): no sample is skipped.
+    Without that term the gate skipped these ten rows (and the flight's SoC error grew 0.009 -> 0.034)."""
+    import pathlib
+
+    from uav_prognosis.core import robust
+    from uav_prognosis.core.pipeline import run_offline
+    from uav_prognosis.log_replay import prepare
+    from uav_prognosis.logs import read_log
+    p4 = pathlib.Path(__file__).resolve().parents[2] / "shared" / "data" / "flights" / "dji_phantom4pro" / "flight.csv"
+    if not p4.exists():
+        pytest.skip(f"{p4} absent")
+    log = read_log(str(p4))
+    import argparse
+    a = argparse.Namespace(config=None, capacity_ah=None, cells=None, chemistry=None, initial_soc=None,
+                           svt_v_per_cell=None, threshold_soc=0.85)
+    cfg, soc0, _n, _s = prepare(log, a)
+    def skipped():
+        run = run_offline(cfg, log.t_s, log.voltage_v, log.current_a, initial_soc=soc0, orders=(2,),
+                          temperature_c=log.temperature_c)
+        return run.skipped.get("innovation_gate", 0)
+    assert skipped() == 0
+    monkeypatch.setattr(robust, "CURRENT_STEP_WEIGHT", 0.0)  # the gate of before: the filter's S alone
+    assert skipped() == 10
 
 
 @pytest.mark.parametrize("kind", KINDS)

@@ -156,7 +156,8 @@ class ResistanceEKF(BatteryEKF):
         dt = self._admit(t_s, v, i)
         if dt is None:
             return None
-        if self.t_last is not None and not self._gate(t_s, *self._sample_innovation(v, i)):
+        if self.t_last is not None and not self._gate(t_s, *self._sample_innovation(v, i),
+                                                      self.temp_factor * self.rho * self.r_int0):
             return None
         if dt:
             self.predict(dt, self.i_last)

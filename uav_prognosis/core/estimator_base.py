@@ -24,6 +24,8 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from .robust import SENTINELS, sentinel
+
 
 @dataclass
 class Estimate:
@@ -85,7 +87,7 @@ class EstimatorBase:
     #: dynamic attributes of the subclass (everything a rebuild must carry)
     STATE_FIELDS: tuple[str, ...] = ()
     _BASE_FIELDS = ("t_last", "i_last", "samples", "gaps", "skipped", "temperature_c", "temp_factor",
-                    "widened", "_fail_t0", "_fail_n", "max_chi2", "notices")
+                    "widened", "_fail_t0", "_fail_n", "max_chi2", "notices", "_i_step_var")
 
     def __init__(self, battery, est):
         from .battery import OCV
@@ -102,6 +104,9 @@ class EstimatorBase:
         self._fail_n = 0
         self.widened = 0
         self.max_chi2 = 0.0  # largest normalised innovation folded in (diagnostics)
+        # the running mean square of the current's changes between readings (core/robust.py::
+        # current_step_var): the current at the instant of the voltage is uncertain by that much
+        self._i_step_var = 0.0
         self.notices: list[tuple[float, str, str]] = []  # (t_s, key, sentence), drained by the caller
         self.skipped: Counter = Counter()
         self.gaps = 0
@@ -182,6 +187,8 @@ class EstimatorBase:
             return "implausible_voltage"
         if not (-self._imax <= i <= self._imax):
             return "implausible_current"
+        if (v if v >= 0.0 else -v) in SENTINELS or (i if i >= 0.0 else -i) in SENTINELS:
+            return sentinel(v, i)
         return None
 
     def plausible(self, v: float, i: float) -> str | None:
@@ -213,13 +220,22 @@ class EstimatorBase:
             self._notice(t_s, "gap", f"{dt:.3g} s without a usable sample (integrated with the last current)")
         return dt
 
-    def _gate(self, t_s: float, y: float, S: float) -> int:
+    def _gate(self, t_s: float, y: float, S: float, dv_di: float = 0.0) -> int:
         """The chi-square innovation gate: 1 to fold the sample in, 2 if so after widening, 0 to skip.
+
+        ``S`` is the filter's innovation variance; ``dv_di`` the sensitivity of the terminal voltage
+        to the current [V/A] (the pack's ohmic resistance): the gate adds ``dv_di**2`` times the
+        current's own step variance (:func:`~uav_prognosis.core.robust.current_step_var`), since
+        voltage and current are not sampled at one instant (a DJI log's held 1 Hz battery
+        readings, a driver's separate filters): at a genuine load step the voltage may already
+        show a current the current sample does not.
 
         A failure is skipped and counted; failures lasting ``gate_reset_s`` (and at least
         GATE_RESET_MIN_SAMPLES) mean the model, not the sample, is wrong: the filter is widened
         (:meth:`_widen`), the sample let in, and a notice says so.
         """
+        if dv_di:
+            S += dv_di * dv_di * self._i_step_var
         c2 = y * y / S if S > 0.0 else math.inf
         if c2 <= self._gate2:
             self._fail_n = 0
@@ -248,6 +264,9 @@ class EstimatorBase:
         raise NotImplementedError
 
     def _accepted(self, t_s: float, i: float) -> None:
+        if self.t_last is not None and i != self.i_last:
+            from .robust import current_step_var
+            self._i_step_var = current_step_var(self._i_step_var, i - self.i_last)
         self.t_last = t_s
         self.i_last = i
         self.samples += 1

@@ -64,7 +64,7 @@ class CoulombCounter(EstimatorBase):
         res = v - v_model
         if self._res is not None:
             y = res - self._res
-            if not self._gate(t_s, y, self.r + self._res_var):
+            if not self._gate(t_s, y, self.r + self._res_var, self.battery.r_int_ohm):
                 return None
             if self._res is not None:  # (None again when the gate just widened)
                 a = 1.0 - math.exp(-dt / self.RESID_TAU_S) if dt else 1.0
@@ -187,7 +187,7 @@ class BatteryEKF(EstimatorBase):
             prior = (self.soc, self.v_d, self.p00, self.p01, self.p11)
             self.predict(dt, self.i_last)
         innov = self.innovation(v, i)
-        g = self._gate(t_s, innov[0], innov[1])
+        g = self._gate(t_s, innov[0], innov[1], self.r_int)
         if not g:
             if dt:  # a skipped sample leaves no trace: back to the state before it
                 self.soc, self.v_d, self.p00, self.p01, self.p11 = prior

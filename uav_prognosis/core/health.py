@@ -383,7 +383,8 @@ class HealthEKF(EstimatorBase):
             return None
         if self._carried is not None:
             self._take_carried_soc(v, i)
-        if self.t_last is not None and not self._gate(t_s, *self._sample_innovation(dt, v, i)):
+        if self.t_last is not None and not self._gate(t_s, *self._sample_innovation(dt, v, i),
+                                                      self.rho * self.r_int0):
             return None
         if dt:
             self._q += self.i_last * dt  # counted charge (ZOH, as eq. 1)

@@ -27,6 +27,22 @@ from dataclasses import dataclass
 NS_PER_S = 1_000_000_000
 
 
+def _sentinels() -> frozenset:
+    """Magnitudes drivers and loggers put in a field for "unknown" or "overflow": the integer
+    limits UINT16 (65535), INT16 (32767 / -32768) and UINT32 / INT32 scaled to a physical unit (mV or mA
+    -> 65.535, cA -> 655.35, dA -> 6553.5, raw), and float32's largest number.  As float64 (a text
+    log) and as the float32 a ROS message carries (65.535 -> 65.53500366...)."""
+    import struct
+    raw = (65535.0, 32767.0, 32768.0, 4294967295.0, 2147483647.0)
+    vals = {r / d for r in raw for d in (1.0, 10.0, 100.0, 1000.0)} | {3.4028234663852886e38}
+    vals |= {struct.unpack("f", struct.pack("f", x))[0] for x in vals if x < 3.4e38}
+    return frozenset(vals)
+
+
+#: |value| of a sample that is a driver's marker, not a measurement (see :func:`_sentinels`)
+SENTINELS = _sentinels()
+
+
 @dataclass(frozen=True)
 class Plausibility:
     """Limits of a physically possible sample of the configured pack."""
@@ -47,12 +63,40 @@ class Plausibility:
             return "implausible_voltage"
         if not (-self.i_max <= i <= self.i_max):
             return "implausible_current"
-        return None
+        return sentinel(v, i)
 
     def describe(self, cells: int, capacity_ah: float) -> str:
         return (f"plausible: {self.v_min:.2f}-{self.v_max:.2f} V ({self.v_min / cells:.2f}-{self.v_max / cells:.2f} "
                 f"V/cell for {cells}S), |I| <= {self.i_max:.0f} A ({self.i_max / capacity_ah:.0f}C of "
                 f"{capacity_ah:g} Ah)")
+
+
+#: weight of the newest current change in :func:`current_step_var` (about the last 8 readings)
+CURRENT_STEP_WEIGHT = 0.125
+
+
+def current_step_var(var: float, di: float) -> float:
+    """The running mean square of the current's changes between readings, updated with ``di`` [A].
+
+    The innovation gate's uncertainty of the current at the voltage's instant: voltage and
+    current are read at different instants or through different filters (a DJI log holds each
+    1 Hz battery reading for ten 10 Hz rows and updates V and I in different rows), so at a
+    load step the voltage can already show a current that the current reading does not yet.
+    Only readings that changed count (held rows are not new readings); accepted samples only,
+    so a glitch that the gate refused does not widen it for the next.
+    """
+    return var + CURRENT_STEP_WEIGHT * (di * di - var)
+
+
+def sentinel(v: float, i: float) -> str | None:
+    """"sentinel_voltage" / "sentinel_current" if the value is a driver's marker (:data:`SENTINELS`:
+    65.535 A is 6C of an 11 Ah pack, inside the C-rate limit, but UINT16_MAX mA), else None.  A
+    real reading of exactly such a number is rare and losing it costs one sample."""
+    if (v if v >= 0.0 else -v) in SENTINELS:
+        return "sentinel_voltage"
+    if (i if i >= 0.0 else -i) in SENTINELS:
+        return "sentinel_current"
+    return None
 
 
 class Debouncer:
