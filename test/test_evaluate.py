@@ -59,3 +59,35 @@ def test_bad_options_are_one_line_errors(capsys, args, match):
     assert main(["evaluate", *args]) == 2
     err = capsys.readouterr().err.strip().splitlines()
     assert len(err) == 1 and err[0].startswith("error:") and match in err[0]
+
+
+_WITH_DDS = r"""
+import json, sys, threading
+import rclpy
+from std_msgs.msg import String
+import uav_prognosis.evaluation as E
+from uav_prognosis.core.params import Config, MissionParams
+rclpy.init()
+node = rclpy.create_node("evaluate_beside_dds")
+pub = node.create_publisher(String, "chatter", 10)
+node.create_timer(0.001, lambda: pub.publish(String(data="x" * 1000)))  # DDS threads busy at the fork
+spin = threading.Thread(target=rclpy.spin, args=(node,), daemon=True)
+spin.start()
+cfg = Config(mission=MissionParams(sample_rate_hz=5.0))
+r2 = E.evaluate(cfg, scenarios=("nominal",), seeds=2, jobs=2)
+r1 = E.evaluate(cfg, scenarios=("nominal",), seeds=2, jobs=1)
+print(json.dumps({"same": r1["scenarios"] == r2["scenarios"], "method": E.pool_context().get_start_method()}))
+sys.stdout.flush()
+rclpy.shutdown()
+"""
+
+
+def test_worker_pool_beside_dds_threads_finishes_and_equals_one_job():
+    """evaluate's pool never forks a parent with DDS threads (a lock held at the fork would hang a worker):
+    with rclpy spinning and publishing in the parent, two workers give the one-job answer in time."""
+    import os
+    env = {**os.environ, "ROS_AUTOMATIC_DISCOVERY_RANGE": "LOCALHOST"}
+    r = subprocess.run([sys.executable, "-c", _WITH_DDS], capture_output=True, text=True, timeout=120, env=env)
+    assert r.returncode == 0, r.stderr[-2000:]
+    got = json.loads(r.stdout.strip().splitlines()[-1])
+    assert got["same"] and got["method"] != "fork", got

@@ -179,6 +179,15 @@ def predictor_metrics(runs: list[dict], key: str) -> dict:
     }
 
 
+def pool_context():
+    """The multiprocessing context of evaluate's workers: never "fork".  A forked child inherits the
+    parent's locks but not its threads; with DDS threads in the parent (rclpy initialised: ``demo``, a
+    test, a node process) a lock held by one of them at the fork stays held in the child for ever.
+    "forkserver" forks the workers from a clean single-threaded server (spawn where there is none)."""
+    import multiprocessing as mp
+    return mp.get_context("forkserver" if "forkserver" in mp.get_all_start_methods() else "spawn")
+
+
 def evaluate(cfg: Config, scenarios=SCENARIOS, seeds: int = 5, estimator: str = "ekf_health", jobs: int = 2,
              workdir: pathlib.Path | None = None, progress=None, truth: str = "ecm",
              pybamm_sets=("Ai2020", "Marquis2019"), pybamm_model: str = "SPMe") -> dict:
@@ -189,7 +198,7 @@ def evaluate(cfg: Config, scenarios=SCENARIOS, seeds: int = 5, estimator: str = 
         if s not in scenario_names(truth):
             raise ValueError(f"scenario {s!r}: allowed {', '.join(scenario_names(truth))}")
     if truth == "pybamm":
-        from ..truth.pybamm_truth import PybammPack, estimator_config
+        from .truth.pybamm_truth import PybammPack, estimator_config
         truths = [{"model": "pybamm", "set": ps, "pybamm_model": pybamm_model, "suffix": k > 0}
                   for k, ps in enumerate(pybamm_sets)]
         for tr in truths:  # characterise each set once (cached) before the workers start
@@ -207,8 +216,7 @@ def evaluate(cfg: Config, scenarios=SCENARIOS, seeds: int = 5, estimator: str = 
         t0 = time.perf_counter()
         results = []
         if jobs > 1 and len(job_list) > 1:
-            import multiprocessing as mp
-            with mp.get_context("fork").Pool(min(jobs, len(job_list))) as pool:
+            with pool_context().Pool(min(jobs, len(job_list))) as pool:
                 for r in pool.imap_unordered(run_one, job_list):
                     results.append(r)
                     if progress:
