@@ -45,10 +45,12 @@ def main(argv=None) -> int:
         @settings(max_examples=a.cases, deadline=None, database=None, suppress_health_check=list(HealthCheck))
         @given(data=st.data())
         def case(data):
+            # every example is a case run: an expensive command drawn with only valid arguments
+            # (stack/demo/batch/fleet-stack would start a graph or a cluster) is drawn again
             argv = data.draw(fz.argv_cases(files, cmds))
-            if not fz.cheap(argv):
+            while not fz.cheap(argv):
                 skipped[argv[0]] += 1
-                return
+                argv = data.draw(fz.argv_cases(files, cmds))
             o = fz.run_case(argv)
             bad = fz.problems(o)
             counts[(argv[0], "problem" if bad else o.kind)] += 1
@@ -60,8 +62,8 @@ def main(argv=None) -> int:
         seed(a.seed)(case)()
         cpu, wall = time.process_time() - t_cpu, time.perf_counter() - t_wall
     total = sum(counts.values())
-    print(f"{total} cases run ({sum(skipped.values())} more drawn for stack/demo/batch with only valid "
-          f"arguments were not run); CPU {cpu:.0f} s, wall {wall:.0f} s (machine shared, loaded)")
+    print(f"{total} cases run ({sum(skipped.values())} more drawn for stack/demo/batch/fleet-stack with only valid "
+          f"arguments were drawn again, not run); CPU {cpu:.0f} s, wall {wall:.0f} s (machine shared, loaded)")
     cmds_seen = sorted({c for c, _ in counts})
     kinds = sorted({k for _, k in counts})
     print(f"{'command':12} " + " ".join(f"{k:>10}" for k in kinds))
@@ -74,7 +76,7 @@ def main(argv=None) -> int:
             print(f"- {key}\n    uav-prognosis {' '.join(argv)}")
     else:
         print("\nno traceback, no hang, every refusal one error: line with exit 2")
-    return 1 if found else 0
+    return 1 if found or total < a.cases else 0
 
 
 if __name__ == "__main__":

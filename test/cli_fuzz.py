@@ -57,7 +57,7 @@ TEXTS = ["", " ", "x", "bad ns!", "uav1", "/uav1", "a//b", "1abc", "~/x", "__x",
 #: arguments that make a run of the flight log valid (the synthetic log states no capacity)
 BASE_ARGS = {c: ["--capacity-ah", "11", "--cells", "4"] for c in ("replay", "fit", "convert", "batch")}
 #: appended after the drawn flags (argparse checks every occurrence, the last one wins): evaluate's
-#: worker pool forks, which is not safe in a process with DDS threads (the other tests' nodes)
+#: worker pool (forkserver) would start its server and workers for every case
 LAST_ARGS = {"evaluate": ["--jobs", "1"]}
 READ_FLAGS = {"--config", "--data", "--power-profile", "--packs", "input", "inputs"}
 #: flags whose value is something to write

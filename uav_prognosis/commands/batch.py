@@ -62,6 +62,9 @@ def run(a) -> int:
     from ..cli import UserError
     if a.workers is not None and a.workers < 1:
         raise UserError(f"--workers {a.workers}: need at least 1")
+    if getattr(a, "config", None):
+        from ..core.params import load_config
+        load_config(a.config)  # a bad file: one error line and exit 2 here, not a failure per log
     opts = replay_options(a) | {"reports": not a.no_reports, "standalone_reports": a.standalone_reports}
     res = run_batch(a.inputs, a.out, opts, workers=a.workers, scheduler=a.scheduler,
                     force=a.force, packs=a.packs, logbook=not a.no_logbook, progress=not a.no_progress and not a.json and sys.stderr.isatty())
