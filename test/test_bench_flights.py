@@ -27,7 +27,11 @@ PINNED = {
     # the innovation gate (issue 12) counts the current's step variance (core/robust.py::current_step_var):
     # the 10 rows at 41 s whose voltage shows a load step before the current does are folded in again
     # (skipped, this flight read 0.034 / -8 s / -30/-29 %)
-    "phantom4pro": (0.009, 2, (None, -2, 5)),
+    # ... and with the block-edge fix (core/estimator_base.BLOCK_EDGE_S) its 0.1 s stamps no longer decide the
+    # block partition by their float rounding: 0.039 / -36 s / -50/-70 %, as this very flight gave on main
+    # with integer-ns or us stamps (a bag, the live node); the 0.009 was the CSV's float seconds' partition
+    # (11 block phases give 0.018-0.041: the 1 s at 41 s where V and I disagree decides it)
+    "phantom4pro": (0.039, -36, (None, -50, -70)),
 }
 SOC_TOL = 0.01  # SoC points of 1
 RUL_TOL = 10.0  # percentage points
@@ -67,6 +71,6 @@ def test_targets_met_where_they_were(results):
     t = B.targets(list(results.values()))
     soc_ok = {f for f, v in t.items() if v["soc_within_0.05"]}
     assert soc_ok >= set(PINNED) - {"mini2", "phantom3_0"}
-    assert {f for f, v in t.items() if v["rul_within_10pct_50_75"]} >= {"phantom3_1", "phantom4pro"}
+    assert {f for f, v in t.items() if v["rul_within_10pct_50_75"]} >= {"phantom3_1"}
     early = {f for f, v in t.items() if v["event_not_early_30s"] is False}
-    assert early <= {"phantom3_6"}
+    assert early <= {"phantom3_6", "phantom4pro"}  # phantom4pro: its block phase (PINNED above)

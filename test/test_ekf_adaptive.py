@@ -105,3 +105,22 @@ def test_node_reads_battery_state_temperature():
         runs[temp] = logic.estimator
     assert runs[0.5].temp_factor == pytest.approx(resistance_factor(CFG.battery, 0.5))
     assert runs[25.0].temp_factor == pytest.approx(1.0)
+
+
+@pytest.mark.parametrize("kind", ["ekf", "ekf_health"])
+def test_stamp_rounding_never_moves_a_sample_into_another_block(kind):
+    """The block-mean estimators (adaptive-resistance EKF, ekf_health) on a 10 Hz stream: stamps moved
+    by 1e-7 s at most (far below half a sample period; the nodes' integer-ns stamps move them by 1e-13 s)
+    give the same SoC, not another block partition (that moved the SoC by 1e-3 and the FE by 2 %)."""
+    cfg = Config().with_overrides({"estimator": {"kind": kind}, "mission": {"sample_rate_hz": 10.0,
+                                                                          "max_time_s": 600.0}})
+    m = simulate_mission(cfg, Truth(), seed=0)
+    t_ns = np.array([round(t * 1e9) for t in m.t_s.tolist()])
+    jitter = np.random.default_rng(1).uniform(-1e-7, 1e-7, len(m.t_s))
+    socs = {}
+    for name, t in (("float", m.t_s), ("ns", (t_ns - t_ns[0]) / 1e9), ("jitter", m.t_s + jitter)):
+        est = make_estimator(cfg.battery, cfg.estimator)
+        socs[name] = np.array([est.update(a, v, i).soc for a, v, i in zip(t.tolist(), m.voltage_v.tolist(),
+                                                                          m.current_a.tolist())])
+    for name in ("ns", "jitter"):
+        assert np.max(np.abs(socs[name] - socs["float"])) < 1e-6, name

@@ -32,6 +32,7 @@ from __future__ import annotations
 import math
 
 from .battery import resistance_factor
+from .estimator_base import BLOCK_EDGE_S
 from .estimators import BatteryEKF, Estimate
 from .params import BatteryParams, EstimatorParams
 
@@ -168,7 +169,7 @@ class ResistanceEKF(BatteryEKF):
         self._bn += 1
         self._bv += v
         self._bi += i
-        if t_s - self._bt0 >= self._block_s or self.samples == 0:
+        if t_s - self._bt0 >= self._block_s - BLOCK_EDGE_S or self.samples == 0:  # (see BLOCK_EDGE_S)
             n = self._bn
             self.r = self._r0 / n
             self.correct(self._bv / n, self._bi / n)

@@ -53,7 +53,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from .estimator_base import Estimate, EstimatorBase, ModelState
+from .estimator_base import BLOCK_EDGE_S, Estimate, EstimatorBase, ModelState
 from .estimators import BatteryEKF
 from .params import BatteryParams, EstimatorParams
 
@@ -399,8 +399,8 @@ class HealthEKF(EstimatorBase):
         self._sii += i * i
         self._st += t_s
         self._sq += self._q
-        # close the block when the next sample would fall past it
-        if self.t_last is None or t_s - self._t_blk0 + self._dt_last >= self.block_s:
+        # close the block when the next sample would fall past it (BLOCK_EDGE_S: not on the rounding)
+        if self.t_last is None or t_s - self._t_blk0 + self._dt_last >= self.block_s - BLOCK_EDGE_S:
             self._close_block()
         self._accepted(t_s, i)
         # between filter updates the SoC moves on by Coulomb counting with the estimated capacity
