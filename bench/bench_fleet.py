@@ -4,9 +4,10 @@
 
 N namespaced vehicles (simulator + estimator + prognosis each, one OS process per vehicle, or
 three with --processes) share one DDS domain on loopback; each vehicle's FE predictions are
-compared with its own offline run (the core pipeline on the same simulated flight).  Prints per
-vehicle the predictions compared and the largest relative difference, then the fleet's wall and
-CPU time (the machine may be shared: CPU time is the figure that does not depend on the others).
+compared with its own offline run (the core pipeline on the same simulated flight, on exactly the
+samples its estimator received: float32 V and I, times from the integer-ns stamps; and on the
+simulator's float64 samples).  Prints per vehicle the predictions compared and the largest relative
+differences, then the fleet's wall and CPU time (the machine may be shared: CPU time is the figure that does not depend on the others).
 """
 from __future__ import annotations
 
@@ -45,12 +46,15 @@ def main() -> int:
     for v in res.vehicles:
         samples += v["samples"] or 0
         print(f"{v['namespace']:6} seed {v['seed']:2d}: {v['samples']} samples, {v['predictions_compared']} FE compared, "
-              f"max relative difference {100 * v['max_rel_diff']:.1e} %, {v['missing']} missing, {v['lost']} lost")
+              f"max relative difference {100 * v['max_rel_diff']:.1e} % (to the offline run on the samples as "
+              f"received; {100 * v['max_rel_diff_float64']:.1e} % on float64 samples), {v['missing']} missing, "
+              f"{v['lost']} lost")
     print(f"fleet of {len(res.vehicles)} on ROS_DOMAIN_ID {a.domain_id} ({'3 processes' if a.processes else '1 process'} "
-          f"per vehicle, {a.rate_hz:g} Hz): max relative FE difference {100 * res.max_rel_diff:.1e} %; "
+          f"per vehicle, {a.rate_hz:g} Hz): max relative FE difference {100 * res.max_rel_diff:.1e} % to the offline "
+          f"run on the samples as received ({100 * res.max_rel_diff_float64:.1e} % to simulate's float64 samples); "
           f"{samples} samples in {res.wall_s:.1f} s wall, {res.cpu_s:.1f} s CPU ({samples / res.cpu_s:,.0f} samples "
           f"per CPU second); load average {os.getloadavg()[0]:.1f} on {os.cpu_count()} CPUs")
-    return 0 if res.max_rel_diff < 1e-4 else 1
+    return 0 if res.max_rel_diff < 1e-12 and res.max_rel_diff_float64 < 1e-4 else 1
 
 
 if __name__ == "__main__":

@@ -11,7 +11,9 @@
    BatteryState at R Hz for a few seconds while the same executor runs the estimator;
    R is raised until battery_estimate misses a message or the loop cannot publish at R.
 3. ``uav-prognosis stack --json`` vs ``uav-prognosis simulate --json``, same seed and
-   config: the largest relative difference of the FE predictions (EKF, both orders).
+   config: the largest relative difference of the FE predictions (EKF, both orders), and against
+   the core pipeline on exactly the samples the estimator node received (float32 V and I, times
+   from the integer-ns stamps; ``ros_conversions.as_received``): 0 when the graph is exact.
 4. EventsExecutor vs SingleThreadedExecutor: the latency of 1. with each, against each one's echo floor.
 5. The 100 Hz simulated stack in one process with each executor: samples per CPU second (x real
    time; the machine is shared, so CPU time, not wall time, is the figure), same predictions.
@@ -178,14 +180,26 @@ def executors(domain: int, n: int, max_time_s: float | None) -> None:
     print(f"   same predictions with both executors: {keys['single'] == keys['events']} ({len(keys['events'])})")
 
 
+def _max_rel(preds: list, ref: dict) -> tuple[int, float]:
+    diffs = [abs(p["fe_s"] - ref[(p["t_s"], p["order"])]) / ref[(p["t_s"], p["order"])]
+             for p in preds if p["method"] == "wls" and p["fe_s"] is not None and ref.get((p["t_s"], p["order"]))]
+    return len(diffs), max(diffs, default=float("nan"))
+
+
 def stack_vs_simulate(domain: int, quick: bool, seed: int) -> None:
+    from uav_prognosis.core.params import load_config
+    from uav_prognosis.nodes.fleet_graph import offline_fe
     cli = [sys.executable, "-m", "uav_prognosis.cli"]
     args = ["--seed", str(seed), "--json"]
     with tempfile.TemporaryDirectory() as d:
+        cfg = None
         if quick:
             cfg = pathlib.Path(d) / "c.yaml"
             cfg.write_text("mission:\n  sample_rate_hz: 10.0\n")
             args += ["--config", str(cfg)]
+        # the core pipeline on exactly what the estimator node receives (float32 V and I, times from
+        # the integer-ns stamps): the graph must give its FE to the bit
+        exact = offline_fe(load_config(str(cfg) if cfg else None), seed)
         env = dict(os.environ, ROS_DOMAIN_ID=str(domain))
         t = time.perf_counter()
         st = subprocess.run([*cli, "stack", *args, "--quiet"], capture_output=True, text=True, env=env)
@@ -200,12 +214,13 @@ def stack_vs_simulate(domain: int, quick: bool, seed: int) -> None:
     # the prognosis node runs the paper's WLS; simulate may add other methods (compared: WLS, EKF)
     ref = {(p["t_s"], p["order"]): p["fe_s"] for p in b["predictions"]
            if p["estimator"] == "ekf" and p["method"] == "wls"}
-    diffs = [abs(p["fe_s"] - ref[(p["t_s"], p["order"])]) / ref[(p["t_s"], p["order"])]
-             for p in a["predictions"] if p["fe_s"] is not None and ref.get((p["t_s"], p["order"]))]
+    n, worst = _max_rel(a["predictions"], ref)
+    n_exact, worst_exact = _max_rel(a["predictions"], exact)
     missing = len(ref) - len({(p["t_s"], p["order"]) for p in a["predictions"]} & set(ref))
     rate = b["parameters"]["mission"]["sample_rate_hz"]
     print(f"3. stack vs simulate, seed {seed}, {b['samples']} samples at {rate:g} Hz: "
-          f"{len(diffs)} FE predictions compared, max relative difference {100 * max(diffs):.2e} %, "
+          f"{n} FE predictions compared, max relative difference {100 * worst:.2e} % (simulate's float64 samples; "
+          f"{100 * worst_exact:.2e} % over {n_exact} against the offline run on the samples as received), "
           f"{missing} missing; messages {a['messages']}; stack {t_stack:.1f} s wall "
           f"({b['samples'] / a['wall_time_s']:.0f} samples/s through the graph), simulate {t_sim:.1f} s")
 

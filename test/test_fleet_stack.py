@@ -29,8 +29,11 @@ def test_three_vehicles_on_one_graph_match_their_offline_runs(short_yaml, ros): 
     assert [v["namespace"] for v in res.vehicles] == ["/uav1", "/uav2", "/uav3"]
     for v in res.vehicles:
         assert v["lost"] == 0 and v["missing"] == 0 and v["predictions_compared"] >= 3, v
-        # the SoC crosses the graph as BatteryState.percentage (float32): equal to 1e-4 relative
-        assert v["max_rel_diff"] < 1e-4, v
+        # the offline run on exactly the samples the estimator received (float32 V and I, times from
+        # the integer-ns stamps) gives the graph's FE to the bit; the simulator's float64 samples
+        # differ by float32's rounding only (1e-6 relative; the block-edge bug made it 2 %)
+        assert v["max_rel_diff"] < 1e-12, v
+        assert v["max_rel_diff_float64"] < 1e-4, v
     # three different flights (seeds), not one vehicle's answers three times
     fe = [tuple(p["fe_s"] for p in v["summary"]["predictions"]) for v in res.vehicles]
     assert len(set(fe)) == 3

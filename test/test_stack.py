@@ -14,9 +14,10 @@ rclpy = pytest.importorskip("rclpy")
 from rclpy.parameter import Parameter  # noqa: E402
 
 from uav_prognosis.core.mission import Truth  # noqa: E402
-from uav_prognosis.core.params import Config, config_from_dict  # noqa: E402
+from uav_prognosis.core.params import Config, config_from_dict, load_config  # noqa: E402
 from uav_prognosis.nodes import graph  # noqa: E402
 from uav_prognosis.nodes.battery_estimator import BatteryEstimatorNode  # noqa: E402
+from uav_prognosis.nodes.fleet_graph import offline_fe  # noqa: E402
 from uav_prognosis.nodes.prognosis import PrognosisNode  # noqa: E402
 from uav_prognosis.nodes.sim_propulsion import SimPropulsionNode  # noqa: E402
 
@@ -131,11 +132,14 @@ def test_stack_json_agrees_with_simulate_and_writes_the_report(short_yaml, tmp_p
     for k, p in want.items():
         q = got[k]
         assert q["accepted"] == p["accepted"] and q["method"] == p["method"] == "wls"
-        if p["fe_s"] is not None:
-            assert abs(q["fe_s"] - p["fe_s"]) / p["fe_s"] < 0.01, k
+        if p["fe_s"] is not None:  # simulate's float64 samples: the graph carries float32 V and I
+            assert abs(q["fe_s"] - p["fe_s"]) / p["fe_s"] < 1e-4, k
             assert q["rmt_s"] == pytest.approx(q["fe_s"] - q["t_s"])
             n += 1
     assert n >= 20
+    # the offline run on exactly what the estimator received (float32 V and I, times from the ns stamps): to the bit
+    exact = offline_fe(load_config(str(short_yaml)), 5)
+    assert len(exact) == len(want) and {k: got[k]["fe_s"] for k in exact} == exact
     assert [e["name"] for e in st["events"]] == [e["name"] for e in ref["events"]]
     assert st["messages"]["lost"] == 0
     # the report, from what the graph published

@@ -228,6 +228,19 @@ def sim_battery_state(stamp_ns: int, voltage_v: float, i_draw_a: float, cells: i
     return m
 
 
+def as_received(t_s, voltage_v, i_draw_a):
+    """The samples ``(t_s, voltage_v, i_draw_a)`` as ``battery_estimator`` receives them from
+    :func:`sim_battery_state`: time since the first stamp from the integer-nanosecond stamps (as the
+    nodes' stamp gate computes it; the stamps' origin cancels), voltage and current rounded to
+    BatteryState's float32.  The core pipeline on these gives the nodes' answers exactly (the offline
+    reference of ``stack``, ``fleet-stack`` and the benchmarks)."""
+    import numpy as np
+    ns = [s_to_ns(t) for t in np.asarray(t_s, dtype=float).tolist()]
+    t_rel = np.array([(x - ns[0]) / NS_PER_S for x in ns]) if ns else np.zeros(0)
+    f32 = (np.asarray(a, dtype=float).astype(np.float32).astype(float) for a in (voltage_v, i_draw_a))
+    return (t_rel, *f32)
+
+
 # --------------------------------------------------------------------------- battery_estimate
 def estimate_to_battery_state(src: BatteryState, stamp_ns: int, soc: float, capacity_total_ah: float,
                               design_capacity_ah: float, out: BatteryState | None = None) -> BatteryState:

@@ -43,8 +43,10 @@ def run(a) -> int:
         return 0
     for v in res.vehicles:
         print(f"{v['namespace']:6} seed {v['seed']:3d}: {v['samples']} samples, {v['predictions_compared']} FE "
-              f"compared with its offline run, max relative difference {100 * v['max_rel_diff']:.2e} %, "
-              f"{v['missing']} missing, {v['lost']} lost")
-    print(f"fleet of {len(res.vehicles)}: max relative FE difference {100 * res.max_rel_diff:.2e} %; "
+              f"compared with its offline run, max relative difference {100 * v['max_rel_diff']:.2e} % "
+              f"({100 * v['max_rel_diff_float64']:.2e} % on float64 samples), {v['missing']} missing, "
+              f"{v['lost']} lost")
+    print(f"fleet of {len(res.vehicles)}: max relative FE difference {100 * res.max_rel_diff:.2e} % to the offline "
+          f"run on the samples as received ({100 * res.max_rel_diff_float64:.2e} % on float64 samples); "
           f"{res.wall_s:.1f} s wall, {res.cpu_s:.1f} s CPU")
     return 0

@@ -5,7 +5,9 @@ prognosis and a collector, in its own process) and all of them share one ``ROS_D
 loopback, so they see each other's graph (``/uav1/...``, ``/uav2/...``; ``/diagnostics`` is
 shared and told apart by name).  ``processes=True`` runs each vehicle's nodes as three processes.
 :func:`run_fleet` returns each vehicle's summary next to its own offline run (the core pipeline,
-``simulate``'s), and the largest relative FE difference between the two.
+``simulate``'s, on exactly the samples the vehicle's estimator received: float32 V and I, times from
+the integer-ns stamps), and the largest relative FE difference between the two (0: equal to the bit),
+beside the difference to the run on the simulator's float64 samples (``simulate --json``'s).
 """
 from __future__ import annotations
 
@@ -19,7 +21,9 @@ from dataclasses import dataclass, field
 
 @dataclass
 class FleetResult:
-    vehicles: list[dict] = field(default_factory=list)  # {namespace, seed, summary, offline_fe, max_rel_diff}
+    #: {namespace, seed, summary, offline_fe, max_rel_diff (against the offline run on the samples as
+    #: received), max_rel_diff_float64 (against it on the simulator's float64 samples), ...}
+    vehicles: list[dict] = field(default_factory=list)
     wall_s: float = 0.0
     cpu_s: float = 0.0  # children's CPU time (user + system)
 
@@ -27,17 +31,37 @@ class FleetResult:
     def max_rel_diff(self) -> float:
         return max((v["max_rel_diff"] for v in self.vehicles), default=float("nan"))
 
+    @property
+    def max_rel_diff_float64(self) -> float:
+        return max((v["max_rel_diff_float64"] for v in self.vehicles), default=float("nan"))
+
     def to_dict(self) -> dict:
         return {"vehicles": [{k: v[k] for k in ("namespace", "seed", "predictions_compared", "max_rel_diff",
-                                                 "missing", "samples", "lost")} for v in self.vehicles],
-                "max_rel_diff": self.max_rel_diff, "wall_s": self.wall_s, "cpu_s": self.cpu_s}
+                                                 "max_rel_diff_float64", "missing", "samples", "lost")}
+                             for v in self.vehicles],
+                "max_rel_diff": self.max_rel_diff, "max_rel_diff_float64": self.max_rel_diff_float64,
+                "wall_s": self.wall_s, "cpu_s": self.cpu_s}
 
 
-def offline_fe(cfg, seed: int) -> dict:
-    """{(t_s, order): fe_s} of the core pipeline (EKF, WLS) on the vehicle's own simulated flight."""
+def offline_fe(cfg, seed: int, truth=None, noise: bool | None = None, received: bool = True) -> dict:
+    """{(t_s, order): fe_s} of the core pipeline (EKF, WLS) on the vehicle's own simulated flight.
+
+    ``received`` (default): on exactly the samples its battery_estimator received (float32 voltage
+    and current, times from the integer-nanosecond stamps: :func:`ros_conversions.as_received`), so
+    the graph must give these answers to the last bit; else on the simulator's float64 samples
+    (what ``simulate`` computes)."""
+    import dataclasses
+
+    from .. import ros_conversions as conv
     from ..core.experiment import run_experiment
-    from ..core.mission import Truth
-    s = run_experiment(cfg, Truth(), seed=seed, noise=None, model=False).summary()
+    from ..core.mission import Truth, simulate_mission
+    truth = truth or Truth()
+    noise_on = cfg.noise.enabled if noise is None else noise
+    m = simulate_mission(cfg, truth, seed=seed, noise=noise_on)
+    if received:
+        t, v, i = conv.as_received(m.t_s, m.voltage_v, m.current_a)
+        m = dataclasses.replace(m, t_s=t, voltage_v=v, current_a=i)
+    s = run_experiment(cfg, truth, seed=seed, noise=noise_on, estimators=("ekf",), model=False, mission=m).summary()
     return {(p["t_s"], p["order"]): p["fe_s"] for p in s["predictions"]
             if p["estimator"] == "ekf" and p["method"] == "wls"}
 
@@ -106,9 +130,11 @@ def run_fleet(n: int, *, domain_id: int, config: str | None = None, seed0: int =
         if p.returncode != 0:
             raise RuntimeError(f"vehicle uav{k + 1} failed (exit {p.returncode}): {err.strip()[-1500:]}")
         s = json.loads(out)
-        ref = offline_fe(cfg, seed0 + k)
+        ref = offline_fe(cfg, seed0 + k)  # on what the vehicle's estimator received: equal to the bit
         n_cmp, worst, missing = compare(s, ref)
+        worst64 = compare(s, offline_fe(cfg, seed0 + k, received=False))[1]  # simulate's float64 samples
         res.vehicles.append({"namespace": f"/uav{k + 1}", "seed": seed0 + k, "summary": s, "offline_fe": ref,
                              "predictions_compared": n_cmp, "max_rel_diff": worst, "missing": missing,
+                             "max_rel_diff_float64": worst64,
                              "samples": s.get("samples"), "lost": s.get("messages", {}).get("lost")})
     return res
