@@ -165,23 +165,45 @@ def run_plain(logs: pathlib.Path, out: pathlib.Path) -> dict:
             "failed": failed, "worker_cpu_s": time.process_time() - t_cpu, "rss_mb": [_maxrss_mb()]}
 
 
+def _tree_cpu_s() -> float:
+    """CPU time of this process and every process under it (the nannies and workers of a LocalCluster)."""
+    import psutil
+    me = psutil.Process()
+    total = 0.0
+    for p in [me, *me.children(recursive=True)]:
+        try:
+            c = p.cpu_times()
+            total += c.user + c.system
+        except psutil.NoSuchProcess:
+            pass
+    return total
+
+
+def _machine_busy_s() -> float:
+    """CPU seconds the whole machine spent busy so far (/proc/stat: all but idle and iowait)."""
+    f = [float(x) for x in pathlib.Path("/proc/stat").read_text().splitlines()[0].split()[1:]]
+    return (sum(f[:8]) - f[3] - f[4]) / os.sysconf("SC_CLK_TCK")
+
+
 def run_dask(logs: pathlib.Path, out: pathlib.Path, workers: int) -> dict:
     from distributed import Client
 
     from uav_prognosis import batch as B
+    t_start = time.perf_counter()
     with B.local_cluster(workers) as cluster, Client(cluster) as client:
         client.wait_for_workers(workers, timeout=120)
+        t_up = time.perf_counter() - t_start
         cpu0 = client.run(time.process_time)
         t_cpu = time.process_time()
-        sched0 = client.run_on_scheduler(time.process_time)
+        tree0 = _tree_cpu_s()
         res = B.run_batch([logs], out, OPTS, client=client)
         main_cpu = time.process_time() - t_cpu
-        _sched_cpu = client.run_on_scheduler(time.process_time) - sched0
         per_worker = [c - cpu0[w] for w, c in client.run(time.process_time).items()]
+        tree = _tree_cpu_s() - tree0  # main + workers + nannies
         rss = sorted(client.run(_maxrss_mb).values())
     return {"wall_s": res.wall_s, "cpu_s": main_cpu + sum(per_worker), "worker_cpu_s": sum(per_worker),
-            "per_worker_cpu_s": per_worker, "task_cpu_s": res.cpu_s, "main_cpu_s": main_cpu,
-            "flights": res.flights, "failed": len(res.failed), "rss_mb": rss}
+            "per_worker_cpu_s": per_worker, "task_cpu_s": res.cpu_s, "main_cpu_s": main_cpu, "tree_cpu_s": tree,
+            "cluster_start_s": t_up, "flights": res.flights, "failed": len(res.failed), "rss_mb": rss}
 
 
 def main(argv=None) -> int:
@@ -204,14 +226,23 @@ def main(argv=None) -> int:
         with tempfile.TemporaryDirectory(prefix="bench-batch-") as tmp:
             out = pathlib.Path(tmp) / "out"
             t = time.perf_counter()
+            busy0 = _machine_busy_s()
+            tree0 = _tree_cpu_s()
             r = run_plain(logs, out) if name == "plain" else run_dask(logs, out, int(name.split("-")[1]))
             r["load1"] = os.getloadavg()[0]
+            r.setdefault("tree_cpu_s", r["cpu_s"])
+            r.setdefault("cluster_start_s", 0.0)
+            # the other load: what the machine was busy with besides this run (the whole run, cluster start
+            # included), in CPUs on average
+            r["others_cpus"] = (_machine_busy_s() - busy0 - (_tree_cpu_s() - tree0)) / (time.perf_counter() - t)
             res[name] = r
             fpm = 60.0 * r["flights"] / r["wall_s"]
             print(f"{name}: {r['flights']} flights, {r['failed']} failed, wall {r['wall_s']:.1f} s "
-                  f"({fpm:.0f} flights/min), CPU {r['cpu_s']:.1f} s ({1000 * r['cpu_s'] / max(r['flights'], 1):.0f} "
-                  f"ms/flight), peak RSS per worker {', '.join(f'{x:.0f}' for x in r['rss_mb'])} MB, "
-                  f"load {r['load1']:.1f} ({time.perf_counter() - t:.0f} s)", flush=True)
+                  f"({fpm:.0f} flights/min; cluster start {r['cluster_start_s']:.1f} s more), CPU {r['cpu_s']:.1f} s "
+                  f"({1000 * r['cpu_s'] / max(r['flights'], 1):.0f} ms/flight; {r['tree_cpu_s']:.1f} s with the "
+                  f"nannies), peak RSS per worker {', '.join(f'{x:.0f}' for x in r['rss_mb'])} MB, "
+                  f"other load {r['others_cpus']:.2f} CPUs, load avg {r['load1']:.1f} "
+                  f"({time.perf_counter() - t:.0f} s)", flush=True)
     fig = {}
     if "dask-1" in res and "dask-2" in res:
         d1, d2 = res["dask-1"], res["dask-2"]
@@ -231,8 +262,12 @@ def main(argv=None) -> int:
         p, d1 = res["plain"], res["dask-1"]
         fig["overhead_wall"] = d1["wall_s"] / p["wall_s"] - 1.0
         fig["overhead_cpu"] = d1["cpu_s"] / p["cpu_s"] - 1.0
-        print(f"Dask overhead over the plain loop on one worker: wall {100 * fig['overhead_wall']:+.1f} %, "
-              f"CPU {100 * fig['overhead_cpu']:+.1f} % (target <= 15 %)")
+        fig["overhead_wall_with_start"] = (d1["wall_s"] + d1["cluster_start_s"]) / p["wall_s"] - 1.0
+        fig["overhead_cpu_tree"] = d1["tree_cpu_s"] / p["cpu_s"] - 1.0
+        print(f"Dask overhead over the plain loop on one worker: wall {100 * fig['overhead_wall']:+.1f} % "
+              f"({100 * fig['overhead_wall_with_start']:+.1f} % with the cluster start), "
+              f"CPU {100 * fig['overhead_cpu']:+.1f} % ({100 * fig['overhead_cpu_tree']:+.1f} % with the nannies) "
+              f"(target <= 15 %)")
     load1 = os.getloadavg()
     print(f"load average after: {load1[0]:.2f} {load1[1]:.2f} {load1[2]:.2f}")
     if a.json:

@@ -154,3 +154,38 @@ def test_bad_scheduler_address_is_one_error_line(fleet, tmp_path, capsys):
                  "tcp://127.0.0.1:9", "--capacity-ah", "11"]) == 2
     err = capsys.readouterr().err
     assert err.startswith("error: --scheduler tcp://127.0.0.1:9: cannot connect") and err.count("\n") == 1
+
+
+def _outputs(out: pathlib.Path) -> dict:
+    """Every flight's summary, record units and the logbook states of a batch folder (no wall-clock fields)."""
+    got = {}
+    for p in sorted((out / B.FLIGHTS_DIR).glob("*/summary*.json")):
+        got[f"{p.parent.name}/{p.name}"] = json.loads(p.read_text())
+    for p in sorted((out / B.FLIGHTS_DIR).glob("*/record.json")):
+        units = json.loads(p.read_text())["units"]
+        got[f"{p.parent.name}/units"] = [{k: v for k, v in u.items() if k != "cpu_s"} for u in units]
+    for p in sorted((out / "logbook").glob("*.json")):
+        got[f"logbook/{p.name}"] = json.loads(p.read_text())
+    return got
+
+
+def test_logs_per_task_do_not_change_the_results(fleet, tmp_path):
+    """Several logs per task (a logbook chain's consecutive flights in one task, the next segment after it)
+    give the very outputs of one log per task, and a chain split across segments carries its state."""
+    from distributed import Client
+    logs = tmp_path / "logs"
+    shutil.copytree(fleet, logs)
+    for k, hours in enumerate((2, 0, 3, 1, 4)):  # one pack's five flights, named against their time order
+        log = synthetic_flight(240, 10, seed=10 + k, t0_s=1.7e9 + 3600 * hours)
+        log.info["pack_id"] = "p1"
+        write_battery_bag(logs / f"p1_{k}", log)
+    opts = {"capacity_ah": 11.0, "cells": 4, "reports": False}
+    with B.local_cluster(2) as cluster, Client(cluster) as c:
+        c.wait_for_workers(2, timeout=60)
+        one = B.run_batch([logs], tmp_path / "one", opts, client=c, chunk=1)
+        three = B.run_batch([logs], tmp_path / "three", opts, client=c, chunk=3)
+    assert (one.flights, len(one.failed)) == (three.flights, len(three.failed)) == (8, 1)
+    a, b = _outputs(tmp_path / "one"), _outputs(tmp_path / "three")
+    assert len(a) == 2 * 8 + 1 and a == b
+    st = json.loads((tmp_path / "three" / "logbook" / "p1.json").read_text())
+    assert st["flights"] == 5  # the chain went through both segments (3 + 2 flights)

@@ -12,7 +12,9 @@ error (``DIR/failed.json``) and the batch goes on.  A rerun with the same ``DIR`
 the logs already done: same content (SHA-256 of the file, or of every file of a bag
 directory) and same replay options; ``force`` redoes them.
 
-The work per log is independent, so each is one task; results come back as small
+The work per log is independent; a Dask task takes a few logs (up to :data:`CHUNK_MAX`,
+a logbook chain's consecutive flights in order) to keep the per-task cost of Dask small, and
+the logs are hashed while the first tasks run.  Results come back as small
 dicts (the arrays stay on the worker, which writes the flight's files itself: the
 workers must see ``DIR`` under the same path, true for a local cluster and for a
 cluster on a shared filesystem).
@@ -21,6 +23,7 @@ from __future__ import annotations
 
 import glob
 import hashlib
+import itertools
 import json
 import os
 import pathlib
@@ -34,6 +37,10 @@ LOG_SUFFIXES = (".ulg", ".bin", ".log", ".csv", ".db3", ".mcap")
 REPLAY_OPTIONS = ("format", "topic", "instance", "battery", "columns", "config", "capacity_ah", "cells", "chemistry",
                   "initial_soc", "svt_v_per_cell", "threshold_soc", "model", "power_profile")
 FLIGHTS_DIR = "flights"
+#: most logs per Dask task: a task costs a few ms of scheduler and worker CPU (messages, transitions)
+#: against about 150 ms per 20-min log; a few logs per task make that negligible, while enough tasks
+#: stay to balance the workers at the end (:func:`chunk_size`)
+CHUNK_MAX = 4
 
 
 class BatchError(ValueError):
@@ -293,6 +300,44 @@ def replay_unit(path: str, digest: str, instance, multi: bool, opts: dict, out: 
     return unit
 
 
+def scan_chunk(items, opts: dict, out: str, key: str, mapping=None, logbook: bool = True) -> list[dict]:
+    """:func:`scan_flight` for each ``(path, digest)`` of ``items``: one Dask task for a few logs."""
+    return [scan_flight(p, d, opts, out, key, mapping, logbook) for p, d in items]
+
+
+def replay_units(items, opts: dict, out: str, mapping, prev, chained: bool = True) -> list[dict]:
+    """:func:`replay_unit` for each ``(path, digest, instance, multi)`` of ``items``, in order.
+
+    ``chained``: consecutive flights of one pack, each starting from the unit before it (the first
+    from ``prev``: the units of the segment before, a state, or None); else each on its own.
+    """
+    if isinstance(prev, list):  # the segment before in the chain: its last unit
+        prev = prev[-1] if prev else None
+    units = []
+    for path, digest, inst, multi in items:
+        u = replay_unit(path, digest, inst, multi, opts, out, mapping, prev if chained else None)
+        units.append(u)
+        if chained:
+            prev = u
+    return units
+
+
+def chunk_size(n_logs: int, n_workers: int) -> int:
+    """Logs per task: up to :data:`CHUNK_MAX`, keeping at least 8 tasks per worker for the balance at the end."""
+    return max(1, min(CHUNK_MAX, n_logs // (8 * max(n_workers, 1))))
+
+
+def _chunks(items, k: int):
+    buf = []
+    for x in items:
+        buf.append(x)
+        if len(buf) == k:
+            yield buf
+            buf = []
+    if buf:
+        yield buf
+
+
 def write_record(out, rec: dict) -> None:
     d = flight_dir(out, rec["sha256"])
     d.mkdir(parents=True, exist_ok=True)
@@ -312,12 +357,27 @@ def local_cluster(workers: int):
 
     import dask
     from distributed import LocalCluster
-    # the workers' statistical profiler samples every thread's stack every 10 ms: CPU time taken from
-    # the replays for a dashboard that is off (the nannies pass this config to the worker processes)
-    with dask.config.set({"distributed.worker.profile.enabled": False}):
+    # periodic work of every process, CPU taken from the replays for a dashboard that is off (the
+    # nannies pass this config to the worker processes): the workers' statistical profiler samples
+    # every thread's stack every 10 ms; the event-loop tick (20 ms), the system monitor (psutil,
+    # 500 ms) and the memory monitor (100 ms) run less often (the memory limit still holds, checked
+    # every second)
+    with dask.config.set(CLUSTER_CONFIG):
         return LocalCluster(n_workers=workers, threads_per_worker=1, processes=True, host="127.0.0.1",
-                            dashboard_address=None, silence_logs=logging.ERROR,
+                            dashboard_address=None, silence_logs=logging.ERROR, preload=[__name__],
                             worker_dashboard_address=None, scheduler_kwargs={"dashboard_address": "127.0.0.1:0"})
+
+
+#: the Dask settings of :func:`local_cluster`
+CLUSTER_CONFIG = {"distributed.worker.profile.enabled": False, "distributed.admin.tick.interval": "1s",
+                  "distributed.admin.system-monitor.interval": "5s",
+                  "distributed.worker.memory.monitor-interval": "1s"}
+
+
+def dask_setup(worker=None) -> None:
+    """Preload hook (``dask worker --preload uav_prognosis.batch``): import the replay pipeline as the worker
+    starts rather than in its first task."""
+    from . import fleet, html_report, log_replay, logbook, logs, report  # noqa: F401
 
 
 def default_workers() -> int:
@@ -371,12 +431,13 @@ def _load_record(out, digest: str) -> dict | None:
 
 def run_batch(inputs, out, opts: dict | None = None, workers: int | None = None, scheduler: str | None = None,
               force: bool = False, progress: bool = False, client=None, packs=None,
-              logbook: bool = True) -> BatchResult:
+              logbook: bool = True, chunk: int | None = None) -> BatchResult:
     """Replay every log of ``inputs`` into ``out``; see the module docstring.
 
     ``packs``: the user's pack mapping file (:func:`uav_prognosis.fleet.load_mapping`) for logs
     that do not name their pack.  ``logbook``: carry each pack's health state from flight to
     flight in time order (:mod:`uav_prognosis.logbook`); off, every flight starts as configured.
+    ``chunk``: logs per task (default :func:`chunk_size`); the results do not depend on it.
     """
     from .fleet import load_mapping
     t_wall = time.perf_counter()
@@ -388,8 +449,34 @@ def run_batch(inputs, out, opts: dict | None = None, workers: int | None = None,
         raise BatchError("no logs found in " + ", ".join(map(str, inputs)))
     key = options_key(opts | {"packs": packs, "logbook": logbook})
     res = BatchResult()
-    todo: list[tuple[str, str]] = []
     done: dict[str, dict] = {}  # digest -> record of a log done before with these options
+    out.mkdir(parents=True, exist_ok=True)
+    reports = opts.get("reports", True)
+    if reports:
+        from .html_report import write_plotly_js
+        write_plotly_js(out)  # the flight pages refer to it
+    # hashed one by one as the tasks are submitted: the workers start on the first logs meanwhile
+    todo = _to_do(paths, out, key, force, res, done)
+    first = next(todo, None)
+    redone: set[str] = set()
+    if first is not None:  # a cluster only when there is work
+        bar = Bar(0) if progress else None
+        with _cluster(workers, scheduler, client) as cl:
+            k = chunk or chunk_size(len(paths), _n_workers(cl))
+            redone = _run(cl, itertools.chain([first], todo), k, done, res, opts, out, key, mapping, logbook, bar)
+        if bar:
+            bar.done()
+    res.skipped += sum(1 for d in done if d not in redone)
+    res.failed.sort(key=lambda r: r["path"])
+    (out / "failed.json").write_text(json.dumps(res.summary()["failed"], indent=2) + "\n")
+    write_outputs(out, reports)
+    res.wall_s = time.perf_counter() - t_wall
+    return res
+
+
+def _to_do(paths, out, key, force, res, done):
+    """The ``(path, digest)`` of the logs to replay; unreadable ones into ``res.failed``, those done
+    before with these options into ``done``, a content seen twice counted as skipped."""
     seen_digest: set[str] = set()
     for p in paths:
         try:
@@ -405,25 +492,7 @@ def run_batch(inputs, out, opts: dict | None = None, workers: int | None = None,
         if old is not None and old.get("ok") and old.get("options_key") == key:
             done[digest] = dict(old, path=str(p))
         else:
-            todo.append((str(p), digest))
-    out.mkdir(parents=True, exist_ok=True)
-    reports = opts.get("reports", True)
-    if reports:
-        from .html_report import write_plotly_js
-        write_plotly_js(out)  # the flight pages refer to it
-    redone: set[str] = set()
-    if todo:
-        bar = Bar(len(todo)) if progress else None
-        with _cluster(workers, scheduler, client) as cl:
-            redone = _run(cl, todo, done, res, opts, out, key, mapping, logbook, bar)
-        if bar:
-            bar.done()
-    res.skipped += sum(1 for d in done if d not in redone)
-    res.failed.sort(key=lambda r: r["path"])
-    (out / "failed.json").write_text(json.dumps(res.summary()["failed"], indent=2) + "\n")
-    write_outputs(out, reports)
-    res.wall_s = time.perf_counter() - t_wall
-    return res
+            yield str(p), digest
 
 
 def _order_key(u: dict):
@@ -431,8 +500,19 @@ def _order_key(u: dict):
     return (0 if u["epoch"] else 1, u["t_start"], u["path"], str(u["instance"]))
 
 
-def _run(client, todo, done, res, opts, out, key, mapping, logbook, bar) -> set:
-    """Phase 1: scan (and replay the logs without a pack); phase 2: the logbook chains per pack."""
+def _n_workers(client) -> int:
+    try:
+        return max(1, sum(w.get("nthreads", 1) for w in client.scheduler_info()["workers"].values()))
+    except Exception:  # noqa: BLE001 - only sizes the chunks
+        return 1
+
+
+def _run(client, todo, k, done, res, opts, out, key, mapping, logbook, bar) -> set:
+    """Phase 1: scan (and replay the logs without a pack); phase 2: the logbook chains per pack.
+
+    A task takes up to ``k`` logs: a chain's consecutive flights, or logs scanned together; a scan
+    chunk that fails as a whole (its worker died) is tried again one log per task.
+    """
     from distributed import as_completed
 
     from .logbook import state_digest
@@ -446,12 +526,32 @@ def _run(client, todo, done, res, opts, out, key, mapping, logbook, bar) -> set:
             res.failed.append(rec)
 
     chained: dict[str, dict] = {}  # digest -> {"path", "multi", "units": {instance: unit}}
-    if todo:
-        futs = {client.submit(scan_flight, p, d, opts, str(out), key, mapping, logbook, key=f"scan-{d[:16]}-{key}",
-                              pure=False): (p, d) for p, d in todo}
-        for f in as_completed(futs):
-            p, d = futs[f]
-            r = _result(f, {"record": _record(p, d, key, [], None)})
+    futs = {}
+
+    def submit_scan(items):
+        f = client.submit(scan_chunk, items, opts, str(out), key, mapping, logbook,
+                          key=f"scan-{items[0][1][:16]}-{len(items)}-{key}", pure=False)
+        futs[f] = items
+        ac.add(f)
+
+    ac = as_completed()
+    for items in _chunks(todo, k):
+        submit_scan(items)
+    if bar:
+        bar.n += sum(len(x) for x in futs.values())
+    for f in ac:
+        items = futs.pop(f)
+        try:
+            rs = f.result()
+        except Exception as e:  # noqa: BLE001 - the worker died (out of memory, killed)
+            if len(items) > 1:  # which log of them: each on its own
+                for it in items:
+                    submit_scan([it])
+                continue
+            rs = [{"record": _record(*items[0], key, [], one_line(e))}]
+        finally:
+            f.release()
+        for (p, d), r in zip(items, rs):
             if "record" in r:
                 if bar:
                     bar.step(r["record"]["ok"])
@@ -468,74 +568,67 @@ def _run(client, todo, done, res, opts, out, key, mapping, logbook, bar) -> set:
                           "units": {u["instance"]: dict(u, path=rec["path"]) for u in rec["units"]}}
     # the chains: every pack's flights in time order, each starting from the one before
     by_pack: dict[str, list] = {}
-    jobs = {}
+    alone = []  # instances without identity in a log with one: on their own
     for d, c in chained.items():
         for inst, u in c["units"].items():
             if u.get("pack_id"):
                 by_pack.setdefault(u["pack_id"], []).append((d, inst, u))
-            elif c["new"]:  # an instance without identity in a log with one: on its own
-                jobs[(d, inst)] = (None, True)
+            elif c["new"]:
+                alone.append((d, inst))
+    futs = {}
+
+    def submit_units(seg, prev, chained_):
+        items = [(chained[d]["path"], d, inst, chained[d]["multi"]) for d, inst in seg]
+        f = client.submit(replay_units, items, opts, str(out), mapping, prev, chained_,
+                          key=f"unit-{seg[0][0][:16]}-{seg[0][1]}-{len(seg)}-{key}", pure=False)
+        futs[f] = seg
+        return f
+
     for pack, lst in by_pack.items():
         lst.sort(key=lambda x: _order_key(x[2]))
-        state, state_is_future = None, False
+        state, jobs = None, []
         for d, inst, u in lst:
-            c = chained[d]
-            if not c["new"] and not state_is_future and u.get("ok") and u.get("health_in_digest") == state_digest(state):
+            if not jobs and not chained[d]["new"] and u.get("ok") and u.get("health_in_digest") == state_digest(state):
                 state = u.get("health_out")  # done before from this very state: skip
                 continue
-            jobs[(d, inst)] = (state, False)
-            state_is_future = True
-            state = (d, inst)  # resolved to the future below, in chain order
-    futs = {}
-    fut_of = {}
-    for pack, lst in by_pack.items():  # submit in chain order so every prev future exists
-        for d, inst, u in lst:
-            if (d, inst) in jobs:
-                prev, _ = jobs[(d, inst)]
-                prev = fut_of[prev] if isinstance(prev, tuple) else prev
-                c = chained[d]
-                f = client.submit(replay_unit, c["path"], d, inst, c["multi"], opts, str(out), mapping, prev,
-                                  key=f"unit-{d[:16]}-{inst}-{key}", pure=False)
-                fut_of[(d, inst)] = f
-                futs[f] = (d, inst)
-    for (d, inst), (prev, alone) in jobs.items():
-        if alone:
-            c = chained[d]
-            f = client.submit(replay_unit, c["path"], d, inst, c["multi"], opts, str(out), mapping, None,
-                              key=f"unit-{d[:16]}-{inst}-{key}", pure=False)
-            futs[f] = (d, inst)
+            jobs.append((d, inst))  # from here on every flight of the pack is redone, in chain order
+        prev = state
+        for seg in _chunks(jobs, k):  # consecutive flights per task, each segment after the one before
+            prev = submit_units(seg, prev, True)
+    for seg in _chunks(alone, k):
+        submit_units(seg, None, False)
     if bar:
-        bar.n += len(futs)
+        bar.n += sum(len(x) for x in futs.values())
     pending = {}
-    for d, inst in futs.values():
-        pending[d] = pending.get(d, 0) + 1
+    for seg in futs.values():
+        for d, inst in seg:
+            pending[d] = pending.get(d, 0) + 1
+    redone = set(pending)
     for f in as_completed(list(futs)):
-        d, inst = futs[f]
-        c = chained[d]
-        u = _result(f, {"instance": inst, "ok": False, "health_in_digest": None, "health_out": None})
-        res.cpu_s += u.pop("cpu_s", 0.0)
-        c["units"][inst] = u | {"path": c["path"]}
-        if bar:
-            bar.step(u.get("ok", False))
-        pending[d] -= 1
-        if pending[d] == 0:  # every unit of this log is back: its record
-            units = [{k: v for k, v in x.items() if k != "path"} for _, x in sorted(
-                c["units"].items(), key=lambda kv: str(kv[0]))]
-            rec = _record(c["path"], d, key, units)
-            if rec["ok"]:
-                write_record(out, rec)
-            finish(rec)
+        seg = futs[f]
+        try:
+            us = f.result()
+        except Exception as e:  # noqa: BLE001 - the worker died (out of memory, killed), or the one before
+            us = [{"instance": inst, "ok": False, "health_in_digest": None, "health_out": None,
+                   "error": one_line(e)} for _, inst in seg]
+        finally:
+            f.release()
+        for (d, inst), u in zip(seg, us):
+            c = chained[d]
+            res.cpu_s += u.pop("cpu_s", 0.0)
+            c["units"][inst] = u | {"path": c["path"]}
+            if bar:
+                bar.step(u.get("ok", False))
+            pending[d] -= 1
+            if pending[d] == 0:  # every unit of this log is back: its record
+                units = [{k_: v for k_, v in x.items() if k_ != "path"} for _, x in sorted(
+                    c["units"].items(), key=lambda kv: str(kv[0]))]
+                rec = _record(c["path"], d, key, units)
+                if rec["ok"]:
+                    write_record(out, rec)
+                finish(rec)
     _write_logbook(out, by_pack, chained)
-    return {d for d in pending}
-
-
-def _result(f, fallback: dict) -> dict:
-    try:
-        return f.result()
-    except Exception as e:  # noqa: BLE001 - the worker died (out of memory, killed)
-        return fallback | {"error": one_line(e)}
-    finally:
-        f.release()
+    return redone
 
 
 def _write_logbook(out, by_pack, chained) -> None:
