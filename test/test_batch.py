@@ -189,3 +189,63 @@ def test_logs_per_task_do_not_change_the_results(fleet, tmp_path):
     assert len(a) == 2 * 8 + 1 and a == b
     st = json.loads((tmp_path / "three" / "logbook" / "p1.json").read_text())
     assert st["flights"] == 5  # the chain went through both segments (3 + 2 flights)
+
+
+def _one_error_line(capsys, argv, expect: str) -> None:
+    assert main(argv) == 2
+    cap = capsys.readouterr()
+    assert cap.err.startswith("error: ") and cap.err.count("\n") == 1 and expect in cap.err, cap.err
+    assert "Traceback" not in cap.err and cap.out == ""
+
+
+@pytest.mark.parametrize("bad, expect", [
+    (["--config", "{d}/nothere.yaml"], "nothere.yaml"),
+    (["--config", "{d}/bad.yaml"], "not valid YAML"),
+    (["--config", "{d}/badvalue.yaml"], "estimator"),
+    (["--power-profile", "{d}/nothere.csv"], "nothere.csv"),
+    (["--packs", "{d}/nothere.yaml"], "nothere.yaml"),
+    (["--workers", "0"], "--workers"),
+    (["--workers", "2", "--scheduler", "tcp://127.0.0.1:9"], "not allowed with"),
+    (["--scheduler", "garbage"], "--scheduler garbage"),
+])
+def test_bad_options_are_one_error_line_before_any_log(fleet, tmp_path, capsys, bad, expect):
+    """Options every log shares are the batch's error (exit 2, one line), not each flight's failure."""
+    (tmp_path / "bad.yaml").write_text("estimator: [\n")
+    (tmp_path / "badvalue.yaml").write_text("estimator:\n  kind: nosuchfilter\n")
+    out = tmp_path / "o"
+    _one_error_line(capsys, ["batch", str(fleet / "a.csv"), "--out", str(out), "--capacity-ah", "11",
+                             *[x.format(d=tmp_path) for x in bad]], expect)
+    assert not (out / B.FLIGHTS_DIR).exists()  # stopped before any log
+
+
+def test_bad_inputs_are_one_error_line(fleet, tmp_path, capsys):
+    _one_error_line(capsys, ["batch", str(tmp_path / "nothere.csv"), "--out", str(tmp_path / "o")],
+                    "no such file or directory")
+    (tmp_path / "empty").mkdir()
+    _one_error_line(capsys, ["batch", str(tmp_path / "empty"), "--out", str(tmp_path / "o")], "no logs found")
+    _one_error_line(capsys, ["batch", str(tmp_path / "*.nothing"), "--out", str(tmp_path / "o")], "no file matches")
+
+
+def test_batch_without_the_fleet_extra_is_one_error_line(fleet, tmp_path, capsys, monkeypatch):
+    monkeypatch.setitem(sys.modules, "distributed", None)  # as if not installed: find_spec gives None
+    _one_error_line(capsys, ["batch", str(fleet / "a.csv"), "--out", str(tmp_path / "o")], "uav_prognosis[fleet]")
+
+
+def test_an_unreadable_directory_is_one_error_line(fleet, tmp_path):
+    """A folder batch cannot list stops it with one error line (not silently left out)."""
+    d = tmp_path / "logs"
+    shutil.copytree(fleet, d)
+    (d / "sub").chmod(0)
+    cmd = [sys.executable, "-m", "uav_prognosis.cli", "batch", str(d), "--out", str(tmp_path / "o")]
+    if os.geteuid() == 0:  # root reads any folder: run without the capabilities that let it
+        setpriv = shutil.which("setpriv")
+        if setpriv is None:
+            pytest.skip("running as root and no setpriv to drop CAP_DAC_READ_SEARCH")
+        cmd = [setpriv, "--bounding-set=-dac_override,-dac_read_search", *cmd]
+    env = dict(os.environ, PYTHONPATH=os.pathsep.join([str(REPO), os.environ.get("PYTHONPATH", "")]))
+    try:
+        r = subprocess.run(cmd, capture_output=True, text=True, env=env, timeout=120)
+    finally:
+        (d / "sub").chmod(0o755)
+    assert r.returncode == 2, r
+    assert r.stderr == f"error: {d / 'sub'}: cannot read the directory (Permission denied)\n"

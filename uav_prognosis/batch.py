@@ -54,9 +54,14 @@ def _is_bag_dir(p: pathlib.Path) -> bool:
     return p.is_dir() and is_bag(p)
 
 
+def _unreadable(e: OSError):
+    raise BatchError(f"{e.filename}: cannot read the directory ({e.strerror or e})")
+
+
 def _walk(root: pathlib.Path, exclude: pathlib.Path | None):
-    """Logs under a directory: rosbag2 directories whole, files by their ending."""
-    for d, dirs, files in os.walk(root):
+    """Logs under a directory: rosbag2 directories whole, files by their ending; a directory that
+    cannot be listed stops the batch (:class:`BatchError`) rather than being left out unsaid."""
+    for d, dirs, files in os.walk(root, onerror=_unreadable):
         dp = pathlib.Path(d)
         if exclude is not None and (dp == exclude or exclude in dp.parents):
             dirs[:] = []
@@ -114,6 +119,17 @@ def content_hash(path) -> str:
 def replay_options(ns) -> dict:
     """The replay options of a parsed command line (or any object with those attributes)."""
     return {k: getattr(ns, k, None) for k in REPLAY_OPTIONS}
+
+
+def check_options(opts: dict) -> None:
+    """The options every log shares, checked once before any log (a bad ``--config`` or
+    ``--power-profile`` is the batch's error, not every flight's): raises ParameterError/ValueError."""
+    from .core.params import load_config
+    if opts.get("config"):
+        load_config(opts["config"])
+    if opts.get("power_profile"):
+        from .core.power_profile import PowerProfile
+        PowerProfile.from_csv(opts["power_profile"])
 
 
 def options_key(opts: dict) -> str:
@@ -444,6 +460,7 @@ def run_batch(inputs, out, opts: dict | None = None, workers: int | None = None,
     opts = {k: None for k in REPLAY_OPTIONS} | dict(opts or {})
     out = pathlib.Path(out).resolve()
     mapping = load_mapping(packs)
+    check_options(opts)
     paths = discover(inputs, exclude=out)
     if not paths:
         raise BatchError("no logs found in " + ", ".join(map(str, inputs)))

@@ -65,6 +65,12 @@ def run(a) -> int:
     if getattr(a, "config", None):
         from ..core.params import load_config
         load_config(a.config)  # a bad file: one error line and exit 2 here, not a failure per log
+    import importlib.util
+    missing = [m for m in ("distributed", "pyarrow") + (() if a.no_reports else ("plotly",))
+               if importlib.util.find_spec(m) is None]
+    if missing:
+        raise UserError(f"batch needs {', '.join(missing)} (the fleet extra: pip install 'uav_prognosis[fleet]')"
+                        + ("; --no-reports does without plotly" if missing == ["plotly"] else ""))
     opts = replay_options(a) | {"reports": not a.no_reports, "standalone_reports": a.standalone_reports}
     res = run_batch(a.inputs, a.out, opts, workers=a.workers, scheduler=a.scheduler,
                     force=a.force, packs=a.packs, logbook=not a.no_logbook, progress=not a.no_progress and not a.json and sys.stderr.isatty())
