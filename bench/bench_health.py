@@ -86,12 +86,13 @@ def _plain(est):
     return est.replace(adapt_resistance=False) if hasattr(est, "adapt_resistance") else est
 
 
-def run_estimator(cfg, kind, t, v, i, soc0, health_in=None):
-    """kind "ekf" is eq. 14's plain EKF; "ekf_default" the configured ekf (it may learn R)."""
-    e = _plain(cfg.estimator) if kind == "ekf" else cfg.estimator
-    est = make_estimator(cfg.battery, e, "ekf" if kind == "ekf_default" else kind, soc0)
+def run_estimator(cfg, kind, t, v, i, soc0, health_in=None, t0=None):
+    """kind "ekf" is the default estimator (the configured ekf: it learns R); "ekf_plain" eq. 14's
+    plain EKF.  ``health_in``: a health state file's object, the log's first stamp ``t0`` = (UNIX s, is_epoch)."""
+    e = _plain(cfg.estimator) if kind == "ekf_plain" else cfg.estimator
+    est = make_estimator(cfg.battery, e, "ekf" if kind == "ekf_plain" else kind, soc0)
     if health_in is not None:
-        est.load_state(health_in)
+        est.load_state(health_in, *(t0 or (None, False)))
     n = len(t)
     soc, var = np.full(n, np.nan), np.full(n, np.nan)
     tl, vl, il = t.tolist(), v.tolist(), i.tolist()
@@ -104,16 +105,9 @@ def run_estimator(cfg, kind, t, v, i, soc0, health_in=None):
     return est, soc, var, cpu / max(n, 1) * 1e6
 
 
-def warm_end(est) -> float:
-    """When ekf_health's no-rise warm-up ended (0 for other estimators: the whole flight counts)."""
-    from uav_prognosis.core.health import WARMUP_TAU
-    t0 = getattr(est, "_t_rho_free", None)
-    return 0.0 if not hasattr(est, "_t_rho_free") else (math.inf if t0 is None else t0 + WARMUP_TAU * est.tau0)
-
-
-def score_flight(t, soc, var, g_t, g_soc, t_warm=0.0) -> dict:
+def score_flight(t, soc, var, g_t, g_soc) -> dict:
     """SoC error against the gauge at the gauge's rows (estimate held from the last sample); the
-    largest rise of the estimate over the flight and after ``t_warm`` (ekf_health's warm-up)."""
+    largest rise of the estimate over the flight."""
     k = np.clip(np.searchsorted(t, g_t, side="right") - 1, 0, len(t) - 1)
     e = soc[k] - g_soc
     sd = np.sqrt(np.maximum(var[k], 0.0))
@@ -125,7 +119,6 @@ def score_flight(t, soc, var, g_t, g_soc, t_warm=0.0) -> dict:
     s = soc[np.isfinite(soc)]
     rise = rise_of(soc)
     return {"worst": float(np.max(np.abs(e[ok]))), "rms": float(np.sqrt(np.mean(e[ok] ** 2))),
-            "rise_after_warmup": rise_of(soc[t >= t_warm]),
             "cov": float(np.mean(np.abs(e[ok]) <= 2.0 * sd[ok] + 0.01)),  # +-1 % gauge resolution
             "rise": rise, "final": float(s[-1])}
 
@@ -155,7 +148,7 @@ def rul_errors(f, cfg, soc0, kind, health_in=None) -> dict | None:
     pr = cfg.prognosis.replace(svt_v_per_cell=OCV(b).voltage(step / 100.0) / b.cells, update_period_s=10.0)
     c = cfg.__class__(battery=b, vehicle=cfg.vehicle, mission=cfg.mission, noise=cfg.noise,
                       estimator=cfg.estimator.replace(kind=kind), prognosis=pr)
-    if kind == "ekf":
+    if kind == "ekf_plain":
         c = c.__class__(**{**{k: getattr(c, k) for k in ("battery", "vehicle", "mission", "noise", "prognosis")},
                            "estimator": _plain(c.estimator)})
     run = run_offline(c, log.t_s, log.voltage_v, log.current_a, initial_soc=soc0,
@@ -185,21 +178,21 @@ def flight_rows(flights, chain=None, rul=False) -> list[dict]:
                 log = f["log"]
                 cfg, soc0 = pack_config(log, **f["opts"])
                 est, soc, var, _ = run_estimator(cfg, "ekf_health", log.t_s, log.voltage_v, log.current_a,
-                                                 soc0, state)
-                carried[f["name"]] = (score_flight(log.t_s, soc, var, f["g_t"], f["g_soc"], warm_end(est)),
+                                                 soc0, state, (log.t0_s, log.t0_is_epoch))
+                carried[f["name"]] = (score_flight(log.t_s, soc, var, f["g_t"], f["g_soc"]),
                                       est.health_state().capacity_ah, state is not None)
-                state = est.save_state(t_end_s=log.t0_s + float(log.t_s[-1]))
+                state = est.save_state(t_end_s=log.t0_s + float(log.t_s[-1]), t_end_is_epoch=log.t0_is_epoch)
     for f in flights:
         log = f["log"]
         cfg, soc0 = pack_config(log, **f["opts"])
         row = {"flight": f["name"], "cap_cfg": cfg.battery.capacity_total_ah, "full_ah": f["full_ah"],
                "samples": len(log), "soc0": soc0}
-        kinds = ("ekf", "ekf_health") + (("ekf_default",) if _plain(cfg.estimator) != cfg.estimator else ())
+        kinds = ("ekf", "ekf_health") + (("ekf_plain",) if _plain(cfg.estimator) != cfg.estimator else ())
         for kind in kinds:
             est, soc, var, us = run_estimator(cfg, kind, log.t_s, log.voltage_v, log.current_a, soc0)
-            row[kind] = score_flight(log.t_s, soc, var, f["g_t"], f["g_soc"], warm_end(est))
+            row[kind] = score_flight(log.t_s, soc, var, f["g_t"], f["g_soc"])
             row[kind]["us"] = us
-            if rul and kind != "ekf_default":
+            if rul and kind != "ekf_plain":
                 row[kind]["rul"] = rul_errors(f, cfg, soc0, kind)
             if kind == "ekf_health":
                 h = est.health_state()
@@ -225,20 +218,21 @@ def print_rul(rows) -> None:
 
 
 def print_flights(rows) -> None:
-    print("real flights (ekf: eq. 14's plain EKF): SoC - gauge (worst / RMS), share of gauge rows within +-2 sigma (+1 % gauge step), "
-          "largest SoC rise (ekf_health: over the flight / after its no-rise warm-up); ekf_health capacity vs the gauge's learned capacity")
+    print("real flights (ekf: the default estimator, it learns R): SoC - gauge (worst / RMS), share of gauge rows within "
+          "+-2 sigma (+1 % gauge step), largest SoC rise; ekf_health capacity vs the gauge's learned capacity; "
+          "chained: ekf_health with the state carried (capacity at the end); eq. 14's plain EKF")
     print(f"{'flight':<16} {'ekf worst/rms':>14} {'cov':>5} {'rise':>5} | {'health worst/rms':>16} {'cov':>5} "
-          f"{'rise all/after warm-up':>11} | {'cap est':>8} {'+-1sd':>6} {'gauge':>6} {'err%':>6} | {'chained w/rms, cap':>20}")
+          f"{'rise':>5} | {'cap est':>8} {'+-1sd':>6} {'gauge':>6} {'err%':>6} | {'chained w/rms, cap':>20}")
     for r in rows:
         a, b = r["ekf"], r["ekf_health"]
         full = r["full_ah"]
         err = f"{100 * (r['cap_est'] / full - 1):+6.1f}" if full else "     -"
         ch = r.get("chained")
         chs = f"{ch['worst']:.3f}/{ch['rms']:.3f} {ch['cap_est']:.3f}" if ch else ""
-        d = r.get("ekf_default")
-        chs += f" | default ekf {d['worst']:.3f}/{d['rms']:.3f} rise {d['rise']:.3f}" if d else ""
+        d = r.get("ekf_plain")
+        chs += f" | eq. 14 ekf {d['worst']:.3f}/{d['rms']:.3f} rise {d['rise']:.3f}" if d else ""
         print(f"{r['flight']:<16} {a['worst']:6.3f}/{a['rms']:.3f} {a['cov']:5.2f} {a['rise']:5.3f} | "
-              f"{b['worst']:8.3f}/{b['rms']:.3f} {b['cov']:5.2f} {b['rise']:.3f}/{b['rise_after_warmup']:.3f} | "
+              f"{b['worst']:8.3f}/{b['rms']:.3f} {b['cov']:5.2f} {b['rise']:.3f} | "
               f"{r['cap_est']:8.3f} "
               f"{r['cap_std']:6.3f} {full or 0:6.3f} {err} | {chs:>20}")
 
@@ -269,7 +263,7 @@ def scenario_rows(seeds: int) -> list[dict]:
                 a["rmse"].append(float(np.sqrt(np.mean(e ** 2))))
                 a["worst"].append(float(np.max(np.abs(e))))
                 a["cov"].append(float(np.mean(np.abs(e) <= 2.0 * np.sqrt(var))))
-                sw = soc[t >= warm_end(est)]
+                sw = soc
                 a["rise"].append(float(np.max(sw - np.minimum.accumulate(sw))) if len(sw) else 0.0)
                 a["us"].append(us)
                 if kind == "ekf_health":
@@ -283,7 +277,7 @@ def scenario_rows(seeds: int) -> list[dict]:
 
 def print_scenarios(rows, seeds) -> None:
     print(f"\nscenarios ({seeds} seeds): SoC - truth RMSE (mean) / worst (max), share within +-2 sigma, "
-          f"largest SoC rise (after ekf_health's warm-up), CPU us/sample; ekf_health SoH")
+          f"largest SoC rise, CPU us/sample; ekf_health SoH")
     print(f"{'scenario':<18} {'ekf rmse/worst':>15} {'cov':>5} {'us':>4} | {'health rmse/worst':>17} {'cov':>5} "
           f"{'rise':>6} {'us':>4} | {'SoH est':>7} {'true':>5}")
     for r in rows:
@@ -306,8 +300,7 @@ def cpu_rows() -> list[dict]:
         for kind in ("ekf", "ekf_health"):
             best = math.inf
             for _ in range(3):
-                est = make_estimator(cfg.battery, _plain(cfg.estimator) if kind == "ekf" else cfg.estimator,
-                                     kind)
+                est = make_estimator(cfg.battery, cfg.estimator, kind)
                 upd = est.update
                 c0 = time.process_time()
                 for a, b, c in zip(t, v, i):

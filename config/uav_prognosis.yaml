@@ -119,14 +119,12 @@ estimator:
   q_ref_dt_s: 0.01
   # a gap longer than this is integrated but flagged (counted) [s]; range (0, 3600]
   max_dt_s: 5.0
-  # ekf_health: process noise of V_d (low, so V_d cannot soak up the slow OCV mismatch that makes the capacity observable) [V^2 per q_ref_dt_s]; range [0, 1]
+  # ekf_health: process noise of V_d once the capacity gate is open (low, so V_d cannot soak up the slow OCV mismatch that tells the capacity) [V^2 per q_ref_dt_s]; range [0, 1]
   health_q_vd: 1e-09
-  # ekf_health: random walk of the resistance scale rho [1/s]; range [0, 1]
+  # ekf_health: random walk of the resistance scale rho once the capacity gate is open (before it: r_scale_q, as the default ekf) [1/s]; range [0, 1]
   health_q_r_scale: 1e-08
   # ekf_health: random walk of kappa = C_T0 / C_T (inverse relative capacity) [1/s]; range [0, 1]
   health_q_capacity: 1e-09
-  # ekf_health: prior std of the resistance scale (+-30 %); range (0, 5]
-  health_initial_r_scale_std: 0.3
   # ekf_health: prior std of kappa (capacity within about +-10 %); range (0, 2]
   health_initial_capacity_std: 0.1
   # ekf: learn the pack resistance in flight (a third state, the scale rho of R_int and R_d; core/ekf_adaptive.py); range [-inf, inf]
@@ -143,10 +141,6 @@ estimator:
   adapt_soc_std_gate: 0.1
   # ekf with adapt_resistance: the correction runs on block means of V and I over this long (0: every sample) [s]; range [0, 60]
   adapt_block_s: 1.0
-  # ekf_health: the filter runs on block means of V and I over this long (0: every sample is a block) [s]; range [0, 60]
-  health_block_s: 0.5
-  # ekf_health: V_d process noise of the 'pack as configured' companion filter (kappa = rho = 1) [V^2 per q_ref_dt_s]; range [0, 1]
-  health_nominal_q_vd: 1e-07
   # a pack voltage below this per cell is not a measurement (dropout, wrong cell count): skipped and counted [V]; range [0.5, 4.5]
   min_v_per_cell: 2.0
   # a pack voltage more than this per cell above full charge is not a measurement (3.4e38 sentinel, 65.535 V): skipped and counted [V]; range [0.0, 2.0]
@@ -157,13 +151,9 @@ estimator:
   gate_chi2: 50.0
   # samples failing the gate for this long (at least 3) mean the model, not the sample, is wrong (pack swap, sustained sag): the filter is widened and said so [s]; range [0.0, 3600.0]
   gate_reset_s: 2.0
-  # ekf_health: the resistance scale is adapted once the block-mean current has stepped by this C-rate (dV/dI needs a current change) [1/h]; range [0, 10]
-  health_r_min_step_c: 0.05
-  # ekf_health: largest rise of the SoC during a discharge (noise); a larger rise is projected away; range [0, 1]
-  health_soc_rise_tol: 0.005
   # ekf_health: health state file (JSON: capacity, resistance, SoC and their std at its stamp) read at start and written as the flight goes (battery_estimator node; replay: --health-in/--health-out); empty: none; range [-inf, inf]
   health_state_file: ""
-  # ekf_health: below this C-rate the pack is at rest (the SoC may rise) [1/h]; range [0, 10]
+  # ekf_health: below this C-rate the pack is at rest (the carried SoC's check) [1/h]; range [0, 10]
   health_rest_c: 0.05
 
 # --- WLS polynomial prognosis (eqs. 12-13, Algorithm 2) and thresholds.

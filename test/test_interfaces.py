@@ -170,7 +170,7 @@ def test_state_fields_list_every_attribute_that_moves(kind, over, flight):
     for k in range(len(t)):
         e.update(t[k], v[k], i[k])
     # caches recomputed from the step and the configuration (and the innovation gate's OCV linearisation)
-    derived = {"_n_dt", "_n_a", "_g_upd", "_g_n", "_g_s", "_g_e", "_g_c0"}
+    derived = {"_n_dt", "_n_a", "_g_upd", "_g_n", "_g_s", "_g_e", "_g_c0", "_last_gain", "_last_proj"}
     moved = {k for k, x in vars(e).items() if k not in derived and not _same_value(x, fresh.get(k))}
     listed = set(e.STATE_FIELDS) | set(EstimatorBase._BASE_FIELDS)
     assert moved <= listed, sorted(moved - listed)

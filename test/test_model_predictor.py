@@ -108,9 +108,9 @@ def test_health_states_move_the_prediction():
     assert plain.predict(60.0, _ctx(est, tr)).rmt_s == pytest.approx(base / 1.03, rel=0.01)
 
 
-def test_as_configured_hypothesis_takes_the_companion_soc():
-    """H0 ("pack as configured") starts from the health filter's companion SoC, H1 from its own;
-    the state predicted from is their mixture by P(H0 | data)."""
+def test_as_configured_hypothesis_takes_the_conditional_soc():
+    """H0 ("pack as configured") starts from the health filter's SoC conditioned on kappa = 1, H1
+    from its own; the state predicted from is their mixture by P(H0 | data)."""
     est = make_estimator(CFG.battery, CFG.estimator, "ekf_health")
     est.update(0.0, 15.5, 25.0)
     mp = ModelPredictor(CFG.battery, CFG.prognosis, SVT, AverageForecast())
@@ -118,13 +118,16 @@ def test_as_configured_hypothesis_takes_the_companion_soc():
     est.soc, est.kappa, est.p33 = 0.7, 1.0, 0.05 ** 2  # H1 says nothing against H0
     same = mp.predict(60.0, _ctx(est, tr))
     assert same.soc == pytest.approx(0.7)
-    est.nominal.soc = 0.6  # the companion reads the pack 0.1 lower
+    # kappa 1.05 and correlated with the SoC: given kappa = 1 the pack reads 0.1 lower
+    est.kappa, est.p33, est.p00, est.kappa_free = 1.05, 0.05 ** 2, 0.02, True
+    est.p03 = 0.1 / 0.05 * est.p33
+    assert est.model_state().soc_nominal == pytest.approx(0.6)
     low = mp.predict(60.0, _ctx(est, tr))
     w = low.extra["p_as_configured"]
     assert w > 0.5
     assert low.soc == pytest.approx(w * 0.6 + (1.0 - w) * 0.7, abs=1e-9)
     assert low.rmt_s < 0.95 * same.rmt_s
-    est.kappa, est.p33 = 1.0 / 0.85, 0.01 ** 2  # clearly aged: H0 is out, its SoC with it
+    est.kappa, est.p33, est.p03 = 1.0 / 0.85, 0.01 ** 2, 0.0  # clearly aged: H0 is out, its SoC with it
     aged = mp.predict(60.0, _ctx(est, tr))
     assert aged.extra["p_as_configured"] < 1e-6 and aged.soc == pytest.approx(0.7, abs=1e-6)
 

@@ -75,10 +75,8 @@ def test_shipped_example_config_loads():
 
 
 HEALTH_FIELDS = {  # EstimatorParams field -> HealthEKF attribute that must follow it
-    "health_q_vd": "_qv", "health_q_r_scale": "_qr", "health_q_capacity": "_qk",
-    "health_initial_r_scale_std": "p22", "health_initial_capacity_std": "p33",
-    "health_block_s": "block_s", "health_nominal_q_vd": "nominal._qv",
-    "health_r_min_step_c": "_di_min", "health_soc_rise_tol": "_rise_tol", "health_rest_c": "_i_rest",
+    "health_q_vd": "_qv_slow", "health_q_r_scale": "_qr_slow", "health_q_capacity": "_qk",
+    "health_initial_capacity_std": "p33", "health_rest_c": "_i_rest",
 }
 
 

@@ -116,6 +116,7 @@ class ResistanceEKF(BatteryEKF):
             if done:
                 break
         self.v_d = vd
+        self._last_gain = (g, c0, c2 * c2_gain, S, u0, u1, u2)  # for a subclass's extra states (ekf_health)
         inv = 1.0 / S
         self.p00 = max(p00 - u0 * u0 * inv, 1e-14)
         self.p01 = p01 - u0 * u1 * inv
@@ -131,6 +132,7 @@ class ResistanceEKF(BatteryEKF):
             self.v_d -= self.p01 * d
             rho -= self.p02 * d
             s = 1.0
+            self._last_proj = d
         self.soc = 0.0 if s < 0.0 else s
         self.rho = self.rho_min if rho < self.rho_min else (self.rho_max if rho > self.rho_max else rho)
         self.r_int = f * self.rho * self.r_int0  # what v_est and the node's health report use

@@ -1,50 +1,33 @@
-"""Online battery health: an augmented EKF for SoC, V_d, resistance and capacity.
+"""Online battery health: the default EKF plus the pack's capacity, learned only where observable.
 
-The pack ages in two ways the prognosis must know about (eq. 4 and the resistances
-of eq. 2): its usable capacity C_T = C_0 * SoH fades, and its resistances grow.
-A pack configured as new but flown aged makes the plain EKF of eq. 14 drift (it
-integrates the current against the wrong capacity and explains the extra sag with
-a wrong SoC), and every prediction built on it is late.
-
-``HealthEKF`` estimates both in flight with the state vector
-
-    x = [SoC, V_d, rho, kappa]
-
-``rho`` [1] scales the configured resistances (R_int = rho R_int0, R_d = rho R_d0:
-aging raises the ohmic and the diffusion resistance together; C_d stays, so the
-RC time constant grows with R_d) and ``kappa`` [1] is
-C_T0 / C_T, the inverse of the capacity relative to the configured one, which
-enters the SoC equation linearly (eq. 1):
+``HealthEKF`` (``estimator.kind: ekf_health``) *is* the default estimator,
+:class:`~.ekf_adaptive.ResistanceEKF` on [SoC, V_d, rho] (rho scales R_int and R_d, learnt from
+the current's steps), with one more state, ``kappa`` = C_T0 / C_T (the configured over the usable
+capacity), which enters the SoC equation linearly (eq. 1):
 
     SoC_k+1 = SoC_k - kappa I dt / (3600 C_T0)
-    V_d,k+1 = a V_d,k + (1 - a) rho R_d0 I,          a = exp(-dt / (rho R_d0 C_d))
-    rho, kappa: random walks (slow: they change over cycles, not within a flight)
-    V_batt  = OCV(SoC) - V_d - rho R_int0 I                               (eq. 2)
+    kappa: random walk (``health_q_capacity``; it changes over cycles, not within a flight)
 
-rho is observable from every change in the current (the instantaneous dV/dI of the
-speed changes); kappa from the SoC drifting away from the one the OCV reads back,
-which takes a few minutes of discharge on the sloped part of the OCV.  Compared to
-the plain EKF the V_d process noise is much lower (``health_q_vd``), otherwise V_d
-would soak up the slow OCV mismatch that makes kappa observable.
+Until the data constrain the capacity, kappa is a known constant of the filter (no cross
+covariance, the SoC equation uses the capacity as configured or as carried from the pack's last
+flight): the filter then gives exactly the default EKF's numbers, by construction.  Its gate
+opens once the charge counted since the SoC was last known carries an OCV signature
+|dOCV/dSoC| dQ / C_T0 above what the OCV model's own error can explain at the prior's width
+(``sqrt(2) battery.ocv_error_v cells / health_initial_capacity_std``; ``ocv_error_v`` per
+chemistry preset: lipo/liion 0.01 V, lihv 0.04 V per cell, not fitted).  At the opening the
+SoC's dependence on kappa over that charge enters the covariance (P_s,kappa = -dQ/C_T0 P_kappa,
+P_ss += (dQ/C_T0)^2 P_kappa) and from then on the voltage updates move kappa with the SoC.
 
-The filter runs on block means of voltage and current over ``block_s`` (0.5 s; every
-sample is its own block when the input is slower).  A current sensor's white noise
-has no counterpart in the voltage (the pack responds to the true current), so fed
-sample by sample at 100 Hz -- where the true current hardly moves between samples
-but the noise does -- the filter reads the ohmic term through an errors-in-variables
-regression and rho comes out biased low (about -8 % with 0.3 A noise), dragging the
-SoC and kappa with it.  The block mean keeps the linear V-I relation intact and cuts
-the noise variance by the number of samples; between block updates the reported SoC
-moves on by Coulomb counting with the estimated capacity.  It also makes the filter
-cheap per sample.
+Between flights (the health state file, ``replay --health-in/--health-out``, the ``batch``
+logbook) the capacity has a second, cross-flight estimate: the SoC read from the rested pack's
+OCV at the start of a flight, the same at the start of a later flight after a rest, and the charge
+counted between them give C = dQ / dSoC, with a standard deviation from the OCV error at both ends
+and the current sensor's gain error (:meth:`HealthEKF._cross_flight_capacity`), fused with the
+carried capacity as a Kalman update of kappa.
 
-Beside it, at the same block rate, runs a 2-state companion on [SoC, V_d] with kappa = rho = 1:
-the SoC if the pack is as configured (``HealthState.soc_nominal``), which the model predictor's
-capacity model averaging uses under that hypothesis (see ``_nominal_step``).
-
-Like :class:`BatteryEKF` the 4x4 algebra is expanded by hand on the 10 unique
-elements of the symmetric P (``p01`` = P[0, 1], ...); ``test/test_health.py``
-checks it against a numpy implementation of the same equations.
+The "pack as configured" hypothesis of the model predictor's capacity averaging is the posterior
+conditioned on kappa = 1 (``soc_nominal``): while the gate is closed (and no other capacity is
+carried) that is the filter itself, i.e. the default EKF.
 """
 from __future__ import annotations
 
@@ -53,27 +36,25 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from .estimator_base import BLOCK_EDGE_S, Estimate, EstimatorBase, ModelState
-from .estimators import BatteryEKF
+from .ekf_adaptive import ResistanceEKF
+from .estimator_base import ModelState
 from .params import BatteryParams, EstimatorParams
 
 #: clamps keeping a bad stretch of data from driving the health states to nonsense
 RHO_RANGE = (0.2, 5.0)
 KAPPA_RANGE = (0.5, 3.0)
-SOC_RANGE = (0.0, 1.2)
-#: std of the "SoC = 1" pseudo-measurement applied when the state passes full charge
-SOC_SOFT_STD = 0.005
 #: a carried SoC (health state file) is used only if the first voltage of the next flight puts the
 #: SoC within this of it; further off, the pack was charged or swapped in between
 CARRY_SOC_MAX_DIFF = 0.15
 #: SoC std added to a carried SoC (relaxation, self-discharge, the gauge's own error between flights)
 CARRY_SOC_STD = 0.02
 STATE_FILE_VERSION = 1
-#: the no-rise rule's warm-up: this many RC time constants (R_d C_d) after the first current step
-WARMUP_TAU = 1.0
-#: iterate the update (IEKF) when the innovation exceeds this many standard deviations (squared)
-_IEKF_GATE2 = 3.0 ** 2
-_IEKF_MAX_ITER = 8
+#: a pack is taken as rested at a flight's first sample after this long without load [s]
+REST_MIN_S = 120.0
+#: a flight's first sample reads the rested OCV (less R_int I) at currents up to this [C] (idle)
+REST_MAX_C = 0.25
+#: relative std of the counted charge (current sensor gain) in the cross-flight capacity estimate
+CURRENT_GAIN_STD = 0.03
 
 
 @dataclass
@@ -90,478 +71,218 @@ class HealthState:
     r_int_std_ohm: float
     r_d_ohm: float
     soh: float  # C_T / C_0 of the configured new pack
-    #: SoC (and its variance) of the companion filter that takes the pack as configured (kappa = rho
-    #: = 1): the state under the model predictor's "pack as configured" hypothesis
+    #: SoC (and its variance) if the pack is as configured (kappa = 1): the posterior conditioned on it
     soc_nominal: float | None = None
     soc_nominal_var: float | None = None
 
 
-class HealthEKF(EstimatorBase):
-    """Augmented EKF on x = [SoC, V_d, rho, kappa] (see the module docstring)."""
+class HealthEKF(ResistanceEKF):
+    """The default EKF (:class:`ResistanceEKF`) plus the capacity state kappa (module docstring)."""
 
     kind = "ekf_health"
-    #: every dynamic attribute (what a rebuild must carry: state() / restore()); the companion
-    #: filter's own state goes under "nominal"
-    STATE_FIELDS = ("s", "v_d", "rho", "kappa", "p00", "p01", "p02", "p03", "p11", "p12", "p13", "p22", "p23",
-                    "p33", "last_innovation", "updates", "_sv", "_si", "_sii", "_st", "_sq", "_n", "_t_blk0",
-                    "_dt_last", "_q", "_q_state", "_t_state", "rho_free", "kappa_free", "rise_clips", "_i_prev",
-                    "_q_kappa0", "_k_sig", "_s_low", "_s_rel", "_t_rho_free", "_s_init", "_carried", "carried_soc",
-                    "_flights")
-    _BASE_STATE = EstimatorBase._BASE_FIELDS
-    _NOMINAL_STATE = ("soc", "v_d", "p00", "p01", "p11", "last_innovation")
+    STATE_FIELDS = ResistanceEKF.STATE_FIELDS + (
+        "kappa", "p03", "p13", "p23", "p33", "capacity_as", "_qr", "_qv", "kappa_free", "rho_free", "_q", "_q_kappa0",
+        "_k_sig", "_carried", "carried_soc", "_flights", "_rest0", "cross_flight")
 
     def __init__(self, battery: BatteryParams, est: EstimatorParams, initial_soc: float | None = None):
-        super().__init__(battery, est)
-        self.s = est.initial_soc if initial_soc is None else float(initial_soc)
-        self.v_d = 0.0
-        self.rho = 1.0
+        super().__init__(battery, est, initial_soc)
         self.kappa = 1.0
-        self.p00 = est.initial_soc_std ** 2
-        self.p11 = est.initial_vd_std_v ** 2
-        self.p22 = est.health_initial_r_scale_std ** 2
+        self.p03 = self.p13 = self.p23 = 0.0
         self.p33 = est.health_initial_capacity_std ** 2
         self.kappa_prior_std = est.health_initial_capacity_std  # read by the model predictor's model averaging
-        self.p01 = self.p02 = self.p03 = self.p12 = self.p13 = self.p23 = 0.0
-        q_soc, _q_vd, r = est.effective_covariances()
-        self._qs = q_soc / est.q_ref_dt_s
-        self._qv = est.health_q_vd / est.q_ref_dt_s
-        self._qr = est.health_q_r_scale  # per second
         self._qk = est.health_q_capacity
-        self.r = r
-        self.r_int0 = battery.r_int_ohm
-        self.r_d0 = battery.r_d_ohm
-        self.tau0 = battery.r_d_ohm * battery.c_d_f  # R_d C_d of the configured pack
-        self.last_innovation = 0.0
-        self._v1 = self.ocv.voltage(1.0)
-        self._slope1 = self.ocv.slope(1.0)
-        self.block_s = est.health_block_s
-        self.updates = 0
-        self._sv = self._si = self._sii = self._st = self._sq = 0.0  # block sums
-        self._n = 0
-        self._t_blk0 = 0.0
-        self._dt_last = 0.0
-        self._q = 0.0  # charge counted since the first sample [A s]
-        self._q_state = 0.0  # ... up to the time of the filter state
-        self._t_state = 0.0
-        # observability gating (see _close_block)
-        self.rho_free = False
+        self._qr_slow = est.health_q_r_scale  # random walks of rho and V_d once the capacity gate is open
+        self._qv_slow = est.health_q_vd / est.q_ref_dt_s
+        self._c0_as = self.capacity_as  # the configured capacity [A s]
         self.kappa_free = False
-        self.rise_clips = 0
-        self._i_prev = None
-        self._di_min = est.health_r_min_step_c * battery.capacity_ah
-        self._i_rest = est.health_rest_c * battery.capacity_ah
-        self._k_err = math.sqrt(2.0) * battery.ocv_error_v * battery.cells
-        self._q_kappa0 = 0.0
+        self.rho_free = False
+        self._q = 0.0  # charge counted since the first sample [A s]
+        self._q_kappa0 = 0.0  # ... where the capacity gate's count starts
         self._k_sig = 0.0  # largest OCV signature [V] of the charge counted since _q_kappa0
-        # no SoC rise during a discharge (see _close_block)
-        self._s_low = self._s_rel = math.inf
-        self._t_rho_free = None
-        self._s_init = self.s  # the initial SoC, counted down (the warm-up's no-rise bound)
-        self._rise_tol = est.health_soc_rise_tol
-        # companion filter on [SoC, V_d]: the same equations with kappa = rho = 1, i.e. the SoC
-        # under the hypothesis "the pack is as configured" (see _nominal_step)
-        self._carried = None  # (soc, var, ...) of a health state file, checked at the first sample
+        self._k_err = math.sqrt(2.0) * battery.ocv_error_v * battery.cells
+        self._i_rest = est.health_rest_c * battery.capacity_ah
+        self._carried = None  # a health state file's (soc, var, signature, throughput, rest), at the first sample
         self.carried_soc = None  # after the first sample: whether the carried SoC was taken
         self._flights = 0
-        # (eq. 14's plain EKF, fed the same block means, with its own V_d process noise)
-        self.nominal = BatteryEKF(battery, est.replace(profile="custom", q_soc=q_soc, q_vd=est.health_nominal_q_vd,
-                                                       r_v2=r), self.s)
-        self._g_upd = -1  # block update the gate's OCV linearisation was made at
-        self._g_s = self._g_e = self._g_c0 = 0.0
+        # the chain's first rested-OCV reading: (SoC, variance, charge counted [A s] at it, capacity and its
+        # std then [Ah]: the prior the cross-flight estimate over the whole span is fused with)
+        self._rest0 = None
+        self.cross_flight = None  # the last cross-flight capacity measurement (dict), if any
+        self._last_proj = 0.0
 
-    @property
-    def soc(self) -> float:
-        """The SoC of the filter state, clamped to [0, 1] (the state ``s`` may pass 1 a little)."""
-        s = self.s
-        return 0.0 if s < 0.0 else (1.0 if s > 1.0 else s)
-
-    @soc.setter
-    def soc(self, value: float) -> None:
-        self.s = self.nominal.soc = float(value)  # the companion filter continues from it as well
-        self._s_init = self.s
+    def restore(self, state: dict) -> None:
+        super().restore(state)
+        self.capacity_as = self._c0_as / self.kappa  # this configuration's capacity, scaled
+        if self.kappa_free:
+            self._slow()
 
     # -- filter ------------------------------------------------------------------------------
     def predict(self, dt: float, i: float) -> None:
-        rho = self.rho
-        x = dt / (rho * self.tau0)
-        a = math.exp(-x)
-        g = -i * dt / self.capacity_as  # d SoC' / d kappa
-        vinf = rho * self.r_d0 * i  # V_d settles here
-        hh = (1.0 - a) * self.r_d0 * i + a * x / rho * (self.v_d - vinf)  # d V_d' / d rho
-        self.s += g * self.kappa
-        self.v_d = a * self.v_d + (1.0 - a) * vinf
-        p00, p01, p02, p03 = self.p00, self.p01, self.p02, self.p03
-        p11, p12, p13, p22, p23, p33 = self.p11, self.p12, self.p13, self.p22, self.p23, self.p33
-        # P' = F P F^T + Q with F = [[1,0,0,g],[0,a,hh,0],[0,0,1,0],[0,0,0,1]]
-        r0_1, r0_2, r0_3 = p01 + g * p13, p02 + g * p23, p03 + g * p33  # row 0 of F P
-        self.p00 = p00 + 2.0 * g * p03 + g * g * p33 + self._qs * dt
-        self.p01 = a * r0_1 + hh * r0_2
-        self.p02 = r0_2
-        self.p03 = r0_3
-        self.p11 = a * a * p11 + 2.0 * a * hh * p12 + hh * hh * p22 + self._qv * dt
-        self.p12 = a * p12 + hh * p22
-        self.p13 = a * p13 + hh * p23
-        self.p22 = p22 + self._qr * dt
+        self._q += i * dt
+        if not self.kappa_free:
+            return super().predict(dt, i)
+        # kappa's rows of F P F^T + Q, F = [[1,0,0,g],[0,a,b,0],[0,0,1,0],[0,0,0,1]]
+        g = -i * dt / self._c0_as
+        a = math.exp(-dt / self.tau)
+        b = (1.0 - a) * self.temp_factor * self.r_d0 * i
+        p03, p13, p23, p33 = self.p03, self.p13, self.p23, self.p33
+        super().predict(dt, i)
+        self.p00 += 2.0 * g * p03 + g * g * p33
+        self.p01 += g * (a * p13 + b * p23)
+        self.p02 += g * p23
+        self.p03 = p03 + g * p33
+        self.p13 = a * p13 + b * p23
         self.p33 = p33 + self._qk * dt
 
-    def _ocv(self, s: float) -> tuple[float, float]:
-        """OCV and its slope; linear extension above full charge."""
-        if s <= 1.0:
-            return self.ocv.voltage_slope(s)
-        return self._v1 + self._slope1 * (s - 1.0), self._slope1
-
-    def correct(self, v: float, i: float, r: float | None = None, var_i: float = 0.0,
-                free_rho: bool = True, free_kappa: bool = True, s_max: float | None = None) -> None:
-        """Measurement update with terminal voltage v, current i and (optionally) the variance
-        var_i of the current's noise.
-
-        The measured current enters H and h, the pack's response the true one; their noise
-        correlates the innovation with the gain (errors in variables) and drags rho low by
-        rho R_int0^2 var_i P[:, rho] / S per update.  That expected drift is added back
-        (bias-compensated update, as in bias-compensated least squares).
-        """
-        s0, vd0, rho0 = self.s, self.v_d, self.rho
-        e, c0 = self._ocv(s0)
-        c2 = -self.r_int0 * i  # H = [c0, -1, c2, 0]
-        r = self.r if r is None else r
-        p00, p01, p02, p03 = self.p00, self.p01, self.p02, self.p03
-        p11, p12, p13, p22, p23, p33 = self.p11, self.p12, self.p13, self.p22, self.p23, self.p33
-        p0c = p01 - c2 * p02  # rows of P H^T without the c0 part
-        p1c = p11 - c2 * p12
-        p2c = p12 - c2 * p22
-        p3c = p13 - c2 * p23
-        y = v - (e - vd0 - rho0 * self.r_int0 * i)
-        self.last_innovation = y
-        s, v_d, rho = s0, vd0, rho0
-        for it in range(_IEKF_MAX_ITER):
-            u0 = c0 * p00 - p0c  # P H^T
-            u1 = c0 * p01 - p1c
-            u2 = c0 * p02 - p2c
-            u3 = c0 * p03 - p3c
-            S = c0 * u0 - u1 + c2 * u2 + r
-            # iterated EKF: relinearise the OCV about the updated SoC while the update moves it
-            # far (a wrong initial SoC puts the prior where the OCV slope is not the posterior's;
-            # a single EKF step then leaves half the voltage error to rho and V_d)
-            yi = y if it == 0 else v - (self._ocv(s)[0] - v_d - rho * self.r_int0 * i) \
-                - (c0 * (s0 - s) - (vd0 - v_d) + c2 * (rho0 - rho))
-            f = yi / S
-            s_new = s0 + u0 * f
-            v_d = vd0 + u1 * f
-            rho = rho0 + u2 * f if free_rho else rho0
-            kap = self.kappa + u3 * f if free_kappa else self.kappa
-            if it == 0 and y * y < _IEKF_GATE2 * S:
-                s = s_new
-                break
-            done = abs(s_new - s) < 1e-4
-            s = min(max(s_new, 0.0), SOC_RANGE[1])
-            if done:
-                break
-            c0 = self._ocv(s)[1]
-        if var_i > 0.0:
-            comp = rho0 * self.r_int0 * self.r_int0 * var_i / S
-            s += comp * p02
-            v_d += comp * p12
-            if free_rho:
-                rho += comp * p22
-            if free_kappa:
-                kap += comp * p23
-        # P - K S K^T = P - u u^T / S (symmetric by construction, as in BatteryEKF)
+    def correct(self, v: float, i: float) -> None:
+        if self.p00 <= self._gate_var:
+            self.rho_free = True
+        if not self.kappa_free:
+            self._capacity_gate()
+            if not self.kappa_free:
+                return super().correct(v, i)
+        p03, p13, p23 = self.p03, self.p13, self.p23
+        self._last_proj = 0.0
+        super().correct(v, i)
+        g, c0, c2, S, u0, u1, u2 = self._last_gain
+        if c2 == 0.0:
+            p23 = 0.0  # rho held for this update (a known constant): its cross terms dropped
+        u3 = c0 * p03 - p13 + c2 * p23  # P[3, :] H^T, H = [c0, -1, c2, 0]
         iS = 1.0 / S
-        x = p00 - u0 * u0 * iS
-        self.p00 = x if x > 1e-14 else 1e-14
-        self.p01 = p01 - u0 * u1 * iS
-        self.p02 = p02 - u0 * u2 * iS
         self.p03 = p03 - u0 * u3 * iS
-        x = p11 - u1 * u1 * iS
-        self.p11 = x if x > 1e-14 else 1e-14
-        self.p12 = p12 - u1 * u2 * iS
         self.p13 = p13 - u1 * u3 * iS
-        # a parameter the data do not constrain yet is a "consider" state (Schmidt-Kalman): its
-        # estimate and variance stay, its cross-covariances update, so the SoC's variance keeps
-        # the parameter's uncertainty
-        if free_rho:
-            x = p22 - u2 * u2 * iS
-            self.p22 = x if x > 1e-14 else 1e-14
-        if free_rho or free_kappa:
-            self.p23 = p23 - u2 * u3 * iS
-        if free_kappa:
-            x = p33 - u3 * u3 * iS
-            self.p33 = x if x > 1e-14 else 1e-14
-        # The internal SoC may pass 1 a little (the OCV is extended linearly there; the
-        # reported SoC is clamped).  Clamping the state at 1 would bias the health states: a
-        # full pack sits at the bound, noise pushes the update above it half the time, and each
-        # clamp leaves rho and kappa where an SoC that was then taken back had put them.
-        if s_max is not None and s > s_max:
-            # no SoC rise during a discharge: project the estimate onto s = s_max along the
-            # posterior covariance (the states correlated with the SoC move with it; the
-            # covariance stays, the constraint adds no information)
-            d = (s - s_max) / self.p00
-            s = s_max
-            v_d -= self.p01 * d
-            if free_rho:
-                rho -= self.p02 * d
-            if free_kappa:
-                kap -= self.p03 * d
-            self.rise_clips += 1
-        lo, hi = SOC_RANGE
-        s = lo if s < lo else (hi if s > hi else s)
-        self.s = s
-        self.v_d = v_d
-        if s > 1.0 and SOC_SOFT_STD > 0.0:
-            rho, kap = self._soft_full(rho, kap, free_rho, free_kappa)
-        lo, hi = RHO_RANGE
-        self.rho = lo if rho < lo else (hi if rho > hi else rho)
+        self.p23 = p23 - u2 * u3 * iS
+        self.p33 = max(self.p33 - u3 * u3 * iS, 1e-14)
+        kap = self.kappa + u3 * g - self.p03 * self._last_proj  # (with the projection onto SoC = 1)
         lo, hi = KAPPA_RANGE
         self.kappa = lo if kap < lo else (hi if kap > hi else kap)
+        self.capacity_as = self._c0_as / self.kappa
 
-    def _soft_full(self, rho: float, kap: float, free_rho: bool = True, free_kappa: bool = True
-                   ) -> tuple[float, float]:
-        """Pseudo-measurement SoC = 1 (std SOC_SOFT_STD) when the state passed full charge.
+    def _capacity_gate(self) -> None:
+        """Open the capacity gate once the counted charge's OCV signature exceeds the OCV error at
+        the prior's width; the SoC's dependence on kappa over that charge enters the covariance."""
+        dq = self._q - self._q_kappa0
+        c0 = abs(self.ocv.slope(self.soc))
+        sig = self._k_sig = max(self._k_sig, c0 * abs(dq) / self._c0_as)
+        if sig > 0.0 and (self._k_err / sig) ** 2 <= self.p33:
+            self._slow()
+            self.p00, self.p03 = self._consider()
+            self.kappa_free = True
+            self.p13 = self.p23 = 0.0
 
-        A soft constraint: a proper Kalman update, so the states correlated with the SoC move
-        with it, where a clamp would leave them where an SoC that was then taken back had put
-        them.  Needed when the pack's first response differs from the model (a cell with no
-        instantaneous ohmic drop reads as 'more than full' at the first sample).
-        """
-        u0, u1, u2, u3 = self.p00, self.p01, self.p02, self.p03
-        S = u0 + SOC_SOFT_STD * SOC_SOFT_STD
-        f = (1.0 - self.s) / S
-        self.s += u0 * f
-        self.v_d += u1 * f
-        if free_rho:
-            rho += u2 * f
-        if free_kappa:
-            kap += u3 * f
-        iS = 1.0 / S
-        self.p00 = max(self.p00 - u0 * u0 * iS, 1e-14)
-        self.p01 -= u0 * u1 * iS
-        self.p02 -= u0 * u2 * iS
-        self.p03 -= u0 * u3 * iS
-        self.p11 = max(self.p11 - u1 * u1 * iS, 1e-14)
-        self.p12 -= u1 * u2 * iS
-        self.p13 -= u1 * u3 * iS
-        if free_rho:
-            self.p22 = max(self.p22 - u2 * u2 * iS, 1e-14)
-        if free_rho or free_kappa:
-            self.p23 -= u2 * u3 * iS
-        if free_kappa:
-            self.p33 = max(self.p33 - u3 * u3 * iS, 1e-14)
-        return rho, kap
-
-    def _sample_innovation(self, dt: float, v: float, i: float) -> tuple[float, float]:
-        """(y, S) of one sample against the state counted on to it (the shared gate, estimators._Base).
-
-        The OCV is linearised about the state of the last block update (recomputed once per
-        block), so the gate costs a few multiplications per sample."""
-        if self._g_upd != self.updates:
-            self._g_upd = self.updates
-            self._g_s = self.s
-            self._g_e, self._g_c0 = self._ocv(self.s)
-        c0 = self._g_c0
-        soc = self.s - self.kappa * (self._q + self.i_last * dt - self._q_state) / self.capacity_as
-        c2 = self.r_int0 * i
-        y = v - (self._g_e + c0 * (soc - self._g_s) - self.v_d - self.rho * c2)
-        S = c0 * c0 * self.p00 - 2.0 * c0 * self.p01 + self.p11 + c2 * c2 * self.p22 + self.r
-        return y, S
+    def _slow(self) -> None:
+        """With the capacity gate open: a slow resistance and a slow V_d (random walks
+        ``health_q_r_scale``, ``health_q_vd``), so neither soaks up the slow OCV drift that tells
+        the capacity."""
+        self._qr, self._qv = self._qr_slow, self._qv_slow
 
     def _widen(self, y: float, S: float) -> None:
-        """Inflate the SoC and V_d variances (of both filters) so the innovation y fits."""
-        c0 = self._g_c0 if self._g_upd == self.updates else self._ocv(self.s)[1]
-        extra = max(y * y - S, 0.0)
-        ds = min(extra / (c0 * c0), 1.0) if c0 > 1e-9 else 0.0
-        self.p00 += ds
-        self.p11 += extra
-        self.p01 = self.p02 = self.p03 = self.p12 = self.p13 = 0.0
-        nom = self.nominal
-        nom.p00 += ds
-        nom.p11 += extra
-        nom.p01 = 0.0
+        super()._widen(y, S)
+        self.p03 = self.p13 = 0.0
 
-    def update(self, t_s: float, v: float, i: float) -> Estimate | None:
-        dt = self._admit(t_s, v, i)
-        if dt is None:
+    def update(self, t_s: float, v: float, i: float):
+        if self.t_last is None and self.plausible(v, i) is None:  # the first sample
+            if self._carried is not None:
+                self._take_carried_soc(v, i)
+            elif self._rest0 is None:
+                self._note_rest(v, i)
+        e = super().update(t_s, v, i)
+        if e is None:
             return None
-        if self._carried is not None:
-            self._take_carried_soc(v, i)
-        if self.t_last is not None and not self._gate(t_s, *self._sample_innovation(dt, v, i),
-                                                      self.rho * self.r_int0):
-            return None
-        if dt:
-            self._q += self.i_last * dt  # counted charge (ZOH, as eq. 1)
-            self._dt_last = dt
-        else:
-            self._t_state = t_s
-        if self._n == 0:
-            self._t_blk0 = t_s
-        self._n += 1
-        self._sv += v
-        self._si += i
-        self._sii += i * i
-        self._st += t_s
-        self._sq += self._q
-        # close the block when the next sample would fall past it (BLOCK_EDGE_S: not on the rounding)
-        if self.t_last is None or t_s - self._t_blk0 + self._dt_last >= self.block_s - BLOCK_EDGE_S:
-            self._close_block()
-        self._accepted(t_s, i)
-        # between filter updates the SoC moves on by Coulomb counting with the estimated capacity
-        soc = self.s - self.kappa * (self._q - self._q_state) / self.capacity_as
-        soc = 0.0 if soc < 0.0 else (1.0 if soc > 1.0 else soc)
-        return Estimate(t_s, soc, self.p00, self.v_d,
-                        self.ocv.voltage(soc) - self.v_d - self.rho * self.r_int0 * i,
-                        capacity_ah=self.battery.capacity_total_ah / self.kappa,
-                        r_int_ohm=self.rho * self.r_int0)
-
-    def _close_block(self) -> None:
-        """One EKF step with the block's mean voltage and current, placed at its mean sample time.
-
-        Placing it at the block's end instead biases kappa by about 1 % early in the flight,
-        while V_d is still charging.  The charge to the mean time is the mean of the counted
-        charge over the block's samples (it grows linearly within a block).
-        """
-        n = self._n
-        t_m = self._st / n
-        q_m = self._sq / n
-        i_m = self._si / n
-        dt = t_m - self._t_state
-        if dt > 0.0:
-            s_before = self.s
-            self.predict(dt, (q_m - self._q_state) / dt)
-            self._s_rel += self.s - s_before  # the Coulomb-counting bounds move down with the count
-            self._s_init += self.s - s_before
-        # variance of the block's mean current from its own spread (white sensor noise)
-        var_i = max(self._sii / n - i_m * i_m, 0.0) / (n - 1) if n > 1 else 0.0
-        # observability gates: rho from the current's steps (dV/dI), kappa once the charge counted
-        # since the start carries an OCV signature above the OCV model's own error
-        if self._t_rho_free is None and self._i_prev is not None and abs(i_m - self._i_prev) >= self._di_min:
-            self.rho_free = True  # (or already, from a health state file)
-            self._t_rho_free = t_m  # this flight's first current step: the no-rise warm-up starts
-        self._i_prev = i_m
+        e.capacity_ah = self._c0_as / 3600.0 / self.kappa
         if not self.kappa_free:
-            c0 = abs(self.ocv.slope(self.s) if self.s <= 1.0 else self._slope1)
-            sig = self._k_sig = max(self._k_sig, c0 * abs(q_m - self._q_kappa0) / self.capacity_as)
-            if sig > 0.0 and (self._k_err / sig) ** 2 <= self.p33:
-                self.kappa_free = True
-        # No SoC rise during a discharge.  Until the resistance has been seen for WARMUP_TAU RC time
-        # constants (from the first current step) a first sample under load has split its sag between
-        # SoC and resistance by the priors alone: the SoC may come back up, but not above the initial
-        # SoC counted down (an R x3 pack at 5C read 0.16 low at its first sample).  Then: not above the
-        # lowest SoC so far, nor above Coulomb counting from any earlier estimate's +2 sigma bound.
-        discharging = i_m > self._i_rest
-        warm = self._t_rho_free is not None and t_m - self._t_rho_free >= WARMUP_TAU * self.tau0
-        s_max = None
-        if discharging:
-            if warm:
-                self._s_low = min(self._s_low, self.s)  # the reported SoC counted down to this block
-                s_max = min(self._s_low, self._s_rel) + self._rise_tol
-            else:
-                s_max = self._s_init + self._rise_tol
-        self.correct(self._sv / n, i_m, self.r / n, var_i, self.rho_free, self.kappa_free, s_max)
-        if discharging and warm:
-            self._s_low = min(self._s_low, self.s)
-            self._s_rel = min(self._s_rel, self.s + 2.0 * math.sqrt(self.p00))
-        else:
-            self._s_low, self._s_rel = self.s, self.s + 2.0 * math.sqrt(self.p00)
-        self._nominal_step(dt, (q_m - self._q_state) / dt if dt > 0.0 else 0.0, self._sv / n, i_m, self.r / n)
-        self._t_state = t_m
-        self._q_state = q_m
-        self.updates += 1
-        self._sv = self._si = self._sii = self._st = self._sq = 0.0
-        self._n = 0
+            g = (self._q - self._q_kappa0) / self._c0_as
+            e.soc_var += g * g * self.p33  # the capacity's uncertainty, considered (not in the gain)
+        return e
 
-    def _nominal_step(self, dt: float, i_dt: float, v: float, i: float, r: float) -> None:
-        """Predict (charge over dt at mean current i_dt) and correct (block means v, i) the companion
-        filter: this filter's equations with kappa and rho fixed at 1 (the configured pack) and
-        its own V_d process noise (``health_nominal_q_vd``).
+    # -- read-outs ---------------------------------------------------------------------------
+    def _soc_given_nominal(self) -> tuple[float, float]:
+        """SoC and its variance conditioned on kappa = 1 (the pack as configured)."""
+        p00, p03 = self._consider()
+        if self.p33 <= 0.0 or p03 == 0.0:
+            return self.soc, p00
+        s = self.soc + p03 / self.p33 * (1.0 - self.kappa)
+        return min(max(s, 0.0), 1.0), max(p00 - p03 * p03 / self.p33, 1e-14)
 
-        It gives the model predictor the SoC under its "pack as configured" hypothesis.  Reading
-        that SoC off the 4-state posterior by conditioning on kappa = 1 is exact only while the
-        model is: where the pack differs from the model in ways it cannot express (a second,
-        slower RC pair, a resistance that rises near empty) the free rho and kappa take up the
-        mismatch -- on ProgPy's BatteryCircuit cell rho reads 1-2 % low from the fast dV/dI and
-        kappa 1-2 % high -- and both pull the SoC low, -0.02 near empty (FE -2 % of the flight),
-        which the conditioning undoes only in part.  One 2-state step per block: no cost per sample.
-        """
-        if dt > 0.0:
-            self.nominal.predict(dt, i_dt)
-        self.nominal.correct(v, i, r)
+    def _consider(self) -> tuple[float, float]:
+        """(P_ss, P_s,kappa) with kappa's uncertainty over the charge counted since the SoC was last
+        known: while the gate is closed a "consider" parameter, in the reported SoC variance and
+        the model predictor's covariance, never in the filter's gain (what the gate's opening
+        puts into the filter)."""
+        if self.kappa_free:
+            return self.p00, self.p03
+        g = -(self._q - self._q_kappa0) / self._c0_as
+        return self.p00 + g * g * self.p33, g * self.p33
 
-    def reported_soc(self) -> float:
-        """The SoC as :meth:`update` reports it: the filter state counted on since its last block."""
-        soc = self.s - self.kappa * (self._q - self._q_state) / self.capacity_as
-        return 0.0 if soc < 0.0 else (1.0 if soc > 1.0 else soc)
-
-    def soc_nominal(self) -> float:
-        """The companion filter's SoC now (counted on from its last block), clamped to [0, 1]."""
-        s = self.nominal.soc - (self._q - self._q_state) / self.capacity_as
-        return 0.0 if s < 0.0 else (1.0 if s > 1.0 else s)
+    def _cov3(self) -> np.ndarray:
+        f = self.temp_factor
+        p00, p03 = self._consider()
+        return np.array([[p00, self.p02 * f, p03], [self.p02 * f, self.p22 * f * f, self.p23 * f],
+                         [p03, self.p23 * f, self.p33]], dtype=float)
 
     def model_state(self) -> ModelState:
-        cov = np.array([[self.p00, self.p02, self.p03], [self.p02, self.p22, self.p23],
-                        [self.p03, self.p23, self.p33]], dtype=float)
-        return ModelState(self.reported_soc(), self.v_d, self.rho, self.kappa, cov, self.soc_nominal(),
-                          self.nominal.p00, self.kappa_prior_std, self.battery.capacity_total_ah / self.kappa)
+        s0, v0 = self._soc_given_nominal()
+        return ModelState(self.soc, self.v_d, self.rho * self.temp_factor, self.kappa, self._cov3(), s0, v0,
+                          self.kappa_prior_std, self._c0_as / 3600.0 / self.kappa)
+
+    def health_state(self) -> HealthState:
+        k = self.kappa
+        cap0 = self.battery.capacity_total_ah
+        cap = cap0 / k
+        cap_std = cap0 * math.sqrt(self.p33) / (k * k)
+        f = self.temp_factor
+        rho = self.rho * f
+        s0, v0 = self._soc_given_nominal()
+        cov = tuple(tuple(float(x) for x in row) for row in self._cov3())
+        return HealthState(self.soc, self.v_d, rho, k, cov, cap, cap_std, rho * self.r_int0,
+                           math.sqrt(self.p22) * f * self.r_int0, rho * self.r_d0,
+                           cap / self.battery.capacity_ah, s0, v0)
 
     def _restore_common(self, soc: float, v_d: float, soc_var: float | None) -> None:
-        self.soc = soc  # the filter state and its companion
-        self.v_d = self.nominal.v_d = v_d
+        super()._restore_common(soc, v_d, soc_var)
         if soc_var is not None and soc_var > 0.0:
-            self.p00 = self.nominal.p00 = soc_var
-            self.p01 = self.p02 = self.p03 = self.nominal.p01 = 0.0
-        self.nominal.t_last, self.nominal.i_last = self.t_last, self.i_last
-
-    # -- whole state: a rebuild with new parameters continues exactly -----------------------
-    def state(self) -> dict:
-        """The whole dynamic state (filter, covariance, gates, block sums, clock, counters and the
-        companion filter), a copy: :meth:`restore` on a new HealthEKF continues exactly."""
-        import copy
-        vals = {k: copy.deepcopy(getattr(self, k)) for k in self._BASE_STATE + self.STATE_FIELDS}
-        vals["nominal"] = {k: getattr(self.nominal, k) for k in self._NOMINAL_STATE}
-        return {"kind": self.kind, "values": vals}
-
-    def restore(self, state: dict) -> None:
-        """Continue from :meth:`state` of a HealthEKF (the parameters are this one's); from another
-        kind's state only the common part (clock, counters, SoC, V_d, SoC variance)."""
-        import copy
-        if state.get("kind") != self.kind:
-            return super().restore(state)
-        vals = dict(state["values"])
-        for k, v in vals.pop("nominal").items():
-            setattr(self.nominal, k, v)
-        for k, v in vals.items():
-            setattr(self, k, copy.deepcopy(v))
-        self.nominal.t_last, self.nominal.i_last = self.t_last, self.i_last
+            self.p03 = self.p13 = 0.0
 
     # -- health state file: carried from one flight of a pack to the next -------------------
     def save_state(self, t_end_s: float | None = None, t_end_is_epoch: bool = False,
                    pack_id: str | None = None) -> dict:
         """The pack's health after this flight as the JSON object of the health state file
-        (schema in the README, "Health state file"): absolute capacity and resistance with their
-        standard deviations, the SoC at ``t_end_s`` (the stamp of the last sample), the gates."""
-        h = self.health_state()
-        return {"version": STATE_FILE_VERSION, "pack_id": pack_id,
-                "t_end_s": None if t_end_s is None else float(t_end_s), "t_end_is_epoch": bool(t_end_is_epoch),
-                "capacity_ah": h.capacity_ah, "capacity_std_ah": h.capacity_std_ah,
-                "r_int_ohm": h.r_int_ohm, "r_int_std_ohm": h.r_int_std_ohm, "r_d_ohm": h.r_d_ohm,
-                "soc": self.reported_soc(), "soc_std": math.sqrt(self.p00), "flights": self._flights + 1,
-                "r_scale": self.rho, "r_scale_std": math.sqrt(self.p22),
-                "configured_capacity_ah": self.battery.capacity_total_ah,
-                "capacity_learned": self.kappa_free, "resistance_learned": self.rho_free,
-                "capacity_signature_v": self._k_sig,
-                "capacity_throughput_ah": abs(self._q - self._q_kappa0) / 3600.0}
+        (schema in the README, "Health state file"): absolute capacity and resistance (at the
+        reference temperature) with their standard deviations, the SoC at ``t_end_s`` (the stamp of
+        the last sample), the gates, and the last rested-OCV reading with the charge counted since
+        (the cross-flight capacity estimate's start)."""
+        cap0 = self.battery.capacity_total_ah
+        d = {"version": STATE_FILE_VERSION, "pack_id": pack_id,
+             "t_end_s": None if t_end_s is None else float(t_end_s), "t_end_is_epoch": bool(t_end_is_epoch),
+             "capacity_ah": cap0 / self.kappa, "capacity_std_ah": cap0 * math.sqrt(self.p33) / self.kappa ** 2,
+             "r_int_ohm": self.rho * self.r_int0, "r_int_std_ohm": math.sqrt(self.p22) * self.r_int0,
+             "r_d_ohm": self.rho * self.r_d0,
+             "soc": self.soc, "soc_std": math.sqrt(self.p00), "flights": self._flights + 1,
+             "r_scale": self.rho, "r_scale_std": math.sqrt(self.p22),
+             "configured_capacity_ah": cap0,
+             "capacity_learned": self.kappa_free, "resistance_learned": self.rho_free,
+             "capacity_signature_v": self._k_sig,
+             "capacity_throughput_ah": abs(self._q - self._q_kappa0) / 3600.0}
+        if self._rest0 is not None:
+            s, var, q0, c_pr, c_pr_sd = self._rest0
+            d.update(rest_soc=s, rest_soc_std=math.sqrt(var), since_rest_ah=(self._q - q0) / 3600.0,
+                     rest_prior_capacity_ah=c_pr, rest_prior_capacity_std_ah=c_pr_sd)
+        if self.cross_flight is not None:
+            d["cross_flight_capacity"] = self.cross_flight
+        return d
+
+    _carried_rest_s = None  # the gap before this flight [s] when the state file says (class default)
 
     def load_state(self, d: dict, t_start_s: float | None = None, t_start_is_epoch: bool = False) -> None:
         """Start from a health state file's object (:meth:`save_state`), before the first sample.
 
-        V_d starts at 0 (a rested pack) whatever the gap: on the real Phantom 3 chains the model's
-        V_d at the end of a flight carried over the 10 s to the next one made the SoC worse (chain
-        3 -> 1 -> 0: worst 0.061 against 0.033), it holds model mismatch, not only polarisation.
-        ``t_start_s`` (the first sample's stamp, on the clock of the file's ``t_end_s``) is kept
-        for the gap checks a caller may want; it does not change the state.
-
         Capacity and resistance are carried as absolute values (a changed configuration rescales
         kappa and rho), with their variances and gates; the SoC is carried only if the first
         sample's voltage agrees with it (see ``CARRY_SOC_MAX_DIFF``), and with it the charge
-        counted towards the capacity gate.
+        counted towards the capacity gate.  V_d starts at 0.  ``t_start_s`` (the first sample's
+        stamp, on the clock of the file's ``t_end_s``) gives the rest before this flight: after
+        ``REST_MIN_S`` the first voltage is a rested OCV, the end point of a cross-flight
+        capacity estimate from the file's last rested reading.
         """
         if int(d.get("version", 0)) != STATE_FILE_VERSION:
             raise ValueError(f"health state file version {d.get('version')!r}: expected {STATE_FILE_VERSION}")
@@ -574,44 +295,116 @@ class HealthEKF(EstimatorBase):
         lo, hi = KAPPA_RANGE
         self.kappa = min(max(self.battery.capacity_total_ah / cap, lo), hi)
         self.p33 = max((self.kappa * cap_std / cap) ** 2, 1e-14)
+        self.capacity_as = self._c0_as / self.kappa
         if self.r_int0 > 0.0:
             lo, hi = RHO_RANGE
             self.rho = min(max(r / self.r_int0, lo), hi)
             self.p22 = max((r_std / self.r_int0) ** 2, 1e-14)
         self.p02 = self.p03 = self.p12 = self.p13 = self.p23 = 0.0
         self.kappa_free = bool(d.get("capacity_learned", False))
+        if self.kappa_free:
+            self._slow()
         self.rho_free = bool(d.get("resistance_learned", False))
         self._flights = int(d.get("flights", 0))
+        gap = None
+        if t_start_s is not None and d.get("t_end_s") is not None \
+                and bool(d.get("t_end_is_epoch", False)) == bool(t_start_is_epoch):
+            gap = float(t_start_s) - float(d["t_end_s"])
+        self._carried_rest_s = gap
         soc = d.get("soc")
         if soc is not None and math.isfinite(float(soc)):
+            rest = None
+            if d.get("rest_soc") is not None:
+                rest = (float(d["rest_soc"]), float(d["rest_soc_std"]) ** 2, 3600.0 * float(d["since_rest_ah"]),
+                        float(d.get("rest_prior_capacity_ah", cap)), float(d.get("rest_prior_capacity_std_ah", cap_std)))
             self._carried = (float(soc), float(d.get("soc_std") or 0.0) ** 2 + CARRY_SOC_STD ** 2,
                              float(d.get("capacity_signature_v") or 0.0),
-                             3600.0 * float(d.get("capacity_throughput_ah") or 0.0))
+                             3600.0 * float(d.get("capacity_throughput_ah") or 0.0), rest)
+
+    def _rested_soc(self, v: float, i: float) -> tuple[float, float] | None:
+        """SoC and variance read from the first sample of a rested pack through the OCV (at the
+        first sample V_d is 0: the voltage is the OCV less R_int I): the OCV error and the
+        resistance's uncertainty over the slope; None where the OCV cannot be inverted or the
+        current is more than an idle one (``REST_MAX_C``)."""
+        if not self.ocv.monotone or abs(i) > REST_MAX_C * self.battery.capacity_ah:
+            return None
+        r = self.rho * self.temp_factor * self.r_int0
+        s = self.ocv.soc_from_voltage(v + r * i)
+        slope = self.ocv.slope(min(max(s, 0.02), 1.0))
+        if slope <= 1e-6:
+            return None
+        e_v = self.battery.ocv_error_v * self.battery.cells
+        e_r = math.sqrt(self.p22) * self.temp_factor * self.r_int0 * i
+        return s, (e_v * e_v + e_r * e_r) / (slope * slope)
+
+    def _note_rest(self, v: float, i: float) -> None:
+        """At a flight's first sample: remember a rested-OCV SoC reading (the start of the next
+        cross-flight capacity estimate) if the pack was at rest: a flight without a state file
+        (nothing says it was not), else after at least ``REST_MIN_S`` since the file's last sample."""
+        gap = self._carried_rest_s
+        if gap is not None and gap < REST_MIN_S:
+            return
+        r = self._rested_soc(v, i)
+        if r is not None:
+            self._rest0 = (r[0], r[1], self._q) + self._capacity_now()
+
+    def _capacity_now(self) -> tuple[float, float]:
+        cap0 = self.battery.capacity_total_ah
+        return cap0 / self.kappa, cap0 * math.sqrt(self.p33) / self.kappa ** 2
 
     def _take_carried_soc(self, v: float, i: float) -> None:
-        """At the first sample: continue from the carried SoC if the voltage agrees with it."""
-        soc, var, sig, q_through = self._carried
+        """At the first sample: continue from the carried SoC if the voltage agrees with it; after
+        a rest, fuse the cross-flight capacity estimate (:meth:`_cross_flight_capacity`)."""
+        soc, var, sig, q_through, rest = self._carried
         self._carried = None
         r = self.rho * (self.r_int0 + (self.r_d0 if abs(i) > self._i_rest else 0.0))
         soc_v = self.ocv.soc_from_voltage(v + r * i) if self.ocv.monotone else soc
         self.carried_soc = abs(soc_v - soc) <= CARRY_SOC_MAX_DIFF
-        if self.carried_soc:
-            self.soc = soc
-            self.p00 = self.nominal.p00 = var
-            self.p01 = self.p02 = self.p03 = self.nominal.p01 = 0.0
-            self._k_sig = sig  # the discharge goes on: so does the charge counted for the capacity gate
-            self._q_kappa0 = -q_through
+        if not self.carried_soc:
+            self._note_rest(v, i)  # charged (or another pack): a new start
+            return
+        gap = self._carried_rest_s
+        rested = self._rested_soc(v, i) if (gap is not None and gap >= REST_MIN_S) else None
+        if rest is not None:
+            self._rest0 = (rest[0], rest[1], -rest[2]) + rest[3:]  # the count since the chain's first reading goes on
+        if rested is not None:
+            if rest is not None and not self.kappa_free:
+                self._cross_flight_capacity(rest, rested)
+            s, sv = rested
+            # the carried (counted) SoC and the rested OCV's: two readings of the same SoC
+            w = var / (var + sv)
+            soc, var = soc + w * (s - soc), var * sv / (var + sv)
+            if rest is None:
+                self._rest0 = (s, sv, 0.0) + self._capacity_now()
+        self.soc = soc
+        self.p00 = var
+        self.p01 = self.p02 = self.p03 = 0.0
+        self._k_sig = sig  # the discharge goes on: so does the charge counted for the capacity gate
+        self._q_kappa0 = -q_through
 
-    # -- health read-out ---------------------------------------------------------------------
-    def health_state(self) -> HealthState:
-        k = self.kappa
+    def _cross_flight_capacity(self, rest: tuple, rested: tuple) -> None:
+        """C = dQ / dSoC between the chain's first rested-OCV reading and this one with the charge
+        counted between (the classic cross-flight capacity estimate), fused with the capacity before
+        that span (a Kalman update of kappa = C_T0 / C, the measurement's std from both OCV readings
+        and the current gain): the span grows with the chain, each estimate replaces the last."""
+        s_a, var_a, dq_as, c_pr, c_pr_sd = rest
+        s_b, var_b = rested
+        ds = s_a - s_b
+        if dq_as <= 0.0 or ds <= 0.0:
+            return
+        k_m = ds * self._c0_as / dq_as  # kappa measured
+        var_m = k_m * k_m * ((var_a + var_b) / (ds * ds) + CURRENT_GAIN_STD ** 2)
         cap0 = self.battery.capacity_total_ah
-        cap = cap0 / k
-        cap_std = cap0 * math.sqrt(self.p33) / (k * k)
-        cov = ((self.p00, self.p02, self.p03), (self.p02, self.p22, self.p23), (self.p03, self.p23, self.p33))
-        return HealthState(self.soc, self.v_d, self.rho, k, cov, cap, cap_std, self.rho * self.r_int0,
-                           math.sqrt(self.p22) * self.r_int0, self.rho * self.r_d0,
-                           cap / self.battery.capacity_ah, self.soc_nominal(), self.nominal.p00)
+        k = min(max(cap0 / c_pr, KAPPA_RANGE[0]), KAPPA_RANGE[1])
+        p = max((k * c_pr_sd / c_pr) ** 2, 1e-14)
+        gain = p / (p + var_m)
+        kap = k + gain * (k_m - k)
+        lo, hi = KAPPA_RANGE
+        self.kappa = lo if kap < lo else (hi if kap > hi else kap)
+        self.p33 = max(p * var_m / (p + var_m), 1e-14)
+        self.capacity_as = self._c0_as / self.kappa
+        self.cross_flight = {"capacity_ah": cap0 / k_m, "capacity_std_ah": cap0 * math.sqrt(var_m) / (k_m * k_m),
+                             "delta_soc": ds, "charge_ah": dq_as / 3600.0}
 
 
 def read_state_file(path) -> dict:

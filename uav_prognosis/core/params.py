@@ -319,13 +319,13 @@ class EstimatorParams(_Validated):
                          doc="a gap longer than this is integrated but flagged (counted)")
     # tuning of the health filter (kind ekf_health, core/health.py); unused by ekf and coulomb
     health_q_vd: float = _p(1e-9, "V^2 per q_ref_dt_s", 0, 1,
-                            doc="ekf_health: process noise of V_d (low, so V_d cannot soak up the slow "
-                                "OCV mismatch that makes the capacity observable)")
-    health_q_r_scale: float = _p(1e-8, "1/s", 0, 1, doc="ekf_health: random walk of the resistance scale rho")
+                            doc="ekf_health: process noise of V_d once the capacity gate is open (low, so V_d "
+                                "cannot soak up the slow OCV mismatch that tells the capacity)")
+    health_q_r_scale: float = _p(1e-8, "1/s", 0, 1,
+                                 doc="ekf_health: random walk of the resistance scale rho once the capacity gate "
+                                     "is open (before it: r_scale_q, as the default ekf)")
     health_q_capacity: float = _p(1e-9, "1/s", 0, 1,
                                   doc="ekf_health: random walk of kappa = C_T0 / C_T (inverse relative capacity)")
-    health_initial_r_scale_std: float = _p(0.3, "1", 0, 5, lo_open=True,
-                                           doc="ekf_health: prior std of the resistance scale (+-30 %)")
     health_initial_capacity_std: float = _p(0.1, "1", 0, 2, lo_open=True,
                                             doc="ekf_health: prior std of kappa (capacity within about +-10 %)")
     adapt_resistance: bool = _p(True, "", doc="ekf: learn the pack resistance in flight (a third state, "
@@ -341,16 +341,6 @@ class EstimatorParams(_Validated):
     adapt_block_s: float = _p(1.0, "s", 0, 60,
                               doc="ekf with adapt_resistance: the correction runs on block means of V and I "
                                   "over this long (0: every sample)")
-    health_block_s: float = _p(0.5, "s", 0, 60,
-                               doc="ekf_health: the filter runs on block means of V and I over this long "
-                                   "(0: every sample is a block)")
-    # the companion learns no capacity, so its V_d may take up a few mV of slow mismatch (stationary
-    # std ~6 mV); with health_q_vd it meets the full-charge clamp stiff at the start (nominal FE 7 %
-    # off at minute 2 in one seed), with the plain EKF's 1e-6 it lags a wrong initial SoC
-    # (wrong_initial_soc 1.9 % from the midpoint vs 0.9 %)
-    health_nominal_q_vd: float = _p(1e-7, "V^2 per q_ref_dt_s", 0, 1,
-                                    doc="ekf_health: V_d process noise of the 'pack as configured' companion "
-                                        "filter (kappa = rho = 1)")
     min_v_per_cell: float = _p(2.0, "V", 0.5, 4.5,
                                doc="a pack voltage below this per cell is not a measurement (dropout, wrong cell "
                                    "count): skipped and counted")
@@ -367,17 +357,11 @@ class EstimatorParams(_Validated):
                              doc="samples failing the gate for this long (at least 3) mean the model, not the "
                                  "sample, is wrong (pack swap, sustained sag): the filter is widened and said so")
 
-    health_r_min_step_c: float = _p(0.05, "1/h", 0, 10,
-                                    doc="ekf_health: the resistance scale is adapted once the block-mean current "
-                                        "has stepped by this C-rate (dV/dI needs a current change)")
-    health_soc_rise_tol: float = _p(0.005, "1", 0, 1,
-                                    doc="ekf_health: largest rise of the SoC during a discharge (noise); a "
-                                        "larger rise is projected away")
     health_state_file: str = _p("", "", doc="ekf_health: health state file (JSON: capacity, resistance, SoC and "
                                             "their std at its stamp) read at start and written as the flight goes "
                                             "(battery_estimator node; replay: --health-in/--health-out); empty: none")
     health_rest_c: float = _p(0.05, "1/h", 0, 10,
-                              doc="ekf_health: below this C-rate the pack is at rest (the SoC may rise)")
+                              doc="ekf_health: below this C-rate the pack is at rest (the carried SoC's check)")
 
     PROFILES = {
         "paper": {"q_soc": 1e-2, "q_vd": 1e-2, "r_v2": 0.1},
