@@ -1,7 +1,7 @@
 #!/usr/bin/env python3
 """``uav-prognosis batch`` throughput: N generated logs through a plain loop and Dask (1 and 2 workers).
 
-Usage:  .venv/bin/python bench/bench_batch.py [--n 1000] [--minutes 20] [--rate-hz 10] [--data DIR]
+Usage:  .venv/bin/python bench/bench_batch.py [--n 1000] [--minutes 20] [--rate-hz 10] [--data DIR] [--no-mcap]
 
 The logs (generated once into ``--data``, default ``out/bench_batch/logs-N-M-R``, and reused):
 20-minute 10 Hz flights of the battery model (``logs/synthetic.py``, seeded), in mixed formats --
@@ -10,7 +10,8 @@ sqlite3 (the bags carry a pack serial number: 20 packs whose flights run as logb
 and about 1 % corrupt (truncated, garbage, empty, header only).  (ULog and DataFlash are not
 generated: there is no writer for them here.)
 
-Runs, each from an empty output folder, with the batch defaults (HTML pages, tables, logbook):
+Runs, each from an empty output folder, with the batch defaults (HTML pages, results bags with
+``--no-mcap`` to leave them out, tables, logbook):
 
 - ``plain``: the same work per log as batch (``batch.scan_flight`` / ``batch.replay_unit`` in
   chain order, then the tables) in one process, no Dask: the baseline;
@@ -41,8 +42,9 @@ sys.path.insert(0, str(ROOT))
 
 FORMATS = ("csv", "dji", "airdata", "lab", "bag_mcap", "bag_sqlite3")
 N_PACKS = 20
-#: the options of every run (as ``batch --capacity-ah 11 --cells 4``: plain CSVs state neither)
-OPTS = {"capacity_ah": 11.0, "cells": 4, "reports": True, "standalone_reports": False}
+#: the options of every run (as ``batch --capacity-ah 11 --cells 4``: plain CSVs state neither; the
+#: batch defaults otherwise: HTML pages, results bags unless ``--no-mcap``)
+OPTS = {"capacity_ah": 11.0, "cells": 4, "reports": True, "standalone_reports": False, "mcap": True}
 
 
 def _write_one(args) -> str:
@@ -214,7 +216,9 @@ def main(argv=None) -> int:
     ap.add_argument("--data", help="folder of the generated logs (reused when complete)")
     ap.add_argument("--runs", default="plain,dask-1,dask-2", help="which runs, comma-separated")
     ap.add_argument("--json", action="store_true", help="print the figures as JSON too")
+    ap.add_argument("--no-mcap", action="store_true", help="no results bag per flight (batch --no-mcap)")
     a = ap.parse_args(argv)
+    OPTS["mcap"] = not a.no_mcap
     data = pathlib.Path(a.data or ROOT / "out" / "bench_batch" / f"logs-{a.n}-{a.minutes:g}-{a.rate_hz:g}")
     load0 = os.getloadavg()
     logs = make_logs(data, a.n, a.minutes, a.rate_hz)

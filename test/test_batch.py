@@ -179,7 +179,7 @@ def test_logs_per_task_do_not_change_the_results(fleet, tmp_path):
         log = synthetic_flight(240, 10, seed=10 + k, t0_s=1.7e9 + 3600 * hours)
         log.info["pack_id"] = "p1"
         write_battery_bag(logs / f"p1_{k}", log)
-    opts = {"capacity_ah": 11.0, "cells": 4, "reports": False}
+    opts = {"capacity_ah": 11.0, "cells": 4, "reports": False, "mcap": False}
     with B.local_cluster(2) as cluster, Client(cluster) as c:
         c.wait_for_workers(2, timeout=60)
         one = B.run_batch([logs], tmp_path / "one", opts, client=c, chunk=1)
@@ -249,3 +249,33 @@ def test_an_unreadable_directory_is_one_error_line(fleet, tmp_path):
         (d / "sub").chmod(0o755)
     assert r.returncode == 2, r
     assert r.stderr == f"error: {d / 'sub'}: cannot read the directory (Permission denied)\n"
+
+
+def test_batch_writes_what_replay_out_writes_per_flight(fleet, tmp_path, capsys):
+    """Per flight: timeseries.csv and the results bag (MCAP, ros2msg schemas) exactly as ``replay --out``;
+    ``--no-mcap`` leaves the bag out, as replay's does; a flight redone without it has none left."""
+    log = fleet / "sub" / "b.csv"
+    args = ["--capacity-ah", "11", "--cells", "4"]
+    assert main(["replay", str(log), *args, "--out", str(tmp_path / "r"), "--no-figures"]) == 0
+    capsys.readouterr()
+    s = _batch_json(capsys, log, "--out", tmp_path / "b", "--workers", "1", *args)
+    assert s["flights"] == 1
+    d = B.flight_dir(tmp_path / "b", B.content_hash(log))
+    ref, got = tmp_path / "r", d
+    assert (got / "timeseries.csv").read_bytes() == (ref / "timeseries.csv").read_bytes()
+    (rm,) = (ref / "results").glob("*.mcap")
+    (gm,) = (got / "results").glob("*.mcap")
+    assert gm.name == rm.name and gm.stat().st_size > 100_000
+    from mcap.reader import make_reader
+
+    def messages(p):
+        with open(p, "rb") as f:
+            r = make_reader(f)
+            return [(c.topic, s.name, m.log_time, m.data) for s, c, m in r.iter_messages(log_time_order=True)]
+    a, b = messages(rm), messages(gm)
+    assert len(a) > 1000 and a == b
+    assert {"/battery_state", "/battery_estimate", "/flight_endurance", "/prognosis/prediction"} <= {t for t, *_ in b}
+    # --no-mcap (and --force to redo the flight): no results bag, the rest as before
+    s = _batch_json(capsys, log, "--out", tmp_path / "b", "--workers", "1", *args, "--no-mcap", "--force")
+    assert s["flights"] == 1 and not (d / "results").exists() and (d / "timeseries.csv").exists()
+    assert (d / "summary.json").exists() and (d / "report.html").exists()

@@ -27,6 +27,7 @@ import itertools
 import json
 import os
 import pathlib
+import shutil
 import sys
 import time
 from dataclasses import dataclass, field
@@ -262,10 +263,51 @@ def _process(log, multi: bool, path: str, digest: str, opts: dict, out: str, map
             js = "inline" if opts.get("standalone_reports") else f"../../{PLOTLY_JS_NAME}"
             _atomic_write(d / f"report{sfx}.html", flight_page(log, cfg, run, s, js=js))
             row["report"] = f"{FLIGHTS_DIR}/{d.name}/report{sfx}.html"
+        _write_flight_data(d, sfx, log, cfg, run, s, opts)
         unit.update(ok=True, row=row, health_out=out_state if out_state is not None else state)
     except Exception as e:  # noqa: BLE001 - one bad log must not stop the batch
         unit.update(ok=False, error=(f"pack {unit['instance']}: " if multi else "") + one_line(e))
     return unit
+
+
+def _write_flight_data(d: pathlib.Path, sfx: str, log, cfg, run, s: dict, opts: dict) -> None:
+    """What ``replay --out`` writes besides its summary and page: ``timeseries.csv``, the results bag
+    ``results/`` (unless ``mcap`` is off, as ``replay --no-mcap``) and, with ``figures``, replay's
+    figures (in the flight folder; ``figures_<pack>/`` for a log of several packs)."""
+    from .log_replay import GAUGE_LABEL
+    from .report import write_timeseries
+    from .run_report import replay_report
+    rep = replay_report(log, cfg, run, s, mcap=False, gauge_label=GAUGE_LABEL)
+    tmp = d / f".timeseries{sfx}.csv.tmp"
+    write_timeseries(tmp, rep.columns)
+    os.replace(tmp, d / f"timeseries{sfx}.csv")
+    bag = d / f"results{sfx}"
+    if opts.get("mcap", True):
+        from .results_mcap import write_results_bag
+        holder = d / f".results{sfx}.new"  # the bag's own name inside: rosbag2 names its file after its folder
+        shutil.rmtree(holder, ignore_errors=True)
+        write_results_bag(holder / bag.name, log, cfg, run, s)
+        _replace_dir(holder / bag.name, bag)
+        holder.rmdir()
+    elif bag.exists():  # a flight redone without: no results bag of an earlier run beside the new summary
+        shutil.rmtree(bag)
+    if opts.get("figures"):
+        from . import figures
+        fd = d / f"figures{sfx}" if sfx else d
+        fd.mkdir(exist_ok=True)
+        figures.write_all(fd, **rep.figures)
+
+
+def _replace_dir(new: pathlib.Path, target: pathlib.Path) -> None:
+    """``new`` renamed to ``target``, an existing ``target`` (an earlier run's) removed."""
+    if target.exists():
+        old = target.with_name(f".{target.name}.old")
+        shutil.rmtree(old, ignore_errors=True)
+        os.rename(target, old)
+        os.rename(new, target)
+        shutil.rmtree(old, ignore_errors=True)
+    else:
+        os.rename(new, target)
 
 
 def _record(path, digest, key, units, error=None) -> dict:

@@ -49,6 +49,10 @@ def register(sub) -> None:
     p.add_argument("--force", action="store_true", help="redo logs already done in DIR")
     p.add_argument("--no-reports", action="store_true",
                    help="no HTML pages (DIR/flights/*/report.html, DIR/fleet.html)")
+    p.add_argument("--no-mcap", action="store_true",
+                   help="no results bag per flight (DIR/flights/*/results/, an MCAP for Foxglove; as replay --no-mcap)")
+    p.add_argument("--figures", action="store_true",
+                   help="also replay's PNG figures per flight (about 1 s each; the HTML page shows the same plots)")
     p.add_argument("--standalone-reports", action="store_true",
                    help="plotly.js inside every flight page (about 4.8 MB each; default: one DIR/plotly.min.js)")
     p.add_argument("--json", action="store_true",
@@ -71,7 +75,8 @@ def run(a) -> int:
     if missing:
         raise UserError(f"batch needs {', '.join(missing)} (the fleet extra: pip install 'uav_prognosis[fleet]')"
                         + ("; --no-reports does without plotly" if missing == ["plotly"] else ""))
-    opts = replay_options(a) | {"reports": not a.no_reports, "standalone_reports": a.standalone_reports}
+    opts = replay_options(a) | {"reports": not a.no_reports, "standalone_reports": a.standalone_reports,
+                                "mcap": not a.no_mcap, "figures": a.figures}
     res = run_batch(a.inputs, a.out, opts, workers=a.workers, scheduler=a.scheduler,
                     force=a.force, packs=a.packs, logbook=not a.no_logbook, progress=not a.no_progress and not a.json and sys.stderr.isatty())
     s = res.summary()
