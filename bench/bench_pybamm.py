@@ -1,6 +1,7 @@
 """Issue 9 item 2/3 figures: every predictor on a PyBaMM pack (a battery that is not our model).
 
     .venv/bin/python bench/bench_pybamm.py [--seeds N] [--sets Ai2020,Marquis2019] [--estimators ekf,ekf_health]
+        [--config FILE]
 
 Runs ``uav-prognosis evaluate --truth pybamm`` over nominal, aged, cold, hot (and the
 high-resistance and sensor scenarios with --all) on each parameter set, per estimator, and prints
@@ -20,7 +21,7 @@ import time
 
 sys.path.insert(0, str(pathlib.Path(__file__).resolve().parents[1]))
 
-from uav_prognosis.core.params import Config  # noqa: E402
+from uav_prognosis.core.params import Config, load_config  # noqa: E402
 from uav_prognosis.evaluation import evaluate  # noqa: E402
 
 MAIN = ("nominal", "aged", "cold", "hot")
@@ -42,10 +43,11 @@ def main() -> int:
     ap.add_argument("--estimators", default="ekf,ekf_health")
     ap.add_argument("--all", action="store_true", help="also the high-resistance and sensor scenarios")
     ap.add_argument("--jobs", type=int, default=min(2, os.cpu_count() or 1))
+    ap.add_argument("--config", default=None, help="a parameter file (YAML, as replay's --config)")
     a = ap.parse_args()
     sets = tuple(s for s in a.sets.split(",") if s)
     scen = MAIN + (EXTRA if a.all else ("high_resistance",))
-    cfg = Config()
+    cfg = load_config(a.config) if a.config else Config()
     for est in a.estimators.split(","):
         c0, w0 = time.process_time(), time.perf_counter()
         res = evaluate(cfg, scen, seeds=a.seeds, estimator=est, jobs=a.jobs, truth="pybamm", pybamm_sets=sets)

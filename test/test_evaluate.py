@@ -13,7 +13,7 @@ from uav_prognosis.commands.evaluate import PREDICTORS
 def aged_json(tmp_path_factory):
     out = tmp_path_factory.mktemp("eval")
     r = subprocess.run([sys.executable, "-m", "uav_prognosis.cli", "evaluate", "--seeds", "1", "--jobs", "1",
-                        "--scenarios", "aged", "--json", "--out", str(out)],
+                        "--scenarios", "aged", "--estimator", "ekf_health", "--json", "--out", str(out)],
                        capture_output=True, text=True, timeout=120)
     assert r.returncode == 0, r.stderr
     return json.loads(r.stdout), out
@@ -41,7 +41,10 @@ def test_json_shape_and_metrics(aged_json):
 
 
 def test_aged_pack_model_prediction_beats_the_polynomial(aged_json):
+    """On the health filter (--estimator ekf_health), which learns the capacity; evaluate's default is
+    the configured estimator.kind (ekf), as replay's and simulate's."""
     res, _ = aged_json
+    assert res["parameters"]["estimator"] == "ekf_health"
     m = res["scenarios"]["aged"]
     # issue target (one seed here; bench/bench_eval.py reports all seeds): <= 3 % from the midpoint
     assert m["model"]["max_abs_error_pct_after_midpoint"] <= 3.0

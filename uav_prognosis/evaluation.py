@@ -188,10 +188,13 @@ def pool_context():
     return mp.get_context("forkserver" if "forkserver" in mp.get_all_start_methods() else "spawn")
 
 
-def evaluate(cfg: Config, scenarios=SCENARIOS, seeds: int = 5, estimator: str = "ekf_health", jobs: int = 2,
+def evaluate(cfg: Config, scenarios=SCENARIOS, seeds: int = 5, estimator: str | None = None, jobs: int = 2,
              workdir: pathlib.Path | None = None, progress=None, truth: str = "ecm",
              pybamm_sets=("Ai2020", "Marquis2019"), pybamm_model: str = "SPMe") -> dict:
-    """``truth``: "ecm" (the built-in simulator) or "pybamm" (each scenario on each of ``pybamm_sets``)."""
+    """``truth``: "ecm" (the built-in simulator) or "pybamm" (each scenario on each of ``pybamm_sets``).
+    ``estimator``: the kind every predictor runs on (None: ``cfg.estimator.kind``, as replay and simulate)."""
+    if estimator is None:
+        estimator = cfg.estimator.kind
     if seeds < 1:
         raise ValueError(f"--seeds = {seeds}: must be >= 1")
     for s in scenarios:

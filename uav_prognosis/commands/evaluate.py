@@ -64,8 +64,8 @@ def register(sub) -> None:
     p.add_argument("--pybamm-sets", default="Ai2020,Marquis2019", metavar="LIST",
                    help="--truth pybamm: parameter sets (default Ai2020,Marquis2019)")
     p.add_argument("--pybamm-model", default="SPMe", choices=("SPMe", "DFN"), help="--truth pybamm: model")
-    p.add_argument("--estimator", default="ekf_health", choices=estimator_kinds(),
-                   help="estimator all predictors run on (default ekf_health)")
+    p.add_argument("--estimator", default=None, choices=estimator_kinds(),
+                   help="estimator all predictors run on (default: estimator.kind of --config, ekf as replay)")
     p.add_argument("--jobs", type=argtypes.number("--jobs", 1, 256, integer=True), default=min(2, os.cpu_count() or 1), metavar="N",
                    help="worker processes (default 2)")
     p.add_argument("--json", action="store_true", help="print the result as JSON to stdout")

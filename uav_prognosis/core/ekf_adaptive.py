@@ -25,6 +25,22 @@ and the SoC with it.  While the SoC's standard deviation is above ``adapt_soc_st
 (an initial SoC nobody measured, the default 0.3) rho is held: the filter first finds the
 SoC as eq. 14's EKF does, then learns the resistance.
 
+Transients: one RC pair is a coarse picture of a real pack after a current step (a second,
+faster pair, diffusion, the ESCs' own filtering): on the real flights the take-off's sag
+settles faster and deeper than R_d C_d says, and a filter that trusts the model there moves
+the SoC by several per cent in ten seconds while the charge counted moves by 0.005
+(``phantom3_6``: 0.505 -> 0.450 while the gauge went 51 -> 50 %).  The model's error after a
+current change is taken proportional to the sag of that change: the measurement standard
+deviation of a block gets ``transient_noise`` * rho f(T) (R_int + R_d) * (I_block - I_slow)
+added in quadrature, where I_slow is the block current's exponential mean over R_d C_d, once
+the SoC is known: its standard deviation below ``adapt_soc_std_gate``, and either the initial
+SoC came with one at most that (``replay``'s resting voltage) or the filter has had R_d C_d
+to find an unknown one from the voltage (the take-off's sag then teaches the SoC, as in eq.
+14's EKF).  In steady flight the term vanishes; during a step the voltage still teaches rho
+and V_d (their prior is wide) but barely the SoC.  Off by default (``transient_noise`` 0): it
+helps the real DJI flights (``bench/bench_flights.py``) and hurts the PyBaMM high-resistance
+pack, whose hard sag it then teaches rho more slowly (``bench/bench_pybamm.py --config``).
+
 Scalar floats as :class:`BatteryEKF` (3x3, 6 unique covariance terms, expanded by hand).
 """
 from __future__ import annotations
@@ -45,7 +61,8 @@ IEKF_INNOVATION_SIGMA2 = 9.0
 class ResistanceEKF(BatteryEKF):
     """EKF on x = [SoC, V_d, rho] (see the module docstring)."""
 
-    STATE_FIELDS = BatteryEKF.STATE_FIELDS + ("rho", "p02", "p12", "p22", "r_int", "r", "_bn", "_bv", "_bi", "_bt0")
+    STATE_FIELDS = BatteryEKF.STATE_FIELDS + ("rho", "p02", "p12", "p22", "r_int", "r", "_bn", "_bv", "_bi", "_bt0",
+                                          "_i_slow", "_tr_t", "_tr_from")
 
     def __init__(self, battery: BatteryParams, est: EstimatorParams, initial_soc: float | None = None):
         super().__init__(battery, est, initial_soc)
@@ -61,6 +78,12 @@ class ResistanceEKF(BatteryEKF):
         self._r0 = self.r
         self._bn, self._bv, self._bi, self._bt0 = 0, 0.0, 0.0, 0.0
         self._g_n, self._g_s, self._g_e, self._g_c0 = -1, None, 0.0, 0.0  # the gate's OCV linearisation
+        self._tr_k = est.transient_noise * (battery.r_int_ohm + battery.r_d_ohm)
+        self._i_slow, self._tr_t = None, 0.0  # block current's mean over R_d C_d, its stamp
+        # from when on (stamp) the term applies: at once when the initial SoC came with a standard
+        # deviation below the gate (a resting voltage), else once the filter has had R_d C_d to find it
+        self._tr_from = None
+        self._tr_wait = 0.0 if est.initial_soc_std <= est.adapt_soc_std_gate else self.tau
 
     def predict(self, dt: float, i: float) -> None:
         a = math.exp(-dt / self.tau)
@@ -137,6 +160,18 @@ class ResistanceEKF(BatteryEKF):
         self.rho = self.rho_min if rho < self.rho_min else (self.rho_max if rho > self.rho_max else rho)
         self.r_int = f * self.rho * self.r_int0  # what v_est and the node's health report use
 
+    def _transient_noise(self, t_s: float, i_block: float) -> None:
+        """Add the RC model's error after a current change to this block's measurement variance."""
+        if self._i_slow is None:
+            self._i_slow = i_block
+            self._tr_from = t_s + self._tr_wait
+        else:
+            self._i_slow += (1.0 - math.exp(-max(t_s - self._tr_t, 0.0) / self.tau)) * (i_block - self._i_slow)
+        self._tr_t = t_s
+        if self.p00 <= self._gate_var and t_s >= self._tr_from:  # (an unknown SoC is found first)
+            d = self._tr_k * self.temp_factor * self.rho * (i_block - self._i_slow)
+            self.r += d * d
+
     def _sample_innovation(self, v: float, i: float) -> tuple[float, float]:
         """(y, S) of one sample against the state now (the shared innovation gate, estimators._Base),
         with the sample's own measurement variance; the OCV is linearised once per block."""
@@ -174,6 +209,8 @@ class ResistanceEKF(BatteryEKF):
         if t_s - self._bt0 >= self._block_s - BLOCK_EDGE_S or self.samples == 0:  # (see BLOCK_EDGE_S)
             n = self._bn
             self.r = self._r0 / n
+            if self._tr_k:
+                self._transient_noise(t_s, self._bi / n)
             self.correct(self._bv / n, self._bi / n)
             self._bn, self._bv, self._bi = 0, 0.0, 0.0
         self._accepted(t_s, i)

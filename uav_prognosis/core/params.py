@@ -338,6 +338,13 @@ class EstimatorParams(_Validated):
     adapt_soc_std_gate: float = _p(0.1, "1", 0, 1, lo_open=True,
                                    doc="ekf with adapt_resistance: rho is held while the SoC standard deviation "
                                        "is above this (the SoC is found first)")
+    transient_noise: float = _p(0.0, "1", 0, 100,
+                                doc="ekf with adapt_resistance: the RC model's error after a current change, as a "
+                                    "multiple of the modelled sag of that change (rho (R_int + R_d) times the block "
+                                    "current minus its mean over R_d C_d), added to the measurement std while the "
+                                    "change settles: a take-off's sag teaches rho and V_d, not the SoC (0: off, the "
+                                    "default; 1.5 helps the real DJI flights and hurts the PyBaMM high-resistance pack, "
+                                    "see README)")
     adapt_block_s: float = _p(1.0, "s", 0, 60,
                               doc="ekf with adapt_resistance: the correction runs on block means of V and I "
                                   "over this long (0: every sample)")
