@@ -31,7 +31,9 @@ PINNED = {
     # block partition by their float rounding: 0.039 / -36 s / -50/-70 %, as this very flight gave on main
     # with integer-ns or us stamps (a bag, the live node); the 0.009 was the CSV's float seconds' partition
     # (11 block phases give 0.018-0.041: the 1 s at 41 s where V and I disagree decides it)
-    "phantom4pro": (0.039, -36, (None, -50, -70)),
+    # ... and read_log now shifts this export's current onto its voltage's rows (core/skew.py: the current is
+    # one 1 s battery record behind): 0.021 / +9 s / -22/-12 %, the same within 0.1 % at every block phase
+    "phantom4pro": (0.021, 9, (None, -22, -12)),
 }
 SOC_TOL = 0.01  # SoC points of 1
 RUL_TOL = 10.0  # percentage points

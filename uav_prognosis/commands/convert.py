@@ -35,7 +35,7 @@ def register(sub) -> None:
 
 
 def run(a) -> int:
-    log = read_log(a.input, a.format, a.topic, a.instance, getattr(a, "columns", None))
+    log = read_log(a.input, a.format, a.topic, a.instance, getattr(a, "columns", None), align=False)
     if a.cells is not None:
         log.cells = a.cells
         if log.cell_voltage_v is not None and log.cell_voltage_v.shape[1] != a.cells:

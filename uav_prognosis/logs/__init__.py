@@ -28,6 +28,8 @@ import importlib
 import pathlib
 from dataclasses import dataclass
 
+import numpy as np
+
 from .base import BatteryLog, LogError, finalize
 
 
@@ -100,11 +102,14 @@ def detect_format(path) -> str:
 
 
 def read_log(path, fmt: str | None = None, topic: str | None = None, instance: int | None = None,
-             columns=None, battery: str | None = None) -> BatteryLog:
+             columns=None, battery: str | None = None, align: bool = True) -> BatteryLog:
     """Read any supported log; raises :class:`LogError` (a ValueError) with one clear line.
 
     ``path`` may also be ``-`` (standard input), a pipe or a FIFO: such a stream is read
     once into a temporary file (:mod:`.source`), so detection loses nothing.
+    ``align``: a current recorded a clear lag behind (or ahead of) the voltage is shifted onto
+    the voltage's rows (:mod:`uav_prognosis.core.skew`), with a warning and
+    ``info["current_lag_s"]``; ``convert`` reads with ``align=False`` (it copies the data).
     """
     from .source import display_name, local_path
     if fmt is not None and fmt not in FORMATS:
@@ -119,7 +124,23 @@ def read_log(path, fmt: str | None = None, topic: str | None = None, instance: i
             raise
         if str(p) != name:
             log.source = name
+        if align:
+            align_current(log)
         return log
+
+
+def align_current(log: BatteryLog) -> int:
+    """Shift the log's current onto its voltage's rows where it clearly lags (core/skew.py); the lag in rows."""
+    from ..core.skew import align, estimate_lag
+    lag, c, c0 = estimate_lag(log.t_s, log.voltage_v, log.current_a)
+    if lag:
+        dt = float(np.median(np.diff(log.t_s[:1000])))
+        log.current_a = align(log.current_a, lag)
+        log.info["current_lag_s"] = lag * dt
+        log.warnings.append(f"the current is {abs(lag)} row(s) ({abs(lag) * dt:.2g} s) "
+                            f"{'behind' if lag > 0 else 'ahead of'} the voltage (their changes correlate "
+                            f"{c:+.2f} there, {c0:+.2f} at the same row): shifted onto the voltage's rows")
+    return lag
 
 
 def _read_local(p: pathlib.Path, fmt, topic, instance, columns, battery=None) -> BatteryLog:
