@@ -254,3 +254,43 @@ def test_health_state_file_round_trip_and_a_charged_pack(tmp_path):
     with pytest.raises(ValueError, match="version 1"):
         read_state_file(tmp_path / "bad.json")
 
+
+
+def test_cross_flight_capacity_from_two_rested_readings():
+    """A pack whose in-flight capacity gate stays closed (OCV error 0.02 V/cell): the rested OCV at the next flight's start and the charge counted since the last
+    rested reading give C = dQ / dSoC; the logbook's capacity moves towards the truth, its sigma
+    from both OCV readings and the current gain covers the error, and the configured capacity
+    does not decide the answer."""
+    from uav_prognosis.core.health import REST_MIN_S
+    m = _aged_flight()
+    n_end = int(np.searchsorted(m.t_s, 900.0))  # SoC 1.0 -> 0.24
+    truth = 0.85 * CFG.battery.capacity_ah
+    loose = CFG.battery.replace(ocv_error_v=0.02)
+    found = []
+    for cap in (10.0, 11.0, 11.5):  # configured capacities, the truth 9.35 Ah (further off: SoC not carried)
+        bat = loose.replace(capacity_ah=cap)
+        a = HealthEKF(bat, CFG.estimator, initial_soc=1.0)
+        a.update(-1.0, a.ocv.voltage(float(m.soc_true[0])), 0.0)  # on the ground, at rest, before take-off
+        for k in range(n_end):
+            a.update(m.t_s[k], m.voltage_v[k], m.current_a[k])
+        assert not a.kappa_free and a._rest0 is not None  # the gate stayed closed; the start was rested
+        d = a.save_state(t_end_s=1.7e9 + m.t_s[n_end - 1], t_end_is_epoch=True)
+        assert d["since_rest_ah"] == pytest.approx(np.sum(m.current_a[:n_end - 1] * np.diff(m.t_s[:n_end])) / 3600.0,
+                                                   rel=1e-3)
+        b = HealthEKF(bat, CFG.estimator)
+        b.load_state(d, t_start_s=1.7e9 + m.t_s[n_end - 1] + 2 * REST_MIN_S, t_start_is_epoch=True)
+        v_rest = b.ocv.voltage(float(m.soc_true[n_end - 1]))  # the rested pack: its OCV
+        b.update(0.0, v_rest, 0.0)
+        xf = b.cross_flight
+        assert xf is not None and abs(xf["capacity_ah"] - truth) < 2 * xf["capacity_std_ah"]
+        assert xf["capacity_std_ah"] < 0.1 * truth  # a flight of 0.76 SoC tells more than the 10 % prior
+        h = b.health_state()
+        assert abs(h.capacity_ah - truth) < abs(cap - truth) or abs(cap - truth) < 0.05 * truth
+        assert h.capacity_std_ah < d["capacity_std_ah"]
+        found.append(xf["capacity_ah"])
+    assert max(found) - min(found) < 0.02 * truth  # the measurement does not depend on the configuration
+    # a short rest: no rested reading, no cross-flight estimate
+    c = HealthEKF(loose, CFG.estimator)
+    c.load_state(d, t_start_s=1.7e9 + m.t_s[n_end - 1] + 10.0, t_start_is_epoch=True)
+    c.update(0.0, v_rest, 0.0)
+    assert c.cross_flight is None and c.carried_soc

@@ -55,13 +55,14 @@ def test_capacity_sharpens_over_the_packs_flights(chain, capsys):
     lb, nolb = _flights(chain / "lb"), _flights(chain / "nolb")
     assert lb["name"].tolist() == ["c", "a", "d", "b"]  # time order
     sd = lb["capacity_logbook_std_ah"].to_numpy()
-    assert all(sd[1:] < sd[:-1]) and sd[-1] < 0.6 * sd[0]  # the estimate sharpens flight by flight
+    # the estimate sharpens flight by flight, down to what the OCV error allows over one flight's
+    # signature (the same OCV curve every flight: that error does not average out)
+    assert all(sd[1:] < sd[:-1]) and sd[-1] < 0.9 * sd[0]
     # each flight started from the one before
     assert lb["capacity_prior_ah"].iloc[1:].tolist() == pytest.approx(lb["capacity_logbook_ah"].iloc[:-1].tolist())
     err_lb = abs(lb["capacity_logbook_ah"].iloc[-1] - truth)
     err_no = abs(nolb["capacity_est_ah"].iloc[-1] - truth)
-    # (2.1 sigma at the end: the in-flight capacity sigma is somewhat overconfident on this pack, README)
-    assert err_lb < err_no and err_lb < 2.5 * sd[-1]
+    assert err_lb < err_no and err_lb < 2 * sd[-1]
     # without the logbook every flight knows as little as the first
     assert nolb["capacity_std_ah"].min() > 0.9 * sd[0] and nolb["capacity_logbook_ah"].isna().all()
     st = L.read_state(chain / "lb" / "logbook" / "aged.json")
@@ -126,14 +127,27 @@ def test_between_flights_widens_by_the_walk():
 def test_phantom3_chains_logbook(tmp_path, capsys):
     """The real Phantom 3 chains 3 -> 1 -> 0 and 7 -> 4 -> 2 (one pack each), against the learned 4.434 Ah.
 
-    The logbook follows the flights in time order.  With the health filter as on main (LiHV OCV
-    error 0.04 V/cell) the capacity gate does not open on these partial discharges: the capacity
-    stays at the prior, which is the log's own learned capacity (README).  What the chain does
-    change: flight 0 starts 10 s after flight 1 on an unrelaxed voltage; alone its SoC starts at
-    0.34 (gauge 0.44) and its SoC RMSE against the gauge is 0.096; carried over, the SoC is right.
+    The logbook follows the flights in time order.  With the LiHV OCV error (0.04 V/cell) the
+    in-flight capacity gate does not open on these partial discharges.  Across flights, 7 -> 4 -> 2
+    start after minutes of rest: the rested OCV at 7's and 2's starts and the charge counted between
+    give a cross-flight capacity of 3.85 +- 0.63 Ah whatever is configured (-13 % of the gauge's
+    4.434: the log's current integrates 7 % less than the BMS's own count), which moves the logbook
+    within its sigma; 3 -> 1 -> 0 follow each other by seconds (no rested reading).  So from the log's
+    own capacity the logbook stays within 5 %, from a wrong one it does not get there (README).  What
+    the chain does change: flight 0 starts 10 s after flight 1 on an unrelaxed voltage; alone its SoC
+    starts at 0.34 (gauge 0.44) and its SoC RMSE against the gauge is 0.096; carried over, the SoC is right.
     """
     (tmp_path / "packs.yaml").write_text("'phantom3_[310].csv': P3-A\n'phantom3_[742].csv': P3-B\n")
     _batch(capsys, SHARED, "--out", tmp_path / "o", "--packs", tmp_path / "packs.yaml")
+    xf = L.read_state(tmp_path / "o" / "logbook" / "P3-B.json")["cross_flight_capacity"]
+    assert abs(xf["capacity_ah"] - 3.85) < 0.1 and abs(xf["capacity_ah"] - 4.434) < 1.5 * xf["capacity_std_ah"]
+    # configured 5.2 Ah: the same cross-flight measurement, and the logbook moves towards it
+    _batch(capsys, SHARED, "--out", tmp_path / "o52", "--packs", tmp_path / "packs.yaml", "--capacity-ah", "5.2")
+    st52 = L.read_state(tmp_path / "o52" / "logbook" / "P3-B.json")
+    assert st52["cross_flight_capacity"]["capacity_ah"] == pytest.approx(xf["capacity_ah"], rel=0.02)
+    assert 4.434 < st52["capacity_ah"] < 5.2 - 0.2 and st52["capacity_std_ah"] < 0.52
+    msg = (f"P3-B from 5.2 Ah: {st52['capacity_ah']:.3f} +- {st52['capacity_std_ah']:.3f} Ah; cross-flight "
+          f"{xf['capacity_ah']:.3f} +- {xf['capacity_std_ah']:.3f} Ah")
     f = _flights(tmp_path / "o")
     for pack, order in (("P3-A", ["phantom3_3.csv", "phantom3_1.csv", "phantom3_0.csv"]),
                         ("P3-B", ["phantom3_7.csv", "phantom3_4.csv", "phantom3_2.csv"])):
@@ -149,5 +163,6 @@ def test_phantom3_chains_logbook(tmp_path, capsys):
               f"capacity learned: {st.get('capacity_learned')}")
     zero = f[f["name"] == "phantom3_0.csv"].iloc[0]
     assert abs(zero["soc_start"] - 0.44) < 0.03 and zero["gauge_rmse"] < 0.05
+    print(msg)
     # the flights without a pack ran with replay's defaults
     assert (f[f["pack_id"].isna()]["estimator"] != "ekf_health").all()

@@ -141,6 +141,8 @@ class HealthEKF(ResistanceEKF):
             self._capacity_gate()
             if not self.kappa_free:
                 return super().correct(v, i)
+        dq = self._q - self._q_kappa0  # the signature goes on growing (kappa_var's floor)
+        self._k_sig = max(self._k_sig, abs(self.ocv.slope(self.soc)) * abs(dq) / self._c0_as)
         p03, p13, p23 = self.p03, self.p13, self.p23
         self._last_proj = 0.0
         super().correct(v, i)
@@ -214,11 +216,19 @@ class HealthEKF(ResistanceEKF):
         g = -(self._q - self._q_kappa0) / self._c0_as
         return self.p00 + g * g * self.p33, g * self.p33
 
+    def kappa_var(self) -> float:
+        """kappa's variance as reported: the filter's, but not below what the OCV model's error allows
+        over the signature seen, (sqrt(2) ocv_error_v cells / signature)^2 -- the filter takes every
+        block's voltage as independent, the OCV (and model) error is one systematic curve."""
+        if self.kappa_free and self._k_sig > 0.0:
+            return max(self.p33, (self._k_err / self._k_sig) ** 2)
+        return self.p33
+
     def _cov3(self) -> np.ndarray:
         f = self.temp_factor
         p00, p03 = self._consider()
         return np.array([[p00, self.p02 * f, p03], [self.p02 * f, self.p22 * f * f, self.p23 * f],
-                         [p03, self.p23 * f, self.p33]], dtype=float)
+                         [p03, self.p23 * f, self.kappa_var()]], dtype=float)
 
     def model_state(self) -> ModelState:
         s0, v0 = self._soc_given_nominal()
@@ -229,7 +239,7 @@ class HealthEKF(ResistanceEKF):
         k = self.kappa
         cap0 = self.battery.capacity_total_ah
         cap = cap0 / k
-        cap_std = cap0 * math.sqrt(self.p33) / (k * k)
+        cap_std = cap0 * math.sqrt(self.kappa_var()) / (k * k)
         f = self.temp_factor
         rho = self.rho * f
         s0, v0 = self._soc_given_nominal()
@@ -254,7 +264,7 @@ class HealthEKF(ResistanceEKF):
         cap0 = self.battery.capacity_total_ah
         d = {"version": STATE_FILE_VERSION, "pack_id": pack_id,
              "t_end_s": None if t_end_s is None else float(t_end_s), "t_end_is_epoch": bool(t_end_is_epoch),
-             "capacity_ah": cap0 / self.kappa, "capacity_std_ah": cap0 * math.sqrt(self.p33) / self.kappa ** 2,
+             "capacity_ah": cap0 / self.kappa, "capacity_std_ah": cap0 * math.sqrt(self.kappa_var()) / self.kappa ** 2,
              "r_int_ohm": self.rho * self.r_int0, "r_int_std_ohm": math.sqrt(self.p22) * self.r_int0,
              "r_d_ohm": self.rho * self.r_d0,
              "soc": self.soc, "soc_std": math.sqrt(self.p00), "flights": self._flights + 1,
