@@ -14,7 +14,9 @@
    config: the largest relative difference of the FE predictions (EKF, both orders), and against
    the core pipeline on exactly the samples the estimator node received (float32 V and I, times
    from the integer-ns stamps; ``ros_conversions.as_received``): 0 when the graph is exact.
-4. EventsExecutor vs SingleThreadedExecutor: the latency of 1. with each, against each one's echo floor.
+4. EventsExecutor vs SingleThreadedExecutor: the latency of 1. with each, against each one's echo floor
+   (no node) and against an echo node between (republishes its input: the least any node there costs,
+   one more hop than the floor), ``--repeats`` interleaved runs of each, medians.
 5. The 100 Hz simulated stack in one process with each executor: samples per CPU second (x real
    time; the machine is shared, so CPU time, not wall time, is the figure), same predictions.
 
@@ -42,15 +44,28 @@ from rclpy.qos import QoSProfile, ReliabilityPolicy  # noqa: E402
 from sensor_msgs.msg import BatteryState  # noqa: E402
 
 from uav_prognosis import ros_conversions as conv  # noqa: E402
-from uav_prognosis.nodes.base import make_executor  # noqa: E402
+from uav_prognosis.nodes.base import best_effort_qos, latched_qos, make_executor  # noqa: E402
 from uav_prognosis.nodes.battery_estimator import BatteryEstimatorNode  # noqa: E402
 
 ROOT = pathlib.Path(__file__).resolve().parents[1]
 T0_NS = 1_700_000_000 * conv.NS_PER_S
 
 
+class EchoNode(Node):
+    """The least a node between BatteryState in and battery_estimate out can do: publish what it
+    receives (same topics and QoS as battery_estimator).  Its latency is the floor of any node there."""
+
+    def __init__(self, context):
+        super().__init__("bench_echo", context=context, start_parameter_services=False)
+        self.pub_estimate = self.create_publisher(BatteryState, "battery_estimate", latched_qos(1000))
+        self.create_subscription(BatteryState, "battery_state", self.pub_estimate.publish, best_effort_qos(100))
+
+
 class Graph:
-    def __init__(self, domain: int, with_estimator: bool, executor: str = "single"):
+    """``with_estimator``: True (battery_estimator between), False (no node: the probe hears its own
+    topic, the executor's floor), or "echo" (:class:`EchoNode` between)."""
+
+    def __init__(self, domain: int, with_estimator, executor: str = "single"):
         self.ctx = rclpy.Context()
         rclpy.init(context=self.ctx, domain_id=domain)
         self.ex = make_executor(executor, self.ctx)
@@ -58,7 +73,8 @@ class Graph:
         qos = QoSProfile(depth=1000, reliability=ReliabilityPolicy.RELIABLE)
         self.probe = self._add(Node("bench_probe", context=self.ctx, start_parameter_services=False))
         if with_estimator:
-            self.est = self._add(BatteryEstimatorNode(context=self.ctx, start_parameter_services=False))
+            self.est = self._add(EchoNode(self.ctx) if with_estimator == "echo" else
+                                 BatteryEstimatorNode(context=self.ctx, start_parameter_services=False))
             out_topic = "battery_estimate"
         else:  # the floor: the probe hears its own topic
             out_topic = "battery_state"
@@ -102,7 +118,8 @@ class Graph:
         rclpy.try_shutdown(context=self.ctx)
 
 
-def latency(domain: int, n: int, with_estimator: bool, executor: str = "single") -> tuple[float, float]:
+def latency(domain: int, n: int, with_estimator, executor: str = "single") -> tuple[float, float]:
+    """(median, p99) [ms] of BatteryState in -> out over ``n`` messages (after 200 of warm-up)."""
     g = Graph(domain, with_estimator, executor)
     try:
         for i in range(n + 200):
@@ -160,17 +177,25 @@ def stack_in_process(domain: int, executor: str, max_time_s: float | None) -> tu
     return len(run.record.t_stamp_ns), wall, cpu, key
 
 
-def executors(domain: int, n: int, max_time_s: float | None) -> None:
+def executors(domain: int, n: int, max_time_s: float | None, repeats: int = 3) -> None:
     """EventsExecutor vs SingleThreadedExecutor: latency against the echo floor, and the stack."""
     lat = {}
     for ex in ("single", "events"):
-        fm, fp = latency(domain, n, with_estimator=False, executor=ex)
-        em, ep = latency(domain, n, with_estimator=True, executor=ex)
+        # interleaved repeats, the medians of each kind (the machine is shared: one run is noise)
+        runs = {k: [] for k in ("floor", "echo", "est")}
+        for _ in range(repeats):
+            for k, w in (("floor", False), ("echo", "echo"), ("est", True)):
+                runs[k].append(latency(domain, n, with_estimator=w, executor=ex))
+        (fm, fp), (cm, cp), (em, ep) = ((statistics.median(r[0] for r in runs[k]), statistics.median(r[1] for r in runs[k]))
+                                        for k in ("floor", "echo", "est"))
         lat[ex] = (fm, em)
-        print(f"4. {ex:6} executor: latency BatteryState -> battery_estimate median {em:.3f} ms (p99 {ep:.3f}); "
-              f"echo floor median {fm:.3f} ms (p99 {fp:.3f}): {em / fm:.1f}x the floor "
-              f"(target <= 2x: {'ok' if em <= 2 * fm else 'missed'}); {em / lat['single'][1]:.2f}x the single "
-              "executor's latency")
+        print(f"4. {ex:6} executor ({repeats} runs of {n}, medians): latency BatteryState -> battery_estimate median "
+              f"{em:.3f} ms (p99 {ep:.3f}; runs {', '.join(f'{r[0]:.3f}' for r in runs['est'])}); "
+              f"echo floor (no node: the probe hears its own topic) median {fm:.3f} ms (p99 {fp:.3f}): {em / fm:.1f}x "
+              f"(target <= 2x: {'ok' if em <= 2 * fm else 'missed'}); echo node (republishes its input) median "
+              f"{cm:.3f} ms (p99 {cp:.3f}): {cm / fm:.1f}x the floor, the estimator {em / cm:.2f}x the echo node "
+              f"(<= 2x: {'ok' if em <= 2 * cm else 'missed'}); {em / lat['single'][1]:.2f}x the single executor's "
+              "latency")
     keys = {}
     for ex in ("single", "events"):
         k, wall, cpu, keys[ex] = stack_in_process(domain, ex, max_time_s)
@@ -232,13 +257,14 @@ def main() -> int:
     ap.add_argument("--seed", type=int, default=0)
     ap.add_argument("-n", type=int, default=3000, help="messages for the latency figures")
     ap.add_argument("--executors-only", action="store_true", help="only the executor comparison (4., 5.)")
+    ap.add_argument("--repeats", type=int, default=3, help="latency runs per kind in 4. (medians reported)")
     ap.add_argument("--stack-max-time-s", type=float, default=None,
                     help="shorter mission for the in-process stack comparison (default: the whole flight)")
     a = ap.parse_args()
     if a.executors_only:
         print(f"ROS_DOMAIN_ID {a.domain_id}, loopback-only discovery, {os.cpu_count()} CPUs, "
               f"load average {os.getloadavg()[0]:.1f}")
-        executors(a.domain_id, a.n, a.stack_max_time_s)
+        executors(a.domain_id, a.n, a.stack_max_time_s, a.repeats)
         return 0
     print(f"ROS_DOMAIN_ID {a.domain_id}, loopback-only discovery, {os.cpu_count()} CPUs")
     fm, fp = latency(a.domain_id, a.n, with_estimator=False)
@@ -256,7 +282,7 @@ def main() -> int:
         best = r
     print(f"2. highest sustained input rate with no message lost, in-process: {best} Hz")
     stack_vs_simulate(a.domain_id, a.quick, a.seed)
-    executors(a.domain_id, a.n, a.stack_max_time_s)
+    executors(a.domain_id, a.n, a.stack_max_time_s, a.repeats)
     return 0
 
 

@@ -71,9 +71,9 @@ def rel_s(ns: int, t0_ns: int) -> float:
 
 
 # --------------------------------------------------------------------------- BatteryState in
-@dataclass(frozen=True)
+@dataclass(slots=True)
 class BatterySample:
-    """A BatteryState in the core's terms."""
+    """A BatteryState in the core's terms (built once per message: slots, not frozen, as it is cheaper)."""
     stamp_ns: int | None  # None: the header stamp was not set
     voltage_v: float  # may be non-finite or <= 0: the core refuses it
     i_draw_a: float  # discharge-positive; NaN = unmeasured (the message spec) or a sentinel
@@ -88,22 +88,31 @@ class BatterySample:
         return not math.isnan(self.i_draw_a)
 
 
+_isfinite = math.isfinite
+
+
 def battery_state_to_sample(msg: BatteryState) -> BatterySample:
     """BatteryState -> core sample: the sign flip (BatteryState: negative while discharging).
 
     MAVROS' unknown markers (65.535 V, +0.01 A) become NaN (the message's "unmeasured"),
-    so they are skipped like any unknown, never folded in.
+    so they are skipped like any unknown, never folded in.  (Once per message in the node: kept
+    to plain float tests, the common case first.)
     """
     v, cur = float(msg.voltage), float(msg.current)
+    sentinels = ()
     unknown_v, unknown_i = is_mavros_unknown(v, cur)
-    sentinels = [name for name, u in (("voltage", unknown_v), ("current", unknown_i)) if u]
-    v = math.nan if unknown_v else v
-    cur = math.nan if unknown_i else cur
+    if unknown_v or unknown_i:
+        sentinels = tuple(name for name, u in (("voltage", unknown_v), ("current", unknown_i)) if u)
+        v = math.nan if unknown_v else v
+        cur = math.nan if unknown_i else cur
     dc = float(msg.design_capacity)
-    return BatterySample(stamp_to_ns(msg.header.stamp), v, -cur if not math.isnan(cur) else math.nan,
-                         bool(msg.present), reported_cells(msg.voltage, msg.cell_voltage),
-                         dc if math.isfinite(dc) and dc > 0.0 else None, tuple(sentinels),
-                         battery_temperature_c(msg))
+    st = msg.header.stamp
+    sec, nsec = st.sec, st.nanosec
+    cv = msg.cell_voltage
+    return BatterySample(None if sec == 0 and nsec == 0 else sec * NS_PER_S + nsec, v,
+                         -cur if cur == cur else math.nan, bool(msg.present),
+                         reported_cells(msg.voltage, cv) if len(cv) else None,
+                         dc if _isfinite(dc) and dc > 0.0 else None, sentinels, battery_temperature_c(msg))
 
 
 #: a reported battery temperature outside this range [degC] is taken as "not reported"
@@ -115,9 +124,12 @@ def battery_temperature_c(msg: BatteryState) -> float:
     (the message's "not measured") when neither is finite and in range (drivers send 0 or -273)."""
     lo, hi = TEMPERATURE_RANGE_C
     t = float(msg.temperature)
-    if math.isfinite(t) and lo <= t <= hi and t != 0.0:
+    if lo <= t <= hi and t != 0.0:  # (NaN fails the comparison)
         return t
-    cells = [float(x) for x in msg.cell_temperature if math.isfinite(x) and lo <= x <= hi and x != 0.0]
+    ct = msg.cell_temperature
+    if not len(ct):
+        return math.nan
+    cells = [float(x) for x in ct if math.isfinite(x) and lo <= x <= hi and x != 0.0]
     return sum(cells) / len(cells) if cells else math.nan
 
 
@@ -250,7 +262,9 @@ def estimate_to_battery_state(src: BatteryState, stamp_ns: int, soc: float, capa
     stamp is the input's (or the node-clock fallback when it was unset); passed-
     through optional fields keep the spec's NaN for "unmeasured" (inf becomes NaN).
     """
-    m = BatteryState() if out is None else out  # ``out``: a message reused (the node: built once)
+    if out is src:  # the node: the input message (its own, fresh from the take) becomes the estimate
+        return _estimate_in_place(src, stamp_ns, soc, capacity_total_ah, design_capacity_ah)
+    m = BatteryState() if out is None else out  # ``out``: a message reused
     st = m.header.stamp
     st.sec, st.nanosec = divmod(int(stamp_ns), NS_PER_S)
     m.header.frame_id = src.header.frame_id
@@ -270,6 +284,30 @@ def estimate_to_battery_state(src: BatteryState, stamp_ns: int, soc: float, capa
     m.cell_temperature = ct if all(map(math.isfinite, ct)) else [_finite_or_nan(x) for x in ct]
     m.location = src.location
     m.serial_number = src.serial_number
+    return m
+
+
+def _estimate_in_place(m: BatteryState, stamp_ns: int, soc: float, capacity_total_ah: float,
+                       design_capacity_ah: float) -> BatteryState:
+    """:func:`estimate_to_battery_state` with ``out = src``: only the fields that differ are written."""
+    st = m.header.stamp
+    sec, nsec = divmod(int(stamp_ns), NS_PER_S)
+    if st.sec != sec or st.nanosec != nsec:  # the node-clock fallback of an unset stamp
+        st.sec, st.nanosec = sec, nsec
+    t = m.temperature
+    if t - t != 0.0:  # inf (or NaN): the spec's NaN
+        m.temperature = math.nan
+    soc, cap = float(soc), float(capacity_total_ah)
+    m.percentage = soc
+    m.capacity = cap
+    m.charge = soc * cap
+    m.design_capacity = float(design_capacity_ah)
+    m.present = True
+    cv, ct = m.cell_voltage, m.cell_temperature
+    if len(cv) and not all(map(math.isfinite, cv)):
+        m.cell_voltage = [_finite_or_nan(x) for x in cv]
+    if len(ct) and not all(map(math.isfinite, ct)):
+        m.cell_temperature = [_finite_or_nan(x) for x in ct]
     return m
 
 

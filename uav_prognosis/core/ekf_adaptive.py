@@ -47,8 +47,10 @@ from __future__ import annotations
 
 import math
 
+import numpy as np
+
 from .battery import resistance_factor
-from .estimator_base import BLOCK_EDGE_S
+from .estimator_base import BLOCK_EDGE_S, ModelState
 from .estimators import BatteryEKF, Estimate
 from .params import BatteryParams, EstimatorParams
 
@@ -219,13 +221,13 @@ class ResistanceEKF(BatteryEKF):
                         self.ocv.voltage(self.soc) - self.v_d - f * self.rho * self.r_int0 * i,
                         r_int_ohm=self.r_int)
 
-    def model_state(self):
-        """rho (times the temperature factor) for the model predictor; the capacity as configured."""
-        import numpy as np
-
-        from .estimator_base import ModelState
-        h = self.health_state()
-        return ModelState(self.soc, h.v_d, h.rho, 1.0, np.array(h.cov, dtype=float))
+    def model_state(self) -> ModelState:
+        """rho (times the temperature factor) for the model predictor; the capacity as configured.
+        (:meth:`health_state`'s numbers, built directly: the node publishes it with every estimate.)"""
+        f = self.temp_factor
+        p02 = self.p02 * f
+        return ModelState(self.soc, self.v_d, self.rho * f, 1.0,
+                          np.array(((self.p00, p02, 0.0), (p02, self.p22 * f * f, 0.0), (0.0, 0.0, 0.0))))
 
     def health_state(self):
         """rho (times the temperature factor) for the model predictor; the capacity as configured."""

@@ -65,6 +65,10 @@ HEALTH_FILE_PERIOD_NS = 10_000_000_000
 EPOCH_NS = 1_000_000_000 * conv.NS_PER_S
 
 
+#: published only while somebody subscribes (each costs as much as the estimate)
+PLOT_ONLY = frozenset(("~/soc", "~/voltage_model"))
+
+
 @dataclass(frozen=True)
 class EstimatorSettings:
     ignore_present: bool = False
@@ -100,8 +104,9 @@ class EstimatorLogic:
         self.warn = warn
         self.error = error if error is not None else warn  # the pack check: loud (ERROR level)
         self.typed = None  # uav_prognosis_msgs classes when the typed outputs are on
-        # the node publishes each estimate at once: it reuses one output message (a fresh one costs 3x)
-        self.reuse: BatteryState | None = None
+        # the node: the input message (its own, fresh from the take) becomes the estimate, only the
+        # estimate's fields written (a copy into another message costs 3x); else a new message
+        self.in_place = False
         self.info = info
         self.resets: Counter = Counter()
         self._ms_msg = None
@@ -202,18 +207,25 @@ class EstimatorLogic:
         out = self.on_battery_state(msg, now_ns)
         if out is None:
             return []
-        pubs: list[tuple[str, Any]] = [("battery_estimate", out.msg)]
+        return [("battery_estimate", out.msg), *self.after_estimate(out)]
+
+    def after_estimate(self, out: EstimateOutput, plot=PLOT_ONLY) -> list[tuple[str, Any]]:
+        """What follows ``battery_estimate`` (the node publishes that first): the model state, the
+        plot topics in ``plot`` (the node: those somebody subscribes to) and, once a second, the health."""
         # the estimator's model state at full precision, same stamp: the prognosis stage's input
         self._ms_msg = conv.model_state_msg(conv.stamp_to_ns(out.msg.header.stamp) or 0, self.estimator.model_state(),
                                             self._ms_msg)  # one reused message
-        pubs.append(("battery_model_state", self._ms_msg))
-        for topic, x in (("~/soc", out.soc), ("~/voltage_model", out.v_model_v)):
-            m = conv.float64(x)
-            if m is not None:
-                pubs.append((topic, m))
+        pubs: list[tuple[str, Any]] = [("battery_model_state", self._ms_msg)]
+        if plot:
+            for topic, x in (("~/soc", out.soc), ("~/voltage_model", out.v_model_v)):
+                if topic in plot:
+                    m = conv.float64(x)
+                    if m is not None:
+                        pubs.append((topic, m))
         # ekf_health only: capacity and resistance found in flight (looked at once a second: it costs)
-        due = self.last_ns is not None and (self._health_t is None or not 0.0 <= self.last_t_s - self._health_t < 1.0)
-        h = health_of(self.estimator) if due else None
+        if self._health_t is not None and 0.0 <= self.last_t_s - self._health_t < 1.0:
+            return pubs
+        h = health_of(self.estimator)
         if h is not None:
             self._health_t = self.last_t_s
             vals = {"stamp_s": self.last_ns / 1e9, "capacity_ah": h.capacity_ah, "capacity_std_ah": h.capacity_std_ah,
@@ -301,7 +313,8 @@ class EstimatorLogic:
         cap = est.capacity_ah  # estimated in flight by ekf_health; else the configured C_T
         if cap is None or not (math.isfinite(cap) and cap > 0.0):
             cap = self.capacity_total_ah
-        out = conv.estimate_to_battery_state(msg, raw, est.soc, cap, self.cfg.battery.capacity_ah, self.reuse)
+        out = conv.estimate_to_battery_state(msg, raw, est.soc, cap, self.cfg.battery.capacity_ah,
+                                             msg if self.in_place else None)
         self.published += 1
         return EstimateOutput(out, est.soc, est.v_est_v)
 
@@ -322,9 +335,6 @@ class EstimatorLogic:
                 **{f"restarts_{k}": n for k, n in sorted(self.resets.items()) if n},
                 "filter_widened": e.widened, "gaps": e.gaps,
                 "skipped_other_pack": getattr(self, "skipped_other_pack", 0)}
-
-
-PLOT_ONLY = frozenset(("~/soc", "~/voltage_model"))
 
 
 class BatteryEstimatorNode(AdapterNode):
@@ -350,13 +360,19 @@ class BatteryEstimatorNode(AdapterNode):
         self.pubs = {"battery_estimate": self.pub_estimate,
                      "battery_model_state": self.create_publisher(Float64MultiArray, "battery_model_state",
                                                                   latched_qos(self._out_depth)),
-                     "~/health": self.create_publisher(String, "~/health", reliable_qos(10)),
-                     "~/soc": self.create_publisher(Float64, "~/soc", reliable_qos(100)),
-                     "~/voltage_model": self.create_publisher(Float64, "~/voltage_model", reliable_qos(100))}
+                     "~/health": self.create_publisher(String, "~/health", reliable_qos(10))}
+        # the plot topics go out only while somebody subscribes: the matched events keep the set (a
+        # per-message get_subscription_count costs more than a third of the estimate's own work)
+        self._plot_subs: dict[str, int] = {}
+        self._plot: frozenset = frozenset()
+        for t in PLOT_ONLY:
+            self.pubs[t] = self.create_publisher(Float64, t, reliable_qos(100), **self._matched_events(t))
+            self._plot_subs[t] = self.pubs[t].get_subscription_count()
+        self._plot = frozenset(t for t, c in self._plot_subs.items() if c)
         self.pack_pubs: dict[str, dict[str, Any]] = {}
         self.typed = typed_outputs(v["typed_outputs"])
         self.logic.typed = self.typed
-        self.logic.reuse = BatteryState()
+        self.logic.in_place = True
         if self.typed is not None:
             self.pubs["~/health_msg"] = self.create_publisher(self.typed[2], "~/health_msg", reliable_qos(10))
         self.pub_diag = self.create_publisher(DiagnosticArray, "/diagnostics", reliable_qos(10))
@@ -378,6 +394,18 @@ class BatteryEstimatorNode(AdapterNode):
                                f"({self.logic.cfg.estimator.profile} profile) from "
                                f"{', '.join(s.topic_name for s in self.subs)} ({self.input_type}), "
                                f"pack {self.selector.select or 'first seen'} ({v['pack.mode']})")
+
+    def _matched_events(self, topic: str) -> dict:
+        try:
+            from rclpy.event_handler import PublisherEventCallbacks
+        except ImportError:  # pragma: no cover - older rclpy: the plot topics always go out
+            self._plot_subs[topic] = 1
+            return {}
+        return {"event_callbacks": PublisherEventCallbacks(matched=lambda info: self._on_matched(topic, info))}
+
+    def _on_matched(self, topic: str, info) -> None:
+        self._plot_subs[topic] = int(info.current_count)
+        self._plot = frozenset(t for t, c in self._plot_subs.items() if c)
 
     def destroy_node(self):
         """Stop: the health state file gets the pack's last state (estimator.health_state_file)."""
@@ -404,7 +432,7 @@ class BatteryEstimatorNode(AdapterNode):
                 lg = EstimatorLogic(config_from_values(self._values), EstimatorSettings.from_values(self._values),
                                     self.warn, self.get_logger().info, self.errors)
                 lg.typed = self.typed
-                lg.reuse = BatteryState()
+                lg.in_place = True
             self.logics[key] = lg
             tok = conv.pack_topic_token(key)
             self.pack_pubs[key] = {
@@ -437,12 +465,14 @@ class BatteryEstimatorNode(AdapterNode):
                 for topic, m in outs:
                     self.pubs[topic].publish(m)
         else:
+            lg = self.logic
+            out = lg.on_battery_state(msg, self.now_ns)
+            if out is None:
+                return
+            self.pub_estimate.publish(out.msg)  # first: nothing else is built before the estimate is out
             pubs = self.pubs
-            for topic, m in self.logic.messages(msg, self.now_ns):
-                pub = pubs[topic]
-                if topic in PLOT_ONLY and not pub.get_subscription_count():
-                    continue  # nobody plots it: publishing costs as much as the estimate
-                pub.publish(m)
+            for topic, m in lg.after_estimate(out, self._plot):
+                pubs[topic].publish(m)
 
     def _on_battery_state(self, msg: BatteryState) -> None:
         try:
