@@ -177,7 +177,7 @@ def stack_in_process(domain: int, executor: str, max_time_s: float | None) -> tu
     return len(run.record.t_stamp_ns), wall, cpu, key
 
 
-def executors(domain: int, n: int, max_time_s: float | None, repeats: int = 3) -> None:
+def executors(domain: int, n: int, max_time_s: float | None, repeats: int = 3, stack_repeats: int = 1) -> None:
     """EventsExecutor vs SingleThreadedExecutor: latency against the echo floor, and the stack."""
     lat = {}
     for ex in ("single", "events"):
@@ -198,10 +198,17 @@ def executors(domain: int, n: int, max_time_s: float | None, repeats: int = 3) -
               "latency")
     keys = {}
     for ex in ("single", "events"):
-        k, wall, cpu, keys[ex] = stack_in_process(domain, ex, max_time_s)
-        print(f"5. {ex:6} executor: 100 Hz stack in one process, {k} samples: {k / cpu:,.0f} samples/s of CPU "
-              f"({k / cpu / 100:.1f}x real time; target >= 25x: {'ok' if k / cpu >= 2500 else 'missed'}), "
-              f"{k / wall:,.0f} samples/s wall")
+        rates, walls = [], []
+        for _ in range(stack_repeats):
+            k, wall, cpu, key = stack_in_process(domain, ex, max_time_s)
+            if keys.setdefault(ex, key) != key:
+                print(f"   {ex}: a repeat gave other predictions")
+            rates.append(k / cpu)
+            walls.append(k / wall)
+        rate = statistics.median(rates)
+        print(f"5. {ex:6} executor: 100 Hz stack in one process, {k} samples: {rate:,.0f} samples/s of CPU "
+              f"({rate / 100:.1f}x real time; target >= 25x: {'ok' if rate >= 2500 else 'missed'}; median of "
+              f"{stack_repeats}: {', '.join(f'{r:,.0f}' for r in rates)}), {statistics.median(walls):,.0f} samples/s wall")
     print(f"   same predictions with both executors: {keys['single'] == keys['events']} ({len(keys['events'])})")
 
 
@@ -258,13 +265,14 @@ def main() -> int:
     ap.add_argument("-n", type=int, default=3000, help="messages for the latency figures")
     ap.add_argument("--executors-only", action="store_true", help="only the executor comparison (4., 5.)")
     ap.add_argument("--repeats", type=int, default=3, help="latency runs per kind in 4. (medians reported)")
+    ap.add_argument("--stack-repeats", type=int, default=1, help="stack runs per executor in 5. (median reported)")
     ap.add_argument("--stack-max-time-s", type=float, default=None,
                     help="shorter mission for the in-process stack comparison (default: the whole flight)")
     a = ap.parse_args()
     if a.executors_only:
         print(f"ROS_DOMAIN_ID {a.domain_id}, loopback-only discovery, {os.cpu_count()} CPUs, "
               f"load average {os.getloadavg()[0]:.1f}")
-        executors(a.domain_id, a.n, a.stack_max_time_s, a.repeats)
+        executors(a.domain_id, a.n, a.stack_max_time_s, a.repeats, a.stack_repeats)
         return 0
     print(f"ROS_DOMAIN_ID {a.domain_id}, loopback-only discovery, {os.cpu_count()} CPUs")
     fm, fp = latency(a.domain_id, a.n, with_estimator=False)
@@ -282,7 +290,7 @@ def main() -> int:
         best = r
     print(f"2. highest sustained input rate with no message lost, in-process: {best} Hz")
     stack_vs_simulate(a.domain_id, a.quick, a.seed)
-    executors(a.domain_id, a.n, a.stack_max_time_s, a.repeats)
+    executors(a.domain_id, a.n, a.stack_max_time_s, a.repeats, a.stack_repeats)
     return 0
 
 

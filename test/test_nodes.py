@@ -400,3 +400,37 @@ def test_params_file_loads_into_the_node(ros, tmp_path, ns):
         node.destroy_node()
     finally:
         rclpy.try_shutdown(context=ctx)
+
+
+def test_the_callbacks_fast_paths_equal_the_plain_conversions():
+    """The per-message shortcuts (battery_estimator's in-place estimate, the simulator's refilled message,
+    the pacing's stamp read from the serialized bytes, the prognosis' V/I read) give the plain
+    conversions' results exactly."""
+    from rclpy.serialization import deserialize_message, serialize_message
+
+    def wire(m):
+        return serialize_message(m)
+    inputs = []
+    for k, (v, i, temp, cells) in enumerate([(16.4, -15.0, math.nan, []), (15.9, -30.5, math.inf, [3.9, math.inf]),
+                                             (65.535, 0.01, 21.0, [4.0] * 4), (16.0, math.nan, -math.inf, [])]):
+        m = BatteryState(voltage=v, current=i, temperature=temp, present=k != 1, cell_voltage=cells,
+                         cell_temperature=[math.nan] * len(cells), location=f"id{k}", design_capacity=11.0)
+        m.header.stamp = conv.ns_to_stamp(1_700_000_000_123_456_789 + k * 10_000_000)
+        m.header.frame_id = "pack"
+        inputs.append(m)
+    for m in inputs:
+        src = deserialize_message(wire(m), BatteryState)
+        copied = conv.estimate_to_battery_state(src, 1_700_000_000_999_000_001, 0.42, 10.5, 11.0)
+        in_place = conv.estimate_to_battery_state(src, 1_700_000_000_999_000_001, 0.42, 10.5, 11.0, src)
+        assert in_place is src and wire(in_place) == wire(copied)
+        for stamp in (m.header.stamp, conv.ns_to_stamp(0)):
+            m.header.stamp = stamp
+            assert conv.cdr_stamp_ns(wire(m)) == conv.stamp_to_ns(stamp)
+        s = conv.battery_state_to_sample(m)
+        got, want = conv.battery_state_vi(m), (s.voltage_v, s.i_draw_a)
+        assert [str(x) for x in got] == [str(x) for x in want]
+    out = None
+    for k, (v, i) in enumerate([(16.4, 15.0), (15.1, -0.5), (14.0, 0.0)]):
+        fresh = conv.sim_battery_state(1_700_000_000 * conv.NS_PER_S + k, v, i, 4, "sim", 11.0)
+        out = conv.sim_battery_state(1_700_000_000 * conv.NS_PER_S + k, v, i, 4, "sim", 11.0, out)
+        assert wire(out) == wire(fresh)

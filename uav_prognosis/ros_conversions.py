@@ -22,6 +22,7 @@ from __future__ import annotations
 import json
 import math
 import re
+import struct
 from collections import Counter
 from dataclasses import dataclass
 
@@ -50,6 +51,23 @@ def stamp_to_ns(stamp) -> int | None:
     if sec == 0 and nsec == 0:
         return None
     return sec * NS_PER_S + nsec
+
+
+def cdr_stamp_ns(data: bytes) -> int | None:
+    """The header stamp of a serialized message that starts with std_msgs/Header (what a raw
+    subscription delivers: CDR), read without deserializing it; None when unset (0/0)."""
+    kind = data[1] if len(data) >= 12 and data[0] == 0 else -1
+    if kind in (1, 7):  # CDR_LE, CDR2_LE
+        sec, nsec = _LE_STAMP.unpack_from(data, 4)
+    elif kind in (0, 6):  # CDR_BE, CDR2_BE
+        sec, nsec = _BE_STAMP.unpack_from(data, 4)
+    else:  # pragma: no cover - a parameter-list encoding: through the real deserializer
+        from rclpy.serialization import deserialize_message
+        return stamp_to_ns(deserialize_message(data, BatteryState).header.stamp)
+    return None if sec == 0 and nsec == 0 else sec * NS_PER_S + nsec
+
+
+_LE_STAMP, _BE_STAMP = struct.Struct("<iI"), struct.Struct(">iI")
 
 
 def ns_to_stamp(ns: int) -> Time:
@@ -89,6 +107,14 @@ class BatterySample:
 
 
 _isfinite = math.isfinite
+
+
+def battery_state_vi(msg: BatteryState) -> tuple[float, float]:
+    """(voltage [V], discharge-positive current [A]) of a BatteryState, MAVROS' unknown numbers as
+    NaN: :func:`battery_state_to_sample`'s two numbers, for readers that need nothing else."""
+    v, cur = float(msg.voltage), float(msg.current)
+    unknown_v, unknown_i = is_mavros_unknown(v, cur)
+    return (math.nan if unknown_v else v), (math.nan if unknown_i else -cur)
 
 
 def battery_state_to_sample(msg: BatteryState) -> BatterySample:
@@ -217,8 +243,20 @@ def _finite_or_nan(x: float) -> float:
 
 
 def sim_battery_state(stamp_ns: int, voltage_v: float, i_draw_a: float, cells: int, frame_id: str,
-                      design_capacity_ah: float) -> BatteryState:
-    """The simulator's measurement as a BatteryState (volts, amperes negative while discharging)."""
+                      design_capacity_ah: float, out: BatteryState | None = None) -> BatteryState:
+    """The simulator's measurement as a BatteryState (volts, amperes negative while discharging).
+
+    ``out``: a message of an earlier call (same cells, frame and capacity), refilled: the simulator
+    publishes one per sample (publish copies it)."""
+    if out is not None:
+        st = out.header.stamp
+        st.sec, st.nanosec = divmod(int(stamp_ns), NS_PER_S)
+        out.voltage = float(voltage_v)
+        out.current = -float(i_draw_a)
+        out.power_supply_status = (BatteryState.POWER_SUPPLY_STATUS_DISCHARGING if i_draw_a > 0.0
+                                   else BatteryState.POWER_SUPPLY_STATUS_NOT_CHARGING)
+        out.cell_voltage = [float(voltage_v) / cells] * cells
+        return out
     m = BatteryState()
     m.header.stamp = ns_to_stamp(stamp_ns)
     m.header.frame_id = frame_id

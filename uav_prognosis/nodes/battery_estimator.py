@@ -213,8 +213,7 @@ class EstimatorLogic:
         """What follows ``battery_estimate`` (the node publishes that first): the model state, the
         plot topics in ``plot`` (the node: those somebody subscribes to) and, once a second, the health."""
         # the estimator's model state at full precision, same stamp: the prognosis stage's input
-        self._ms_msg = conv.model_state_msg(conv.stamp_to_ns(out.msg.header.stamp) or 0, self.estimator.model_state(),
-                                            self._ms_msg)  # one reused message
+        self._ms_msg = conv.model_state_msg(self.last_ns, self.estimator.model_state(), self._ms_msg)  # reused
         pubs: list[tuple[str, Any]] = [("battery_model_state", self._ms_msg)]
         if plot:
             for topic, x in (("~/soc", out.soc), ("~/voltage_model", out.v_model_v)):

@@ -119,10 +119,10 @@ class StackCollector(Node):
 
     def _estimate(self, m: BatteryState) -> None:
         r = self.rec
-        s = conv.battery_state_to_sample(m)
-        r.t_stamp_ns.append(s.stamp_ns)
-        r.voltage_v.append(s.voltage_v)
-        r.current_a.append(s.i_draw_a)
+        v, i = conv.battery_state_vi(m)
+        r.t_stamp_ns.append(conv.stamp_to_ns(m.header.stamp))
+        r.voltage_v.append(v)
+        r.current_a.append(i)
         r.soc_est.append(float(m.percentage))
 
     def _true_fe(self, m: Float64) -> None:
@@ -179,12 +179,19 @@ def _parameters(values: dict[str, Any]) -> list[Parameter]:
     return [Parameter(k, value=v) for k, v in values.items()]
 
 
+#: the executor runs the graph this long between the checks of :func:`_spin_until` (a check per
+#: event, with the EventsExecutor, cost a tenth of the stack's CPU time)
+SPIN_SLICE_S = 0.05
+
+
 def _spin_until(ex, collector: StackCollector, timeout_s: float, stall_s: float,
                 alive: Callable[[], None] = lambda: None) -> bool:
+    from rclpy.task import Future
     deadline = time.monotonic() + timeout_s
     last_n, last_change = -1, time.monotonic()
+    never = Future()  # spin_until_future_complete with a timeout: a slice of events with no Python between
     while time.monotonic() < deadline:
-        ex.spin_once(timeout_sec=0.05)
+        ex.spin_until_future_complete(never, timeout_sec=SPIN_SLICE_S)
         if collector.done():
             return True
         n = len(collector.rec.t_stamp_ns) + len(collector.rec.predictions)

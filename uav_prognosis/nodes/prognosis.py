@@ -303,17 +303,17 @@ class PrognosisLogic:
             # a long gap (or a node-clock fallback far from the stamps): the engine would step its
             # schedule one period at a time; jump to the same place (one prediction is made now)
             eng.next_update_s += (int((t - eng.next_update_s) // period) - 1) * period
-        smp = conv.battery_state_to_sample(msg)
+        v, i = conv.battery_state_vi(msg)
         cap, dcap = float(msg.capacity), float(msg.design_capacity)
         self.last_capacity_ah = cap if math.isfinite(cap) and cap > 0 else None
         self.design_capacity_ah = dcap if math.isfinite(dcap) and dcap > 0 else None
-        self.observed.update(t, soc, self.last_capacity_ah, smp.voltage_v, smp.i_draw_a)
+        self.observed.update(t, soc, self.last_capacity_ah, v, i)
         # the SoC variance is the assumed model.soc_std: battery_estimate carries none
         ms = self._ms_now
         if ms is not None:  # the estimator's own SoC and variance at full precision
-            preds, events = self.stage.step(t, ms[2], ms[3], smp.voltage_v, smp.i_draw_a)
+            preds, events = self.stage.step(t, ms[2], ms[3], v, i)
         else:
-            preds, events = self.stage.step(t, soc, self.observed.p00, smp.voltage_v, smp.i_draw_a)
+            preds, events = self.stage.step(t, soc, self.observed.p00, v, i)
         self.last_ns, self.last_soc, self.last_t_s = stamp, soc, t
         self.used += 1
         # stamps as received; the flight's start in the current clock (stamp_s - t0_stamp_s = t_s)

@@ -81,6 +81,8 @@ class SimPropulsionNode(AdapterNode):
         self._v, self._i, self._soc = m.voltage_v.tolist(), m.current_a.tolist(), m.soc_true.tolist()
         self.n = len(m)
         self.k = 0  # next sample to publish
+        self._out = None  # the BatteryState published, refilled for each sample (publish copies it)
+        self._true_soc = Float64()
         self.state = WAITING
         self.acked_ns = -1
         self._pacer = False  # pace_topic has a publisher: acknowledgements pace the simulation
@@ -98,8 +100,9 @@ class SimPropulsionNode(AdapterNode):
         self.pace_topic = v["pace_topic"]
         self.sub_pace = None
         if self.pace_topic:
+            # raw: only the stamp is read (from the serialized message), no message object per sample
             self.sub_pace = self.create_subscription(BatteryState, self.pace_topic, self._on_ack,
-                                                     best_effort_qos(max(depth, 1000)))
+                                                     best_effort_qos(max(depth, 1000)), raw=True)
         self.wait_subs, self.wait_down = v["wait_for_subscribers"], v["wait_for_downstream"]
         if m.true_fe_s is not None:
             self.pub_true_fe.publish(Float64(data=float(m.true_fe_s)))
@@ -164,8 +167,8 @@ class SimPropulsionNode(AdapterNode):
         except Exception as e:  # the boundary
             self.warn("internal", f"simulation loop failed: {e!r}")
 
-    def _on_ack(self, msg: BatteryState) -> None:
-        ns = conv.stamp_to_ns(msg.header.stamp)
+    def _on_ack(self, data: bytes) -> None:
+        ns = conv.cdr_stamp_ns(data)
         if ns is not None and ns > self.acked_ns:
             self.acked_ns = ns
             self.last_progress = time.monotonic()
@@ -192,20 +195,23 @@ class SimPropulsionNode(AdapterNode):
         if self.rtf > 0 and due - limit > self.cfg.mission.sample_rate_hz * self.rtf:
             self.warn("behind", f"the graph does not keep up with real_time_factor {self.rtf:g}: "
                                 "the simulation runs slower (no sample is dropped)")
-        cells, fid, cap = self.cfg.battery.cells, self.frame_id, self.cfg.battery.capacity_ah
+        cells, fid, cap, out = self.cfg.battery.cells, self.frame_id, self.cfg.battery.capacity_ah, self._out
+        true_soc = self._true_soc
         if self.groups is not None and self.k == 0 and limit > 0:
             for msg in self.pre:  # the autopilot's "unknown" messages before its first measurement
                 self.pub_battery.publish(msg)
         while self.k < limit:
             k = self.k
             if self.groups is None:
-                self.pub_battery.publish(conv.sim_battery_state(self.stamps_ns[k], self._v[k], self._i[k], cells, fid,
-                                                                cap))
+                out = conv.sim_battery_state(self.stamps_ns[k], self._v[k], self._i[k], cells, fid, cap, out)
+                self.pub_battery.publish(out)
             else:
                 for msg in self.groups[k]:
                     self.pub_battery.publish(msg)
-            self.pub_true_soc.publish(Float64(data=self._soc[k]))
+            true_soc.data = self._soc[k]
+            self.pub_true_soc.publish(true_soc)
             self.k = k + 1
+        self._out = out
         if self.k >= self.n and self.state == RUNNING:
             self.state = FINISHED
             self.get_logger().info(f"mission finished: {self.n} samples published")
