@@ -182,3 +182,5 @@ prognosis:
   event_hold_s: 2.0
   # ... and for at least this many samples [samples]; range [1, 100000]
   event_min_samples: 3
+  # model predictor: relative standard deviation of the remaining time that the battery model itself adds to the bounds (a real pack's OCV, resistance and heating against the model's; 0.04: the 90 % bound holds the worst FE error from the midpoint on the PyBaMM packs, 6.1 %); range [0.0, 0.5]
+  model_rel_std: 0.04

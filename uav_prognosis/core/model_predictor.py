@@ -50,7 +50,9 @@ Bounds: sigma points at +-1 standard deviation along the Cholesky axes of the
 covariance of (SoC, rho, kappa) from the estimator and along the load scale
 (relative standard deviation from the forecast); the FE deviations of each axis,
 taken separately below and above the central FE and combined in quadrature, scale
-to the 5 % and 95 % quantiles (``z`` = 1.645) -- asymmetric where the model is.
+to the 5 % and 95 % quantiles (``z`` = 1.645) -- asymmetric where the model is; the model's own
+error (``prognosis.model_rel_std``, 4 % of the remaining time: a real pack is not the model) adds in
+quadrature to the load's.
 """
 from __future__ import annotations
 
@@ -164,7 +166,7 @@ class ModelPredictor(Predictor):
     needs_samples = False  # it starts from the estimator's state at prediction time
 
     def __init__(self, battery: BatteryParams, p: PrognosisParams, soc_svt: float, forecast=None,
-                 z: float = Z90, grid_steps: int = 160, sweeps: int = 3, model_rel_std: float = 0.005,
+                 z: float = Z90, grid_steps: int = 160, sweeps: int = 3, model_rel_std: float = 0.04,
                  label: str | None = None, p_nominal: float = 0.8):
         self.battery = battery
         self.p = p
@@ -304,11 +306,13 @@ class ModelPredictor(Predictor):
 
 def make_model(cfg, soc_svt: float, label: str, **_options) -> ModelPredictor:
     """Registry factory: ``model``, the battery model under the recent average power."""
-    return ModelPredictor(cfg.battery, cfg.prognosis, soc_svt, AverageForecast(), label=label)
+    return ModelPredictor(cfg.battery, cfg.prognosis, soc_svt, AverageForecast(), label=label,
+                          model_rel_std=cfg.prognosis.model_rel_std)
 
 
 def make_model_profile(cfg, soc_svt: float, label: str, power_profile=None, **_options) -> ModelPredictor:
     """Registry factory: ``model_profile``, the battery model under a mission power profile."""
     if power_profile is None:
         raise ValueError(f"predictor {label!r} needs a power profile (power_profile=PowerProfile)")
-    return ModelPredictor(cfg.battery, cfg.prognosis, soc_svt, ProfileForecast(power_profile), label=label)
+    return ModelPredictor(cfg.battery, cfg.prognosis, soc_svt, ProfileForecast(power_profile), label=label,
+                          model_rel_std=cfg.prognosis.model_rel_std)

@@ -410,6 +410,11 @@ class PrognosisParams(_Validated):
                                  "glitch never raises or clears it")
     event_min_samples: int = _p(3, "samples", 1, 100000,
                                 doc="... and for at least this many samples")
+    model_rel_std: float = _p(0.04, "1", 0.0, 0.5,
+                              doc="model predictor: relative standard deviation of the remaining time that the "
+                                  "battery model itself adds to the bounds (a real pack's OCV, resistance and "
+                                  "heating against the model's; 0.04: the 90 % bound holds the worst FE error "
+                                  "from the midpoint on the PyBaMM packs, 6.1 %)")
 
 
 @dataclass(frozen=True)
