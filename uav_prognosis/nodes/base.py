@@ -2,7 +2,9 @@
 from __future__ import annotations
 
 import os
+import signal
 import sys
+import threading
 import time
 from collections import Counter, deque
 from typing import Any, Callable
@@ -368,10 +370,41 @@ def _wants_help(argv: list[str]) -> bool:
 
 def run_node(cls, argv: list[str] | None = None) -> int:
     """``main()`` of a node executable: init, spin a SingleThreadedExecutor, shut down cleanly."""
+    in_process = argv is not None  # (tests): the caller's SIGINT handler comes back afterwards
     argv = list(sys.argv if argv is None else argv)
     if _wants_help(argv):
         print(cls.INFO.help_text())
         return 0
+    previous = _quiet_sigint()
+    try:
+        return _run_node(cls, argv)
+    finally:
+        # an executable keeps it to the end: a second Ctrl-C (the terminal's to the process group
+        # and the one ros2 launch passes on) would otherwise kill the process while it stops
+        if previous is not None and in_process:
+            signal.signal(signal.SIGINT, previous)
+
+
+def _quiet_sigint():
+    """Ctrl-C (and ``ros2 launch``'s SIGINT) must not raise KeyboardInterrupt in a node executable.
+
+    rclpy's handler, installed by ``rclpy.init`` over Python's, shuts the context down and then
+    calls Python's; Python's default raises KeyboardInterrupt at the next call into Python, which
+    under the EventsExecutor is often a call from rclpy's C++ (a QoS event handler's ``__exit__``):
+    the exception cannot pass there and the process aborts ("terminate called after throwing an
+    instance of 'pybind11::error_already_set'", exit -6, no ``destroy_node``).  With this handler
+    the spin loop ends because the context is shut down.  Returns the handler to restore."""
+    _STOP.clear()
+    if threading.current_thread() is not threading.main_thread():
+        return None
+    return signal.signal(signal.SIGINT, lambda signum, frame: _STOP.set())
+
+
+#: set by a SIGINT (also one before rclpy.init, which rclpy's handler does not see yet)
+_STOP = threading.Event()
+
+
+def _run_node(cls, argv: list[str]) -> int:
     try:
         check_params_files(argv)
         rclpy.init(args=argv)
@@ -380,13 +413,15 @@ def run_node(cls, argv: list[str] | None = None) -> int:
         return 2
     node = None
     try:
+        if _STOP.is_set():
+            return 0
         node = cls()
         kind = os.environ.get("UAV_PROGNOSIS_EXECUTOR", DEFAULT_EXECUTOR)
         ex = make_executor(kind)
         ex.add_node(node)
         if kind == "events":
             # its spin() does not return when SIGINT shuts the context down: spin in slices
-            while rclpy.ok():
+            while rclpy.ok() and not _STOP.is_set():
                 ex.spin_once(timeout_sec=0.2)
         else:
             ex.spin()
