@@ -191,6 +191,25 @@ def test_logs_per_task_do_not_change_the_results(fleet, tmp_path):
     assert st["flights"] == 5  # the chain went through both segments (3 + 2 flights)
 
 
+@pytest.mark.parametrize("extra", [["--model"], ["--power-profile", "PROFILE"]])
+def test_batch_model_and_power_profile_run_replays_predictors(fleet, tmp_path, capsys, extra):
+    """``batch --model``/``--power-profile`` as ``replay`` with them: WLS 1 and 2, model (and model_profile);
+    they used to keep the configured WLS order only (``--model``: no wls1; ``--power-profile``: no model)."""
+    prof = tmp_path / "profile.csv"
+    prof.write_text("t_s,power_w\n0,300\n600,300\n")
+    extra = [str(prof) if x == "PROFILE" else x for x in extra]
+    src, opts = fleet / "a.csv", {"capacity_ah": 11.0, "cells": 4, "reports": False, "mcap": False}
+    opts.update({"model": True} if extra == ["--model"] else {"power_profile": str(prof)})
+    rec = B.scan_flight(str(src), B.content_hash(src), opts, str(tmp_path / "o"), "k")["record"]
+    assert rec["ok"], rec
+    got = json.loads(next((tmp_path / "o").rglob("summary.json")).read_text())
+    assert main(["replay", str(src), "--capacity-ah", "11", "--cells", "4", "--json", *extra]) == 0
+    want = json.loads(capsys.readouterr().out)
+    labels = lambda s: sorted({(p["method"], p["order"], p.get("predictor")) for p in s["predictions"]})  # noqa: E731
+    assert labels(got) == labels(want)
+    assert [p["fe_s"] for p in got["predictions"]] == [p["fe_s"] for p in want["predictions"]]
+
+
 def _one_error_line(capsys, argv, expect: str) -> None:
     assert main(argv) == 2
     cap = capsys.readouterr()

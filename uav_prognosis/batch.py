@@ -235,13 +235,12 @@ def _process(log, multi: bool, path: str, digest: str, opts: dict, out: str, map
             notes.append("logbook: estimator ekf_health (the health filter), as replay --health-in/--health-out")
         seed = between_flights(state, log.t0_s, log.t0_is_epoch) if use_lb else None
         log.warnings.extend(notes)
-        predictors = None
-        if opts.get("model") or opts.get("power_profile"):
+        predictors = None  # replay's: WLS orders 1 and 2 and the model (``--model`` is kept, a no-op, as replay's)
+        if opts.get("power_profile"):  # and replay --power-profile's: those plus model_profile
             from .core.power_profile import PowerProfile
-            from .core.predictor_base import build_predictors, default_selection
-            prof = PowerProfile.from_csv(opts["power_profile"]) if opts.get("power_profile") else None
-            predictors = build_predictors(cfg, default_selection(cfg, None, bool(opts.get("model")),
-                                                                 prof is not None), power_profile=prof)
+            from .core.predictor_base import build_predictors
+            predictors = build_predictors(cfg, ["wls1", "wls2", "model", "model_profile"],
+                                          power_profile=PowerProfile.from_csv(opts["power_profile"]))
         run, s = replay_log(log, cfg, soc0, None, predictors, seed)
         s["sources"] = src
         out_state = None
