@@ -63,6 +63,19 @@ def test_convert_real_dataflash_then_replay(tmp_path, capsys):
     assert_same_replay(replay_json(capsys, df), replay_json(capsys, bag), fe_tol_s=0.5)
 
 
+def test_convert_lihv_log_warns_and_replays_equal_with_chemistry(tmp_path, capsys):
+    """A DJI record reads as LiHV; BatteryState cannot say so: convert says how to replay the bag."""
+    src = SHARED / "flights" / "dji_phantom3" / "phantom3_2.csv"
+    if not src.exists():
+        pytest.skip("shared data not present (../shared is absent)")
+    bag = tmp_path / "p3"
+    assert main(["convert", str(src), str(bag)]) == 0
+    assert "--chemistry lihv" in capsys.readouterr().err
+    a = replay_json(capsys, src)
+    assert a["input"]["chemistry"] == "lihv"
+    assert_same_replay(a, replay_json(capsys, bag, "--chemistry", "lihv"), fe_tol_s=0.5)
+
+
 def test_record_sim_bag_has_measured_and_truth(tmp_path, capsys):
     bag = tmp_path / "sim"
     assert main(["record-sim", str(bag), "--duration-s", "120", "--storage", "mcap", "--seed", "2"]) == 0

@@ -35,7 +35,7 @@ def register(sub) -> None:
                    help="safety voltage threshold per cell (OCV)")
     g.add_argument("--threshold-soc", type=argtypes.number("--threshold-soc", 0, 1, lo_open=True, hi_open=True),
                    metavar="X", help="predict the time to this SoC instead of the SVT")
-    p.add_argument("--model", action="store_true", help="also the model-based predictor (as replay --model)")
+    p.add_argument("--model", action="store_true", help="kept for old command lines (as replay --model: the model-based predictor always runs)")
     p.add_argument("--power-profile", metavar="FILE", help="mission power profile (as replay --power-profile)")
     c = p.add_mutually_exclusive_group()
     c.add_argument("--workers", type=argtypes.number("--workers", 1, 1024, integer=True), metavar="N",

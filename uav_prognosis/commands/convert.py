@@ -4,7 +4,8 @@ The bag holds ``sensor_msgs/msg/BatteryState`` on ``battery_state`` (``--topic-o
 with ``header.stamp`` on the log's own clock (the bag's receive time equals the
 stamp), the current **negative while discharging** as the message defines it,
 ``design_capacity`` = C_0, ``cell_voltage`` per cell (NaN per cell when only the
-count is known) and ``power_supply_technology`` from ``--chemistry``.  Play it into
+count is known) and ``power_supply_technology`` from ``--chemistry`` (LiHV, which the message cannot say, as LIPO,
+with a warning).  Play it into
 the nodes with ``bag_player`` (or ``ros2 bag play`` on a full ROS install).
 """
 from __future__ import annotations
@@ -44,6 +45,9 @@ def run(a) -> int:
         log.capacity_ah = a.capacity_ah
     for w in log.warnings:
         print(f"warning: {w}", file=sys.stderr)
+    if (a.chemistry or log.chemistry) == "lihv":
+        print("warning: BatteryState has no LiHV technology: the bag says LIPO, so replay it with --chemistry lihv "
+              "(as this log reads) for the same answers", file=sys.stderr)
     n = write_battery_bag(a.output, log, a.storage, a.topic_out, chemistry=a.chemistry)
     print(f"wrote {n} BatteryState messages ({log.duration_s:.1f} s) on {a.topic_out} to {a.output} "
           f"({a.storage})")

@@ -76,7 +76,8 @@ def add_pack_args(p) -> None:
     p.add_argument("--cells", type=argtypes.field("battery.cells"), metavar="N",
                    help="cells in series (default: from the log)")
     p.add_argument("--chemistry", choices=chemistry.CHEMISTRIES,
-                   help="OCV preset: lipo (4.20 V full), lihv (4.35 V full), liion (default: lipo)")
+                   help="OCV preset: lipo (4.20 V full), lihv (4.35 V full), liion (default: the log's, e.g. lihv "
+                        "for DJI records, else lipo)")
 
 
 def register(sub) -> None:
