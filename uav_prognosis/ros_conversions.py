@@ -536,7 +536,7 @@ def health_msg(cls, stamp_ns: int, h):
 #: layout of ``battery_model_state`` (std_msgs/Float64MultiArray, one per battery_estimate, same stamp):
 #: what the prognosis stage needs from the estimator at full precision.  Never NaN: the optional
 #: values (``kappa_prior_std``, ``soc_nominal``, ``soc_nominal_var``, ``capacity_ah``) are -1 when
-#: the estimator has none (it does not learn the capacity, keeps no "as configured" companion).
+#: the estimator has none (it does not learn the capacity, gives no "as configured" SoC).
 MODEL_STATE_FIELDS = ("stamp_sec", "stamp_nanosec", "soc", "soc_var", "v_d", "r_scale", "kappa",
                       "cov_soc_r_scale", "cov_soc_kappa", "var_r_scale", "cov_r_scale_kappa", "var_kappa",
                       "kappa_prior_std", "soc_nominal", "soc_nominal_var", "capacity_ah")

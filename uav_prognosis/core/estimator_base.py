@@ -55,8 +55,8 @@ class ModelState:
     estimated usable capacity); ``cov`` is the 3x3 covariance of (SoC, rho, kappa).
     ``kappa_prior_std`` is the prior std of kappa when the estimator learns the capacity in
     flight (None: the capacity is the configured one, not estimated); ``soc_nominal`` /
-    ``soc_nominal_var`` the SoC if the pack is as configured, from an estimator that keeps a
-    companion filter for that hypothesis (ekf_health), else None.
+    ``soc_nominal_var`` the SoC if the pack is as configured (kappa = 1), from an estimator that
+    gives one (ekf_health: its posterior conditioned on kappa = 1), else None.
     """
     soc: float
     v_d: float

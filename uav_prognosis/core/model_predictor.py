@@ -42,8 +42,8 @@ at once -- so a prediction with its bounds costs a few hundred microseconds
 
 Capacity: the health filter's capacity is averaged with the configured one by their
 posterior probabilities (:func:`average_with_nominal`, prior probability ``p_nominal`` = 0.8
-that the pack is as configured; the SoC under that hypothesis from the health filter's
-companion that takes the pack as configured): early in a flight a 2 % capacity "change" is noise and the
+that the pack is as configured; the SoC under that hypothesis is the health filter's posterior
+conditioned on kappa = 1, ``soc_nominal``): early in a flight a 2 % capacity "change" is noise and the
 configuration is kept; a clearly aged pack is taken as measured.
 
 Bounds: sigma points at +-1 standard deviation along the Cholesky axes of the
@@ -74,9 +74,9 @@ def average_with_nominal(st: ModelState, prior_std: float | None, p_nominal: flo
     The health filter's Gaussian prior on kappa (std ``prior_std`` about 1) is one hypothesis,
     H1; H0 is kappa = 1 exactly, with prior probability ``p_nominal``.  The Savage-Dickey ratio
     gives the Bayes factor from the filter's posterior alone, BF01 = N(1; kappa, var) / N(1; 1,
-    prior_std^2); the state used is the mixture's mean and covariance.  H0's SoC is that of the
-    health filter's companion run with kappa = rho = 1 (``soc_nominal``) when the estimator has
-    one, else the posterior's SoC conditioned on kappa = 1 (its regression on kappa).  Early in
+    prior_std^2); the state used is the mixture's mean and covariance.  H0's SoC is the one the
+    estimator gives for kappa = 1 (``soc_nominal``: ekf_health's posterior conditioned on it) when it
+    gives one, else the posterior's SoC conditioned on kappa = 1 (its regression on kappa).  Early in
     a flight, while the data cannot tell a 2 % capacity error from noise, the configured capacity
     is kept; a clearly aged pack (kappa many sigmas from 1) gets
     w = 0 at once.  Returns (state, w = P(H0 | data)).
@@ -90,8 +90,7 @@ def average_with_nominal(st: ModelState, prior_std: float | None, p_nominal: flo
     w = 1.0 if p_nominal >= 1.0 else bf * p_nominal / (bf * p_nominal + (1.0 - p_nominal))
     cov = st.cov.copy()
     if st.soc_nominal is not None and st.soc_nominal_var is not None:
-        # H0's own state: the companion filter that takes the pack as configured (kappa and rho
-        # fixed, so model mismatch cannot pull the SoC through them); the mixture's moments
+        # H0's own state: the estimator's SoC for the pack as configured; the mixture's moments
         m0 = np.array([st.soc_nominal, st.rho, 1.0])
         c0 = np.zeros((3, 3))
         c0[0, 0] = st.soc_nominal_var
