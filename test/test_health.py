@@ -257,10 +257,10 @@ def test_health_state_file_round_trip_and_a_charged_pack(tmp_path):
 
 
 def test_cross_flight_capacity_from_two_rested_readings():
-    """A pack whose in-flight capacity gate stays closed (OCV error 0.02 V/cell): the rested OCV at the next flight's start and the charge counted since the last
-    rested reading give C = dQ / dSoC; the logbook's capacity moves towards the truth, its sigma
-    from both OCV readings and the current gain covers the error, and the configured capacity
-    does not decide the answer."""
+    """A pack whose in-flight capacity gate stays closed (OCV error 0.02 V/cell): the rested OCV at the
+    next flight's start and the charge counted since the last rested reading give C = dQ / dSoC;
+    the logbook's capacity moves towards the truth, its sigma from both OCV readings and the current
+    gain covers the error, and the configured capacity does not decide the answer."""
     from uav_prognosis.core.health import REST_MIN_S
     m = _aged_flight()
     n_end = int(np.searchsorted(m.t_s, 900.0))  # SoC 1.0 -> 0.24
