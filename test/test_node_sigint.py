@@ -6,7 +6,7 @@ EventsExecutor Python's default handler raised KeyboardInterrupt inside a call f
 (a QoS event handler's ``__exit__``), where it cannot pass: "terminate called after throwing an
 instance of 'pybind11::error_already_set'", the process aborted (exit -6: no ``destroy_node``, no
 health state file written at the stop), or (the second signal after the handler was restored)
-died of SIGINT (exit -2).
+died of SIGINT (exit -2), also when one more came while Python finalised (default handler again).
 """
 from __future__ import annotations
 
@@ -68,7 +68,13 @@ def test_ctrl_c_stops_battery_estimator_cleanly(executor, ros):
             k += 1
         os.killpg(p.pid, signal.SIGINT)  # the terminal's, to the process group
         p.send_signal(signal.SIGINT)     # and the one ros2 launch passes on
-        rc = p.wait(timeout=30)
+        deadline = time.monotonic() + 30
+        rc = None
+        while rc is None and time.monotonic() < deadline:  # and more, while it stops and exits
+            try:
+                rc = p.wait(timeout=0.01)
+            except subprocess.TimeoutExpired:
+                p.send_signal(signal.SIGINT)
     finally:
         if p.poll() is None:
             os.killpg(p.pid, signal.SIGKILL)

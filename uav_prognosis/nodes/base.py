@@ -379,10 +379,11 @@ def run_node(cls, argv: list[str] | None = None) -> int:
     try:
         return _run_node(cls, argv)
     finally:
-        # an executable keeps it to the end: a second Ctrl-C (the terminal's to the process group
-        # and the one ros2 launch passes on) would otherwise kill the process while it stops
-        if previous is not None and in_process:
-            signal.signal(signal.SIGINT, previous)
+        # an executable ignores SIGINT from here to its exit: a second Ctrl-C (the terminal's to the
+        # process group and the one ros2 launch passes on) would otherwise kill it while it stops
+        # (exit -2; Python's finalisation puts back the default handler, not an ignored signal)
+        if previous is not None:
+            signal.signal(signal.SIGINT, previous if in_process else signal.SIG_IGN)
 
 
 def _quiet_sigint():
