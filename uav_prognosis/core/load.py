@@ -48,16 +48,44 @@ class LoadTracker:
             return
         k = int(t_s // self.bin_s)
         if k != self._k:
-            if self._n:
-                self.bins.append(((self._k + 1) * self.bin_s, self._sum / self._n))
-            self._k = k
-            self._sum = 0.0
-            self._n = 0
+            self._open_bin(k)
         self._sum += p
         self._n += 1
         self._t_last = t_s
         self.last_power_w = p
         self.last_current_a = i
+
+    def _open_bin(self, k: int) -> None:
+        """Close the open bin (its mean into the window) and open bin ``k``."""
+        if self._n:
+            self.bins.append(((self._k + 1) * self.bin_s, self._sum / self._n))
+        self._k = k
+        self._sum = 0.0
+        self._n = 0
+
+    def add_many(self, t_s, v, i) -> None:
+        """:meth:`add` for each sample in order (arrays; times increasing), bit for bit: the same
+        products, bin boundaries (floor division) and left-to-right sums (``np.add.accumulate``)."""
+        t_s, v, i = (np.asarray(a, dtype=float) for a in (t_s, v, i))
+        p = v * i
+        ok = np.isfinite(p)
+        if not ok.all():
+            t_s, i, p = t_s[ok], i[ok], p[ok]
+        if not len(p):
+            return
+        kb = np.floor_divide(t_s, self.bin_s)
+        cut = np.flatnonzero(kb[1:] != kb[:-1]) + 1
+        starts = [0, *cut.tolist()]
+        ends = [*cut.tolist(), len(p)]
+        for a, b in zip(starts, ends):
+            k = int(kb[a])
+            if k != self._k:
+                self._open_bin(k)
+            self._sum = float(np.add.accumulate(np.concatenate(([self._sum], p[a:b])))[-1])
+            self._n += b - a
+        self._t_last = float(t_s[-1])
+        self.last_power_w = float(p[-1])
+        self.last_current_a = float(i[-1])
 
     def values(self) -> np.ndarray:
         """Bin means in the window, the open bin included (by its partial mean)."""

@@ -81,6 +81,12 @@ class PrognosisStage:
         ms = self.state_source() if self.state_source is not None else None
         return PredictContext(soc, soc_var, ms, self.load, self.ocv)
 
+    def add_block(self, t_s, soc, soc_var, v, i) -> None:
+        """:meth:`step` for a block of estimates (arrays) that are all quiet
+        (``engine.quiet_until()``): the load tracker and the predictors take them in one step."""
+        self.load.add_many(t_s, v, i)
+        self.engine.add_block(t_s, soc, soc_var, v, i)
+
     def step(self, t_s: float, soc: float, soc_var: float, v: float, i: float) -> tuple[list[Prediction], list[Event]]:
         self._load_add(t_s, v, i)
         preds, events = self._add(t_s, soc, soc_var, v, i, self._context)
@@ -149,8 +155,10 @@ class OnlinePipeline:
 
 @dataclass
 class OfflineRun:
+    """The estimates of :func:`run_offline`, one row per input sample (skipped rows hold the last
+    estimate, NaN before the first); ``kept`` marks the rows that gave an estimate."""
     kind: str
-    t_s: np.ndarray
+    kept: np.ndarray  # bool per row
     soc: np.ndarray
     soc_var: np.ndarray
     v_est: np.ndarray
@@ -164,6 +172,17 @@ class OfflineRun:
     #: (t_s, key, sentence) the estimator reported: gate failures, a widened filter, gaps
     notices: list = field(default_factory=list)
     widened: int = 0
+    t_input: np.ndarray | None = None  # the input times (the caller's array, not copied)
+    t0: float = math.nan  # the input time of the first estimate
+
+    @property
+    def t_s(self) -> np.ndarray:
+        """Time of each row's estimate since the first estimate [s] (float64; NaN: skipped),
+        computed on demand: a log of millions of rows keeps only the ``kept`` mask."""
+        out = np.full(len(self.kept), np.nan)
+        if self.t_input is not None:
+            np.subtract(self.t_input, self.t0, out=out, where=self.kept)
+        return out
 
 
 def run_offline(cfg: Config, t_s, v, i, estimator_kind: str | None = None, orders=None,
@@ -187,14 +206,28 @@ def run_offline(cfg: Config, t_s, v, i, estimator_kind: str | None = None, order
         if len(temp) != n:
             raise ValueError("temperature_c must have one value per sample")
         set_temp = pipe.estimator.set_temperature
-    # per sample: time since the first sample, SoC, its variance, model voltage (NaN: skipped);
-    # filled block by block (Python floats for one block only). The time stays float64; the
-    # SoC, its variance and the model voltage are kept as float32 (7 significant digits, far
-    # below any estimate's error): a 10-million-row log then replays within 500 MB.
-    trel = np.full(n, np.nan)
+    # per sample: SoC, its variance, model voltage (NaN before the first estimate; rows of skipped
+    # samples hold the last estimate) and whether the row gave an estimate; filled block by block
+    # (Python floats for one block only).  The SoC, its variance and the model voltage are kept as
+    # float32 (7 significant digits, far below any estimate's error) and the times are not copied
+    # (``OfflineRun.t_s`` derives them from the input and ``kept``): 13 bytes per row, so a
+    # 10-million-row log replays within 500 MB.
+    kept = np.zeros(n, dtype=bool)
     soc, var, vest = (np.full(n, np.nan, dtype=np.float32) for _ in range(3))
+    # The prognosis takes the estimates that can make no prediction and no event (before the next
+    # update time, above every level not yet fired, no debounce running: ``quiet_until``) in
+    # blocks (``PrognosisStage.add_block``: load tracker and predictors, bit for bit as one by
+    # one); any other estimate goes through ``PrognosisStage.step`` at once, the estimator then at
+    # exactly that sample (the model predictor reads its state), after the quiet ones before it.
+    est_step = pipe.estimation.step
+    prog = pipe.prognosis
+    quiet = pipe.engine.quiet_until
+    nxt = top = -math.inf
+    pending = True
+    t0 = None
     nan = math.nan
     last = None
+    ls = lv = lm = nan  # the last estimate's values (held on skipped rows)
     chunk = 0x4000
     for k0 in range(0, n, chunk):
         if progress is not None:
@@ -203,26 +236,46 @@ def run_offline(cfg: Config, t_s, v, i, estimator_kind: str | None = None, order
         m = k1 - k0
         tl, vl, il = t_s[k0:k1].tolist(), v[k0:k1].tolist(), i[k0:k1].tolist()
         tc = temp[k0:k1].tolist() if temp is not None else None
-        ts, ss, vs, ms = [nan] * m, [nan] * m, [nan] * m, [nan] * m
+        ks, ss, vs, ms = [False] * m, [nan] * m, [nan] * m, [nan] * m
+
+        def feed(a: int, b: int) -> None:
+            """The quiet estimates of rows a..b-1 of this block to the prognosis, in one step."""
+            if b <= a:
+                return
+            sel = np.array(ks[a:b])
+            if not sel.any():
+                return
+            g = k0 + a + np.flatnonzero(sel)
+            prog.add_block(t_s[g] - t0, np.array(ss[a:b])[sel], np.array(vs[a:b])[sel], v[g], i[g])
+
+        f0 = 0  # rows f0.. of this block: estimates not yet fed to the prognosis
         for k in range(m):
             if tc is not None and tc[k] == tc[k]:
                 set_temp(tc[k])
-            e = step(tl[k], vl[k], il[k])
+            if t0 is None:  # up to the first estimate: the per-sample path (it sets the time origin)
+                e = step(tl[k], vl[k], il[k])
+                if e is not None:
+                    t0 = pipe.t0
+                    f0 = k + 1
+                    nxt, top, pending = quiet()
+            else:
+                e = est_step(tl[k] - t0, vl[k], il[k])
+                if e is not None and (e.t_s >= nxt or e.soc <= top or pending):
+                    feed(f0, k)
+                    prog.step(e.t_s, e.soc, e.soc_var, vl[k], il[k])
+                    f0 = k + 1
+                    nxt, top, pending = quiet()
             if e is not None:
                 last = e
-                ts[k] = e.t_s
-                ss[k] = e.soc
-                vs[k] = e.soc_var
-                ms[k] = e.v_est_v
-        trel[k0:k1], soc[k0:k1], var[k0:k1], vest[k0:k1] = ts, ss, vs, ms
-    kept = ~np.isnan(trel)
-    if kept.any() and not kept.all():
-        # rows of skipped samples hold the last estimate
-        fill = np.where(kept, np.arange(n), -1)
-        np.maximum.accumulate(fill, out=fill)
-        ok = fill >= 0
-        for out in (soc, var, vest):
-            out[ok] = out[fill[ok]]
-    return OfflineRun(pipe.kind, trel, soc, var, vest, pipe.engine.predictions, pipe.engine.events,
+                ks[k] = True
+                ss[k] = ls = e.soc
+                vs[k] = lv = e.soc_var
+                ms[k] = lm = e.v_est_v
+            else:
+                ss[k], vs[k], ms[k] = ls, lv, lm
+        feed(f0, m)
+        kept[k0:k1], soc[k0:k1], var[k0:k1], vest[k0:k1] = ks, ss, vs, ms
+    return OfflineRun(pipe.kind, kept, soc, var, vest, pipe.engine.predictions, pipe.engine.events,
                       dict(pipe.skipped), pipe.estimator.gaps, health_of(pipe.estimator), pipe.estimator,
-                      None if last is None else last.soc, list(pipe.estimator.notices), pipe.estimator.widened)
+                      None if last is None else last.soc, list(pipe.estimator.notices), pipe.estimator.widened,
+                      t_s, math.nan if pipe.t0 is None else pipe.t0)

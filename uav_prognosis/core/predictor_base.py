@@ -23,6 +23,8 @@ import importlib
 from dataclasses import dataclass
 from typing import Any, Callable
 
+import numpy as np
+
 #: standard normal 95 % quantile: the 5-95 % bounds are +-Z90 sigma
 Z90 = 1.6448536269514722
 
@@ -47,6 +49,13 @@ class Predictor:
     def add(self, t_s: float, soc: float, soc_var: float = 0.0, v: float = float("nan"),
             i: float = float("nan")) -> None:
         """One estimate (nothing to keep by default)."""
+
+    def add_block(self, t_s, soc, soc_var, v, i) -> None:
+        """:meth:`add` for each estimate of a block (arrays, times increasing), in order; a
+        predictor may do it vectorised, with the same result (``run_offline``)."""
+        add = self.add
+        for args in zip(*(np.asarray(a, dtype=float).tolist() for a in (t_s, soc, soc_var, v, i))):
+            add(*args)
 
     def predict(self, t_a: float, ctx: PredictContext):  # pragma: no cover - abstract
         raise NotImplementedError

@@ -240,6 +240,18 @@ class WlsPrognoser(Predictor):
             self._put_t(t_s)
             self._put_y(soc)
 
+    def add_block(self, t_s, soc, soc_var, v, i) -> None:
+        """:meth:`add` for a block of estimates (times increasing): the samples past the initial
+        delay go into the fit's buffer in one step."""
+        j = int(np.searchsorted(t_s, self._delay, side="left"))  # t_s[j:] >= the initial delay
+        if j >= len(t_s):
+            return
+        if self._variance:
+            super().add_block(t_s[j:], soc[j:], soc_var[j:], v[j:], i[j:])
+        else:
+            self.poly._bt.extend(np.asarray(t_s[j:], dtype=float).tolist())
+            self.poly._by.extend(np.asarray(soc[j:], dtype=float).tolist())
+
     def carry_from(self, old) -> bool:
         """Keep the running fit when its inputs (order, initial delay, weighting) are unchanged."""
         if not (isinstance(old, WlsPrognoser) and old.order == self.order and old._delay == self._delay
@@ -347,6 +359,7 @@ class PrognosisEngine:
         if len(set(labels)) != len(labels):
             raise ValueError(f"predictor labels {labels}: each once")
         self._adders = [pr.add for pr in self.predictors if pr.needs_samples]
+        self._block_adders = [pr.add_block for pr in self.predictors if pr.needs_samples]
         self.monitor = ThresholdMonitor(p, self.soc_svt, self.soc_eod)
         self.next_update_s = max(p.update_period_s, p.initial_delay_s)
         self.predictions: list[Prediction] = []
@@ -371,6 +384,18 @@ class PrognosisEngine:
             self.events.extend(events)
             return [], events
         return self._predict(t_s, soc, soc_var, events, context)
+
+    def quiet_until(self) -> tuple[float, float, bool]:
+        """(next update time, the highest level not yet fired, a debounce running): an estimate
+        before that time, above that level and with no debounce running makes no prediction and
+        no event, so :meth:`add_block` may take it."""
+        return self.next_update_s, self.monitor._top, self.monitor._pending
+
+    def add_block(self, t_s, soc, soc_var, v, i) -> None:
+        """:meth:`add` for a block of estimates (arrays, times increasing) that are all quiet
+        (:meth:`quiet_until`): only the predictors see them."""
+        for add in self._block_adders:
+            add(t_s, soc, soc_var, v, i)
 
     def _predict(self, t_s: float, soc: float, soc_var: float, events: list[Event],
                  context) -> tuple[list[Prediction], list[Event]]:
