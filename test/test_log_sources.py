@@ -38,7 +38,7 @@ def test_blocks_give_the_same_log_as_one_read(tmp_path, monkeypatch):
     p = tmp_path / "f.csv"
     _write_csv(p, 5000, bad_rows={17, 4000})
     whole = read_log(p)
-    monkeypatch.setattr(csvlog, "CHUNK_ROWS", 7)  # 715 blocks, two of them with a bad row
+    monkeypatch.setattr(csvlog, "CHUNK_BYTES", 64)  # about 1,500 blocks, two of them with a bad row
     blocks = read_log(p)
     assert len(whole) == len(blocks) == 4998
     np.testing.assert_array_equal(whole.t_s, blocks.t_s)
@@ -142,3 +142,41 @@ def test_a_registered_format_is_read_through_its_line(tmp_path, monkeypatch):
     monkeypatch.setattr(L, "FORMATS", L.FORMATS + ("mine",))
     log = L.read_log(p, "mine")
     assert len(log) == 100
+
+
+_HWM = ("import atexit, sys\n"
+        "def hwm():\n"
+        "    sys.stderr.write([l for l in open('/proc/self/status') if l.startswith('VmHWM')][0])\n"
+        "atexit.register(hwm)\n"
+        "from uav_prognosis.cli import main\n"
+        "sys.exit(main(sys.argv[1:]))\n")
+
+
+def _peak_rss_kb(args) -> int:
+    """Peak resident memory [KiB] of one ``uav-prognosis`` run: the child's own ``VmHWM`` at exit
+    (``ru_maxrss`` of a child counts the forking parent's pages too)."""
+    r = subprocess.run([sys.executable, "-c", _HWM, *args], env=dict(os.environ, PYTHONPATH=str(REPO)),
+                       stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, timeout=600)
+    err = r.stderr.decode()
+    assert r.returncode == 0, err
+    return int(err.rsplit("VmHWM:", 1)[1].split()[0])
+
+
+@pytest.mark.skipif(not os.path.exists("/proc/self/status"), reason="needs Linux /proc for the peak memory")
+def test_replay_memory_grows_by_under_45_bytes_per_row(tmp_path):
+    """The 10-million-row target (<= 500 MB) in small: ``replay --out`` (estimates, timeseries.csv,
+    HTML page) on 600,000 rows against 100,000: the log's three float64 columns (24 bytes a row)
+    and the estimates (13) are all that may grow with the log; one more whole-log float64 copy
+    anywhere (8 bytes a row) fails this."""
+    from uav_prognosis.logs.synthetic import write_long_flight_csv
+    rss = {}
+    for rows in (100_000, 600_000):
+        p = tmp_path / f"long_{rows}.csv"
+        write_long_flight_csv(p, rows)
+        rss[rows] = _peak_rss_kb(["replay", str(p), "--capacity-ah", "100", "--cells", "4", "--out",
+                                  str(tmp_path / f"o{rows}"), "--no-mcap", "--no-figures"])
+        assert (tmp_path / f"o{rows}" / "timeseries.csv").stat().st_size > 40 * rows
+        p.unlink()
+    per_row = (rss[600_000] - rss[100_000]) * 1024 / 500_000
+    print(f"peak RSS {rss} KiB: {per_row:.1f} bytes per row")
+    assert per_row < 45, f"replay --out: {per_row:.1f} bytes per row (peak RSS {rss} KiB)"

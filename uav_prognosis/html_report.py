@@ -68,10 +68,40 @@ def _pick(n: int, max_points: int = MAX_POINTS) -> np.ndarray:
     return np.unique(np.linspace(0, n - 1, max_points).round().astype(int))
 
 
+#: rows scanned at a time by the searches below (no whole-log temporaries on logs of millions of rows)
+_SCAN = 1 << 16
+
+
 def _first_crossing(t, y, level) -> float | None:
-    ok = np.isfinite(y)
-    k = np.flatnonzero(ok & (y <= level))
-    return float(t[k[0]]) if k.size else None
+    """Time of the first finite ``y <= level``, or None."""
+    for k0 in range(0, len(y), _SCAN):
+        yy = np.asarray(y[k0:k0 + _SCAN], dtype=float)
+        k = np.flatnonzero(np.isfinite(yy) & (yy <= level))
+        if k.size:
+            return float(t[k0 + k[0]])
+    return None
+
+
+def _finite_near(y, j: int, step: int) -> int | None:
+    """The first index from ``j`` on (step 1) or before ``j`` (step -1) where ``y`` is finite."""
+    n = len(y)
+    while 0 <= j < n:
+        lo, hi = (j, min(n, j + _SCAN)) if step > 0 else (max(0, j - _SCAN + 1), j + 1)
+        k = np.flatnonzero(np.isfinite(y[lo:hi]))
+        if k.size:
+            return lo + int(k[0] if step > 0 else k[-1])
+        j = hi if step > 0 else lo - 1
+    return None
+
+
+def _interp_finite(t, y, x: float) -> float | None:
+    """``numpy.interp(x, t[finite], y[finite])`` of increasing ``t``, from the two finite
+    neighbours of ``x`` only (the same arithmetic, without copying the finite rows)."""
+    j = int(np.searchsorted(t, x, side="right"))
+    idx = [k for k in (_finite_near(y, j - 1, -1), _finite_near(y, j, 1)) if k is not None]
+    if not idx:
+        return None
+    return float(np.interp(x, np.asarray(t, dtype=float)[idx], np.asarray(y, dtype=float)[idx]))
 
 
 def _page(title: str, body: str, plots: list[tuple[str, dict, dict]], js: str) -> str:
@@ -153,9 +183,7 @@ def flight_page(log, cfg, run, summary: dict, js: str = "inline", title: str | N
     evs = summary.get("events", [])
     if evs:
         ex = [e["t_s"] / 60.0 for e in evs]
-        fin = np.isfinite(run.soc)
-        ts_fin, soc_fin = (t[fin], run.soc[fin]) if fin.any() else (None, None)
-        ey = [float(np.interp(e["t_s"], ts_fin, soc_fin)) if ts_fin is not None else None for e in evs]
+        ey = [_interp_finite(t, run.soc, e["t_s"]) for e in evs]
         d_soc.append({"x": ex, "y": ey, "mode": "markers+text", "name": "threshold events",
                       "text": [e["name"].replace("_", " ") for e in evs], "textposition": "top right",
                       "marker": {"size": 11, "color": "#000",

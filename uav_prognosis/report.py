@@ -40,22 +40,38 @@ def dumps(summary: dict) -> str:
     return json.dumps(_clean(summary), indent=2, allow_nan=False)
 
 
-def write_timeseries(path: pathlib.Path, columns: dict[str, np.ndarray]) -> None:
+class BlockColumn:
+    """A timeseries column computed block by block: ``fn(*(a[k0:k1] for a in arrays))`` (e.g. the
+    SoC's standard deviation from its variance), so a long log needs no whole-log temporary."""
+
+    def __init__(self, fn, *arrays):
+        self.fn, self.arrays = fn, arrays
+
+    def __len__(self) -> int:
+        return len(self.arrays[0])
+
+    def __getitem__(self, sl: slice) -> np.ndarray:
+        return np.asarray(self.fn(*(a[sl] for a in self.arrays)))
+
+
+def write_timeseries(path: pathlib.Path, columns: dict) -> None:
     """CSV with a header line.  Times (``t_s`` and every ``*_s`` column) with full double precision
     (17 significant digits: the stamps read back exactly, no two rows share a t_s after 10,000 s),
-    the other columns with 10 significant digits (beyond every sensor's resolution)."""
+    the other columns with 10 significant digits (beyond every sensor's resolution).  Columns are
+    arrays or :class:`BlockColumn`; written in blocks (a log of millions of rows never needs its
+    whole table as one matrix), each row formatted by one ``%`` of the row format: the text of
+    ``numpy.savetxt`` with these formats, at about four times its speed."""
     names = list(columns)
-    cols = [np.asarray(columns[k]) for k in names]
+    cols = [c if isinstance(c, BlockColumn) else np.asarray(c) for c in (columns[k] for k in names)]
     n = len(cols[0]) if cols else 0
     if any(len(c) != n for c in cols):
         raise ValueError(f"timeseries columns of different lengths: {[len(c) for c in cols]}")
-    fmt = ["%.17g" if (k == "t_s" or k.endswith("_s")) else "%.10g" for k in names]
+    row = ",".join("%.17g" if (k == "t_s" or k.endswith("_s")) else "%.10g" for k in names) + "\n"
     with open(path, "w") as f:
         f.write(",".join(names) + "\n")
-        # in blocks: a log of millions of rows never needs its whole table as one matrix
         for k0 in range(0, n, _TIMESERIES_BLOCK):
-            block = np.column_stack([c[k0:k0 + _TIMESERIES_BLOCK].astype(float) for c in cols])
-            np.savetxt(f, block, delimiter=",", fmt=fmt)
+            sl = slice(k0, k0 + _TIMESERIES_BLOCK)
+            f.write("".join(map(row.__mod__, zip(*[c[sl].astype(float).tolist() for c in cols]))))
 
 
 _TIMESERIES_BLOCK = 1 << 16

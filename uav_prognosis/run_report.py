@@ -12,7 +12,7 @@ import numpy as np
 from .core.battery import OCV
 from .core.estimator_base import estimator_column, estimator_label
 from .core.prognosis import EV_DECISION
-from .report import RunReport
+from .report import BlockColumn, RunReport
 
 
 def _figures(cfg, summary: dict, predictions: list[dict], **kw) -> dict:
@@ -47,7 +47,7 @@ def experiment_report(res) -> RunReport:
 def replay_report(log, cfg, run, s: dict, mcap: bool = True, gauge_label: str = "gauge") -> RunReport:
     """``replay``: a log through the pipeline (commands/replay.py replay_log)."""
     cols = {"t_s": log.t_s, "current_a": log.current_a, "voltage_v": log.voltage_v,
-            "voltage_est_v": run.v_est, "soc_est": run.soc, "soc_est_std": np.sqrt(run.soc_var)}
+            "voltage_est_v": run.v_est, "soc_est": run.soc, "soc_est_std": BlockColumn(np.sqrt, run.soc_var)}
     if log.gauge_soc is not None:
         cols["soc_gauge"] = log.gauge_soc  # the log's own battery gauge (reference)
     if log.temperature_c is not None:

@@ -318,6 +318,14 @@ class StampGate:
 _UNITS = ((1.0, "s"), (1e-3, "ms"), (1e-6, "us"), (1e-9, "ns"))
 
 
+def _percentile_sorted(t, q: float) -> float:
+    """``numpy.percentile(t, q)`` (linear) of an increasing array, without sorting a copy."""
+    x = q / 100.0 * (len(t) - 1)
+    lo = int(x)
+    hi = min(lo + 1, len(t) - 1)
+    return float(t[lo] + (t[hi] - t[lo]) * (x - lo))
+
+
 def check_time_units(t, max_duration_s: float = 86400.0, min_dt_s: float = 1e-4,
                      max_dt_s: float = 60.0) -> tuple[float, str | None, str | None]:
     """(factor, warning, error) for a log's time column that should be in seconds.
@@ -328,15 +336,25 @@ def check_time_units(t, max_duration_s: float = 86400.0, min_dt_s: float = 1e-4,
     """
     import numpy as np
     t = np.asarray(t, dtype=float)
-    t = t[np.isfinite(t)]
+    fin = np.isfinite(t)
+    if not fin.all():
+        t = t[fin]
+    del fin
     if len(t) < 3:
         return 1.0, None, None
+    # lean on logs of millions of rows: one scratch array of intervals, no copies of the times
     dt = np.diff(t)
-    dt = dt[dt > 0]
+    pos = dt > 0
+    increasing = bool(pos.all())
+    if not increasing:
+        dt = dt[pos]
+    del pos
     if not len(dt):
         return 1.0, None, None
-    med = float(np.median(dt))
-    span = float(np.percentile(t, 99.5) - np.percentile(t, 0.5))
+    med = float(np.median(dt, overwrite_input=True))
+    del dt
+    span = float(_percentile_sorted(t, 99.5) - _percentile_sorted(t, 0.5)) if increasing else \
+        float(np.percentile(t, 99.5) - np.percentile(t, 0.5))
 
     def ok(f):
         return min_dt_s <= med * f <= max_dt_s and span * f <= max_duration_s

@@ -141,13 +141,14 @@ def finalize(t, v, i, *, fmt: str, source: str, sign: float = 1.0, valid=None,
         warnings = list(warnings or []) + tnotes
     # time going backwards: keep only rows after the running maximum of the kept times before
     # them (one scratch array, no concatenation: this runs on logs of tens of millions of rows)
-    run_max = np.where(keep, t, -np.inf)
-    np.maximum.accumulate(run_max, out=run_max)
-    back = np.zeros(n_in, dtype=bool)
-    np.less_equal(t[1:], run_max[:-1], out=back[1:])
-    del run_max
-    drop(back, "time_backwards")
-    del back
+    if not (keep.all() and np.all(t[1:] > t[:-1])):  # (every row kept and increasing: nothing to do)
+        run_max = np.where(keep, t, -np.inf)
+        np.maximum.accumulate(run_max, out=run_max)
+        back = np.zeros(n_in, dtype=bool)
+        np.less_equal(t[1:], run_max[:-1], out=back[1:])
+        del run_max
+        drop(back, "time_backwards")
+        del back
     n_keep = int(np.count_nonzero(keep))
     if n_keep == 0:
         why = ", ".join(f"{c} {DROP_REASONS.get(k, k)}" for k, c in dropped.items())

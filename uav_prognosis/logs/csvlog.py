@@ -19,8 +19,8 @@
 - ``lab``: battery-cycler exports (Arbin style, e.g. the Nissan Leaf HPPC data):
   ``Time(s)``, ``Voltage(V)``, ``Current(A)`` with discharge **negative**.
 
-The file is read in one pass, in blocks of about 260,000 rows (``numpy.loadtxt`` on
-the needed columns), so memory stays bounded; a block it cannot parse (a truncated last
+The file is read in one pass, in blocks of 1 MiB of text (``numpy.loadtxt`` on the
+needed columns) into an array sized from its line count, so memory stays bounded; a block it cannot parse (a truncated last
 line, text in a number column) is re-read row by row with the ``csv`` module, and the
 rows that do not parse are dropped and counted.
 
@@ -31,9 +31,8 @@ a mapping also overrides single columns of a detected dialect.
 from __future__ import annotations
 
 import csv
-import itertools
+import io
 import math
-import os
 import pathlib
 import warnings
 
@@ -118,8 +117,9 @@ def parse_columns(spec: str) -> dict[str, tuple[str, float]]:
 
 #: a header line longer than this is not a CSV header (and would overflow the csv module's field limit)
 MAX_HEADER_BYTES = 64 * 1024
-#: rows parsed per block: memory stays bounded however long the file is
-CHUNK_ROWS = 1 << 18
+#: characters of text parsed per block (about 40,000 rows of a plain CSV): memory stays bounded
+#: however long the file is
+CHUNK_BYTES = 1 << 20
 
 
 def read_header(path: pathlib.Path) -> list[str]:
@@ -158,31 +158,45 @@ def _to_float(s: str) -> float:
     return float(s)
 
 
+def _count_lines(path) -> int:
+    """Newlines in the file (+1 for a last line without one): an upper bound of its rows.  Read
+    into one reused 1 MiB buffer (no large transient allocations that would leave the heap big)."""
+    buf = bytearray(1 << 20)
+    n, last = 0, 10
+    with open(path, "rb", buffering=0) as f:
+        while True:
+            m = f.readinto(buf)
+            if not m:
+                break
+            n += buf.count(b"\n", 0, m)
+            last = buf[m - 1]
+    return n + (last != 10)
+
+
 def load_columns(path: pathlib.Path, cols: list[int], ncols: int) -> tuple[np.ndarray, int]:
     """The given columns as an (n, len(cols)) float array, and the number of malformed rows dropped.
 
-    The file is parsed in blocks of :data:`CHUNK_ROWS` lines (``numpy.loadtxt``, fast); a
-    block it cannot parse (a truncated line, text in a number column) is re-read row by
-    row with the ``csv`` module and its bad rows are dropped and counted.  Peak memory is
-    the result plus one block.
+    The result is sized once from the file's line count; the file is parsed in blocks of
+    about :data:`CHUNK_BYTES` of text (``numpy.loadtxt``, fast); a block it cannot parse (a
+    truncated line, text in a number column) is re-read row by row with the ``csv`` module
+    and its bad rows are dropped and counted.  Peak memory is the result plus one block.
     """
-    out, n, bad = None, 0, 0
+    n, bad = 0, 0
     try:
-        size = os.path.getsize(path)
+        out = np.empty((max(_count_lines(path) - 1, 0), len(cols)), order="F")
         with open(path, newline="", encoding="utf-8-sig", errors="replace") as f:
             f.readline(MAX_HEADER_BYTES + 1)  # the header (checked by read_header)
             while True:
-                lines = list(itertools.islice(f, CHUNK_ROWS))
-                if not lines:
+                text = f.read(CHUNK_BYTES)
+                if not text:
                     break
-                if out is None:  # size the result from the first block's bytes per row
-                    per_row = max(1.0, sum(map(len, lines)) / len(lines))
-                    out = np.empty((int(size / per_row * 1.05) + len(lines), len(cols)), order="F")
-                block, b = _parse_block(lines, cols, ncols)
-                del lines
+                if not text.endswith("\n"):
+                    text += f.readline()  # to the end of the block's last line
+                block, b = _parse_block(text, cols, ncols)
+                del text
                 bad += b
                 m = block.shape[0]
-                if n + m > out.shape[0]:  # longer rows later on: grow (rare)
+                if n + m > out.shape[0]:  # the file grew while read (rare): grow
                     grown = np.empty((max(2 * out.shape[0], n + m), len(cols)), order="F")
                     grown[:n] = out[:n]
                     out = grown
@@ -190,21 +204,19 @@ def load_columns(path: pathlib.Path, cols: list[int], ncols: int) -> tuple[np.nd
                 n += m
     except OSError as e:
         raise LogError(f"{path}: {e.strerror or e}") from None
-    if out is None:
-        return np.empty((0, len(cols))), bad
     return out[:n], bad  # each column of the F-ordered result stays contiguous
 
 
-def _parse_block(lines: list[str], cols: list[int], ncols: int) -> tuple[np.ndarray, int]:
+def _parse_block(text: str, cols: list[int], ncols: int) -> tuple[np.ndarray, int]:
     try:
         with warnings.catch_warnings():
             warnings.simplefilter("ignore", UserWarning)  # "input contained no data": blank lines
-            return np.loadtxt(lines, delimiter=",", usecols=cols, ndmin=2, dtype=float), 0
+            return np.loadtxt(io.StringIO(text), delimiter=",", usecols=cols, ndmin=2, dtype=float), 0
     except ValueError:
         pass  # malformed rows somewhere in this block: row by row
     rows, bad = [], 0
     csv.field_size_limit(max(csv.field_size_limit(), 1 << 24))
-    for rec in csv.reader(lines):
+    for rec in csv.reader(io.StringIO(text, newline="")):
         if not rec or (len(rec) == 1 and not rec[0].strip()):
             continue
         if len(rec) < ncols and max(cols) >= len(rec):
