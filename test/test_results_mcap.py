@@ -81,3 +81,68 @@ def test_foxglove_layout_topics_are_in_the_results(replayed):
     _, got = _read(next((replayed / "results").glob("*.mcap")))
     missing = topics - set(got) - {"/diagnostics"}  # diagnostics are the live node's, not a replay's
     assert not missing, missing
+
+
+def _raw_messages(d: pathlib.Path):
+    """(topic, log time, publish time, sequence, CDR bytes) of every message, in file order."""
+    with open(next(d.glob("*.mcap")), "rb") as f:
+        r = mcap_reader.make_reader(f)
+        msgs = [(ch.topic, m.log_time, m.publish_time, m.sequence, bytes(m.data))
+                for _, ch, m in r.iter_messages(log_time_order=False)]
+        stats = r.get_summary().statistics
+    return msgs, (stats.message_count, stats.channel_message_counts, stats.message_start_time, stats.message_end_time)
+
+
+@pytest.mark.parametrize("flight", ["phantom3_1", "synthetic_from_0"])
+def test_block_writer_equals_message_by_message(tmp_path, flight):
+    """The fast results bag (per-sample topics as blocks of CDR records, uav_prognosis/cdr.py) holds
+    exactly the messages, bytes and order of the one built message by message with rosbags, on a
+    DJI record (cells, gauge, temperature, LiHV) and on a plain CSV whose time starts at 0 (the
+    input's stamps then shift by 1 ns, so each estimate comes before its input message)."""
+    import argparse
+
+    from uav_prognosis.log_replay import prepare, replay_log
+    from uav_prognosis.results_mcap import write_results_bag
+    if flight == "phantom3_1":
+        log = read_log(REPO.parent / "shared/data/flights/dji_phantom3/phantom3_1.csv")
+        opts = {}
+    else:
+        write_plain_csv(tmp_path / "f.csv", synthetic_flight(900, 10, seed=2))
+        log = read_log(tmp_path / "f.csv")
+        opts = {"capacity_ah": 11.0, "cells": 4}
+    a = argparse.Namespace(config=None, chemistry=None, initial_soc=None, svt_v_per_cell=None, threshold_soc=None,
+                           capacity_ah=opts.get("capacity_ah"), cells=opts.get("cells"))
+    cfg, soc0, _, _ = prepare(log, a)
+    run, s = replay_log(log, cfg, soc0)
+    assert s["predictions"] and s["events"]
+    n_fast = write_results_bag(tmp_path / "fast", log, cfg, run, s, fast=True)
+    n_slow = write_results_bag(tmp_path / "slow", log, cfg, run, s, fast=False)
+    fast, slow = _raw_messages(tmp_path / "fast"), _raw_messages(tmp_path / "slow")
+    assert n_fast == n_slow == len(slow[0]) > 5 * len(log)
+    assert fast == slow
+
+
+def test_block_records_deserialise_in_rclpy():
+    """The CDR of uav_prognosis/cdr.py is what rclpy serialises and reads back."""
+    rclpy_ser = pytest.importorskip("rclpy.serialization")
+    from sensor_msgs.msg import BatteryState
+    from std_msgs.msg import Float64
+
+    from uav_prognosis import cdr
+    ns = np.array([1_700_000_000_123_456_789, 5])
+    rec = cdr.battery_state("battery", 3, serial_number="pack7").records(
+        1, ns, voltage=[15.5, 16.0], temperature=[31.0, np.nan], current=[-12.5, 0.0], charge=np.nan, capacity=4.4,
+        design_capacity=5.0, percentage=[0.5, 0.25], power_supply_status=[2, 3], power_supply_health=0,
+        power_supply_technology=3, present=1, cell_voltage=[[3.9, 3.8, 3.85], [4.0, 4.1, 4.2]])
+    for k in range(2):
+        m = rclpy_ser.deserialize_message(bytes(rec[k, cdr.RECORD_HEAD:]), BatteryState)
+        assert (m.header.stamp.sec, m.header.stamp.nanosec) == divmod(int(ns[k]), 10**9)
+        assert m.header.frame_id == "battery" and m.serial_number == "pack7" and m.location == ""
+        assert m.voltage == pytest.approx([15.5, 16.0][k]) and m.percentage == pytest.approx([0.5, 0.25][k])
+        assert m.current == pytest.approx([-12.5, 0.0][k]) and m.power_supply_status == [2, 3][k] and m.present
+        assert list(m.cell_voltage) == pytest.approx([[3.9, 3.8, 3.85], [4.0, 4.1, 4.2]][k], abs=1e-6)
+        assert len(m.cell_temperature) == 0 and math.isnan(m.charge) and m.capacity == pytest.approx(4.4)
+        assert bytes(rec[k, cdr.RECORD_HEAD:]) == rclpy_ser.serialize_message(m)
+    f = cdr.FLOAT64.records(4, ns, data=[0.123456789012345, -2.5])
+    assert [rclpy_ser.deserialize_message(bytes(f[k, cdr.RECORD_HEAD:]), Float64).data for k in range(2)] == \
+        [0.123456789012345, -2.5]

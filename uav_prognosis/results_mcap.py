@@ -75,8 +75,13 @@ def _f(x) -> float:
     return float(x) if x is not None and math.isfinite(float(x)) else math.nan
 
 
-def write_results_bag(path, log, cfg, run, summary: dict) -> int:
-    """Write the flight (input + results) as a rosbag2 folder with one MCAP file; returns the message count."""
+def write_results_bag(path, log, cfg, run, summary: dict, fast: bool = True) -> int:
+    """Write the flight (input + results) as a rosbag2 folder with one MCAP file; returns the message count.
+
+    ``fast``: the per-sample topics as blocks of CDR records (:mod:`uav_prognosis.cdr`,
+    :func:`~uav_prognosis.logs.rosbag.write_mcap_records`), every message there; else every
+    message built and serialised one by one (rosbags), the same messages in the same order.
+    """
     from .logs.rosbag import battery_messages, write_bag
     from .report import _clean
     ts, typed = results_typestore()
@@ -87,10 +92,13 @@ def write_results_bag(path, log, cfg, run, summary: dict) -> int:
     B = ts.types[BATTERY_STATE]
     t0 = float(log.t0_s)
     t = np.asarray(log.t_s, dtype=float)
-    soc = np.asarray(run.soc, dtype=float)
-    sd = np.sqrt(np.maximum(np.nan_to_num(np.asarray(run.soc_var, dtype=float)), 0.0))
-    vest = np.asarray(run.v_est, dtype=float)
-    ok = np.flatnonzero(np.isfinite(soc))
+    if fast:  # the per-sample streams below are then not read: no whole-log float64 copies
+        soc = sd = vest = ok = None
+    else:
+        soc = np.asarray(run.soc, dtype=float)
+        sd = _std(run.soc_var)
+        vest = np.asarray(run.v_est, dtype=float)
+        ok = np.flatnonzero(np.isfinite(soc))
     cap = cfg.battery.capacity_total_ah
     nan = math.nan
     f32 = np.array([], dtype=np.float32)
@@ -164,4 +172,90 @@ def write_results_bag(path, log, cfg, run, summary: dict) -> int:
 
         streams += [("/prognosis/prediction_msg", "uav_prognosis_msgs/msg/Prediction", pred_msgs()),
                     ("/prognosis_event_msg", "uav_prognosis_msgs/msg/PrognosisEvent", event_msgs())]
+    if fast:
+        return _write_fast(path, log, cfg, run, streams, ts, cap)
     return write_bag(path, streams, storage="mcap", store=ts)
+
+
+#: samples per block of the fast path (about 0.5-1 MB of records)
+FAST_BLOCK = 2048
+
+
+def _std(soc_var) -> np.ndarray:
+    return np.sqrt(np.maximum(np.nan_to_num(np.asarray(soc_var, dtype=float)), 0.0))
+
+
+def _write_fast(path, log, cfg, run, streams, ts, cap) -> int:
+    """The streams of :func:`write_results_bag` with the five per-sample topics built in blocks."""
+    from . import cdr
+    from .logs.rosbag import TECHNOLOGY, LogError, write_mcap_records
+    n = len(log)
+    t = np.asarray(log.t_s, dtype=float)
+    t0 = float(log.t0_s)
+    # /battery_state as logs.rosbag.battery_messages writes it
+    cells = log.cells or 0
+    cv = log.cell_voltage_v if (log.cell_voltage_v is not None and cells and
+                                log.cell_voltage_v.shape[1] == cells) else None
+    cap_in = log.capacity_ah if log.capacity_ah else math.nan
+    full = cap_in * log.soh if (log.capacity_ah and log.soh) else math.nan
+    bs = cdr.battery_state("battery", cells, serial_number=str(log.info.get("pack_id") or ""))
+    est = cdr.battery_state("battery", 0)
+    stamps0 = np.round(log.stamps_s[:1] * 1e9).astype(np.int64)
+    if len(stamps0) and stamps0[0] < 0:
+        raise LogError(f"{log.source}: the first sample is at {log.stamps_s[0]:.3f} s, before time 0; "
+                       f"a ROS stamp cannot be negative")
+    shift = 1 if (len(stamps0) and stamps0[0] == 0) else 0  # 0/0 is ROS's unset stamp
+    tech = TECHNOLOGY.get(log.chemistry or "", 0)
+    design = float(cfg.battery.capacity_ah)
+    sparse = []  # (ns, j, record) of the topics after the per-sample ones, in stream order
+    import struct
+    for j, (_, msgtype, msgs) in enumerate(streams[5:], start=5):
+        for ns, msg in msgs:
+            data = ts.serialize_cdr(msg, msgtype)
+            sparse.append((ns, j, struct.pack("<BQHIQQ", 5, 22 + len(data), j + 1, 0, ns, ns) + data))
+    sparse.sort(key=lambda x: (x[0], x[1]))  # stable: a stream's own order kept
+    sp_ns = np.array([x[0] for x in sparse], dtype=np.int64)
+
+    def windows():
+        s0 = 0
+        for a in range(0, n, FAST_BLOCK):
+            b = min(a + FAST_BLOCK, n)
+            tt = t[a:b]
+            ns_in = np.round((t0 + tt) * 1e9).astype(np.int64) + shift
+            i = np.asarray(log.current_a[a:b], dtype=float)
+            temp = log.temperature_c[a:b] if log.temperature_c is not None else math.nan
+            pct = log.gauge_soc[a:b] if log.gauge_soc is not None else math.nan
+            extra = {"cell_voltage": cv[a:b] if cv is not None else math.nan} if cells else {}
+            parts = [(0, ns_in, bs.records(
+                1, ns_in, voltage=log.voltage_v[a:b], temperature=temp, current=-i, charge=math.nan, capacity=full,
+                design_capacity=cap_in, percentage=pct, power_supply_status=np.where(i > 0, 2, np.where(i < 0, 1, 3)),
+                power_supply_health=0, power_supply_technology=tech, present=1, **extra))]
+            soc_b = np.asarray(run.soc[a:b], dtype=float)
+            kk = np.isfinite(soc_b)
+            k = np.flatnonzero(kk) + a
+            soc = soc_b[kk]
+            ns = np.maximum(np.round((t0 + t[k]) * 1e9).astype(np.int64), 1)
+            parts += [(1, ns, est.records(2, ns, voltage=log.voltage_v[k], temperature=math.nan,
+                                          current=-np.asarray(log.current_a[k], dtype=float), charge=soc * cap,
+                                          capacity=cap, design_capacity=design, percentage=soc,
+                                          power_supply_status=2, power_supply_health=0, power_supply_technology=3,
+                                          present=1)),
+                      (2, ns, cdr.FLOAT64.records(3, ns, data=soc)),
+                      (3, ns, cdr.FLOAT64.records(4, ns, data=_std(run.soc_var[k]))),
+                      (4, ns, cdr.FLOAT64.records(5, ns, data=np.asarray(run.v_est[k], dtype=float)))]
+            # the sparse messages up to the next block's first stamp belong here
+            if b < n:
+                nxt = int(np.round((t0 + t[b]) * 1e9)) + shift
+                if np.isfinite(run.soc[b]):
+                    nxt = min(nxt, max(int(np.round((t0 + t[b]) * 1e9)), 1))
+                s1 = int(np.searchsorted(sp_ns, nxt, side="left"))
+            else:
+                s1 = len(sparse)
+            for ns1, j, r in sparse[s0:s1]:
+                parts.append((j, [ns1], [r]))
+            s0 = s1
+            yield parts
+        if s0 < len(sparse):
+            yield [(j, [ns1], [r]) for ns1, j, r in sparse[s0:]]
+
+    return write_mcap_records(path, [(topic, msgtype) for topic, msgtype, _ in streams], windows(), store=ts)

@@ -481,6 +481,147 @@ def _write_streams(writer, streams, ts, qos, tagged) -> int:
     return count
 
 
+def write_mcap_records(path, topics: list[tuple[str, str]], windows, store=None) -> int:
+    """A rosbag2 folder with one MCAP file from message records built in blocks (:mod:`uav_prognosis.cdr`).
+
+    ``topics``: [(topic, msgtype)], connection ``j`` = ``topics[j]``, channel id ``j + 1``.
+    ``windows``: an iterable of lists of parts ``(j, stamps_ns, records)`` -- ``records`` an
+    (m, L) uint8 array of m MCAP message records of channel ``j + 1`` (or a list of m
+    ``bytes`` records) at ``stamps_ns`` -- consecutive in time: every part of a window is
+    written before the next window's, merged in order of (stamp, j) as :func:`write_bag`
+    merges its streams.  Chunks and their message indexes are those rosbags' writer makes
+    (its writer opens and closes the bag; only the per-message work is done here in blocks).
+    Returns the message count.  Without rosbags' MCAP writer internals: :class:`LogError`.
+    """
+    from rosbags.rosbag2 import StoragePlugin, Writer
+    from rosbags.rosbag2 import storage_mcap as sm
+    path = pathlib.Path(path)
+    if path.exists():
+        raise LogError(f"{path}: exists; rosbag2 writes a new directory (remove it or choose another name)")
+    ts = store if store is not None else typestore()
+    count = 0
+    from ..atomic import staged_path
+    with staged_path(path) as tmp:
+        writer = Writer(tmp, version=9, storage_plugin=StoragePlugin.MCAP)
+        writer.open()
+        try:
+            conns = [writer.add_connection(topic, msgtype, typestore=ts) for topic, msgtype in topics]
+            if [c.id for c in conns] != list(range(1, len(conns) + 1)):
+                raise LogError("rosbags numbered the connections other than 1, 2, ...")
+            st = writer.storage
+            if not (isinstance(st, sm.McapWriter) and hasattr(st, "chunk") and hasattr(st.chunk, "msgs")):
+                raise LogError("rosbags' MCAP writer is not the one write_mcap_records knows")
+            st.close_chunk = _close_chunk.__get__(st)
+            for parts in windows:
+                count += _write_window(writer, st, conns, parts)
+        finally:
+            writer.close()
+    return count
+
+
+def _write_window(writer, st, conns, parts) -> int:
+    """One window's parts merged in (stamp, j) order into the open chunk (closed past 1 MiB)."""
+    ns, js, rows, lens = [], [], [], []
+    for j, stamps, recs in parts:
+        m = len(stamps)
+        if not m:
+            continue
+        ns.append(np.asarray(stamps, dtype=np.int64))
+        js.append(np.full(m, j, dtype=np.int64))
+        rows.append(recs)
+        lens.append(np.full(m, recs.shape[1], dtype=np.int64) if isinstance(recs, np.ndarray)
+                    else np.array([len(r) for r in recs], dtype=np.int64))
+    if not ns:
+        return 0
+    ns_all, j_all, len_all = np.concatenate(ns), np.concatenate(js), np.concatenate(lens)
+    order = np.lexsort((np.arange(len(ns_all)), j_all, ns_all))  # stable: in-stream order kept
+    start = np.empty(len(order), dtype=np.int64)  # each message's offset in the window's bytes
+    pos = np.cumsum(len_all[order]) - len_all[order]
+    start[order] = pos
+    out = np.empty(int(len_all.sum()), dtype=np.uint8)
+    k = 0
+    for recs in rows:
+        m = len(recs)
+        off = start[k:k + m]
+        if isinstance(recs, np.ndarray):
+            out[off[:, None] + np.arange(recs.shape[1])] = recs
+        else:
+            for o, r in zip(off.tolist(), recs):
+                out[o:o + len(r)] = np.frombuffer(r, dtype=np.uint8)
+        k += m
+    chunk = st.chunk
+    base = chunk.bio.tell()
+    chunk.bio.write(out.tobytes())
+    lo, hi = int(ns_all.min()), int(ns_all.max())
+    chunk.message_start_time = min(lo, chunk.message_start_time)
+    chunk.message_end_time = max(hi, chunk.message_end_time)
+    st.message_start_time = min(lo, st.message_start_time)
+    st.message_end_time = max(hi, st.message_end_time)
+    writer.min_timestamp = min(lo, writer.min_timestamp)
+    writer.max_timestamp = max(hi, writer.max_timestamp)
+    for j in np.unique(j_all).tolist():
+        sel = order[j_all[order] == j]  # this channel's messages in file order
+        cid = conns[j].id
+        chunk.msgs[cid].append(np.column_stack([ns_all[sel], base + start[sel]]).astype("<u8"))
+        st.channel_stats[cid] += len(sel)
+        writer.counts[cid] += len(sel)
+    if chunk.bio.tell() > 2**20:
+        st.close_chunk()
+    return len(ns_all)
+
+
+def _close_chunk(self) -> None:
+    """rosbags' ``McapWriter.close_chunk`` with the message indexes written from arrays
+    (entries: ``(stamp, offset)`` tuples or (m, 2) arrays of them): the same bytes."""
+    from io import BytesIO
+
+    from rosbags.rosbag2.storage_mcap import (
+        PendingChunk,
+        write_record,
+        write_string,
+        write_uint16,
+        write_uint32,
+        write_uint64,
+    )
+    rec = BytesIO()
+    write_uint64(rec, self.chunk.message_start_time)
+    write_uint64(rec, self.chunk.message_end_time)
+    write_uint64(rec, self.chunk.bio.tell())
+    write_uint32(rec, 0)
+    compressed = self.compressor(self.chunk.bio.getvalue())
+    write_string(rec, self.compression)
+    write_uint64(rec, len(compressed))
+    rec.write(compressed)
+    chunk_start = self.bio.tell()
+    write_record(self.bio, 0x06, rec)
+    chunk_end = self.bio.tell()
+    offsets = []
+    for cid, msgs in self.chunk.msgs.items():
+        offsets.append((cid, self.bio.tell()))
+        entries = [m if isinstance(m, np.ndarray) else np.array([m], dtype="<u8") for m in msgs]
+        table = np.concatenate(entries).astype("<u8") if entries else np.empty((0, 2), dtype="<u8")
+        rec = BytesIO()
+        write_uint16(rec, cid)
+        write_uint32(rec, len(table) * 16)
+        rec.write(table.tobytes())
+        write_record(self.bio, 0x07, rec)
+    rec = BytesIO()
+    write_uint64(rec, self.chunk.message_start_time)
+    write_uint64(rec, self.chunk.message_end_time)
+    write_uint64(rec, chunk_start)
+    write_uint64(rec, chunk_end - chunk_start)
+    write_uint32(rec, len(offsets) * 10)
+    for cid, offset in offsets:
+        write_uint16(rec, cid)
+        write_uint64(rec, offset)
+    write_uint64(rec, self.bio.tell() - chunk_end)
+    write_string(rec, self.compression)
+    write_uint64(rec, len(compressed))
+    write_uint64(rec, self.chunk.bio.tell())
+    self.chunks.append(rec)
+    self.chunk = PendingChunk(2**63 - 1, 0, BytesIO(), self.chunk.msgs.__class__(list))
+
+
 def write_battery_bag(path, log: BatteryLog, storage: str = DEFAULT_STORAGE, topic: str = DEFAULT_TOPIC,
                       extra_streams=(), frame_id: str = "battery", chemistry: str | None = None) -> int:
     return write_bag(path, [(topic, BATTERY_STATE, battery_messages(log, frame_id, chemistry)),
