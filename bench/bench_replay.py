@@ -12,6 +12,13 @@ so other load on the machine does not count against it; wall time is shown too.
 Best of ``--repeat`` runs; the split read / pipeline is shown.
 
 Targets: plain CSV >= 200,000 samples/s, rosbag2 >= 50,000 messages/s.
+
+``--big [ROWS]`` (default 10,000,000): issue 12's big-file target instead, peak memory <= 500 MB at
+>= 200,000 samples/s.  A 200 Hz plain CSV of ROWS rows (``logs.synthetic.write_long_flight_csv``,
+100 Ah 4S, written once into ``--cache``) replayed by ``uav-prognosis replay`` in a child process
+per mode: ``--json``, ``--out DIR --no-mcap``, ``--out DIR`` (with the results MCAP); printed per
+mode: peak RSS (the child's own VmHWM), CPU time (user + system of the child), wall time,
+samples per CPU second, and the load average before and after (the machine is shared).
 """
 from __future__ import annotations
 
@@ -31,7 +38,14 @@ def main(argv=None) -> int:
     ap.add_argument("--minutes", type=float, default=20.0)
     ap.add_argument("--rate-hz", type=float, default=100.0)
     ap.add_argument("--repeat", type=int, default=3)
+    ap.add_argument("--big", type=int, nargs="?", const=10_000_000, metavar="ROWS",
+                    help="the big-file bench: peak memory and speed of replay on a ROWS-row CSV")
+    ap.add_argument("--cache", default=os.path.expanduser("~/.cache/uav_prognosis/bench"),
+                    help="where --big keeps its generated CSV (default %(default)s)")
+    ap.add_argument("--modes", default="json,out-no-mcap,out", help="--big: which replay modes")
     a = ap.parse_args(argv)
+    if a.big:
+        return big(a.big, pathlib.Path(a.cache), a.modes.split(","))
     try:
         os.sched_setaffinity(0, {min(os.sched_getaffinity(0))})  # one core
     except (AttributeError, OSError):
@@ -89,6 +103,65 @@ def main(argv=None) -> int:
                   f" {wall:>8.3f}  {len(s['predictions'])}; {1e6 * tp / s['samples']:.2f} us/sample in the pipeline")
     breakdown(cfg, log, a.repeat)
     print(f"load average {os.getloadavg()[0]:.2f} on {os.cpu_count()} cores during the run")
+
+
+#: a child that runs ``uav-prognosis ARGS`` and writes its own peak resident memory (VmHWM) to
+#: stderr at exit (``ru_maxrss`` of a child counts the pages of the parent it was forked from)
+_HWM = ("import atexit, sys\n"
+        "def hwm():\n"
+        "    sys.stderr.write([l for l in open('/proc/self/status') if l.startswith('VmHWM')][0])\n"
+        "atexit.register(hwm)\n"
+        "from uav_prognosis.cli import main\n"
+        "sys.exit(main(sys.argv[1:]))\n")
+
+
+def run_measured(args, root=ROOT) -> tuple[int, float, float, float, str]:
+    """``uav-prognosis ARGS`` in a child: (exit status, peak RSS [MB], CPU [s], wall [s], stderr)."""
+    import subprocess
+    w = time.perf_counter()
+    p = subprocess.Popen([sys.executable, "-c", _HWM, *args], env=dict(os.environ, PYTHONPATH=str(root)),
+                         stdout=subprocess.DEVNULL, stderr=subprocess.PIPE)
+    err = p.stderr.read().decode()
+    p.stderr.close()
+    _, status, ru = os.wait4(p.pid, 0)
+    p.returncode = rc = os.waitstatus_to_exitcode(status)
+    peak = int(err.rsplit("VmHWM:", 1)[1].split()[0]) / 1024 if "VmHWM:" in err else float("nan")
+    return rc, peak, ru.ru_utime + ru.ru_stime, time.perf_counter() - w, err
+
+
+def big(rows: int, cache: pathlib.Path, modes: list[str]) -> int:
+    """Peak memory and speed of ``uav-prognosis replay`` on a generated ``rows``-row CSV (200 Hz)."""
+    import shutil
+
+    from uav_prognosis.logs.synthetic import write_long_flight_csv
+    cache.mkdir(parents=True, exist_ok=True)
+    csv = cache / f"long_{rows}_200hz.csv"
+    if not csv.exists():
+        t = time.perf_counter()
+        tmp = csv.with_suffix(".tmp")
+        write_long_flight_csv(tmp, rows)
+        tmp.replace(csv)
+        print(f"generated {csv} ({csv.stat().st_size / 1e6:.0f} MB) in {time.perf_counter() - t:.0f} s")
+    print(f"{rows:,} rows at 200 Hz ({rows / 200 / 3600:.1f} h), {csv}; targets: peak <= 500 MB, >= 200,000 samples/s")
+    print(f"{'mode':<14} {'peak RSS [MB]':>13} {'CPU [s]':>8} {'wall [s]':>9} {'samples/s (CPU)':>16}  load before/after")
+    worst = 0
+    with tempfile.TemporaryDirectory(dir=cache) as d:
+        for mode in modes:
+            out = pathlib.Path(d) / mode
+            args = ["replay", str(csv), "--capacity-ah", "100", "--cells", "4"]
+            args += {"json": ["--json"], "out-no-mcap": ["--out", str(out), "--no-mcap"], "out": ["--out", str(out)]}[mode]
+            la0 = os.getloadavg()[0]
+            rc, peak, cpu, wall, err = run_measured(args)
+            if rc != 0:
+                print(f"{mode}: failed\n{err}")
+                return 1
+            ok = "ok" if (peak <= 500 and rows / cpu >= 200_000) else "MISSED"
+            worst = max(worst, ok == "MISSED")
+            print(f"{mode:<14} {peak:>13.0f} {cpu:>8.1f} {wall:>9.1f} {rows / cpu:>16,.0f}  {la0:.1f} / "
+                  f"{os.getloadavg()[0]:.1f} {ok}")
+            shutil.rmtree(out, ignore_errors=True)
+    print(f"on {os.cpu_count()} cores")
+    return worst
 
 
 def breakdown(cfg, log, repeat: int) -> None:

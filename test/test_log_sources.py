@@ -144,22 +144,15 @@ def test_a_registered_format_is_read_through_its_line(tmp_path, monkeypatch):
     assert len(log) == 100
 
 
-_HWM = ("import atexit, sys\n"
-        "def hwm():\n"
-        "    sys.stderr.write([l for l in open('/proc/self/status') if l.startswith('VmHWM')][0])\n"
-        "atexit.register(hwm)\n"
-        "from uav_prognosis.cli import main\n"
-        "sys.exit(main(sys.argv[1:]))\n")
-
-
 def _peak_rss_kb(args) -> int:
-    """Peak resident memory [KiB] of one ``uav-prognosis`` run: the child's own ``VmHWM`` at exit
-    (``ru_maxrss`` of a child counts the forking parent's pages too)."""
-    r = subprocess.run([sys.executable, "-c", _HWM, *args], env=dict(os.environ, PYTHONPATH=str(REPO)),
-                       stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, timeout=600)
-    err = r.stderr.decode()
-    assert r.returncode == 0, err
-    return int(err.rsplit("VmHWM:", 1)[1].split()[0])
+    """Peak resident memory [KiB] of one ``uav-prognosis`` run (bench/bench_replay.py's child probe)."""
+    import importlib.util
+    spec = importlib.util.spec_from_file_location("bench_replay", REPO / "bench" / "bench_replay.py")
+    bench = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(bench)
+    rc, peak_mb, _cpu, _wall, err = bench.run_measured(args, REPO)
+    assert rc == 0, err
+    return int(peak_mb * 1024)
 
 
 @pytest.mark.skipif(not os.path.exists("/proc/self/status"), reason="needs Linux /proc for the peak memory")

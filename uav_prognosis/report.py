@@ -74,7 +74,7 @@ def write_timeseries(path: pathlib.Path, columns: dict) -> None:
             f.write("".join(map(row.__mod__, zip(*[c[sl].astype(float).tolist() for c in cols]))))
 
 
-_TIMESERIES_BLOCK = 1 << 16
+_TIMESERIES_BLOCK = 1 << 14
 
 
 #: the keys every run summary (simulate, replay, stack) has, with the same meaning
@@ -101,11 +101,14 @@ def write_report(out, report: RunReport, figures: bool = True) -> dict:
     missing = [k for k in SUMMARY_KEYS if k not in report.summary]
     if missing:
         raise ValueError(f"run summary without {missing}")
+    from .memory import trim
     with staged_output(out) as d:
         (d / "summary.json").write_text(dumps(report.summary) + "\n")
         write_timeseries(d / "timeseries.csv", report.columns)
+        trim()  # between the phases of a big log: its freed blocks do not add up (memory.py)
         for f in report.extras:
             f(d)
+            trim()
         if figures and report.figures is not None:
             from . import figures as F
             F.write_all(d, **report.figures)

@@ -43,6 +43,7 @@ from ..log_replay import (  # noqa: F401
     scale_default_resistances,
 )
 from ..logs import FORMATS, BatteryLog, read_log  # noqa: F401
+from ..memory import trim
 from ..report import dumps, write_report
 from ..run_report import replay_report
 
@@ -193,6 +194,7 @@ def read_health_state(path) -> dict:
 
 def run(a) -> int:
     log = read_log(a.input, a.format, a.topic, a.instance, getattr(a, "columns", None), getattr(a, "battery", None))
+    trim()  # the reader's freed blocks
     log.warnings.extend(check_units(log))
     cfg, soc0, notes, src = prepare(log, a)
     if (a.health_in or a.health_out) and cfg.estimator.kind != "ekf_health":
@@ -214,6 +216,7 @@ def run(a) -> int:
     from ..core.health import write_state_file
     health_in = read_health_state(a.health_in) if a.health_in else None
     runres, s = replay_log(log, cfg, soc0, bar, predictors, health_in)
+    trim()  # the pipeline's freed blocks back to the system before the report (memory.py)
     if bar:
         bar.done()
     for w in run_notes(runres):
