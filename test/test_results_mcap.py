@@ -150,3 +150,19 @@ def test_block_records_deserialise_in_rclpy():
     f = cdr.FLOAT64.records(4, ns, data=[0.123456789012345, -2.5])
     assert [rclpy_ser.deserialize_message(bytes(f[k, cdr.RECORD_HEAD:]), Float64).data for k in range(2)] == \
         [0.123456789012345, -2.5]
+
+
+@pytest.mark.parametrize("flight", ["phantom3_1", "synthetic_from_0"])
+def test_battery_bag_blocks_equal_message_by_message(tmp_path, flight):
+    """``convert``'s MCAP bag (logs.rosbag.write_battery_bag) written in blocks of CDR records: the
+    same messages, bytes and order as one BatteryState at a time (cells, gauge, temperature,
+    pack id; a log starting at time 0, whose stamps shift by 1 ns)."""
+    from uav_prognosis.logs.rosbag import write_battery_bag
+    if flight == "phantom3_1":
+        log = read_log(REPO.parent / "shared/data/flights/dji_phantom3/phantom3_1.csv", align=False)
+        log.info["pack_id"] = "P3-0042"
+    else:
+        log = synthetic_flight(300, 10, seed=3)
+    assert write_battery_bag(tmp_path / "fast", log, chemistry="lipo") == \
+        write_battery_bag(tmp_path / "slow", log, chemistry="lipo", fast=False) == len(log)
+    assert _raw_messages(tmp_path / "fast") == _raw_messages(tmp_path / "slow")

@@ -177,10 +177,6 @@ def write_results_bag(path, log, cfg, run, summary: dict, fast: bool = True) -> 
     return write_bag(path, streams, storage="mcap", store=ts)
 
 
-#: samples per block of the fast path (about 0.5-1 MB of records)
-FAST_BLOCK = 2048
-
-
 def _std(soc_var) -> np.ndarray:
     return np.sqrt(np.maximum(np.nan_to_num(np.asarray(soc_var, dtype=float)), 0.0))
 
@@ -188,24 +184,12 @@ def _std(soc_var) -> np.ndarray:
 def _write_fast(path, log, cfg, run, streams, ts, cap) -> int:
     """The streams of :func:`write_results_bag` with the five per-sample topics built in blocks."""
     from . import cdr
-    from .logs.rosbag import TECHNOLOGY, LogError, write_mcap_records
+    from .logs.rosbag import BLOCK_ROWS, battery_state_blocks, write_mcap_records
     n = len(log)
     t = np.asarray(log.t_s, dtype=float)
     t0 = float(log.t0_s)
-    # /battery_state as logs.rosbag.battery_messages writes it
-    cells = log.cells or 0
-    cv = log.cell_voltage_v if (log.cell_voltage_v is not None and cells and
-                                log.cell_voltage_v.shape[1] == cells) else None
-    cap_in = log.capacity_ah if log.capacity_ah else math.nan
-    full = cap_in * log.soh if (log.capacity_ah and log.soh) else math.nan
-    bs = cdr.battery_state("battery", cells, serial_number=str(log.info.get("pack_id") or ""))
+    bs = battery_state_blocks(log)  # /battery_state as logs.rosbag.battery_messages writes it
     est = cdr.battery_state("battery", 0)
-    stamps0 = np.round(log.stamps_s[:1] * 1e9).astype(np.int64)
-    if len(stamps0) and stamps0[0] < 0:
-        raise LogError(f"{log.source}: the first sample is at {log.stamps_s[0]:.3f} s, before time 0; "
-                       f"a ROS stamp cannot be negative")
-    shift = 1 if (len(stamps0) and stamps0[0] == 0) else 0  # 0/0 is ROS's unset stamp
-    tech = TECHNOLOGY.get(log.chemistry or "", 0)
     design = float(cfg.battery.capacity_ah)
     sparse = []  # (ns, j, record) of the topics after the per-sample ones, in stream order
     import struct
@@ -218,18 +202,9 @@ def _write_fast(path, log, cfg, run, streams, ts, cap) -> int:
 
     def windows():
         s0 = 0
-        for a in range(0, n, FAST_BLOCK):
-            b = min(a + FAST_BLOCK, n)
-            tt = t[a:b]
-            ns_in = np.round((t0 + tt) * 1e9).astype(np.int64) + shift
-            i = np.asarray(log.current_a[a:b], dtype=float)
-            temp = log.temperature_c[a:b] if log.temperature_c is not None else math.nan
-            pct = log.gauge_soc[a:b] if log.gauge_soc is not None else math.nan
-            extra = {"cell_voltage": cv[a:b] if cv is not None else math.nan} if cells else {}
-            parts = [(0, ns_in, bs.records(
-                1, ns_in, voltage=log.voltage_v[a:b], temperature=temp, current=-i, charge=math.nan, capacity=full,
-                design_capacity=cap_in, percentage=pct, power_supply_status=np.where(i > 0, 2, np.where(i < 0, 1, 3)),
-                power_supply_health=0, power_supply_technology=tech, present=1, **extra))]
+        for a in range(0, n, BLOCK_ROWS):
+            b = min(a + BLOCK_ROWS, n)
+            parts = [(0, *bs(a, b, 1))]
             soc_b = np.asarray(run.soc[a:b], dtype=float)
             kk = np.isfinite(soc_b)
             k = np.flatnonzero(kk) + a
@@ -245,7 +220,7 @@ def _write_fast(path, log, cfg, run, streams, ts, cap) -> int:
                       (4, ns, cdr.FLOAT64.records(5, ns, data=np.asarray(run.v_est[k], dtype=float)))]
             # the sparse messages up to the next block's first stamp belong here
             if b < n:
-                nxt = int(np.round((t0 + t[b]) * 1e9)) + shift
+                nxt = int(bs(b, b + 1, 1)[0][0])
                 if np.isfinite(run.soc[b]):
                     nxt = min(nxt, max(int(np.round((t0 + t[b]) * 1e9)), 1))
                 s1 = int(np.searchsorted(sp_ns, nxt, side="left"))

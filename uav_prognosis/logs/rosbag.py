@@ -622,8 +622,50 @@ def _close_chunk(self) -> None:
     self.chunk = PendingChunk(2**63 - 1, 0, BytesIO(), self.chunk.msgs.__class__(list))
 
 
+def battery_state_blocks(log: BatteryLog, frame_id: str = "battery", chemistry: str | None = None):
+    """``records(a, b, cid) -> (stamps_ns, records)``: rows a..b-1 of the log as MCAP records of
+    channel ``cid`` (:mod:`uav_prognosis.cdr`), the messages :func:`battery_messages` builds."""
+    from .. import cdr
+    cells = log.cells or 0
+    cv = log.cell_voltage_v if (log.cell_voltage_v is not None and cells and
+                                log.cell_voltage_v.shape[1] == cells) else None
+    cap = log.capacity_ah if log.capacity_ah else math.nan
+    full = cap * log.soh if (log.capacity_ah and log.soh) else math.nan
+    tech = TECHNOLOGY.get(chemistry or log.chemistry or "", 0)
+    layout = cdr.battery_state(frame_id, cells, serial_number=str(log.info.get("pack_id") or ""))
+    first = np.round(log.stamps_s[:1] * 1e9).astype(np.int64)
+    if len(first) and first[0] < 0:
+        raise LogError(f"{log.source}: the first sample is at {log.stamps_s[0]:.3f} s, before time 0; "
+                       f"a ROS stamp cannot be negative")
+    shift = 1 if (len(first) and first[0] == 0) else 0  # 0/0 is ROS's unset stamp (battery_messages)
+    t0 = log.t0_s
+
+    def records(a: int, b: int, cid: int):
+        ns = np.round((t0 + log.t_s[a:b]) * 1e9).astype(np.int64) + shift
+        i = np.asarray(log.current_a[a:b], dtype=float)
+        extra = {"cell_voltage": cv[a:b] if cv is not None else math.nan} if cells else {}
+        return ns, layout.records(
+            cid, ns, voltage=log.voltage_v[a:b], current=-i, charge=math.nan, capacity=full, design_capacity=cap,
+            temperature=log.temperature_c[a:b] if log.temperature_c is not None else math.nan,
+            percentage=log.gauge_soc[a:b] if log.gauge_soc is not None else math.nan,
+            power_supply_status=np.where(i > 0, 2, np.where(i < 0, 1, 3)), power_supply_health=0,
+            power_supply_technology=tech, present=1, **extra)
+    return records
+
+
+#: rows per block of the block writers (about 0.25-0.5 MB of records)
+BLOCK_ROWS = 2048
+
+
 def write_battery_bag(path, log: BatteryLog, storage: str = DEFAULT_STORAGE, topic: str = DEFAULT_TOPIC,
-                      extra_streams=(), frame_id: str = "battery", chemistry: str | None = None) -> int:
+                      extra_streams=(), frame_id: str = "battery", chemistry: str | None = None,
+                      fast: bool = True) -> int:
+    """One BatteryState per sample (:func:`battery_messages`) on ``topic``; an MCAP bag without extra
+    streams is written in blocks of CDR records (``fast``; the same messages and bytes)."""
+    if fast and storage == "mcap" and not extra_streams:
+        records = battery_state_blocks(log, frame_id, chemistry)
+        blocks = ([(0, *records(a, min(a + BLOCK_ROWS, len(log)), 1))] for a in range(0, len(log), BLOCK_ROWS))
+        return write_mcap_records(path, [(topic, BATTERY_STATE)], blocks)
     return write_bag(path, [(topic, BATTERY_STATE, battery_messages(log, frame_id, chemistry)),
                             *extra_streams], storage)
 
