@@ -165,3 +165,25 @@ def test_executable_plays_into_another_process(graph, bag, tmp_path):
     log = read_log(bag)
     np.testing.assert_allclose([-m.current for m in got], log.current_a, rtol=1e-6)  # bytes as recorded
     assert clock  # and /clock stays global: not namespaced
+
+
+def test_main_shuts_its_executor_down(bag, monkeypatch):
+    """``bag_player`` (as ``ros2 run``) left its executor to the garbage collector, which ran it after rclpy's
+    shutdown: "Exception ignored in Executor.__del__ ... InvalidHandle" and a traceback at every exit."""
+    from uav_prognosis.nodes import bag_player as bp
+    made = []
+
+    class Recording(bp.SingleThreadedExecutor):
+        def __init__(self, *a, **k):
+            super().__init__(*a, **k)
+            self.was_shut_down = False
+            made.append(self)
+
+        def shutdown(self, *a, **k):
+            self.was_shut_down = True
+            return super().shutdown(*a, **k)
+
+    monkeypatch.setattr(bp, "SingleThreadedExecutor", Recording)
+    monkeypatch.setenv("ROS_DOMAIN_ID", str(DOMAIN))
+    assert bp.main(["bag_player", str(bag), "--rate", "1000", "--no-clock"]) == 0
+    assert len(made) == 1 and made[0].was_shut_down

@@ -215,7 +215,7 @@ def main(argv=None) -> int:
     except (ParameterError, RCLError) as e:  # a bad --ros-args
         print(f"error: bag_player: {rcl_message(e)}", file=sys.stderr)
         return 2
-    node = None
+    node = ex = None
     try:
         node = BagPlayerNode(a.bag, a.rate, a.topics, not a.no_clock, a.clock_hz, a.queue_depth,
                              a.wait_for_subscribers)
@@ -229,6 +229,8 @@ def main(argv=None) -> int:
         print(f"error: {e}", file=sys.stderr)
         return 2
     finally:
+        if ex is not None:  # else its __del__ runs after rclpy's shutdown: an InvalidHandle traceback at exit
+            ex.shutdown()
         if node is not None:
             node.destroy_node()
         rclpy.try_shutdown()
