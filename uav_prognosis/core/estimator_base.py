@@ -24,7 +24,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from .robust import SENTINELS, sentinel
+from .robust import SENTINELS, current_step_var, sentinel
 
 #: a block of samples (the block means of the adaptive-resistance EKF and ekf_health) is full this
 #: much before its nominal length: on a regular stream (the simulator, a 10 Hz driver) the block
@@ -272,8 +272,7 @@ class EstimatorBase:
         raise NotImplementedError
 
     def _accepted(self, t_s: float, i: float) -> None:
-        if self.t_last is not None and i != self.i_last:
-            from .robust import current_step_var
+        if self.t_last is not None and i != self.i_last:  # (imported at module level: this runs per sample)
             self._i_step_var = current_step_var(self._i_step_var, i - self.i_last)
         self.t_last = t_s
         self.i_last = i
