@@ -83,3 +83,29 @@ def test_ctrl_c_stops_battery_estimator_cleanly(executor, ros):
     text = "".join(out)
     assert rc == 0, f"exit {rc}\n{text[-3000:]}"
     assert "terminate called" not in text and "Traceback" not in text, text[-3000:]
+
+
+def test_ctrl_c_stops_uav_prognosis_stack(node_test_domain):
+    """`uav-prognosis stack` (and `demo`, what `make demo` runs) stops on Ctrl-C with "interrupted", exit 130,
+    on the EventsExecutor too (a guard: the nodes' executables needed a fix for it, this command does not)."""
+    env = dict(os.environ, ROS_DOMAIN_ID=str(node_test_domain), ROS_AUTOMATIC_DISCOVERY_RANGE="LOCALHOST",
+               PYTHONUNBUFFERED="1", PYTHONPATH=os.pathsep.join(filter(None, [ROOT, os.environ.get("PYTHONPATH", "")])))
+    p = subprocess.Popen([sys.executable, "-c", "import sys; from uav_prognosis.cli import main; sys.exit(main())",
+                          "stack", "--real-time-factor", "20", "--domain-id", str(node_test_domain)], env=env,
+                         stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True)
+    lines = []
+    try:
+        for line in p.stdout:  # until the first FE update: the graph is running
+            lines.append(line)
+            if line.startswith("t ="):
+                break
+        assert lines and lines[-1].startswith("t ="), "".join(lines)
+        p.send_signal(signal.SIGINT)
+        rest, _ = p.communicate(timeout=30)
+    finally:
+        if p.poll() is None:
+            p.kill()
+            p.communicate()
+    text = "".join(lines) + rest
+    assert p.returncode == 130 and "interrupted" in rest, text[-3000:]
+    assert "svt_reached" not in text and "Traceback" not in text, text[-3000:]
