@@ -174,6 +174,8 @@ def stack_in_process(domain: int, executor: str, max_time_s: float | None) -> tu
     run = graph.run_stack(ov, domain_id=domain, timeout_s=3600, executor=executor)
     wall, cpu = time.perf_counter() - t, time.process_time() - c
     key = [(p["t_s"], p["order"], p["fe_s"]) for p in run.record.predictions]
+    if not run.complete:
+        print(f"   {executor}: the stack stopped before the prognosis saw the last sample (stall guard or timeout)")
     return len(run.record.t_stamp_ns), wall, cpu, key
 
 
@@ -202,7 +204,9 @@ def executors(domain: int, n: int, max_time_s: float | None, repeats: int = 3, s
         for _ in range(stack_repeats):
             k, wall, cpu, key = stack_in_process(domain, ex, max_time_s)
             if keys.setdefault(ex, key) != key:
-                print(f"   {ex}: a repeat gave other predictions")
+                diff = [(a, b) for a, b in zip(keys[ex], key) if a != b]
+                print(f"   {ex}: a repeat gave other predictions ({len(key)} vs {len(keys[ex])}, {k} samples; "
+                      f"first differences {diff[:2]})")
             rates.append(k / cpu)
             walls.append(k / wall)
         rate = statistics.median(rates)
