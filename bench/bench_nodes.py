@@ -176,6 +176,9 @@ def stack_in_process(domain: int, executor: str, max_time_s: float | None) -> tu
     key = [(p["t_s"], p["order"], p["fe_s"]) for p in run.record.predictions]
     if not run.complete:
         print(f"   {executor}: the stack stopped before the prognosis saw the last sample (stall guard or timeout)")
+    published = run.record.status.get("samples_published")
+    if published != len(run.record.t_stamp_ns):
+        print(f"   {executor}: {published} samples published, {len(run.record.t_stamp_ns)} estimates received")
     return len(run.record.t_stamp_ns), wall, cpu, key
 
 
