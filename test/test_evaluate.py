@@ -71,6 +71,7 @@ def test_bad_options_are_one_line_errors(capsys, args, match):
 _WITH_DDS = r"""
 import json, sys, threading
 import rclpy
+import rclpy.executors
 from std_msgs.msg import String
 import uav_prognosis.evaluation as E
 from uav_prognosis.core.params import Config, MissionParams
@@ -78,13 +79,20 @@ rclpy.init()
 node = rclpy.create_node("evaluate_beside_dds")
 pub = node.create_publisher(String, "chatter", 10)
 node.create_timer(0.001, lambda: pub.publish(String(data="x" * 1000)))  # DDS threads busy at the fork
-spin = threading.Thread(target=rclpy.spin, args=(node,), daemon=True)
+ex = rclpy.executors.SingleThreadedExecutor()
+ex.add_node(node)
+spin = threading.Thread(target=ex.spin, daemon=True)
 spin.start()
 cfg = Config(mission=MissionParams(sample_rate_hz=5.0))
 r2 = E.evaluate(cfg, scenarios=("nominal",), seeds=2, jobs=2)
 r1 = E.evaluate(cfg, scenarios=("nominal",), seeds=2, jobs=1)
 print(json.dumps({"same": r1["scenarios"] == r2["scenarios"], "method": E.pool_context().get_start_method()}))
 sys.stdout.flush()
+# stop the spinning thread before the interpreter exits (a thread still inside the middleware at exit
+# aborts the process: "terminate called without an active exception")
+ex.shutdown()
+spin.join(10.0)
+node.destroy_node()
 rclpy.shutdown()
 """
 

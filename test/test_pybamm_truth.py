@@ -1,4 +1,5 @@
 """--truth pybamm: a PyBaMM pack flown on the mission (uav_prognosis/truth/pybamm_truth.py)."""
+import dataclasses
 import time
 
 import numpy as np
@@ -61,6 +62,19 @@ def test_short_flight_is_physical_and_cached(cache):
     cap_truth = m.extra["pybamm"]["cell_capacity_ah"] * 5
     assert ec.battery.capacity_ah == pytest.approx(cap_truth, rel=0.1)
     assert ec.battery.cells == cfg.battery.cells
+    # ... and its resistance's Arrhenius coefficient from two chamber pulse tests (10 and 40 degC)
+    pack = spec.pack
+    i_cell = T.mean_cell_current(cfg, pack)
+    r_lo = T.pulse_resistance_ohm(dataclasses.replace(pack.nominal, ambient_c=10.0), 0.0, i_cell)
+    r_hi = T.pulse_resistance_ohm(dataclasses.replace(pack.nominal, ambient_c=40.0), 0.0, i_cell)
+    assert r_lo > r_hi > 0  # a cold cell is the more resistive one
+    k = T.resistance_temperature_coeff_k(pack, i_cell)
+    assert k == pytest.approx(np.log(r_lo / r_hi) / (1 / 283.15 - 1 / 313.15), rel=1e-9)
+    assert ec.battery.r_temp_coeff_k == k
+    # the offline run feeds the pack's temperature to the estimator (as replay feeds a log's)
+    from uav_prognosis.core.experiment import run_experiment
+    est = run_experiment(ec, mission=m, estimators=("ekf",)).runs["ekf"].estimator
+    assert est.temperature_c == pytest.approx(m.extra["temperature_c"][-1], abs=0.06)
 
 
 def test_aged_variant_through_degradation_parameters(cache):
@@ -81,3 +95,4 @@ def test_bad_pack_is_refused():
         T.PybammPack("NoSuchCell")
     with pytest.raises(ParameterError, match="capacity scale"):
         T.PybammPack(capacity_scale=1.2)
+

@@ -78,8 +78,9 @@ def run_one(job) -> dict:
     health = []
     next_h = 60.0
     c0 = time.process_time()
-    for tk, vk, ik in zip(t.tolist(), v.tolist(), i.tolist()):
-        out = pipe.step(tk, vk, ik)
+    temps = sf.temperature_c.tolist() if sf.temperature_c is not None else [math.nan] * len(t)
+    for tk, vk, ik, ck in zip(t.tolist(), v.tolist(), i.tolist(), temps):
+        out = pipe.step(tk, vk, ik, ck)
         if out is not None and out.t_rel_s >= next_h:
             h = health_of(pipe.estimator)
             if h is not None:

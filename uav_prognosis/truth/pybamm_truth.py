@@ -300,6 +300,25 @@ def characterise(pack: PybammPack, i_cell: float, v_eod: float) -> dict:
     return _cached("characterise", inputs, compute)[0]
 
 
+#: the chamber temperatures of the two pulse tests that give the resistance's temperature coefficient [degC]
+COEFF_TEMPS_C = (10.0, 40.0)
+
+
+def resistance_temperature_coeff_k(pack: PybammPack, i_cell: float) -> float:
+    """The new cell's Arrhenius coefficient E_a/R [K] of its 30 s pulse resistance, from pulse tests
+    in a climate chamber at :data:`COEFF_TEMPS_C` (as ``battery.r_temp_coeff_k`` is fitted on the DJI
+    flights): k = ln(R(T1) / R(T2)) / (1/T1 - 1/T2), bounded to [0, 20000] K."""
+    def compute():
+        lo, hi = (dataclasses.replace(pack.nominal, ambient_c=c, initial_c=None) for c in COEFF_TEMPS_C)
+        r_lo, r_hi = pulse_resistance_ohm(lo, 0.0, i_cell), pulse_resistance_ohm(hi, 0.0, i_cell)
+        t_lo, t_hi = (_T0 + c for c in COEFF_TEMPS_C)
+        k = float(np.log(r_lo / r_hi) / (1.0 / t_lo - 1.0 / t_hi)) if r_lo > 0 and r_hi > 0 else 0.0
+        return {"k": min(max(k, 0.0), 20000.0), "r_lo_ohm": r_lo, "r_hi_ohm": r_hi}
+    key = dataclasses.replace(pack.nominal, parallel=None)
+    return float(_cached("tempcoeff", {"pack": key.to_dict(), "i_cell": round(i_cell, 6),
+                                       "temps": list(COEFF_TEMPS_C)}, compute)[0]["k"])
+
+
 def mean_cell_current(cfg: Config, pack: PybammPack) -> float:
     """The mission's mean current per cell at the configured OCV midpoint (for the tests' rates)."""
     d = power_demand(cfg, 600.0)
@@ -308,11 +327,14 @@ def mean_cell_current(cfg: Config, pack: PybammPack) -> float:
 
 
 def estimator_battery(cfg: Config, pack: PybammPack) -> BatteryParams:
-    """battery.* for the estimator: the characterised new cell, scaled to the pack."""
+    """battery.* for the estimator: the characterised new cell, scaled to the pack (its resistances' temperature
+    coefficient from two chamber pulse tests, :func:`resistance_temperature_coeff_k`)."""
     b = cfg.battery
     n_s, n_p = b.cells, parallel_count(cfg, pack)
-    ch = characterise(pack, mean_cell_current(cfg, pack), b.v_eod_per_cell)
+    i_cell = mean_cell_current(cfg, pack)
+    ch = characterise(pack, i_cell, b.v_eod_per_cell)
     return b.replace(capacity_ah=float(ch["capacity_ah"]) * n_p, soh=1.0,
+                     r_temp_coeff_k=resistance_temperature_coeff_k(pack, i_cell),
                      r_int_ohm=float(ch["r_int_ohm"]) * n_s / n_p, r_d_ohm=float(ch["r_d_ohm"]) * n_s / n_p,
                      c_d_f=float(ch["c_d_f"]) * n_p / n_s, ocv_lambdas=tuple(float(x) for x in ch["lambdas"]),
                      ocv_lambda_ln=float(ch["lambda_ln"]),

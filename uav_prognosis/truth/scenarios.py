@@ -77,6 +77,9 @@ class ScenarioFlight:
     voltage_v: np.ndarray
     current_a: np.ndarray
     faults: SensorFaults
+    #: the battery temperature a pack sensor reports at each row [degC] (the PyBaMM pack's lumped
+    #: temperature to 0.1 degC; None: the truth has none, the built-in simulator's pack is isothermal)
+    temperature_c: np.ndarray | None = None
 
 
 def wind_steps(seed: int, max_w: float = 80.0, t_end: float = 7200.0):
@@ -165,7 +168,10 @@ def scenario_flight(name: str, cfg: Config, seed: int, truth: str = "ecm", pybam
         t, v, i = apply_sensor_faults(t, v, i, faults, seed)
     if rate is not None:
         t, v, i = decimate(t, v, i, rate, seed)
-    return ScenarioFlight(m, cfg_e, t, v, i, faults)
+    temp = m.extra.get("temperature_c") if m.extra else None
+    if temp is not None:
+        temp = np.round(np.interp(t, m.t_s[:len(temp)], temp), 1)
+    return ScenarioFlight(m, cfg_e, t, v, i, faults, temp)
 
 
 def _pack_config(cfg: Config, spec: TruthSpec) -> Config:
