@@ -231,7 +231,7 @@ class ResistanceEKF(BatteryEKF):
 
     def health_state(self):
         """rho (times the temperature factor) for the model predictor; the capacity as configured."""
-        from .health import HealthState
+        from .estimator_base import HealthState
         f = self.temp_factor
         rho = self.rho * f
         cap = self.battery.capacity_total_ah

@@ -77,6 +77,25 @@ class ModelState:
         return self.kappa_prior_std is not None
 
 
+@dataclass
+class HealthState:
+    """The health part of the state with its covariance (what the model predictor needs)."""
+    soc: float
+    v_d: float
+    rho: float
+    kappa: float
+    cov: tuple  # 3x3 covariance of (soc, rho, kappa), row-major nested tuples
+    capacity_ah: float  # estimated usable capacity C_T
+    capacity_std_ah: float
+    r_int_ohm: float
+    r_int_std_ohm: float
+    r_d_ohm: float
+    soh: float  # C_T / C_0 of the configured new pack
+    #: SoC (and its variance) if the pack is as configured (kappa = 1): the posterior conditioned on it
+    soc_nominal: float | None = None
+    soc_nominal_var: float | None = None
+
+
 def configured_model_state(soc: float, soc_var: float, v_d: float = 0.0) -> ModelState:
     """The model state of an estimator that learns neither capacity nor resistance."""
     cov = np.zeros((3, 3))

@@ -32,12 +32,11 @@ carried) that is the filter itself, i.e. the default EKF.
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass
 
 import numpy as np
 
 from .ekf_adaptive import ResistanceEKF
-from .estimator_base import ModelState
+from .estimator_base import HealthState, ModelState  # noqa: F401 (HealthState: re-exported)
 from .params import BatteryParams, EstimatorParams
 
 #: clamps keeping a bad stretch of data from driving the health states to nonsense
@@ -55,25 +54,6 @@ REST_MIN_S = 120.0
 REST_MAX_C = 0.25
 #: relative std of the counted charge (current sensor gain) in the cross-flight capacity estimate
 CURRENT_GAIN_STD = 0.03
-
-
-@dataclass
-class HealthState:
-    """The health part of the state with its covariance (what the model predictor needs)."""
-    soc: float
-    v_d: float
-    rho: float
-    kappa: float
-    cov: tuple  # 3x3 covariance of (soc, rho, kappa), row-major nested tuples
-    capacity_ah: float  # estimated usable capacity C_T
-    capacity_std_ah: float
-    r_int_ohm: float
-    r_int_std_ohm: float
-    r_d_ohm: float
-    soh: float  # C_T / C_0 of the configured new pack
-    #: SoC (and its variance) if the pack is as configured (kappa = 1): the posterior conditioned on it
-    soc_nominal: float | None = None
-    soc_nominal_var: float | None = None
 
 
 class HealthEKF(ResistanceEKF):
