@@ -83,6 +83,7 @@ def test_ctrl_c_stops_battery_estimator_cleanly(executor, ros):
     text = "".join(out)
     assert rc == 0, f"exit {rc}\n{text[-3000:]}"
     assert "terminate called" not in text and "Traceback" not in text, text[-3000:]
+    assert "callback failed" not in text, text[-3000:]  # a callback under way at the stop is no failure
 
 
 def test_ctrl_c_stops_uav_prognosis_stack(node_test_domain):

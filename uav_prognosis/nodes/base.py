@@ -217,6 +217,12 @@ class AdapterNode(Node):
         self._refused: dict[str, str] = {}
         self.add_pre_set_parameters_callback(self._pre_set_parameters)
 
+    def callback_failed(self, what: str, e: Exception) -> None:
+        """A callback's boundary: warn (throttled), unless the node is stopping -- after Ctrl-C a callback
+        still under way finds its publishers' context shut down, which is no failure to report."""
+        if self.context.ok():
+            self.warn("internal", f"{what} callback failed: {e!r}")
+
     def _check_overrides(self) -> None:
         """Start-up values: refuse unknown names and bad values with the core's messages."""
         others = all_parameter_names()

@@ -477,13 +477,13 @@ class BatteryEstimatorNode(AdapterNode):
         try:
             self._handle(msg)
         except Exception as e:  # the boundary: never let one message stop the node
-            self.warn("internal", f"battery_state callback failed: {e!r}")
+            self.callback_failed("battery_state", e)
 
     def _on_px4(self, msg) -> None:
         try:
             self._handle(conv.px4_to_battery_state(msg))
         except Exception as e:
-            self.warn("internal", f"battery_status callback failed: {e!r}")
+            self.callback_failed("battery_status", e)
 
     def diagnostic(self, now_s: float) -> tuple[bytes, str, dict]:
         """Level, message and values of the input status (also used by the tests)."""

@@ -446,14 +446,14 @@ class PrognosisNode(AdapterNode):
             for topic, m in self.logic.on_model_state(msg, self.now_ns):
                 self.pubs[topic].publish(m)
         except Exception as e:  # the boundary
-            self.warn("internal", f"battery_model_state callback failed: {e!r}")
+            self.callback_failed("battery_model_state", e)
 
     def _on_estimate(self, msg: BatteryState) -> None:
         try:
             for topic, m in self.logic.messages(msg, self.now_ns):
                 self.pubs[topic].publish(m)
         except Exception as e:  # the boundary: never let one message stop the node
-            self.warn("internal", f"battery_estimate callback failed: {e!r}")
+            self.callback_failed("battery_estimate", e)
 
 
 def main(argv=None) -> int:
