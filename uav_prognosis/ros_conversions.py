@@ -243,8 +243,10 @@ def _finite_or_nan(x: float) -> float:
 
 
 def sim_battery_state(stamp_ns: int, voltage_v: float, i_draw_a: float, cells: int, frame_id: str,
-                      design_capacity_ah: float, out: BatteryState | None = None) -> BatteryState:
-    """The simulator's measurement as a BatteryState (volts, amperes negative while discharging).
+                      design_capacity_ah: float, out: BatteryState | None = None,
+                      temperature_c: float = math.nan) -> BatteryState:
+    """The simulator's measurement as a BatteryState (volts, amperes negative while discharging;
+    ``temperature_c`` the pack's where the truth has one, NaN = not measured).
 
     ``out``: a message of an earlier call (same cells, frame and capacity), refilled: the simulator
     publishes one per sample (publish copies it)."""
@@ -253,6 +255,7 @@ def sim_battery_state(stamp_ns: int, voltage_v: float, i_draw_a: float, cells: i
         st.sec, st.nanosec = divmod(int(stamp_ns), NS_PER_S)
         out.voltage = float(voltage_v)
         out.current = -float(i_draw_a)
+        out.temperature = temperature_c
         out.power_supply_status = (BatteryState.POWER_SUPPLY_STATUS_DISCHARGING if i_draw_a > 0.0
                                    else BatteryState.POWER_SUPPLY_STATUS_NOT_CHARGING)
         out.cell_voltage = [float(voltage_v) / cells] * cells
@@ -262,8 +265,8 @@ def sim_battery_state(stamp_ns: int, voltage_v: float, i_draw_a: float, cells: i
     m.header.frame_id = frame_id
     m.voltage = float(voltage_v)
     m.current = -float(i_draw_a)
-    m.temperature = math.nan
-    m.charge = math.nan  # the simulated sensor measures voltage and current only
+    m.temperature = float(temperature_c)
+    m.charge = math.nan  # the simulated sensor measures voltage, current and (a PyBaMM pack) temperature
     m.capacity = math.nan
     m.design_capacity = float(design_capacity_ah)
     m.percentage = math.nan

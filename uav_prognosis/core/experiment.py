@@ -3,8 +3,6 @@ from __future__ import annotations
 
 from dataclasses import dataclass
 
-import numpy as np
-
 from .metrics import rmse
 from .mission import MissionResult, Truth, simulate_mission
 from .params import Config
@@ -80,11 +78,7 @@ def run_experiment(cfg: Config, truth: Truth | None = None, seed: int = 0, noise
     def predictors():
         return build_predictors(cfg, selection, power_profile=power_profile)
     # the pack's temperature where the truth has one (PyBaMM's lumped thermal model), as a pack sensor reports it
-    temp = m.extra.get("temperature_c") if m.extra else None
-    if temp is not None:
-        temp = np.round(np.asarray(temp, dtype=float), 1)
-        if len(temp) != len(m.t_s):
-            temp = np.interp(m.t_s, m.t_s[:len(temp)], temp[:len(m.t_s)])
+    temp = m.sensor_temperature_c()
     runs = {k: run_offline(cfg, m.t_s, m.voltage_v, m.current_a, k, orders, predictors=predictors(),
                            temperature_c=temp)
             for k in estimators}

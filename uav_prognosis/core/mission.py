@@ -48,6 +48,18 @@ class MissionResult:
     def __len__(self):
         return len(self.t_s)
 
+    def sensor_temperature_c(self, t_s=None) -> np.ndarray | None:
+        """The pack temperature a battery sensor reports [degC, 0.1 degC resolution] at ``t_s`` (default:
+        every sample), from the truth's (the PyBaMM pack's lumped temperature); None: the truth has none
+        (the built-in simulator's pack is isothermal)."""
+        temp = self.extra.get("temperature_c") if self.extra else None
+        if temp is None:
+            return None
+        temp = np.asarray(temp, dtype=float)
+        n = min(len(temp), len(self.t_s))
+        t = self.t_s if t_s is None else np.asarray(t_s, dtype=float)
+        return np.round(np.interp(t, self.t_s[:n], temp[:n]), 1)
+
 
 class Trajectory:
     """Kinematics of the mission: position, velocity and acceleration at time t."""

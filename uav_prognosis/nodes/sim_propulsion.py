@@ -18,6 +18,7 @@ After ``pace_timeout_s`` without an acknowledgement it goes on anyway (warned).
 from __future__ import annotations
 
 import bisect
+import math
 import time
 
 from rclpy.clock import Clock, ClockType
@@ -79,6 +80,8 @@ class SimPropulsionNode(AdapterNode):
         else:
             self.ack_ns = self.stamps_ns
         self._v, self._i, self._soc = m.voltage_v.tolist(), m.current_a.tolist(), m.soc_true.tolist()
+        temp = m.sensor_temperature_c()  # a PyBaMM pack's temperature (None: the isothermal built-in pack)
+        self._temp = temp.tolist() if temp is not None else None
         self.n = len(m)
         self.k = 0  # next sample to publish
         self._out = None  # the BatteryState published, refilled for each sample (publish copies it)
@@ -196,14 +199,15 @@ class SimPropulsionNode(AdapterNode):
             self.warn("behind", f"the graph does not keep up with real_time_factor {self.rtf:g}: "
                                 "the simulation runs slower (no sample is dropped)")
         cells, fid, cap, out = self.cfg.battery.cells, self.frame_id, self.cfg.battery.capacity_ah, self._out
-        true_soc = self._true_soc
+        true_soc, temps = self._true_soc, self._temp
         if self.groups is not None and self.k == 0 and limit > 0:
             for msg in self.pre:  # the autopilot's "unknown" messages before its first measurement
                 self.pub_battery.publish(msg)
         while self.k < limit:
             k = self.k
             if self.groups is None:
-                out = conv.sim_battery_state(self.stamps_ns[k], self._v[k], self._i[k], cells, fid, cap, out)
+                out = conv.sim_battery_state(self.stamps_ns[k], self._v[k], self._i[k], cells, fid, cap, out,
+                                             temps[k] if temps is not None else math.nan)
                 self.pub_battery.publish(out)
             else:
                 for msg in self.groups[k]:

@@ -168,10 +168,7 @@ def scenario_flight(name: str, cfg: Config, seed: int, truth: str = "ecm", pybam
         t, v, i = apply_sensor_faults(t, v, i, faults, seed)
     if rate is not None:
         t, v, i = decimate(t, v, i, rate, seed)
-    temp = m.extra.get("temperature_c") if m.extra else None
-    if temp is not None:
-        temp = np.round(np.interp(t, m.t_s[:len(temp)], temp), 1)
-    return ScenarioFlight(m, cfg_e, t, v, i, faults, temp)
+    return ScenarioFlight(m, cfg_e, t, v, i, faults, m.sensor_temperature_c(t))
 
 
 def _pack_config(cfg: Config, spec: TruthSpec) -> Config:
