@@ -560,7 +560,7 @@ def _order_key(u: dict):
 
 def _n_workers(client) -> int:
     try:
-        return max(1, sum(w.get("nthreads", 1) for w in client.scheduler_info()["workers"].values()))
+        return max(1, sum(client.nthreads().values()))  # every worker (scheduler_info lists only a few)
     except Exception:  # noqa: BLE001 - only sizes the chunks
         return 1
 
