@@ -96,7 +96,9 @@ def test_a_load_step_seen_in_the_voltage_before_the_current_is_not_an_outlier(mo
     p4 = pathlib.Path(__file__).resolve().parents[2] / "shared" / "data" / "flights" / "dji_phantom4pro" / "flight.csv"
     if not p4.exists():
         pytest.skip(f"{p4} absent")
-    log = read_log(str(p4))
+    # as the export has it (read_log would shift the current onto the voltage's rows, core/skew.py; a
+    # live stream is not shifted, so the gate must take such a step as it comes)
+    log = read_log(str(p4), align=False)
     import argparse
     a = argparse.Namespace(config=None, capacity_ah=None, cells=None, chemistry=None, initial_soc=None,
                            svt_v_per_cell=None, threshold_soc=0.85)
