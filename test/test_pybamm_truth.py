@@ -96,3 +96,11 @@ def test_bad_pack_is_refused():
     with pytest.raises(ParameterError, match="capacity scale"):
         T.PybammPack(capacity_scale=1.2)
 
+
+
+def test_a_set_whose_flight_does_not_solve_is_refused_not_flown_as_a_collapse():
+    """Chen2020 characterises but PyBaMM's power mode gives up about a minute into the flight: refused with
+    the reason (it used to come back as a 70 s flight of a nearly full pack, true FE none, exit 0)."""
+    from uav_prognosis.core.params import ParameterError
+    with pytest.raises(ParameterError, match="Chen2020.*power-mode.*fly Ai2020 or Marquis2019"):
+        fly(Config(), TruthSpec("pybamm", pack=T.PybammPack("Chen2020")), seed=0)

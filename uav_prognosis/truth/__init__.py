@@ -55,7 +55,8 @@ def add_truth_args(p) -> None:
                    help="the simulated pack: ecm = the built-in equivalent circuit (the estimator's own model), "
                         "pybamm = a PyBaMM electrochemical cell model (extra 'pybamm'); default ecm")
     g.add_argument("--pybamm-set", default="Ai2020", metavar="NAME",
-                   help="PyBaMM parameter set: Ai2020 (default), Marquis2019, Chen2020")
+                   help="PyBaMM parameter set: Ai2020 (default), Marquis2019 (Chen2020 characterises but its "
+                        "flight does not solve in PyBaMM's power mode here: refused)")
     g.add_argument("--pybamm-model", default="SPMe", choices=("SPMe", "DFN"), help="PyBaMM model (default SPMe)")
     g.add_argument("--ambient-c", type=float, default=25.0, metavar="DEGC",
                    help="pybamm: ambient temperature (default 25)")

@@ -62,6 +62,10 @@ from ..core.mission import MissionResult, Truth, measure, power_demand
 from ..core.params import BatteryParams, Config, ParameterError
 
 PARAMETER_SETS = ("Ai2020", "Marquis2019", "Chen2020")
+#: sets whose cells characterise but whose flight does not solve here (on the default mission PyBaMM's power
+#: mode gives up about 70 s in: the flight would look like a pack that collapsed while nearly full)
+FLIGHT_UNSOLVABLE = {"Chen2020": "PyBaMM's power-mode solve of the flight fails for it here (about 70 s into "
+                                 "the default mission)"}
 MODELS = ("SPMe", "DFN")
 CACHE_VERSION = 4
 CUTOFF_V = 2.5  # PyBaMM's lower cut-off for the flights (below every set's own end of discharge)
@@ -401,6 +405,9 @@ def _truth_flight(cfg: Config, pack: PybammPack, demand_t, demand_p, dt: float) 
 def flight(cfg: Config, pack: PybammPack, seed: int = 0, noise: bool | None = None,
            disturbance_w=None) -> MissionResult:
     """The mission flown on the PyBaMM pack, measured by the same sensors as the built-in simulator."""
+    if pack.parameter_set in FLIGHT_UNSOLVABLE:
+        raise ParameterError(f"pybamm parameter set {pack.parameter_set!r}: {FLIGHT_UNSOLVABLE[pack.parameter_set]}; "
+                             f"fly {' or '.join(s for s in PARAMETER_SETS if s not in FLIGHT_UNSOLVABLE)}")
     b, m = cfg.battery, cfg.mission
     n_s, n_p = b.cells, parallel_count(cfg, pack)
     q_var = cell_capacity_ah(pack, b.v_eod_per_cell)
