@@ -181,6 +181,12 @@ def _tree_cpu_s() -> float:
     return total
 
 
+def _own_cpu_s() -> float:
+    """CPU time of this process and of its ended children and their children (the closed cluster's processes)."""
+    c = resource.getrusage(resource.RUSAGE_CHILDREN)
+    return time.process_time() + c.ru_utime + c.ru_stime
+
+
 def _machine_busy_s() -> float:
     """CPU seconds the whole machine spent busy so far (/proc/stat: all but idle and iowait)."""
     f = [float(x) for x in pathlib.Path("/proc/stat").read_text().splitlines()[0].split()[1:]]
@@ -231,14 +237,14 @@ def main(argv=None) -> int:
             out = pathlib.Path(tmp) / "out"
             t = time.perf_counter()
             busy0 = _machine_busy_s()
-            tree0 = _tree_cpu_s()
+            own0 = _own_cpu_s()
             r = run_plain(logs, out) if name == "plain" else run_dask(logs, out, int(name.split("-")[1]))
             r["load1"] = os.getloadavg()[0]
             r.setdefault("tree_cpu_s", r["cpu_s"])
             r.setdefault("cluster_start_s", 0.0)
             # the other load: what the machine was busy with besides this run (the whole run, cluster start
             # included), in CPUs on average
-            r["others_cpus"] = (_machine_busy_s() - busy0 - (_tree_cpu_s() - tree0)) / (time.perf_counter() - t)
+            r["others_cpus"] = (_machine_busy_s() - busy0 - (_own_cpu_s() - own0)) / (time.perf_counter() - t)
             res[name] = r
             fpm = 60.0 * r["flights"] / r["wall_s"]
             print(f"{name}: {r['flights']} flights, {r['failed']} failed, wall {r['wall_s']:.1f} s "
