@@ -51,6 +51,8 @@ def test_full_graph_in_process_fe_within_tolerance(node_test_domain):
     r = run.record
     s = graph.summarize(run, cfg, Truth(), 2, None)
     assert s["messages"]["lost"] == 0 and s["messages"]["prognosis_estimates_received"] == s["samples"]
+    # the estimator's own diagnostics were read: its skips are counted apart from transport losses
+    assert s["messages"]["skipped_by_estimator"] == 0 and s["messages"]["lost_before_estimator"] == 0
     true_fe = r.true_fe_s
     assert true_fe and 150 < true_fe < 220
     primary = [p for p in r.predictions if p["primary"] and p["accepted"]]
@@ -215,3 +217,14 @@ def test_stack_out_for_every_estimator_kind(kind, tmp_path, node_test_domain):
     with open(out / "timeseries.csv") as fh:
         assert estimator_column(kind) in next(csv.reader(fh))
     assert list(out.glob("fig14*.png"))
+
+
+def test_message_accounting_tells_skipped_from_lost():
+    """stack's summary: samples the estimator skipped (by reason, from its diagnostics) are not "lost"."""
+    diag = {"received": "98", "published": "95", "skipped_innovation_gate": "2", "skipped_current_spike": "1",
+            "gaps": "0"}
+    acc = graph.message_accounting(100, 94, diag)
+    assert acc["skipped_by_estimator"] == 3 and acc["skipped_reasons"] == {"innovation_gate": 2, "current_spike": 1}
+    assert acc["lost_before_estimator"] == 2 and acc["lost_after_estimator"] == 1 and acc["lost"] == 3
+    assert graph.message_accounting(100, 94, {})["lost"] == 6  # no estimator diagnostics: all missing is lost
+    assert graph.message_accounting(None, 0, diag)["lost"] is None

@@ -66,6 +66,7 @@ def node_overrides(cfg: Config, truth: Truth, seed: int, noise: bool | None, rea
     primary = cfg.prognosis.polynomial_order
     pro["prognosis.additional_orders"] = [o for o in (1, 2) if o != primary] or [primary]
     pro["diagnostics_period_s"] = 0.2
+    est["diagnostics_period_s"] = 0.2  # its skip counters, fresh at the end (summarize: skipped vs lost)
     pro["input_qos"] = "transient_local"  # no estimate lost while the processes discover each other
     out = {"sim_propulsion": sim, "battery_estimator": est, "prognosis": pro}
     for k, v in (extra or {}).items():
@@ -90,6 +91,7 @@ class StackRecord:
     true_fe_s: float | None = None
     diag_stamp_ns: int | None = None
     diag_values: dict = field(default_factory=dict)
+    estimator_diag: dict = field(default_factory=dict)  # the battery_estimator's last diagnostics values
 
 
 class StackCollector(Node):
@@ -116,6 +118,7 @@ class StackCollector(Node):
         ]
         ns = self.get_namespace().rstrip("/")
         self._diag_name = f"uav_prognosis: {ns}/prognosis"
+        self._est_diag_name = f"{ns.lstrip('/') + '/' if ns.strip('/') else ''}battery_estimator: input"
 
     def _estimate(self, m: BatteryState) -> None:
         r = self.rec
@@ -150,6 +153,16 @@ class StackCollector(Node):
             if st.name == self._diag_name:
                 self.rec.diag_stamp_ns = conv.stamp_to_ns(m.header.stamp)
                 self.rec.diag_values = {kv.key: kv.value for kv in st.values}
+            elif st.name == self._est_diag_name:
+                self.rec.estimator_diag = {kv.key: kv.value for kv in st.values}
+
+    def estimator_counts_final(self) -> bool:
+        """The estimator's diagnostics account for every estimate this node received."""
+        d = self.rec.estimator_diag
+        try:
+            return int(d.get("published", -1)) >= len(self.rec.t_stamp_ns)
+        except ValueError:
+            return False
 
     def connected(self) -> bool:
         """Every topic the collector needs has a publisher matched to it."""
@@ -204,6 +217,15 @@ def _spin_until(ex, collector: StackCollector, timeout_s: float, stall_s: float,
     return False
 
 
+def _settle_estimator_counts(ex, collector: StackCollector, alive, wait_s: float = 3.0) -> None:
+    """Spin (at most ``wait_s``) until the estimator's diagnostics count every estimate received,
+    so summarize() tells samples the estimator skipped from samples lost in transport."""
+    deadline = time.monotonic() + wait_s
+    while not collector.estimator_counts_final() and time.monotonic() < deadline:
+        ex.spin_once(timeout_sec=0.05)
+        alive()
+
+
 def run_stack(overrides: dict[str, dict[str, Any]], *, namespace: str = "", processes: bool = False,
               domain_id: int = 10, timeout_s: float = 3600.0, stall_s: float = 20.0,
               on_prediction=None, on_event=None, quiet_nodes: bool = True, executor: str = DEFAULT_EXECUTOR) -> StackRun:
@@ -256,6 +278,7 @@ def run_stack(overrides: dict[str, dict[str, Any]], *, namespace: str = "", proc
                 nodes.append(n)
                 ex.add_node(n)
         complete = _spin_until(ex, collector, timeout_s, stall_s, alive)
+        _settle_estimator_counts(ex, collector, alive)
         return StackRun(collector.rec, time.monotonic() - t0, processes, "/" + ns if ns else "/", int(domain_id),
                         complete)
     finally:
@@ -327,6 +350,28 @@ def default_domain_id() -> int:
     return 34 + os.getpid() % 4
 
 
+def message_accounting(published, received: int, est_diag: dict) -> dict:
+    """battery_state published -> battery_estimate received, split into what the estimator skipped
+    (by reason: its diagnostics' ``skipped_*``) and what was lost in transport (to the estimator or
+    from it).  Without the estimator's diagnostics everything missing counts as lost."""
+    if not isinstance(published, int):
+        return {"lost": None, "skipped_by_estimator": None, "skipped_reasons": {}}
+
+    def num(k):
+        try:
+            return int(float(est_diag[k]))
+        except (KeyError, TypeError, ValueError):
+            return None
+    est_recv, est_pub = num("received"), num("published")
+    if est_recv is None or est_pub is None:
+        return {"lost": published - received, "skipped_by_estimator": None, "skipped_reasons": {}}
+    reasons = {k[len("skipped_"):]: n for k in sorted(est_diag) if k.startswith("skipped_")
+               and (n := num(k))}
+    return {"lost": (published - est_recv) + (est_pub - received), "lost_before_estimator": published - est_recv,
+            "lost_after_estimator": est_pub - received, "skipped_by_estimator": est_recv - est_pub,
+            "skipped_reasons": reasons}
+
+
 def summarize(run: StackRun, cfg: Config, truth: Truth, seed: int, noise: bool | None) -> dict:
     """The ``stack --json`` summary (same key names as ``simulate``'s where they mean the same)."""
     r = run.record
@@ -343,6 +388,7 @@ def summarize(run: StackRun, cfg: Config, truth: Truth, seed: int, noise: bool |
     published = st.get("samples_published")
     received = len(r.t_stamp_ns)
     prog_recv = r.diag_values.get("estimates_received")
+    acc = message_accounting(published, received, r.estimator_diag)
     return {
         "true_fe_s": r.true_fe_s if r.true_fe_s is not None else st.get("true_fe_s"),
         "true_eod_s": st.get("true_eod_s"),
@@ -360,7 +406,7 @@ def summarize(run: StackRun, cfg: Config, truth: Truth, seed: int, noise: bool |
             "true_soc_received": len(r.soc_true),
             "prognosis_estimates_received": int(prog_recv) if prog_recv not in (None, "") else None,
             "flight_endurance_received": len(r.fe_topic),
-            "lost": (published - received) if isinstance(published, int) else None,
+            **acc,
         },
         "complete": run.complete,
         "real_time_factor": st.get("real_time_factor"),
