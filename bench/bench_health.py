@@ -101,6 +101,8 @@ def run_estimator(cfg, kind, t, v, i, soc0, health_in=None, t0=None):
         e = est.update(tl[k], vl[k], il[k])
         if e is not None:
             soc[k], var[k] = e.soc, e.soc_var
+        elif k:  # a skipped sample (or a current spike held): the last estimate, as run_offline keeps it
+            soc[k], var[k] = soc[k - 1], var[k - 1]
     cpu = time.process_time() - c0
     return est, soc, var, cpu / max(n, 1) * 1e6
 

@@ -94,6 +94,8 @@
       gate_chi2: 50.0
       # samples failing the gate for this long (at least 3) mean the model, not the sample, is wrong (pack swap, sustained sag): the filter is widened and said so; unit: s; range: [0.0, 3600.0]; default: 2.0
       gate_reset_s: 2.0
+      # a current that jumps (by 15 % and 3 typical steps) while the voltage does not follow, and reverts at the next sample, is undone and counted (current_spike): a one-sample dropout at 1 Hz passes the innovation gate; unit: -; default: true
+      spike_hold: true
       # ekf_health: health state file (JSON: capacity, resistance, SoC and their std at its stamp) read at start and written as the flight goes (battery_estimator node; replay: --health-in/--health-out); empty: none; unit: -; default: ""
       health_state_file: ""
       # ekf_health: below this C-rate the pack is at rest (the carried SoC's check); unit: 1/h; range: [0, 10]; default: 0.05

@@ -81,8 +81,10 @@ def test_nominal_rmse_with_noise():
     cfg = Config()
     m = simulate_mission(cfg, seed=11)
     ekf = BatteryEKF(cfg.battery, cfg.estimator)
-    se = np.array([ekf.update(t, v, i).soc for t, v, i in zip(m.t_s, m.voltage_v, m.current_a)])
-    assert np.sqrt(np.mean((se - m.soc_true) ** 2)) <= 0.01
+    se = np.array([e.soc if (e := ekf.update(t, v, i)) is not None else np.nan  # (None: a current spike held)
+                   for t, v, i in zip(m.t_s, m.voltage_v, m.current_a)])
+    assert np.isfinite(se).mean() > 0.999
+    assert np.sqrt(np.nanmean((se - m.soc_true) ** 2)) <= 0.01
 
 
 def test_bad_samples_are_skipped_and_counted():

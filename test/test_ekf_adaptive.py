@@ -15,9 +15,10 @@ CFG = Config()
 
 
 def _run(est, m):
-    soc = np.array([est.update(t, v, i).soc for t, v, i in zip(m.t_s.tolist(), m.voltage_v.tolist(),
-                                                               m.current_a.tolist())])
-    return float(np.sqrt(np.mean((soc - m.soc_true) ** 2)))
+    soc = np.array([e.soc if (e := est.update(t, v, i)) is not None else np.nan  # (None: a current spike held)
+                    for t, v, i in zip(m.t_s.tolist(), m.voltage_v.tolist(), m.current_a.tolist())])
+    assert np.isfinite(soc).mean() > 0.999
+    return float(np.sqrt(np.nanmean((soc - m.soc_true) ** 2)))
 
 
 @pytest.fixture(scope="module")

@@ -213,6 +213,9 @@ def test_runtime_reconfigure_of_the_node_logic_keeps_health():
             soh_before = health_of(live.estimator)
             live.reconfigure(cfg, EstimatorSettings(ignore_present=True))
         a, b = ref.on_battery_state(msg, lambda: t0), live.on_battery_state(msg, lambda: t0)
+        if a is None or b is None:  # a current spike held (core/robust.py::SpikeHold): by both
+            assert a is None and b is None
+            continue
         assert (a.soc, a.msg.capacity) == (b.soc, b.msg.capacity)
     h = health_of(live.estimator)
     assert soh_before.soh < 0.9 and abs(h.soh - 0.85) < 0.03 and abs(h.rho - 1.3) < 0.05

@@ -1,11 +1,14 @@
 """Reliability property suite (issue 12, item 8): single glitches, bursts, stamp faults and unit
 mistakes injected into real DJI flights and the simulator (uav_prognosis/faults.py).
 
-Asserted for every injection (from 60 s into the flight on), as ``replay`` runs the flight: the FE
-at minute 8 moves by at most 1 % -- or, where the estimator is that sensitive to one sample simply
-missing, by no more than when the faulty samples are left out (+0.2 %) -- and no event fires that
-the clean flight does not fire (or fires later); a unit mistake is either converted (the same
-answer) or refused with a message naming the likely mistake.
+Asserted, as ``replay`` runs the flight, with the fault anywhere from the second sample (the first
+minute included) to the evaluation time (minute 8, or 2/3 of a shorter flight): a single glitch of
+any kind (a value, a stamp) moves the FE of the default predictor by at most 1 % and fires no
+event the clean flight does not fire (or fires later) -- the issue's target, on a subset of the
+flights (bench/bench_glitch.py runs >= 1,000 over all of them) -- or, where one sample simply missing
+moves the answer that much, gives exactly the answer without that sample; a burst of up to 1 s moves it by at
+most 1 % or no more than when the faulty samples are left out (+0.2 %); a unit mistake is either
+converted (the same answer) or refused with a message naming the likely mistake.
 """
 import functools
 import math
@@ -22,10 +25,14 @@ pytestmark = pytest.mark.filterwarnings("ignore::RuntimeWarning")
 @functools.lru_cache(maxsize=None)
 def _flights():
     out = [faults.simulated_flight(rate_hz=10.0)]
-    # the real flights long enough for a minute-8 FE (the shorter Phantom 3 records have none)
+    # three real flights with a minute-8 FE, two shorter ones (FE at 2/3 of the flight)
     real = {f.name: f for f in faults.dji_flights()}
-    out += [real[n] for n in ("dji_mini2", "phantom3_1", "phantom3_2") if n in real]
+    out += [real[n] for n in REAL if n in real]
     return out
+
+
+REAL = ("dji_mini2", "phantom3_1", "phantom3_2", "phantom3_6", "dji_phantom4pro")
+N_FLIGHTS = 1 + len(REAL)
 
 
 @functools.lru_cache(maxsize=None)
@@ -35,11 +42,28 @@ def _clean(k: int):
 
 
 def _index(fl, ref, u: float) -> int:
-    """A sample index between faults.SETTLE_S (60 s) into the flight and the evaluation time, from u in [0, 1)."""
+    """A sample index between the second sample and the evaluation time, from u in [0, 1)."""
     import numpy as np
-    k0 = faults.first_index(fl)  # from 60 s into the flight (see faults.SETTLE_S)
+    k0 = faults.first_index(fl)  # the second sample (faults.SETTLE_S = 0: the first minute included)
     k_max = int(np.searchsorted(fl.t - fl.t[0], ref.t_eval_s))
     return k0 + int(u * (k_max - k0 - 1))
+
+
+def _check_single(fl, ref, got, what, k):
+    """The issue's target for one glitch: FE within 1 %, no event early -- or, where one sample simply
+    missing moves the answer that much (the first seconds of a 1 Hz record), exactly what the flight
+    without that sample gives (FE within 0.05 %, no event earlier): the glitch was rejected as if absent."""
+    assert got.refused is None, f"{what}: refused: {got.refused}"
+    mv = faults.fe_move(ref, got)
+    early = faults.early_events(ref, got)
+    if mv <= 0.01 and not early:
+        return
+    gone = faults.answer(fl, *faults.drop_samples(fl.t, fl.v, fl.i, k), t_eval_s=ref.t_eval_s)
+    assert faults.fe_move(gone, got) <= 0.0005, \
+        (f"{what}: FE at {ref.t_eval_s:.0f} s moved {100 * mv:.3f} % ({ref.fe_s} -> {got.fe_s}); "
+         f"without the sample {100 * faults.fe_move(ref, gone):.3f} % ({gone.fe_s})")
+    early = faults.early_events(gone, got)
+    assert not early, f"{what}: early events {early} (clean {ref.events}, without the sample {gone.events})"
 
 
 def _check(fl, ref, got, what, k, n=1):
@@ -61,15 +85,17 @@ def _check(fl, ref, got, what, k, n=1):
 
 values = st.one_of(st.sampled_from(faults.VOLTAGE_GLITCHES + faults.CURRENT_GLITCHES),
                    st.floats(allow_nan=True, allow_infinity=True, width=32))
-FLIGHT = st.integers(0, 3)
+FLIGHT = st.integers(0, N_FLIGHTS - 1)
 SETTINGS = settings(max_examples=12, deadline=None, suppress_health_check=list(HealthCheck), derandomize=True)
 
 
-def test_the_flights_are_there_and_have_a_minute_8_fe():
-    assert len(_flights()) == 4, "the DJI flights of ../shared/data/flights are missing"
-    for k in range(4):
+def test_the_flights_are_there_and_have_an_fe_to_compare():
+    assert len(_flights()) == N_FLIGHTS, "the DJI flights of ../shared/data/flights are missing"
+    for k in range(N_FLIGHTS):
         fl, ref = _clean(k)
-        assert ref.refused is None and ref.fe_s is not None and abs(ref.t_eval_s - faults.EVAL_T_S) < 30, fl.name
+        target = faults.eval_target_s(float(fl.t[-1] - fl.t[0]))
+        assert ref.refused is None and ref.fe_s is not None and abs(ref.t_eval_s - target) < 31, fl.name
+    assert sum(abs(_clean(k)[1].t_eval_s - faults.EVAL_T_S) < 31 for k in range(N_FLIGHTS)) == 4  # minute 8
 
 
 @SETTINGS
@@ -78,7 +104,17 @@ def test_one_glitch_in_voltage_or_current(kf, u, which, value):
     fl, ref = _clean(kf)
     k = _index(fl, ref, u)
     got = faults.answer(fl, *faults.glitch_value(fl.t, fl.v, fl.i, k, which, value), t_eval_s=ref.t_eval_s)
-    _check(fl, ref, got, f"{fl.name}: {which}[{k}] = {value!r}", k)
+    _check_single(fl, ref, got, f"{fl.name}: {which}[{k}] = {value!r}", k)
+
+
+@SETTINGS
+@given(FLIGHT, st.floats(0, 0.999), st.sampled_from("vi"), st.sampled_from([0.0, 0.5, 0.8, 1.2, 2.0, 10.0, -1.0]))
+def test_one_scaled_voltage_or_current(kf, u, which, factor):
+    """A plausible wrong value (a 0 A dropout, half, a sign flip): the gate or the spike check."""
+    fl, ref = _clean(kf)
+    k = _index(fl, ref, u)
+    got = faults.answer(fl, *faults.glitch_scaled(fl.t, fl.v, fl.i, k, which, factor), t_eval_s=ref.t_eval_s)
+    _check_single(fl, ref, got, f"{fl.name}: {which}[{k}] x {factor!r}", k)
 
 
 @SETTINGS
@@ -87,7 +123,7 @@ def test_one_stamp_fault(kf, u, kind):
     fl, ref = _clean(kf)
     k = _index(fl, ref, u)
     got = faults.answer(fl, *faults.stamp_fault(fl.t, fl.v, fl.i, k, kind), t_eval_s=ref.t_eval_s)
-    _check(fl, ref, got, f"{fl.name}: t[{k}] {kind}", k)
+    _check_single(fl, ref, got, f"{fl.name}: t[{k}] {kind}", k)
 
 
 @SETTINGS
@@ -105,7 +141,7 @@ def test_a_burst_of_up_to_one_second(kf, u, dur, which, value):
 
 @pytest.mark.parametrize("kind", faults.UNIT_MISTAKES)
 def test_unit_mistakes_are_converted_or_refused(kind):
-    for kf in range(4):
+    for kf in range(N_FLIGHTS):
         fl, ref = _clean(kf)
         got = faults.answer(fl, *faults.unit_mistake(fl.t, fl.v, fl.i, kind), t_eval_s=ref.t_eval_s)
         if kind in ("ms", "us", "ns"):  # time: recognised and converted, the same answer

@@ -5,14 +5,15 @@ single glitches).  A flight is raw arrays as a log file holds them (time in the 
 pack voltage, discharge-positive current); a fault changes them, and :func:`answer` runs them the
 way ``uav-prognosis replay`` does: :func:`uav_prognosis.logs.base.finalize` (the readers' cleaning
 and time base), the time-unit and pack plausibility checks, then the pipeline.  The answer is the
-primary-order FE at the evaluation time (minute 8, or the accepted prediction nearest to it on a
-short flight) and the events; a refusal (the checks' error) is an answer too.
+FE of the default predictor (``prognosis.default_predictor``, what replay prints and the prognosis
+node publishes; the paper's WLS beside it) at the evaluation time (the accepted prediction nearest
+minute 8, or nearest 2/3 of a flight shorter than 8 min 20 s) and the events; a refusal (the checks'
+error) is an answer too.
 
 Pure numpy, no rclpy.
 """
 from __future__ import annotations
 
-import csv
 import glob
 import math
 import pathlib
@@ -25,10 +26,12 @@ from .core.pipeline import run_offline
 from .core.robust import check_log_plausibility, check_time_units
 
 EVAL_T_S = 480.0  # minute 8
-#: faults are injected after this much flight time (one minute): while the
-#: estimator's SoC is still converging its innovation variance is dominated by the SoC's own
-#: uncertainty, so a plausible but wrong sample passes the gate (README, Robustness: where we lose)
-SETTLE_S = 60.0
+#: a flight shorter than EVAL_T_S + EVAL_MARGIN_S is evaluated at EVAL_SHORT_FRACTION of its duration
+EVAL_MARGIN_S = 20.0
+EVAL_SHORT_FRACTION = 2.0 / 3.0
+#: faults go anywhere from the second sample on (the first minute included: the SoC still converging);
+#: the first sample is the flight's start (its time is the time base's origin)
+SETTLE_S = 0.0
 FLIGHTS_DIR = pathlib.Path(__file__).resolve().parents[1].parent / "shared" / "data" / "flights"
 
 
@@ -45,11 +48,12 @@ class Flight:
 @dataclass
 class Answer:
     refused: str | None = None  # the error a command would print
-    fe_s: float | None = None  # primary FE at the evaluation time (None: no accepted FE there)
+    fe_s: float | None = None  # the default predictor's FE at the evaluation time (None: no accepted FE there)
     t_eval_s: float | None = None
     events: list = field(default_factory=list)  # (t_s, name)
     skipped: int = 0
     warnings: list = field(default_factory=list)
+    fe_wls_s: float | None = None  # the WLS (prognosis.polynomial_order, the paper's) FE at the same time
 
 
 # --------------------------------------------------------------------------- flights
@@ -61,56 +65,57 @@ def simulated_flight(rate_hz: float = 100.0, until_s: float | None = EVAL_T_S + 
     return Flight(f"simulated ({rate_hz:g} Hz)", cfg, cfg.estimator.initial_soc, m.t_s, m.voltage_v, m.current_a)
 
 
-def _from_log(name: str, log, capacity_ah=None, cells=None) -> Flight:
+def _from_log(name: str, log, capacity_ah=None, cells=None, chemistry=None) -> Flight:
     import argparse
 
-    from .commands.replay import prepare
-    a = argparse.Namespace(config=None, capacity_ah=capacity_ah, cells=cells, chemistry=None, initial_soc=None,
+    from .log_replay import prepare
+    a = argparse.Namespace(config=None, capacity_ah=capacity_ah, cells=cells, chemistry=chemistry, initial_soc=None,
                            svt_v_per_cell=None, threshold_soc=None)
     cfg, _soc0, _notes, _src = prepare(log, a)
     return Flight(name, cfg, None, log.t0_s + log.t_s, log.voltage_v, log.current_a)
 
 
 def dji_flights(directory: str | pathlib.Path = FLIGHTS_DIR) -> list[Flight]:
-    """The real DJI flights of ``../shared/data/flights``: Mini 2 (plain CSV, 2S 2.25 Ah), the eight
-    Phantom 3 records (current negative while discharging in the file; 4S, the pack's own full
-    capacity) and the Phantom 4 Pro (TXTlogToCSVtool).  Missing files are left out."""
+    """Every flight of ``../shared/data/flights`` read as replay reads it with its default options
+    (``read_log``: format detected; the pack from the log, the Mini 2's from its ``truth.json`` with
+    ``--chemistry lihv``, as bench/bench_flights.py): the Mini 2 (2S 2.25 Ah), the eight Phantom 3
+    records and the Phantom 4 Pro.  Missing files are left out."""
+    import json
+
     from .logs import read_log
     d = pathlib.Path(directory)
     out = []
     mini = d / "dji_mini2" / "flight.csv"
     if mini.exists():
-        out.append(_from_log("dji_mini2", read_log(str(mini), "csv", None, None), 2.25, 2))
+        tj = json.loads((d / "dji_mini2" / "truth.json").read_text())
+        out.append(_from_log("dji_mini2", read_log(str(mini)), tj.get("capacity_ah_spec"), tj.get("cells"), "lihv"))
     for f in sorted(glob.glob(str(d / "dji_phantom3" / "phantom3_*.csv"))):
-        with open(f, newline="") as fh:
-            rows = list(csv.DictReader(fh))
-        t = np.array([float(r["t_s"]) for r in rows])
-        v = np.array([float(r["voltage_v"]) for r in rows])
-        i = -np.array([float(r["current_a"]) for r in rows])  # the file: negative while discharging
-        cap = float(rows[0]["full_mah"]) / 1000.0
-        from .logs.base import finalize
-        log = finalize(t, v, i, fmt="csv", source=f)
-        out.append(_from_log(pathlib.Path(f).stem, log, cap, 4))
+        out.append(_from_log(pathlib.Path(f).stem, read_log(f)))
     p4 = d / "dji_phantom4pro" / "flight.csv"
     if p4.exists():
-        try:
-            out.append(_from_log("dji_phantom4pro", read_log(str(p4), None, None, None)))
-        except Exception:  # reader not available in this tree: the flight is left out
-            pass
+        out.append(_from_log("dji_phantom4pro", read_log(str(p4))))
     return out
 
 
 # --------------------------------------------------------------------------- running
-#: a flight shorter than this has no FE to compare at minute 8 (events only)
-MIN_EVAL_T_S = 420.0
+#: the clean flight's evaluation prediction is the accepted one nearest the evaluation time, at least this late
+MIN_EVAL_T_S = 30.0
 CLEAN = object()
 
 
-def answer(fl: Flight, t, v, i, t_eval_s=CLEAN, estimator_kind: str | None = None) -> Answer:
-    """What replay makes of these arrays: refusal, or FE at ``t_eval_s``.
+def eval_target_s(duration_s: float) -> float:
+    """Minute 8, or EVAL_SHORT_FRACTION (2/3) of a flight too short for it."""
+    return EVAL_T_S if duration_s >= EVAL_T_S + EVAL_MARGIN_S else EVAL_SHORT_FRACTION * duration_s
 
-    ``t_eval_s`` CLEAN (the clean flight): the accepted prediction nearest minute 8, if one is
-    made from minute 7 on (a shorter flight has no minute-8 FE: None, events only)."""
+
+def answer(fl: Flight, t, v, i, t_eval_s=CLEAN, estimator_kind: str | None = None) -> Answer:
+    """What replay makes of these arrays: refusal, or the FE at ``t_eval_s`` and the events.
+
+    The FE is that of the predictor replay and the prognosis node answer with
+    (``prognosis.default_predictor``); the WLS order of ``prognosis.polynomial_order`` (the paper's)
+    is kept beside it (``fe_wls_s``).  ``t_eval_s`` CLEAN (the clean flight): the accepted prediction
+    nearest :func:`eval_target_s` (minute 8, or 2/3 of a shorter flight); None when there is none."""
+    from .core.predictor_base import build_predictors
     from .logs.base import LogError, finalize
     try:
         log = finalize(t, v, i, fmt="csv", source=fl.name)
@@ -124,26 +129,41 @@ def answer(fl: Flight, t, v, i, t_eval_s=CLEAN, estimator_kind: str | None = Non
     w2, err = check_log_plausibility(log.voltage_v, log.current_a, tt, fl.cfg.battery, fl.cfg.estimator)
     if err:
         return Answer(refused=err)
-    soc0 = fl.initial_soc if fl.initial_soc is not None else _initial_soc(fl.cfg, log.voltage_v, log.current_a)
-    run = run_offline(fl.cfg, tt, log.voltage_v, log.current_a, estimator_kind=estimator_kind, initial_soc=soc0)
-    order = fl.cfg.prognosis.polynomial_order
-    prim = [p for p in run.predictions if p.order == order and p.method == "wls"]
-    if t_eval_s is CLEAN:  # the clean flight: the accepted prediction nearest minute 8
+    cfg = fl.cfg
+    soc0 = fl.initial_soc if fl.initial_soc is not None else _initial_soc(cfg, log)
+    pr = cfg.prognosis
+    labels = list(dict.fromkeys([pr.default_predictor, f"wls{pr.polynomial_order}"]))
+    run = run_offline(cfg, tt, log.voltage_v, log.current_a, estimator_kind=estimator_kind, initial_soc=soc0,
+                      predictors=build_predictors(cfg, labels))
+    by = {lab: [p for p in run.predictions if p.extra.get("predictor", _label(p)) == lab] for lab in labels}
+    prim = by[labels[0]]
+    if t_eval_s is CLEAN:  # the clean flight: the accepted prediction nearest the evaluation time
+        target = eval_target_s(float(tt[-1] - tt[0]) if len(tt) else 0.0)
         acc = [p for p in prim if p.accepted and p.t_s >= MIN_EVAL_T_S]
-        t_eval_s = min(acc, key=lambda p: abs(p.t_s - EVAL_T_S)).t_s if acc else None
-    fe = None
-    if t_eval_s is not None and prim:
-        p = min(prim, key=lambda p: abs(p.t_s - t_eval_s))
-        fe = p.fe_s if p.accepted and abs(p.t_s - t_eval_s) < 0.5 * fl.cfg.prognosis.update_period_s else None
-    return Answer(None, fe, t_eval_s, [(e.t_s, e.name) for e in run.events], sum(run.skipped.values()),
-                  warns + w2)
+        t_eval_s = min(acc, key=lambda p: abs(p.t_s - target)).t_s if acc else None
+
+    def fe_at(ps):
+        if t_eval_s is None or not ps:
+            return None
+        p = min(ps, key=lambda p: abs(p.t_s - t_eval_s))
+        return p.fe_s if p.accepted and abs(p.t_s - t_eval_s) < 0.5 * pr.update_period_s else None
+    return Answer(None, fe_at(prim), t_eval_s, [(e.t_s, e.name) for e in run.events], sum(run.skipped.values()),
+                  warns + w2, fe_at(by[labels[-1]]) if len(labels) > 1 else fe_at(prim))
 
 
-def _initial_soc(cfg: Config, v, i) -> float:
-    """replay's rule for a log that does not start at rest: median of the first samples + (R_int + R_d) I."""
+def _label(p) -> str:
+    return p.method + (str(p.order) if p.method == "wls" else "")
+
+
+def _initial_soc(cfg: Config, log) -> float:
+    """replay's rule (log_replay.prepare) on these samples: the first resting voltage (the median of
+    the first resting stretch) + R_int I, or, not at rest, the first sample agreeing with the median of
+    the first five + (R_int + R_d) I, through the OCV."""
     from .core.battery import OCV
+    from .log_replay import _resting_voltage
     b = cfg.battery
-    return OCV(b).soc_from_voltage(float(np.median(v[:5])) + (b.r_int_ohm + b.r_d_ohm) * float(np.median(i[:5])))
+    v, i, at_rest = _resting_voltage(log, b.capacity_ah)
+    return OCV(b).soc_from_voltage(v + (b.r_int_ohm if at_rest else b.r_int_ohm + b.r_d_ohm) * i)
 
 
 def drop_samples(t, v, i, k: int, n: int = 1):
@@ -152,13 +172,15 @@ def drop_samples(t, v, i, k: int, n: int = 1):
     return np.delete(t, idx), np.delete(v, idx), np.delete(i, idx)
 
 
-def fe_move(ref: Answer, got: Answer) -> float:
-    """Relative FE change at the evaluation time (0 if both have none, inf if only one has one)."""
-    if ref.fe_s is None and got.fe_s is None:
+def fe_move(ref: Answer, got: Answer, key: str = "fe_s") -> float:
+    """Relative FE change at the evaluation time (0 if both have none, inf if only one has one);
+    ``key`` "fe_wls_s": that of the WLS predictor."""
+    a, b = getattr(ref, key), getattr(got, key)
+    if a is None and b is None:
         return 0.0
-    if ref.fe_s is None or got.fe_s is None:
+    if a is None or b is None:
         return math.inf
-    return abs(got.fe_s - ref.fe_s) / ref.fe_s
+    return abs(b - a) / a
 
 
 def early_events(ref: Answer, got: Answer, tol_s: float = 1.0) -> list:
@@ -236,7 +258,7 @@ UNIT_MISTAKES = ("ms", "us", "ns", "mA", "mV")
 
 
 def first_index(fl: Flight) -> int:
-    """The first sample index a fault goes into (SETTLE_S into the flight)."""
+    """The first sample index a fault goes into (SETTLE_S into the flight, the second sample at the earliest)."""
     return max(1, int(np.searchsorted(fl.t - fl.t[0], SETTLE_S)))
 
 

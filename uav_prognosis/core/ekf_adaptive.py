@@ -192,7 +192,7 @@ class ResistanceEKF(BatteryEKF):
         self.p02 = self.p12 = 0.0  # (rho keeps its variance; the cross terms go with the widening)
         self._g_s = None
 
-    def update(self, t_s: float, v: float, i: float) -> Estimate | None:
+    def _step(self, t_s: float, v: float, i: float) -> Estimate | None:
         dt = self._admit(t_s, v, i)
         if dt is None:
             return None

@@ -114,7 +114,7 @@ class EstimatorBase:
     #: dynamic attributes of the subclass (everything a rebuild must carry)
     STATE_FIELDS: tuple[str, ...] = ()
     _BASE_FIELDS = ("t_last", "i_last", "samples", "gaps", "skipped", "temperature_c", "temp_factor",
-                    "widened", "_fail_t0", "_fail_n", "max_chi2", "notices", "_i_step_var")
+                    "widened", "_fail_t0", "_fail_n", "max_chi2", "notices", "_i_step_var", "_dv_di", "_spike")
 
     def __init__(self, battery, est):
         from .battery import OCV
@@ -134,6 +134,9 @@ class EstimatorBase:
         # the running mean square of the current's changes between readings (core/robust.py::
         # current_step_var): the current at the instant of the voltage is uncertain by that much
         self._i_step_var = 0.0
+        self._dv_di = battery.r_int_ohm  # the resistance the gate last used (SpikeHold)
+        from .robust import SpikeHold
+        self._spike = SpikeHold() if est.spike_hold else None
         self.notices: list[tuple[float, str, str]] = []  # (t_s, key, sentence), drained by the caller
         self.skipped: Counter = Counter()
         self.gaps = 0
@@ -156,7 +159,14 @@ class EstimatorBase:
         pass
 
     # -- protocol ------------------------------------------------------------------------------
-    def update(self, t_s: float, v: float, i: float) -> Estimate | None:  # pragma: no cover - abstract
+    def update(self, t_s: float, v: float, i: float) -> Estimate | None:
+        """One sample; None when it is skipped (:class:`~uav_prognosis.core.robust.SpikeHold`: a
+        one-sample current spike that reverts is undone at the next sample)."""
+        if self._spike is None:
+            return self._step(t_s, v, i)
+        return self._spike.update(self, t_s, v, i)
+
+    def _step(self, t_s: float, v: float, i: float) -> Estimate | None:  # pragma: no cover - abstract
         raise NotImplementedError
 
     def model_state(self) -> ModelState:  # pragma: no cover - abstract
@@ -175,15 +185,30 @@ class EstimatorBase:
         if state.get("kind") == self.kind and type(self).STATE_FIELDS == tuple(state.get("fields", ())):
             for k, v in vals.items():
                 setattr(self, k, copy.deepcopy(v))
+            self._fix_spike()
             if self.temp_factor != 1.0:
                 self._temperature_changed()  # this configuration's resistances at that temperature
             return
         for k in self._BASE_FIELDS:
-            setattr(self, k, copy.deepcopy(vals[k]))
+            if k in vals:
+                setattr(self, k, copy.deepcopy(vals[k]))
+        self._fix_spike(same_kind=False)
         if self.temp_factor != 1.0:
             self._temperature_changed()
         common = state.get("common") or {}
         self._restore_common(common.get("soc", self.soc), common.get("v_d", 0.0), common.get("soc_var"))
+
+    def _fix_spike(self, same_kind: bool = True) -> None:
+        """After a restore: this configuration's spike check (estimator.spike_hold), a pending one
+        only from a state of the same kind."""
+        from .robust import SpikeHold
+        sp = getattr(self, "_spike", None)
+        if not self.est.spike_hold:
+            self._spike = None
+        elif not isinstance(sp, SpikeHold):
+            self._spike = SpikeHold()
+        elif not same_kind:
+            sp.pending = None
 
     def _restore_common(self, soc: float, v_d: float, soc_var: float | None) -> None:
         self.soc = soc
@@ -263,6 +288,7 @@ class EstimatorBase:
         """
         if dv_di:
             S += dv_di * dv_di * self._i_step_var
+            self._dv_di = dv_di
         c2 = y * y / S if S > 0.0 else math.inf
         if c2 <= self._gate2:
             self._fail_n = 0

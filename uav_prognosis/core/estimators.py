@@ -56,7 +56,7 @@ class CoulombCounter(EstimatorBase):
         self._res = None
         self._res_var = 0.0
 
-    def update(self, t_s: float, v: float, i: float) -> Estimate | None:
+    def _step(self, t_s: float, v: float, i: float) -> Estimate | None:
         dt = self._admit(t_s, v, i)
         if dt is None:
             return None
@@ -179,7 +179,7 @@ class BatteryEKF(EstimatorBase):
         self.p11 += extra
         self.p01 = 0.0
 
-    def update(self, t_s: float, v: float, i: float) -> Estimate | None:
+    def _step(self, t_s: float, v: float, i: float) -> Estimate | None:
         dt = self._admit(t_s, v, i)
         if dt is None:
             return None

@@ -363,6 +363,9 @@ class EstimatorParams(_Validated):
     gate_reset_s: float = _p(2.0, "s", 0.0, 3600.0,
                              doc="samples failing the gate for this long (at least 3) mean the model, not the "
                                  "sample, is wrong (pack swap, sustained sag): the filter is widened and said so")
+    spike_hold: bool = _p(True, "", doc="a current that jumps (by 15 % and 3 typical steps) while the voltage does "
+                                        "not follow, and reverts at the next sample, is undone and counted "
+                                        "(current_spike): a one-sample dropout at 1 Hz passes the innovation gate")
 
     health_state_file: str = _p("", "", doc="ekf_health: health state file (JSON: capacity, resistance, SoC and "
                                             "their std at its stamp) read at start and written as the flight goes "

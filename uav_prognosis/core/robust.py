@@ -99,6 +99,86 @@ def sentinel(v: float, i: float) -> str | None:
     return None
 
 
+class SpikeHold:
+    """A one-sample current spike that reverts is undone; every other sample is untouched.
+
+    A plausible current can be wrong for one sample (a 0 A dropout, a sign flip, half the value): at
+    1 Hz, or while the SoC is still uncertain, its innovation passes the chi-square gate and one
+    correction learns from it.  A current that jumps from the last accepted one by more than ``REL``
+    of it, ``SIGMAS`` typical steps (:func:`current_step_var`) and ``ABS_C`` C while the voltage does
+    not follow (it moves the way the jump drives it by less than half of ``dv_di`` x the jump,
+    ``dv_di`` the resistance the gate last used; SoC and V_d cancel in one sample) is a suspect: folded
+    in, but the state from before it kept and no estimate returned for it (so nothing downstream,
+    the load average included, sees it).  The next usable sample decides: its current back within
+    half the jump of the old one, the suspect was a spike: the state is rolled back to before it
+    (``current_spike``); else a genuine step whose voltage lags (``current_unconfirmed``: its state
+    stays, only its own estimate was not returned).  A load step the voltage shows (the 1 Hz Phantom 3
+    logs have many) is not a suspect: no latency, nothing lost.  A pending check is not carried across
+    a rebuild (state()/restore()): the suspect then stays folded in.
+    """
+
+    REL = 0.15
+    SIGMAS = 3.0
+    ABS_C = 0.05
+
+    __slots__ = ("pending", "v_last")
+
+    def __init__(self):
+        self.pending = None  # (state before the suspect, its t, i; the current before it)
+        self.v_last = math.nan  # the voltage of the last sample folded in
+
+    def __deepcopy__(self, memo):  # (state(): the pending snapshot is never changed, shared)
+        c = SpikeHold()
+        c.pending, c.v_last = self.pending, self.v_last
+        return c
+
+    def __eq__(self, other):  # (a restored estimator's state equals the original's)
+        return (isinstance(other, SpikeHold) and self.pending == other.pending
+                and (self.v_last == other.v_last or (self.v_last != self.v_last and other.v_last != other.v_last)))
+
+    __hash__ = None
+
+    def _suspect(self, est, v: float, i: float) -> bool:
+        d = i - est.i_last
+        a = est.i_last if est.i_last >= 0.0 else -est.i_last
+        ad = d if d >= 0.0 else -d
+        if not (ad > self.REL * a and ad * ad > self.SIGMAS * self.SIGMAS * est._i_step_var
+                and ad > self.ABS_C * est.battery.capacity_ah):
+            return False
+        if self.v_last != self.v_last:
+            return False  # (no voltage yet to compare with)
+        sag = (self.v_last - v) if d > 0.0 else (v - self.v_last)  # the voltage's move the way the jump drives it
+        return not sag > 0.5 * est._dv_di * ad
+
+    def update(self, est, t_s: float, v: float, i: float):
+        pend = self.pending
+        if pend is not None and t_s > pend[1] and math.isfinite(v) and math.isfinite(i) and \
+                est.plausible(v, i) is None:
+            self.pending = None
+            before, th, ih, i0, v0 = pend
+            if abs(i - i0) < 0.5 * abs(ih - i0):
+                skipped, notices = est.skipped, est.notices
+                est.restore(before)
+                est.skipped, est.notices, est._spike = skipped, notices, self  # the counts since stay
+                skipped["current_spike"] += 1
+                self.v_last = v0
+                if skipped["current_spike"] == 1:
+                    est._notice(th, "current_spike", f"current {ih:.4g} A for one sample between {i0:.4g} and "
+                                                     f"{i:.4g} A, the voltage did not follow: undone")
+            else:
+                est.skipped["current_unconfirmed"] += 1
+        suspect = est.t_last is not None and math.isfinite(i) and math.isfinite(v) and self._suspect(est, v, i)
+        before = est.state() if suspect else None
+        v0 = self.v_last
+        out = est._step(t_s, v, i)
+        if out is not None:
+            self.v_last = v
+            if suspect:
+                self.pending = (before, t_s, i, before["values"]["i_last"], v0)
+                return None
+        return out
+
+
 class Debouncer:
     """A condition that must hold ``hold_s`` (and ``min_samples`` samples) to count; once fired it latches.
 
