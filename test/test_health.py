@@ -90,6 +90,9 @@ def test_gate_closed_is_the_default_ekf():
         a, b = h.update(t, v, i), d.update(t, v, i)
         if h.kappa_free:
             break
+        if a is None or b is None:  # a current spike held (core/robust.py::SpikeHold): by both
+            assert a is None and b is None
+            continue
         assert (a.soc, a.v_d, a.v_est_v, a.r_int_ohm) == (b.soc, b.v_d, b.v_est_v, b.r_int_ohm)
         # the reported variance adds the capacity's uncertainty over the charge counted (not in the gain)
         g = h._q / h._c0_as
