@@ -372,16 +372,38 @@ def message_accounting(published, received: int, est_diag: dict) -> dict:
             "skipped_reasons": reasons}
 
 
+def _soc_rmse(r: StackRecord, st: dict) -> float | None:
+    """SoC RMSE against the simulator's true SoC (one per sample published), as ``simulate`` counts it:
+    a sample without an estimate (skipped by the estimator, a current spike held, lost) holds the last
+    one.  The estimates are placed by their stamps on the simulator's regular sample grid; without the
+    grid (no status) by their order."""
+    est, true, ts = r.soc_est, r.soc_true, r.t_stamp_ns
+    n = len(true)
+    t0, t1 = st.get("first_stamp_ns"), st.get("last_stamp_ns")
+    if n > 1 and est and isinstance(t0, int) and isinstance(t1, int) and t1 > t0 and len(ts) == len(est):
+        dt = (t1 - t0) / (n - 1)
+        held = [math.nan] * n
+        for s_ns, soc in zip(ts, est):
+            k = int(round((s_ns - t0) / dt))
+            if 0 <= k < n:
+                held[k] = soc
+        last = math.nan
+        d = []
+        for k in range(n):
+            last = held[k] if held[k] == held[k] else last
+            if last == last:
+                d.append((last - true[k]) ** 2)
+        return math.sqrt(sum(d) / len(d)) if d else None
+    n = min(len(est), n)
+    return math.sqrt(sum((a - b) ** 2 for a, b in zip(est[:n], true[:n])) / n) if n else None
+
+
 def summarize(run: StackRun, cfg: Config, truth: Truth, seed: int, noise: bool | None) -> dict:
     """The ``stack --json`` summary (same key names as ``simulate``'s where they mean the same)."""
     r = run.record
     st = r.status
     kind = cfg.estimator.kind
-    n = min(len(r.soc_est), len(r.soc_true))
-    rmse = None
-    if n:
-        d = [(a - b) ** 2 for a, b in zip(r.soc_est[:n], r.soc_true[:n])]
-        rmse = math.sqrt(sum(d) / n)
+    rmse = _soc_rmse(r, st)
     preds = [{**{k: p.get(k) for k in ("t_s", "method", "order", "fe_s", "rmt_s", "r2", "accepted", "reason",
                                        "actionable", "soc", "primary")}, "estimator": kind}
              for p in r.predictions]
