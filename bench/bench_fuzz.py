@@ -62,8 +62,9 @@ def main(argv=None) -> int:
         seed(a.seed)(case)()
         cpu, wall = time.process_time() - t_cpu, time.perf_counter() - t_wall
     total = sum(counts.values())
-    print(f"{total} cases run ({sum(skipped.values())} more drawn for stack/demo/batch/fleet-stack with only valid "
-          f"arguments were drawn again, not run); CPU {cpu:.0f} s, wall {wall:.0f} s (machine shared, loaded)")
+    print(f"{total} cases run ({sum(skipped.values())} more drawn as valid runs too long to fuzz -- stack/demo/batch/"
+          f"fleet-stack, evaluate/record-sim with the default mission -- were drawn again, not run); CPU {cpu:.0f} s, "
+          f"wall {wall:.0f} s (machine shared, loaded)")
     cmds_seen = sorted({c for c, _ in counts})
     kinds = sorted({k for _, k in counts})
     print(f"{'command':12} " + " ".join(f"{k:>10}" for k in kinds))

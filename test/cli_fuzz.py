@@ -352,8 +352,28 @@ def config_is_invalid(argv: list[str]) -> bool:
     return False
 
 
+#: commands whose valid run with the default mission (an empty or mission-less --config) takes minutes
+#: on a loaded machine (evaluate: 6 scenarios x 5 seeds of a 21-min flight; record-sim: its bag)
+LONG_WITH_DEFAULT_MISSION = {"evaluate", "record-sim"}
+
+
+def default_mission(argv: list[str]) -> bool:
+    """True if the (last) --config is valid and leaves the mission at its default length."""
+    from uav_prognosis.core.params import MissionParams, load_config
+    if "--config" not in argv:
+        return False
+    k = len(argv) - 1 - argv[::-1].index("--config")
+    try:
+        cfg = load_config(argv[k + 1])
+    except Exception:
+        return False
+    return cfg.mission.max_time_s >= MissionParams().max_time_s
+
+
 def cheap(argv: list[str]) -> bool:
     """A case that ends quickly: a cheap command, or one refused before any graph starts."""
+    if argv[0] in LONG_WITH_DEFAULT_MISSION and default_mission(argv) and not refused_by_parser(argv):
+        return False  # a valid run of minutes (bench_fuzz's 120 s case timeout called it a hang)
     return argv[0] not in EXPENSIVE or refused_by_parser(argv) or config_is_invalid(argv)
 
 
