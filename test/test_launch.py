@@ -121,7 +121,12 @@ def test_every_preset_runs_under_ros2_launch(colcon_workspace, msg_packages, tmp
             assert 0 < pr.fe[0] < 3600
         # the README's command-line check, on one preset
         env = launch_env(colcon_workspace, msgs, msg_packages.env_for, base)
-        r = subprocess.run([str(ROS2), "node", "list"], env=env, capture_output=True, text=True, timeout=60)
+        t_end = time.monotonic() + 60  # the CLI's own discovery on a loaded machine: asked again until it answers
+        while True:
+            r = subprocess.run([str(ROS2), "node", "list", "--spin-time", "2"], env=env, capture_output=True,
+                               text=True, timeout=60)
+            if "/uav_sim/battery_estimator" in r.stdout or time.monotonic() > t_end:
+                break
         assert "/uav_sim/battery_estimator" in r.stdout, r.stdout + r.stderr
     finally:
         outs = {ap: stop(p) for ap, p in runs.items()}
