@@ -57,7 +57,9 @@ def fit(groups: dict[str, list[tuple[np.ndarray, np.ndarray]]]) -> float:
     return float(coef[-1])
 
 
-def main() -> int:
+def main(argv=None) -> int:
+    import argparse
+    argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter).parse_args(argv)
     data = {}
     for p in sorted(FLIGHTS.glob("*/*.csv")):
         pack, s = samples(p)

@@ -36,7 +36,7 @@
       v_full_per_cell: 4.2
       # end of discharge per cell (paper: 12 V for 4S); unit: V; range: [1.5, 4.5]; default: 3.0
       v_eod_per_cell: 3.0
-      # Arrhenius temperature coefficient E_a/R of R_int and R_d: R(T) = R * exp(k (1/T - 1/T_ref)); 0 = no temperature dependence (fitted on the DJI flights: 2353 K, leave-one-flight-out 2167-2869 K; bench/fit_resistance_temperature.py); unit: K; range: [0, 20000]; default: 2350.0
+      # Arrhenius temperature coefficient E_a/R of R_int and R_d: R(T) = R * exp(k (1/T - 1/T_ref)); 0 = no temperature dependence (fitted on the DJI flights: 2307 K, leave-one-flight-out 2151-2807 K; bench/fit_resistance_temperature.py); unit: K; range: [0, 20000]; default: 2350.0
       r_temp_coeff_k: 2350.0
       # temperature at which r_int_ohm and r_d_ohm hold; unit: degC; range: [-40, 80]; default: 25.0
       r_ref_temp_c: 25.0

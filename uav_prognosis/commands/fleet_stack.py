@@ -19,9 +19,11 @@ def register(sub) -> None:
     p.add_argument("--domain-id", type=argtypes.number("--domain-id", 0, 232, integer=True), default=None, metavar="N",
                    help="the fleet's ROS_DOMAIN_ID")
     p.add_argument("--processes", action="store_true", help="each vehicle's nodes as three processes")
-    p.add_argument("--executor", choices=("events", "single"), default="events")
+    p.add_argument("--executor", choices=("events", "single"), default="events",
+                   help="rclpy executor of each vehicle's nodes: events (rclpy.experimental.EventsExecutor, the "
+                        "default) or single (SingleThreadedExecutor)")
     p.add_argument("--timeout", type=argtypes.number("--timeout", 0, 1e7, lo_open=True, unit="s"), default=1800.0,
-                   metavar="S")
+                   metavar="S", help="each vehicle's stack gives up after this many seconds of wall time (default 1800)")
     p.add_argument("--json", action="store_true", help="print the result as JSON")
     p.set_defaults(func=run)
 

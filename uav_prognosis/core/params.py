@@ -205,7 +205,7 @@ class BatteryParams(_Validated):
     r_temp_coeff_k: float = _p(2350.0, "K", 0, 20000,
                                doc="Arrhenius temperature coefficient E_a/R of R_int and R_d: "
                                    "R(T) = R * exp(k (1/T - 1/T_ref)); 0 = no temperature dependence "
-                                   "(fitted on the DJI flights: 2353 K, leave-one-flight-out 2167-2869 K; "
+                                   "(fitted on the DJI flights: 2307 K, leave-one-flight-out 2151-2807 K; "
                                    "bench/fit_resistance_temperature.py)")
     r_ref_temp_c: float = _p(25.0, "degC", -40, 80, doc="temperature at which r_int_ohm and r_d_ohm hold")
 
