@@ -15,9 +15,11 @@ from __future__ import annotations
 import math
 import os
 import pathlib
+import signal
 import subprocess
 import sys
 import tempfile
+import threading
 import time
 from dataclasses import dataclass, field
 from typing import Any, Callable
@@ -238,6 +240,14 @@ def run_stack(overrides: dict[str, dict[str, Any]], *, namespace: str = "", proc
     # created); the domain goes to rclpy.init, and to the children through their environment
     os.environ["ROS_AUTOMATIC_DISCOVERY_RANGE"] = "LOCALHOST"
     ns = namespace.strip("/")
+    # Ctrl-C sets a flag that the spin loops turn into KeyboardInterrupt between slices, in Python:
+    # Python's own handler raises it at the next call into Python, which under the EventsExecutor is
+    # often a callback from rclpy's C++ ("error: Unable to convert call argument '0' to Python
+    # object", exit 2, instead of "interrupted", 130).  Installed before rclpy.init, whose own
+    # handler (it shuts the context down) then calls this one.
+    stop = threading.Event()
+    previous = (signal.signal(signal.SIGINT, lambda signum, frame: stop.set())
+                if threading.current_thread() is threading.main_thread() else None)
     ctx = rclpy.Context()
     # the collector reports; in-process nodes then say only what is wrong (their executables: INFO)
     rclpy.init(context=ctx, domain_id=int(domain_id),
@@ -252,7 +262,12 @@ def run_stack(overrides: dict[str, dict[str, Any]], *, namespace: str = "", proc
         collector = StackCollector(on_prediction, on_event, context=ctx, namespace="/" + ns if ns else "", **lean)
         nodes.append(collector)
         ex.add_node(collector)
-        alive = lambda: None  # noqa: E731
+        children_alive = lambda: None  # noqa: E731
+
+        def alive():
+            if stop.is_set():
+                raise KeyboardInterrupt
+            children_alive()
         if processes:
             tmp = tempfile.TemporaryDirectory(prefix="uav-prognosis-stack-")
             # the simulator starts paused: across processes every pair of participants discovers
@@ -260,7 +275,7 @@ def run_stack(overrides: dict[str, dict[str, Any]], *, namespace: str = "", proc
             overrides = {**overrides, "sim_propulsion": {**overrides["sim_propulsion"], "paused": True}}
             children = _start_children(overrides, ns, domain_id, pathlib.Path(tmp.name), executor)
 
-            def alive():
+            def children_alive():
                 for name, p in children:
                     if p.poll() is not None:
                         raise RuntimeError(f"node {name} exited with status {p.returncode} "
@@ -281,6 +296,10 @@ def run_stack(overrides: dict[str, dict[str, Any]], *, namespace: str = "", proc
         _settle_estimator_counts(ex, collector, alive)
         return StackRun(collector.rec, time.monotonic() - t0, processes, "/" + ns if ns else "/", int(domain_id),
                         complete)
+    except Exception:
+        if stop.is_set():  # whatever the shut-down context made of the Ctrl-C
+            raise KeyboardInterrupt from None
+        raise
     finally:
         for name, p in children:
             _stop(p)
@@ -291,6 +310,8 @@ def run_stack(overrides: dict[str, dict[str, Any]], *, namespace: str = "", proc
         rclpy.try_shutdown(context=ctx)
         if tmp is not None:
             tmp.cleanup()
+        if previous is not None:
+            signal.signal(signal.SIGINT, previous)
 
 
 def _unpause_when_connected(ex, collector: StackCollector, alive, timeout_s: float) -> None:
