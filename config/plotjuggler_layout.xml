@@ -1,12 +1,13 @@
 <?xml version='1.0' encoding='UTF-8'?>
 <!-- PlotJuggler layout for uav_prognosis (File > Load layout; ROS 2 topic subscriber or a bag):
-     SoC estimate, FE with its 5-95 % bounds, RMT, and the events as a data table. Without a
+     SoC estimate, FE with its 5-95 % bounds, RMT, and the events as dots (each event's t_s
+     [s since the first estimate] at its stamp; the name is in the message). Without a
      namespace; under -r __ns:=/uav1 the topics are /uav1/... (PlotJuggler asks to remap). -->
 <root>
  <tabbed_widget name="Main Window" parent="main_window">
   <Tab containers="1" tab_name="uav_prognosis">
    <Container>
-    <DockSplitter orientation="-" sizes="0.333;0.333;0.333" count="3">
+    <DockSplitter orientation="-" sizes="0.3;0.3;0.25;0.15" count="4">
      <DockArea name="SoC">
       <plot mode="TimeSeries" style="Lines" flip_x="false" flip_y="false">
        <range left="0" right="1" top="1.02" bottom="0"/>
@@ -28,6 +29,13 @@
        <range left="0" right="1" top="1" bottom="0"/>
        <limitY/>
        <curve name="/remaining_mission_time/data" color="#2ca02c"/>
+      </plot>
+     </DockArea>
+     <DockArea name="Threshold events [s]">
+      <plot mode="TimeSeries" style="Dots" flip_x="false" flip_y="false">
+       <range left="0" right="1" top="1" bottom="0"/>
+       <limitY/>
+       <curve name="/prognosis_event_msg/t_s" color="#9467bd"/>
       </plot>
      </DockArea>
     </DockSplitter>

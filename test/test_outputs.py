@@ -144,3 +144,61 @@ def test_analyzer_and_plot_layouts_name_real_topics():
               "/prognosis/prediction_msg/fe_lo_s", "/prognosis/prediction_msg/fe_hi_s"):
         assert c in curves, c
     assert "prognosis_event_msg" in topics and "~/prediction_msg" in topics
+
+
+NUMERIC = {"float", "double", "int8", "uint8", "int16", "uint16", "int32", "uint32", "int64", "uint64", "boolean",
+           "octet"}
+
+
+def _message_class(type_name: str):
+    import importlib
+    pkg, name = type_name.split("/")
+    return getattr(importlib.import_module(f"{pkg}.msg"), name)
+
+
+def _field_type(cls, fields: list[str]) -> str:
+    """The rosidl type of ``cls.a.b...`` from the generated class's own introspection (KeyError if absent)."""
+    t = None
+    for f in fields:
+        t = cls.get_fields_and_field_types()[f]
+        if "/" in t:
+            cls = _message_class(t)
+    return t
+
+
+def test_every_plot_layout_path_is_a_numeric_field_of_the_published_type(msg_packages):
+    """Each curve of the PlotJuggler layout and each path of the Foxglove layout names a topic a node
+    publishes and, in the generated message class of that topic's type, a numeric field (a Foxglove
+    filter ``{f==v}`` a field of that message); PlotJuggler's ``/topic/field`` and Foxglove's
+    ``/topic.field`` are both resolved the way the apps split them (longest topic that matches)."""
+    msg_packages()
+    from uav_prognosis.nodes.specs import NODES
+    types = {}
+    for node, info in NODES.items():
+        for d, n, t, _ in info.topics:
+            if d == "pub":
+                types["/" + (n.replace("~", node) if n.startswith("~") else n)] = t
+    xml = ET.parse(ROOT / "config" / "plotjuggler_layout.xml").getroot()
+    curves = [c.get("name") for c in xml.iter("curve")]
+    assert len(curves) >= 6
+    for c in curves:
+        topic = max((t for t in types if c.startswith(t + "/")), key=len, default=None)
+        assert topic, f"PlotJuggler curve {c}: no published topic"
+        assert _field_type(_message_class(types[topic]), c[len(topic) + 1:].split("/")) in NUMERIC, c
+    selected = {t.get("name") for t in xml.iter("topic")}
+    assert selected <= set(types) and {c.rsplit("/", 1)[0] for c in curves} <= selected
+    fox = json.loads((ROOT / "config" / "foxglove_layout.json").read_text())
+    paths = [s["value"] for p in fox["configById"].values() for s in p.get("paths", [])]
+    assert len(paths) >= 6
+    for p in paths:
+        head, field = p.split(".", 1)
+        topic, _, filt = head.partition("{")
+        assert topic in types, f"Foxglove path {p}: {topic} is not published"
+        cls = _message_class(types[topic])
+        if filt:
+            key, _, _ = filt.rstrip("}").partition("==")
+            assert _field_type(cls, [key]) in NUMERIC, p
+        assert _field_type(cls, field.split(".")) in NUMERIC, p
+    for p in fox["configById"].values():
+        if p.get("topicPath"):
+            assert p["topicPath"] in types, p["topicPath"]
