@@ -109,6 +109,12 @@ estimator:
   initial_soc_std: 0.3
   # EKF initial V_d standard deviation [V]; range (0, 10]
   initial_vd_std_v: 0.05
+  # EKF: the load (C-rate) a pack may have carried just before the input starts (flown moments ago): a second filter whose V_d starts with a standard deviation of R_d times this times capacity_ah follows the samples while they stay at light load (light_load_c) from the first; once they have done so for unrested_rest_s it becomes the filter (a recovering voltage is then read as polarisation decaying, not as charge); load before that drops it (0: off) [1/h]; range [0, 100]
+  unrested_prior_c: 2.0
+  # EKF: how long the input must stay at light load from its first sample for the unrested start (unrested_prior_c) to be read from it (at least 5 samples) [s]; range (0, 3600]
+  unrested_rest_s: 10.0
+  # EKF: a current of at most this C-rate (either sign) is light load (ground idle) [1/h]; range [0, 10]
+  light_load_c: 0.25
   # process noise variance of SoC [1^2 per q_ref_dt_s]; range [0, 1]
   q_soc: 1e-09
   # process noise variance of V_d [V^2 per q_ref_dt_s]; range [0, 1]

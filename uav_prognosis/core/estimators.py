@@ -96,7 +96,9 @@ class BatteryEKF(EstimatorBase):
     """
 
     kind = "ekf"
-    STATE_FIELDS = ("soc", "v_d", "p00", "p01", "p11", "last_innovation")
+    STATE_FIELDS = ("soc", "v_d", "p00", "p01", "p11", "last_innovation", "_unrested", "_rest_t0", "_unrested_on")
+    #: the unrested start (estimator.unrested_prior_c) needs at least this many samples at light load
+    UNRESTED_MIN_SAMPLES = 5
 
     def __init__(self, battery: BatteryParams, est: EstimatorParams, initial_soc: float | None = None):
         super().__init__(battery, est)
@@ -113,6 +115,75 @@ class BatteryEKF(EstimatorBase):
         self.r_d = battery.r_d_ohm
         self.tau = battery.r_d_ohm * battery.c_d_f
         self.last_innovation = 0.0
+        # a start that may not be at rest (estimator.unrested_prior_c): a second filter whose V_d prior
+        # is that of a pack loaded moments ago follows the light-load samples from the first on
+        self._light_a = est.light_load_c * battery.capacity_ah
+        sd = battery.r_d_ohm * est.unrested_prior_c * battery.capacity_ah
+        self._rest_t0: float | None = None
+        self._unrested = None
+        self._unrested_on = False  # this filter is the unrested one until the first load
+        if sd > est.initial_vd_std_v and self._light_a > 0.0:
+            # the SoC read off the first voltage is as uncertain as the polarisation it ignored
+            c0 = self.ocv.slope(self.soc)
+            std = min(1.0, math.hypot(est.initial_soc_std, sd / c0 if c0 > 1e-9 else 1.0))
+            sh = type(self)(battery, est.replace(initial_vd_std_v=sd, initial_soc_std=std, unrested_prior_c=0.0),
+                            initial_soc)
+            sh._unrested_on = True  # (at light load the current cannot tell the resistance: held)
+            self._unrested = sh
+
+    def update(self, t_s: float, v: float, i: float) -> Estimate | None:
+        light = -self._light_a <= i <= self._light_a
+        if self._unrested_on and not light:
+            self._end_unrested()
+        e = super().update(t_s, v, i)
+        sh = self._unrested
+        if sh is not None:
+            e = self._follow_unrested(sh, t_s, v, i, e, light)
+        return e
+
+    def _follow_unrested(self, sh: "BatteryEKF", t_s: float, v: float, i: float, e: Estimate | None, light: bool):
+        """The unrested start: while the samples from the first stay at light load, the second filter
+        (V_d's prior that of a pack loaded moments ago, the SoC's widened to match) takes them too;
+        once they have done so for ``unrested_rest_s`` (and ``UNRESTED_MIN_SAMPLES``) it becomes this
+        filter.  Load earlier drops it: a polarisation's decay shows only over a good part of R_d C_d,
+        and a shorter stretch changes nothing."""
+        if not light:
+            self._unrested = None
+            return e
+        sh.set_temperature(self.temperature_c)
+        es = sh.update(t_s, v, i)
+        if es is None:
+            return e
+        if self._rest_t0 is None:
+            self._rest_t0 = es.t_s
+        rest_s = es.t_s - self._rest_t0
+        if rest_s < self.est.unrested_rest_s or sh.samples < self.UNRESTED_MIN_SAMPLES:
+            return e
+        keep = self.skipped, self.notices  # (the node counts its own skips in this Counter)
+        self.restore(sh.state())  # this filter is now the unrested one (its _unrested is None)
+        self.skipped, self.notices = keep
+        self._notice(t_s, "unrested_start", f"the first {rest_s:.3g} s at light load read as a pack "
+                                            "that may have been loaded moments ago (its polarisation decaying)")
+        return Estimate(es.t_s, self.soc, self.p00, self.v_d, es.v_est_v, None, es.r_int_ohm)
+
+    def _end_unrested(self) -> None:
+        """At the first sample above light load after an unrested start: what is left of V_d's wide
+        prior drops back to ``initial_vd_std_v``.  Under a load step the RC pair's own error (a real
+        pack's take-off sag is faster and deeper than R_d C_d says) looks like a polarisation that was
+        there before, so that part of the prior is read at rest or not at all.  The V_d row and column
+        of P are scaled (a congruence: P stays positive definite, the SoC's variance is untouched)."""
+        self._unrested_on = False
+        v0 = self.est.initial_vd_std_v ** 2
+        if self.p11 > v0:
+            self._scale_vd(math.sqrt(v0 / self.p11))
+        self._notice(self.t_last or 0.0, "unrested_start", f"unrested start: V_d {self.v_d:+.3f} V, SoC "
+                                                           f"{self.soc:.3f} at the first load")
+
+    def _scale_vd(self, k: float) -> None:
+        """Scale V_d's row and column of P by k (a congruence: P stays positive definite, the other
+        states' variances are untouched)."""
+        self.p01 *= k
+        self.p11 *= k * k
 
     def _temperature_changed(self) -> None:
         # R_int and R_d follow the temperature (C_d does not: the time constant R_d C_d scales too,

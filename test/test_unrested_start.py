@@ -1,0 +1,91 @@
+"""A start that is not at rest (issue 9 item 5): the simulated pack is loaded, rests briefly
+unlogged, then the log starts at ground idle before the flight.
+
+Read through the OCV, the first voltage of such a log misses the polarisation still decaying
+(0.36 V on the 4S reference pack after 300 s at 25 A and 10 s of rest: 0.27 of SoC on the flat
+part of the curve).  ``estimator.unrested_prior_c``: a second filter with the V_d prior of a pack
+loaded moments ago follows the light-load samples from the first and becomes the filter once they
+last ``estimator.unrested_rest_s``; a shorter idle changes nothing.
+"""
+from __future__ import annotations
+
+import importlib.util
+import pathlib
+
+import numpy as np
+import pytest
+
+from uav_prognosis.core.pipeline import run_offline
+from uav_prognosis.log_replay import prepare
+
+ROOT = pathlib.Path(__file__).resolve().parents[1]
+_spec = importlib.util.spec_from_file_location("bench_unrested", ROOT / "bench" / "bench_unrested.py")
+B = importlib.util.module_from_spec(_spec)
+_spec.loader.exec_module(B)
+_log, _replay, _err_at_load = B.unrested_log, B.replay, B.worst_after
+RATE_HZ = B.RATE_HZ
+
+
+def test_a_recovering_voltage_at_idle_is_read_as_polarisation_not_charge():
+    log, soc, k = _log(rest_s=10.0, idle_s=60.0)
+    _, soc0, off = _replay(log, unrested_prior_c=0.0)
+    assert soc0 < soc[0] - 0.2  # the first voltage through the OCV: far too low
+    _, _, on = _replay(log)  # the defaults
+    assert _err_at_load(off, soc, k) > 0.15
+    assert _err_at_load(on, soc, k) < 0.06
+    assert any(key == "unrested_start" for _t, key, _s in on.notices)
+
+
+def test_a_minute_of_rest_before_the_log():
+    log, soc, k = _log(rest_s=60.0, idle_s=40.0)
+    _, _, off = _replay(log, unrested_prior_c=0.0)
+    _, _, on = _replay(log)
+    assert _err_at_load(on, soc, k) < 0.5 * _err_at_load(off, soc, k)
+    assert _err_at_load(on, soc, k) < 0.015
+
+
+@pytest.mark.parametrize("idle_s", [20.0, 60.0])
+def test_a_rested_pack_pays_little(idle_s):
+    """Rested for an hour: the wider prior costs at most 0.015 of SoC at the first load."""
+    log, soc, k = _log(rest_s=3600.0, idle_s=idle_s)
+    _, _, off = _replay(log, unrested_prior_c=0.0)
+    _, _, on = _replay(log)
+    assert _err_at_load(on, soc, k) < _err_at_load(off, soc, k) + 0.015
+
+
+def test_an_idle_shorter_than_unrested_rest_s_changes_nothing():
+    """The DJI logs start 2-3 s before take-off: bit for bit the filter without the unrested start."""
+    log, _soc, _k = _log(rest_s=10.0, idle_s=5.0)
+    _, _, off = _replay(log, unrested_prior_c=0.0)
+    _, _, on = _replay(log)
+    assert np.array_equal(on.soc, off.soc) and np.array_equal(on.soc_var, off.soc_var)
+    assert not any(key == "unrested_start" for _t, key, _s in on.notices)
+
+
+@pytest.mark.parametrize("kind", ["ekf", "ekf_health"])
+def test_the_node_starts_the_same_way(kind):
+    """battery_estimator's logic on the same samples (float32 as BatteryState carries them) gives the
+    offline estimates: one code path, online and offline."""
+    pytest.importorskip("rclpy")
+    from uav_prognosis import ros_conversions as conv
+    from uav_prognosis.nodes.base import ThrottledWarnings
+    from uav_prognosis.nodes.battery_estimator import EstimatorLogic, EstimatorSettings
+
+    log, _soc, k_load = _log(rest_s=10.0, idle_s=40.0, flight_s=30.0)
+    n = len(log.t_s)
+    v = log.voltage_v.astype(np.float32).astype(float)
+    i = log.current_a.astype(np.float32).astype(float)
+    t = np.arange(n) / RATE_HZ
+    cfg, soc0, _notes, _src = prepare(log, B.replay_args())
+    cfg = cfg.with_overrides({"estimator": {"kind": kind, "initial_soc": soc0}})  # the node's initial SoC
+    off = run_offline(cfg, t, v, i)
+    est = EstimatorLogic(cfg, EstimatorSettings(), ThrottledWarnings(lambda s: None))
+    t0 = 1_700_000_000 * conv.NS_PER_S
+    node = []
+    for k in range(n):
+        msg = conv.sim_battery_state(t0 + k * 100_000_000, v[k], i[k], cfg.battery.cells, "pack", cfg.battery.capacity_ah)
+        out = est.on_battery_state(msg, lambda: 0)
+        node.append(np.nan if out is None else out.soc)
+    node = np.array(node, dtype=np.float32)
+    assert np.array_equal(node[k_load:], off.soc[k_load:])
+    assert abs(float(off.soc[k_load + 10]) - soc0) > 0.1  # the unrested start did act here
