@@ -16,7 +16,8 @@
    from the integer-ns stamps; ``ros_conversions.as_received``): 0 when the graph is exact.
 4. EventsExecutor vs SingleThreadedExecutor: the latency of 1. with each, against each one's echo floor
    (no node) and against an echo node between (republishes its input: the least any node there costs,
-   one more hop than the floor), ``--repeats`` interleaved runs of each, medians.
+   one more hop than the floor; typed, and raw: bytes in and out as battery_estimator's subscription),
+   ``--repeats`` interleaved runs of each, medians.
 5. The 100 Hz simulated stack in one process with each executor: samples per CPU second (x real
    time; the machine is shared, so CPU time, not wall time, is the figure), same predictions.
 
@@ -53,17 +54,20 @@ T0_NS = 1_700_000_000 * conv.NS_PER_S
 
 class EchoNode(Node):
     """The least a node between BatteryState in and battery_estimate out can do: publish what it
-    receives (same topics and QoS as battery_estimator).  Its latency is the floor of any node there."""
+    receives (same topics and QoS as battery_estimator).  Its latency is the floor of any node there.
+    ``raw``: it takes and publishes the serialized bytes (no message object each way, as
+    battery_estimator's raw subscription): the floor of a node that reads the CDR itself."""
 
-    def __init__(self, context):
+    def __init__(self, context, raw: bool = False):
         super().__init__("bench_echo", context=context, start_parameter_services=False)
         self.pub_estimate = self.create_publisher(BatteryState, "battery_estimate", latched_qos(1000))
-        self.create_subscription(BatteryState, "battery_state", self.pub_estimate.publish, best_effort_qos(100))
+        self.create_subscription(BatteryState, "battery_state", self.pub_estimate.publish, best_effort_qos(100),
+                                 raw=raw)
 
 
 class Graph:
     """``with_estimator``: True (battery_estimator between), False (no node: the probe hears its own
-    topic, the executor's floor), or "echo" (:class:`EchoNode` between)."""
+    topic, the executor's floor), "echo" or "raw_echo" (:class:`EchoNode` between, typed or raw)."""
 
     def __init__(self, domain: int, with_estimator, executor: str = "single"):
         self.ctx = rclpy.Context()
@@ -73,7 +77,8 @@ class Graph:
         qos = QoSProfile(depth=1000, reliability=ReliabilityPolicy.RELIABLE)
         self.probe = self._add(Node("bench_probe", context=self.ctx, start_parameter_services=False))
         if with_estimator:
-            self.est = self._add(EchoNode(self.ctx) if with_estimator == "echo" else
+            self.est = self._add(EchoNode(self.ctx, with_estimator == "raw_echo")
+                                 if with_estimator in ("echo", "raw_echo") else
                                  BatteryEstimatorNode(context=self.ctx, start_parameter_services=False))
             out_topic = "battery_estimate"
         else:  # the floor: the probe hears its own topic
@@ -187,20 +192,24 @@ def executors(domain: int, n: int, max_time_s: float | None, repeats: int = 3, s
     lat = {}
     for ex in ("single", "events"):
         # interleaved repeats, the medians of each kind (the machine is shared: one run is noise)
-        runs = {k: [] for k in ("floor", "echo", "est")}
+        runs = {k: [] for k in ("floor", "echo", "raw_echo", "est")}
+        c0 = time.process_time()
         for _ in range(repeats):
-            for k, w in (("floor", False), ("echo", "echo"), ("est", True)):
+            for k, w in (("floor", False), ("echo", "echo"), ("raw_echo", "raw_echo"), ("est", True)):
                 runs[k].append(latency(domain, n, with_estimator=w, executor=ex))
-        (fm, fp), (cm, cp), (em, ep) = ((statistics.median(r[0] for r in runs[k]), statistics.median(r[1] for r in runs[k]))
-                                        for k in ("floor", "echo", "est"))
+        cpu = time.process_time() - c0
+        (fm, fp), (cm, cp), (rm, rp), (em, ep) = (
+            (statistics.median(r[0] for r in runs[k]), statistics.median(r[1] for r in runs[k]))
+            for k in ("floor", "echo", "raw_echo", "est"))
         lat[ex] = (fm, em)
         print(f"4. {ex:6} executor ({repeats} runs of {n}, medians): latency BatteryState -> battery_estimate median "
               f"{em:.3f} ms (p99 {ep:.3f}; runs {', '.join(f'{r[0]:.3f}' for r in runs['est'])}); "
               f"echo floor (no node: the probe hears its own topic) median {fm:.3f} ms (p99 {fp:.3f}): {em / fm:.1f}x "
               f"(target <= 2x: {'ok' if em <= 2 * fm else 'missed'}); echo node (republishes its input) median "
               f"{cm:.3f} ms (p99 {cp:.3f}): {cm / fm:.1f}x the floor, the estimator {em / cm:.2f}x the echo node "
-              f"(<= 2x: {'ok' if em <= 2 * cm else 'missed'}); {em / lat['single'][1]:.2f}x the single executor's "
-              "latency")
+              f"(<= 2x: {'ok' if em <= 2 * cm else 'missed'}); raw echo node (takes and publishes the bytes) median "
+              f"{rm:.3f} ms (p99 {rp:.3f}): {rm / fm:.1f}x the floor; {em / lat['single'][1]:.2f}x the single "
+              f"executor's latency; {cpu:.1f} s CPU for the {4 * repeats} runs, load average {os.getloadavg()[0]:.1f}")
     keys = {}
     for ex in ("single", "events"):
         rates, walls = [], []

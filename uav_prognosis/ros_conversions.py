@@ -117,28 +117,35 @@ def battery_state_vi(msg: BatteryState) -> tuple[float, float]:
     return (math.nan if unknown_v else v), (math.nan if unknown_i else -cur)
 
 
-def battery_state_to_sample(msg: BatteryState) -> BatterySample:
+def battery_state_to_sample(msg) -> BatterySample:
     """BatteryState -> core sample: the sign flip (BatteryState: negative while discharging).
 
     MAVROS' unknown markers (65.535 V, +0.01 A) become NaN (the message's "unmeasured"),
-    so they are skipped like any unknown, never folded in.  (Once per message in the node: kept
-    to plain float tests, the common case first.)
+    so they are skipped like any unknown, never folded in.  ``msg`` may also be a
+    :class:`BatteryStateCDR` (a raw subscription's bytes): its sample was built by the same
+    :func:`_sample` when it was read.
     """
-    v, cur = float(msg.voltage), float(msg.current)
+    if type(msg) is BatteryStateCDR:
+        return msg.sample
+    st = msg.header.stamp
+    return _sample(st.sec, st.nanosec, float(msg.voltage), float(msg.current), float(msg.design_capacity),
+                   bool(msg.present), msg.cell_voltage, float(msg.temperature), msg.cell_temperature)
+
+
+def _sample(sec: int, nsec: int, v: float, cur: float, dc: float, present: bool, cv, temperature: float,
+            ct) -> BatterySample:
+    """The fields of a BatteryState (typed or read from CDR) as the core sample (kept to plain float
+    tests, the common case first: once per message in the node)."""
     sentinels = ()
+    cells = reported_cells(v, cv) if len(cv) else None  # (the voltage as reported)
     unknown_v, unknown_i = is_mavros_unknown(v, cur)
     if unknown_v or unknown_i:
         sentinels = tuple(name for name, u in (("voltage", unknown_v), ("current", unknown_i)) if u)
         v = math.nan if unknown_v else v
         cur = math.nan if unknown_i else cur
-    dc = float(msg.design_capacity)
-    st = msg.header.stamp
-    sec, nsec = st.sec, st.nanosec
-    cv = msg.cell_voltage
     return BatterySample(None if sec == 0 and nsec == 0 else sec * NS_PER_S + nsec, v,
-                         -cur if cur == cur else math.nan, bool(msg.present),
-                         reported_cells(msg.voltage, cv) if len(cv) else None,
-                         dc if _isfinite(dc) and dc > 0.0 else None, sentinels, battery_temperature_c(msg))
+                         -cur if cur == cur else math.nan, present, cells,
+                         dc if _isfinite(dc) and dc > 0.0 else None, sentinels, _temperature_c(temperature, ct))
 
 
 #: a reported battery temperature outside this range [degC] is taken as "not reported"
@@ -148,19 +155,185 @@ TEMPERATURE_RANGE_C = (-60.0, 150.0)
 def battery_temperature_c(msg: BatteryState) -> float:
     """``BatteryState.temperature`` [degC], else the mean of the finite ``cell_temperature``; NaN
     (the message's "not measured") when neither is finite and in range (drivers send 0 or -273)."""
+    return _temperature_c(float(msg.temperature), msg.cell_temperature)
+
+
+def _temperature_c(t: float, ct) -> float:
     lo, hi = TEMPERATURE_RANGE_C
-    t = float(msg.temperature)
     if lo <= t <= hi and t != 0.0:  # (NaN fails the comparison)
         return t
-    ct = msg.cell_temperature
     if not len(ct):
         return math.nan
     cells = [float(x) for x in ct if math.isfinite(x) and lo <= x <= hi and x != 0.0]
     return sum(cells) / len(cells) if cells else math.nan
 
 
-def pack_key(msg: BatteryState, key: str = "auto") -> str:
-    """Which pack a BatteryState is about (:func:`uav_prognosis.logs.autopilot.pack_id`)."""
+# --------------------------------------------------------------------------- BatteryState as CDR bytes
+class BatteryStateCDR:
+    """A ``sensor_msgs/BatteryState`` as a raw subscription delivers it (CDR bytes), read without
+    building the message object: what the node needs (the core sample, frame id and location for
+    the pack key) and, for the estimate, the same bytes with the estimate's fields written in
+    (:meth:`estimate`).  Built by :func:`battery_state_from_cdr`, which answers None for what it does
+    not read (then the bytes go through the real deserializer and the typed path)."""
+
+    __slots__ = ("data", "sample", "frame_id", "location", "_keys", "_p", "_cv", "_ct", "_cv_at", "_ct_at")
+
+    def estimate(self, stamp_ns: int, soc: float, capacity_total_ah: float, design_capacity_ah: float) -> bytes:
+        """:func:`_estimate_in_place` on the bytes: the serialized estimate (rclpy publishes bytes as they are)."""
+        out = bytearray(self.data)
+        p = self._p
+        sec, nsec = divmod(int(stamp_ns), NS_PER_S)
+        if _CDR_STAMP.unpack_from(out, 4) != (sec, nsec):  # the node-clock fallback of an unset stamp
+            _CDR_STAMP.pack_into(out, 4, sec, nsec)
+        t = _F32.unpack_from(out, p + 4)[0]
+        if t - t != 0.0:  # inf (or NaN): the spec's NaN
+            _F32.pack_into(out, p + 4, math.nan)
+        soc, cap = float(soc), float(capacity_total_ah)
+        _CDR_ESTIMATE.pack_into(out, p + 12, soc * cap, cap, float(design_capacity_ah), soc)
+        out[p + 31] = 1  # present
+        for vals, at in ((self._cv, self._cv_at), (self._ct, self._ct_at)):
+            if len(vals) and not all(map(_isfinite, vals)):
+                for k, x in enumerate(vals):
+                    if not _isfinite(x):
+                        _F32.pack_into(out, at + 4 * k, math.nan)
+        return bytes(out)
+
+
+_CDR_HEAD = struct.Struct("<iII")  # header stamp sec, nanosec, frame_id length (after the 4-byte encapsulation)
+_CDR_STAMP = struct.Struct("<iI")
+_CDR_BODY = struct.Struct("<7f4BI")  # voltage .. percentage, status, health, technology, present, len(cell_voltage)
+_CDR_ESTIMATE = struct.Struct("<4f")  # charge, capacity, design_capacity, percentage
+_F32 = struct.Struct("<f")
+_U32 = struct.Struct("<I")
+_F32_SEQ: dict[int, struct.Struct] = {}
+
+
+def _cdr_string(data: bytes, q: int) -> tuple[str, int] | None:
+    """The CDR string at ``q`` as rclpy makes it (up to the first NUL, UTF-8 with replacement) and the
+    offset after it; None for what the reader leaves to the real deserializer (length 0, no NUL at the end)."""
+    n = _U32.unpack_from(data, q)[0]
+    end = q + 4 + n
+    if n == 0 or end > len(data) or data[end - 1] != 0:
+        return None
+    raw = data[q + 4:end - 1]
+    if 0 in raw:
+        raw = raw[:raw.index(0)]
+    return raw.decode("utf-8", "replace"), end
+
+
+def _cdr_floats(data: bytes, q: int) -> tuple[tuple, int, int]:
+    """A float32 sequence at ``q``: (values, offset of the first, offset after it)."""
+    n = _U32.unpack_from(data, q)[0]
+    q += 4
+    if n == 0:
+        return (), q, q
+    if q + 4 * n > len(data):
+        raise struct.error("sequence beyond the message")
+    st = _F32_SEQ.get(n)
+    if st is None:
+        st = _F32_SEQ[n] = struct.Struct(f"<{n}f")
+    return st.unpack_from(data, q), q, q + 4 * n
+
+
+def battery_state_from_cdr(data: bytes) -> BatteryStateCDR | None:
+    """A serialized ``sensor_msgs/BatteryState`` (little-endian XCDR1, what rclpy and Fast DDS write) read
+    field by field into a :class:`BatteryStateCDR`; None for anything else (big endian, XCDR2,
+    a string without its NUL, a bool byte other than 0/1, a truncated message): those go through
+    ``rclpy.serialization.deserialize_message`` and the typed path.
+
+    A driver sends the same strings and cell counts in every message: the layout of the last
+    message of each length is kept (:class:`_CdrLayout`), and a message that has exactly its counts
+    and strings is read with one ``unpack``; any other goes field by field."""
+    if len(data) < 16 or data[0] != 0 or data[1] != 1:
+        return None
+    lay = _CDR_LAYOUTS.get(len(data))
+    if lay is not None:
+        f = lay.st.unpack_from(data)
+        k = lay.k_nct
+        if f[2] == lay.nf and f[3] == lay.frame and f[15] == lay.ncv and f[k] == lay.nct and f[-4:] == lay.tail \
+                and f[14] <= 1:
+            m = BatteryStateCDR()
+            m.data, m.frame_id, m.location, m._keys, m._p = data, lay.frame_id, lay.location, lay.keys, lay.p
+            cv, ct = m._cv, m._ct = f[16:k], f[k + 1:-4]
+            m._cv_at, m._ct_at = lay.cv_at, lay.ct_at
+            m.sample = _sample(f[0], f[1], f[4], f[6], f[9], f[14] == 1, cv, f[5], ct)
+            return m
+    try:
+        sec, nsec, n = _CDR_HEAD.unpack_from(data, 4)
+        fr = _cdr_string(data, 12)
+        if fr is None:
+            return None
+        frame_id, p = fr
+        p += -p & 3  # (offsets after the 4-byte encapsulation: 4-alignment is the same)
+        v, t, cur, _ch, _cap, dc, _pct, _st, _h, _tech, present, _n = _CDR_BODY.unpack_from(data, p)
+        if present > 1:
+            return None
+        cv, cv_at, q = _cdr_floats(data, p + 32)
+        ct, ct_at, q = _cdr_floats(data, q)
+        q_loc = q
+        loc = _cdr_string(data, q)
+        if loc is None:
+            return None
+        location, q = loc
+        q += -q & 3
+        q_ser = q
+        ser = _cdr_string(data, q)  # serial_number: only checked (as the deserializer would)
+        if ser is None:
+            return None
+    except struct.error:
+        return None
+    m = BatteryStateCDR()
+    m.data, m.frame_id, m.location, m._p = data, frame_id, location, p
+    m._cv, m._ct, m._cv_at, m._ct_at = cv, ct, cv_at, ct_at
+    m.sample = _sample(sec, nsec, v, cur, dc, bool(present), cv, t, ct)
+    lay = _CdrLayout(data, n, frame_id, p, len(cv), len(ct), cv_at, ct_at, q_loc, location, q_ser, ser[1])
+    m._keys = lay.keys
+    if lay.st.size == len(data):
+        if len(_CDR_LAYOUTS) >= 32:
+            _CDR_LAYOUTS.clear()
+        _CDR_LAYOUTS[len(data)] = lay
+    return m
+
+
+class _CdrLayout:
+    """Where everything is in a BatteryState with given strings and cell counts: one Struct over the
+    whole message (padding skipped), and what its constant fields must be."""
+
+    __slots__ = ("st", "nf", "frame", "frame_id", "p", "ncv", "nct", "k_nct", "cv_at", "ct_at", "tail", "location",
+                 "keys")
+
+    def __init__(self, data: bytes, nf: int, frame_id: str, p: int, ncv: int, nct: int, cv_at: int, ct_at: int,
+                 q_loc: int, location: str, q_ser: int, end: int):
+        self.nf, self.frame, self.frame_id, self.p = nf, data[16:16 + nf], frame_id, p
+        self.ncv, self.nct, self.k_nct, self.cv_at, self.ct_at = ncv, nct, 16 + ncv, cv_at, ct_at
+        nloc, nser = _U32.unpack_from(data, q_loc)[0], _U32.unpack_from(data, q_ser)[0]
+        self.tail = (nloc, data[q_loc + 4:q_loc + 4 + nloc], nser, data[q_ser + 4:end])
+        self.location = location
+        self.keys: dict[str, str] = {}  # pack_key's answers (frame id and location are the layout's)
+        self.st = struct.Struct(f"<4xiII{nf}s{p - 16 - nf}x7f4BI{ncv}fI{nct}fI{nloc}s{q_ser - q_loc - 4 - nloc}x"
+                                f"I{nser}s{len(data) - end}x")
+
+
+_CDR_LAYOUTS: dict[int, _CdrLayout] = {}  # by message length
+
+
+def battery_state_of(data: bytes):
+    """A raw subscription's bytes as what :class:`EstimatorLogic` reads: a :class:`BatteryStateCDR`, or the
+    deserialized BatteryState for what :func:`battery_state_from_cdr` does not read."""
+    m = battery_state_from_cdr(data)
+    if m is not None:
+        return m
+    from rclpy.serialization import deserialize_message
+    return deserialize_message(data, BatteryState)
+
+
+def pack_key(msg, key: str = "auto") -> str:
+    """Which pack a BatteryState (or :class:`BatteryStateCDR`) is about (:func:`uav_prognosis.logs.autopilot.pack_id`)."""
+    if type(msg) is BatteryStateCDR:
+        k = msg._keys.get(key)
+        if k is None:
+            k = msg._keys[key] = pack_id(msg.frame_id, msg.location, key)
+        return k
     return pack_id(str(msg.header.frame_id), str(msg.location), key)
 
 
@@ -302,7 +475,10 @@ def estimate_to_battery_state(src: BatteryState, stamp_ns: int, soc: float, capa
     Voltage and current are passed through unchanged (same sign convention); the
     stamp is the input's (or the node-clock fallback when it was unset); passed-
     through optional fields keep the spec's NaN for "unmeasured" (inf becomes NaN).
+    A :class:`BatteryStateCDR` gives the same estimate serialized (bytes).
     """
+    if type(src) is BatteryStateCDR:
+        return src.estimate(stamp_ns, soc, capacity_total_ah, design_capacity_ah)
     if out is src:  # the node: the input message (its own, fresh from the take) becomes the estimate
         return _estimate_in_place(src, stamp_ns, soc, capacity_total_ah, design_capacity_ah)
     m = BatteryState() if out is None else out  # ``out``: a message reused
@@ -550,18 +726,44 @@ def model_state_msg(stamp_ns: int, ms, reuse=None):
     """The estimator's ModelState (core/estimator_base.py) as ``battery_model_state`` (``reuse``: a
     message from an earlier call, refilled)."""
     if reuse is None:
-        from std_msgs.msg import Float64MultiArray, MultiArrayDimension, MultiArrayLayout
-        reuse = Float64MultiArray(layout=MultiArrayLayout(dim=[MultiArrayDimension(label="model_state", size=_MS_N,
-                                                                                   stride=_MS_N)]))
+        reuse = _model_state_empty()
+    reuse.data = _model_state_list(stamp_ns, ms)
+    return reuse
+
+
+def _model_state_empty():
+    from std_msgs.msg import Float64MultiArray, MultiArrayDimension, MultiArrayLayout
+    return Float64MultiArray(layout=MultiArrayLayout(dim=[MultiArrayDimension(label="model_state", size=_MS_N,
+                                                                              stride=_MS_N)]))
+
+
+def model_state_cdr(stamp_ns: int, ms) -> bytes:
+    """:func:`model_state_msg` serialized (bytes, what rclpy publishes as they are): the numbers written
+    into a template of the message's CDR (its layout never changes)."""
+    global _MS_TEMPLATE
+    if _MS_TEMPLATE is None:
+        from rclpy.serialization import serialize_message
+        m = _model_state_empty()
+        m.data = [0.0] * _MS_N
+        _MS_TEMPLATE = serialize_message(m)
+    out = bytearray(_MS_TEMPLATE)
+    _MS_CDR.pack_into(out, len(out) - _MS_CDR.size, *_model_state_list(stamp_ns, ms))
+    return bytes(out)
+
+
+_MS_CDR = struct.Struct(f"<{_MS_N}d")  # Float64MultiArray.data: the last field, 8-aligned, after its count
+_MS_TEMPLATE: bytes | None = None
+
+
+def _model_state_list(stamp_ns: int, ms) -> list[float]:
     sec, nsec = divmod(int(stamp_ns), NS_PER_S)
     c = ms.cov.tolist()
 
     def opt(x):
         return -1.0 if x is None else float(x)
-    reuse.data = [float(sec), float(nsec), float(ms.soc), c[0][0], float(ms.v_d), float(ms.rho), float(ms.kappa),
-                  c[0][1], c[0][2], c[1][1], c[1][2], c[2][2],
-                  opt(ms.kappa_prior_std), opt(ms.soc_nominal), opt(ms.soc_nominal_var), opt(ms.capacity_ah)]
-    return reuse
+    return [float(sec), float(nsec), float(ms.soc), c[0][0], float(ms.v_d), float(ms.rho), float(ms.kappa),
+            c[0][1], c[0][2], c[1][1], c[1][2], c[2][2],
+            opt(ms.kappa_prior_std), opt(ms.soc_nominal), opt(ms.soc_nominal_var), opt(ms.capacity_ah)]
 
 
 def model_state_values(msg) -> tuple[int, list] | None:

@@ -212,9 +212,13 @@ class EstimatorLogic:
     def after_estimate(self, out: EstimateOutput, plot=PLOT_ONLY) -> list[tuple[str, Any]]:
         """What follows ``battery_estimate`` (the node publishes that first): the model state, the
         plot topics in ``plot`` (the node: those somebody subscribes to) and, once a second, the health."""
-        # the estimator's model state at full precision, same stamp: the prognosis stage's input
-        self._ms_msg = conv.model_state_msg(self.last_ns, self.estimator.model_state(), self._ms_msg)  # reused
-        pubs: list[tuple[str, Any]] = [("battery_model_state", self._ms_msg)]
+        # the estimator's model state at full precision, same stamp: the prognosis stage's input (serialized
+        # when the estimate is: a raw subscription's input)
+        if type(out.msg) is bytes:
+            ms = conv.model_state_cdr(self.last_ns, self.estimator.model_state())
+        else:
+            ms = self._ms_msg = conv.model_state_msg(self.last_ns, self.estimator.model_state(), self._ms_msg)
+        pubs: list[tuple[str, Any]] = [("battery_model_state", ms)]
         if plot:
             for topic, x in (("~/soc", out.soc), ("~/voltage_model", out.v_model_v)):
                 if topic in plot:
@@ -240,6 +244,8 @@ class EstimatorLogic:
         return pubs
 
     def on_battery_state(self, msg: BatteryState, now_ns: Callable[[], int]) -> EstimateOutput | None:
+        """One input: a BatteryState, or a :class:`uav_prognosis.ros_conversions.BatteryStateCDR` (the node's raw
+        subscription; the same conversions read it, and the estimate and model state come out serialized)."""
         self.received += 1
         s = conv.battery_state_to_sample(msg)
         if not s.present and not self.settings.ignore_present:
@@ -263,7 +269,7 @@ class EstimatorLogic:
             skipped["bad_current"] += 1
             return None
         if not math.isfinite(i):
-            self.warn("bad_current", f"battery_state: current {msg.current!r} A is not finite: skipped")
+            self.warn("bad_current", f"battery_state: current {-i!r} A is not finite: skipped")
             skipped["bad_current"] += 1
             return None
         why = self.estimator.plausible(v, i)  # volts per cell and C-rate of the configured pack
@@ -382,8 +388,10 @@ class BatteryEstimatorNode(AdapterNode):
             self.subs = [self.create_subscription(px4_type, t, self._on_px4, depth, **self.lost_events())
                          for t in conv.PX4_TOPICS]
         else:
+            # raw: the CDR bytes are read by ros_conversions (no message object each way; the estimate and
+            # the model state go out serialized); what it does not read goes through the typed path
             self.subs = [self.create_subscription(BatteryState, "battery_state", self._on_battery_state, depth,
-                                                  **self.lost_events())]
+                                                  raw=True, **self.lost_events())]
         self.stale_s = float(v["diagnostics.stale_s"])
         self.min_rate_hz = float(v["diagnostics.min_rate_hz"])
         period = float(v["diagnostics_period_s"])
@@ -473,9 +481,9 @@ class BatteryEstimatorNode(AdapterNode):
             for topic, m in lg.after_estimate(out, self._plot):
                 pubs[topic].publish(m)
 
-    def _on_battery_state(self, msg: BatteryState) -> None:
+    def _on_battery_state(self, data: bytes) -> None:
         try:
-            self._handle(msg)
+            self._handle(conv.battery_state_of(data))
         except Exception as e:  # the boundary: never let one message stop the node
             self.callback_failed("battery_state", e)
 
