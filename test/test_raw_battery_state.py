@@ -10,6 +10,7 @@ from __future__ import annotations
 
 import math
 import struct
+from collections import deque
 from types import SimpleNamespace
 
 import numpy as np
@@ -45,6 +46,27 @@ def fields(m: BatteryState) -> tuple:
             m.power_supply_status, m.power_supply_health, m.power_supply_technology, m.present,
             tuple(bits32(x) for x in m.cell_voltage), tuple(bits32(x) for x in m.cell_temperature),
             m.location, m.serial_number)
+
+
+def canon(x, depth: int = 0):
+    """An estimator's state comparable to the bit: floats as their bits, nested estimators and
+    objects by their own state or attributes."""
+    if depth > 8:
+        return repr(x)
+    if isinstance(x, float):
+        return struct.pack("<d", x)
+    if isinstance(x, dict):
+        return tuple((k, canon(v, depth + 1)) for k, v in x.items())
+    if isinstance(x, (list, tuple, deque, set, frozenset)):
+        return tuple(canon(v, depth + 1) for v in (sorted(x, key=repr) if isinstance(x, (set, frozenset)) else x))
+    if isinstance(x, np.ndarray):
+        return x.tobytes()
+    if x is None or isinstance(x, (bool, int, str, bytes)):
+        return x
+    if callable(getattr(x, "state", None)):
+        return canon(x.state(), depth + 1)
+    names = list(getattr(x, "__dict__", {})) + [n for c in type(x).__mro__ for n in getattr(c, "__slots__", ())]
+    return (type(x).__name__, tuple((n, canon(getattr(x, n, None), depth + 1)) for n in names))
 
 
 def sample_key(s) -> tuple:
@@ -144,7 +166,7 @@ def run_both(msgs, data=None, cfg: Config | None = None, settings=EstimatorSetti
                 assert ma == mb, (k, topic)
         ca, cb = (lg.counters() for lg in logics)
         assert ca == cb, k
-        assert logics[0].estimator.state() == logics[1].estimator.state(), k
+        assert canon(logics[0].estimator.state()) == canon(logics[1].estimator.state()), k
         assert (logics[0].received, logics[0].published) == (logics[1].received, logics[1].published)
     assert logs[0] == logs[1]
     return published, logics[1]
