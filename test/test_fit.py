@@ -126,3 +126,57 @@ def test_fit_ros_params_file_configures_the_nodes(tmp_path, capsys):
                 node.destroy_node()
     finally:
         rclpy.try_shutdown(context=ctx)
+
+
+def test_block_fit_equals_the_whole_log_fit_on_the_real_hppc_test():
+    """A long test is fitted block by block (bounded memory; core/fitting.py): on the real Nissan Leaf
+    HPPC test, in blocks of 1,000 and 777 rows, the answer is the one-shot fit's (the same minimiser:
+    only rounding differs, far below the fit's own uncertainty), SoC and model voltage included."""
+    if not LEAF.exists():
+        pytest.skip("shared data not present (../shared is absent)")
+    log = read_log(LEAF)
+    whole = fit_ecm(log.t_s, log.voltage_v, log.current_a)
+    assert len(log) > 10_000
+    by_rows = {}
+    for rows in (1000, 777):
+        by_rows[rows] = b = fit_ecm(log.t_s, log.voltage_v, log.current_a, chunk_rows=rows)
+        assert b.capacity_ah == whole.capacity_ah and b.samples == whole.samples
+        for k in ("r_int_ohm", "r_d_ohm", "c_d_f", "tau_s", "lambda_ln", "rmse_v", "max_abs_error_v",
+                  "rmse_from_full_v"):
+            assert getattr(b, k) == pytest.approx(getattr(whole, k), rel=1e-8), k
+        np.testing.assert_allclose(b.lambdas, whole.lambdas, rtol=0, atol=1e-7)
+        np.testing.assert_array_equal(b.soc, whole.soc)  # the carried charge sum: the same numbers
+        np.testing.assert_allclose(b.v_model, whole.v_model, rtol=0, atol=1e-9)
+    lean = fit_ecm(log.t_s, log.voltage_v, log.current_a, chunk_rows=1000, keep_series=False)
+    assert lean.soc is None and lean.v_model is None
+    assert (lean.r_int_ohm, lean.lambdas) == (by_rows[1000].r_int_ohm, by_rows[1000].lambdas)
+
+
+def _resampled_leaf_csv(path, rows: int) -> None:
+    """The real HPPC test resampled onto ``rows`` evenly spaced samples (current held, voltage
+    interpolated): an HPPC-type log of any length, in the plain csv format."""
+    log = read_log(LEAF)
+    t = np.linspace(log.t_s[0], log.t_s[-1], rows)
+    i = log.current_a[np.clip(np.searchsorted(log.t_s, t, side="right") - 1, 0, len(log) - 1)]
+    np.savetxt(path, np.column_stack([t, np.interp(t, log.t_s, log.voltage_v), i]), fmt="%.4f,%.5f,%.3f",
+               header="time_s,voltage_v,current_a", comments="")
+
+
+@pytest.mark.skipif(not pathlib.Path("/proc/self/status").exists(), reason="needs Linux /proc for the peak memory")
+def test_fit_memory_grows_by_under_40_bytes_per_row(tmp_path):
+    """issue 12's 10-million-row bound for ``fit``: 600,000 rows against 300,000 of an HPPC-type log;
+    the log's three float64 columns (24 bytes a row) are all that may grow with it (measured 23; the
+    one-shot fit took about 460 bytes a row)."""
+    if not LEAF.exists():
+        pytest.skip("shared data not present (../shared is absent)")
+    from test_log_sources import _peak_rss_kb
+    rss = {}
+    for rows in (300_000, 600_000):
+        p = tmp_path / f"hppc_{rows}.csv"
+        _resampled_leaf_csv(p, rows)
+        rss[rows] = _peak_rss_kb(["fit", str(p), "--out", str(tmp_path / f"m{rows}.yaml")])
+        assert "capacity_ah" in (tmp_path / f"m{rows}.yaml").read_text()
+        p.unlink()
+    per_row = (rss[600_000] - rss[300_000]) * 1024 / 300_000
+    print(f"peak RSS {rss} KiB: {per_row:.1f} bytes per row")
+    assert per_row < 40, f"fit: {per_row:.1f} bytes per row (peak RSS {rss} KiB)"

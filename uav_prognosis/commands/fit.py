@@ -20,6 +20,8 @@ import pathlib
 import sys
 import tempfile
 
+import numpy as np
+
 from .. import argtypes
 from ..core.fitting import fit_ecm
 from ..core.params import ParameterError
@@ -79,7 +81,10 @@ def run(a) -> int:
             raise ParameterError(f"{name} = {n} is out of range: allowed [1, 24]")
     for w in log.warnings:
         print(f"warning: {w}", file=sys.stderr)
-    res = fit_ecm(log.t_s, log.voltage_v / cells, log.current_a, order=a.order, capacity_ah=a.capacity_ah)
+    # per-cell voltage in place (no second whole-log column); the model series only for --figure
+    v_cell = log.voltage_v if cells == 1 else np.divide(log.voltage_v, cells, out=np.asarray(log.voltage_v, float))
+    res = fit_ecm(log.t_s, v_cell, log.current_a, order=a.order, capacity_ah=a.capacity_ah,
+                  keep_series=bool(a.figure))
     for w in res.warnings:
         print(f"warning: {w}", file=sys.stderr)
     try:
@@ -100,7 +105,7 @@ def run(a) -> int:
     if a.ros_params:
         _write_atomic(pathlib.Path(a.ros_params), to_yaml(bp, res, a.input, ros=True))
     if a.figure:
-        _figure(a.figure, log, res, cells)
+        _figure(a.figure, log.t_s, v_cell, res)
     if a.json:
         sys.stdout.write(dumps(summary) + "\n")
     else:
@@ -120,16 +125,16 @@ def run(a) -> int:
     return 0
 
 
-def _figure(path, log, res, cells) -> None:
+def _figure(path, t_s, v_cell, res) -> None:
     from .. import figures as F
     fig, (a1, a2) = F.plt.subplots(2, 1, figsize=(8, 6), sharex=True, height_ratios=(3, 1))
-    th = log.t_s / 3600
-    a1.plot(th, log.voltage_v / cells, lw=0.6, label="measured")
+    th = t_s / 3600
+    a1.plot(th, v_cell, lw=0.6, label="measured")
     a1.plot(th, res.v_model, lw=0.6, label="fitted model")
     a1.set_ylabel("cell voltage [V]")
     a1.legend()
     a1.grid(alpha=0.3)
-    a2.plot(th, 1e3 * (res.v_model - log.voltage_v / cells), lw=0.5)
+    a2.plot(th, 1e3 * (res.v_model - v_cell), lw=0.5)
     a2.set_ylabel("error [mV]")
     a2.set_xlabel("time [h]")
     a2.grid(alpha=0.3)
