@@ -132,10 +132,12 @@ class BatteryEKF(EstimatorBase):
             self._unrested = sh
 
     def update(self, t_s: float, v: float, i: float) -> Estimate | None:
+        if self._unrested is None and not self._unrested_on:  # (after the start: one test per sample)
+            return _Base.update(self, t_s, v, i)
         light = -self._light_a <= i <= self._light_a
         if self._unrested_on and not light:
             self._end_unrested()
-        e = super().update(t_s, v, i)
+        e = _Base.update(self, t_s, v, i)
         sh = self._unrested
         if sh is not None:
             e = self._follow_unrested(sh, t_s, v, i, e, light)
