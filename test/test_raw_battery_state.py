@@ -197,16 +197,32 @@ def test_the_raw_path_equals_the_typed_path_on_autopilot_streams(style):
         assert lg.resets["clock_switch"] == 1
 
 
-def test_the_raw_path_equals_the_typed_path_with_health_and_a_pack_mismatch():
-    """ekf_health (the learnt capacity on battery_estimate.capacity, ~/health) and a stream whose
+def test_the_raw_path_equals_the_typed_path_with_health_coulomb_and_a_pack_mismatch():
+    """ekf_health (the learnt capacity on battery_estimate.capacity, ~/health), coulomb, and a stream whose
     design_capacity does not match the configured pack (diagnostics ERROR, estimates withheld)."""
-    cfg = Config().with_overrides({"estimator": {"kind": "ekf_health"}})
-    msgs = [m for m in odd_stream()[:200]]
-    published, _ = run_both(msgs, cfg=cfg)
-    assert published > 100
+    for kind in ("ekf_health", "coulomb"):
+        cfg = Config().with_overrides({"estimator": {"kind": kind}})
+        published, _ = run_both(odd_stream()[:200], cfg=cfg)
+        assert published > 100
     wrong = [battery(k, m.voltage, -m.current, design_capacity=5.0) for k, m in enumerate(odd_stream()[:60])]
     published, lg = run_both(wrong)
     assert published == 0 and lg.counters()["skipped_pack_mismatch"] > 0
+
+
+def test_the_raw_path_equals_the_typed_path_on_unset_and_unnormalised_stamps():
+    """A driver that never stamps (the node clock goes into the estimate's stamp) and stamps whose
+    nanosec is 1e9 or more (the estimate carries them normalised)."""
+    base = odd_stream()[:80]
+    unset = [battery(k, m.voltage, -m.current, stamp_ns=0, cell_voltage=list(m.cell_voltage)) for k, m in enumerate(base)]
+    published, lg = run_both(unset)
+    assert published > 40 and lg.timebase.node_clock
+    odd = []
+    for k, m in enumerate(base):
+        x = battery(k, m.voltage, -m.current, cell_voltage=list(m.cell_voltage))
+        x.header.stamp.sec, x.header.stamp.nanosec = 1_700_000_000 + k // 20, 1_000_000_000 + (k % 20) * 100_000_000
+        odd.append(x)
+    published, _ = run_both(odd)
+    assert published > 40
 
 
 # --------------------------------------------------------------------------- the reader's own limits
@@ -279,8 +295,9 @@ def test_the_model_state_cdr_is_the_typed_message():
                     0.41, 1e-3, 0.05, 10.2)
     for ns in (T0_NS + 123_456_789, 1_000, 0):
         x = deserialize_message(serialize_message(conv.model_state_msg(ns, ms)), Float64MultiArray)
-        y = deserialize_message(conv.model_state_cdr(ns, ms), Float64MultiArray)
-        assert x.layout == y.layout and list(x.data) == list(y.data)
+        for row in (ms, ms.row()):
+            y = deserialize_message(conv.model_state_cdr(ns, row), Float64MultiArray)
+            assert x.layout == y.layout and list(x.data) == list(y.data)
         assert conv.model_state_values(y)[0] == ns
 
 

@@ -33,7 +33,14 @@ from sensor_msgs.msg import BatteryState
 from std_msgs.msg import Float64, String
 
 from .core.timeline import ClockSwitch  # noqa: F401 (re-exported: the nodes' time line)
-from .logs.autopilot import is_close, is_mavros_unknown, pack_id, reported_cells
+from .logs.autopilot import (
+    MAVROS_UNKNOWN_CURRENT_A,
+    MAVROS_UNKNOWN_VOLTAGE_V,
+    is_close,
+    is_mavros_unknown,
+    pack_id,
+    reported_cells,
+)
 
 NS_PER_S = 1_000_000_000
 
@@ -138,14 +145,23 @@ def _sample(sec: int, nsec: int, v: float, cur: float, dc: float, present: bool,
     tests, the common case first: once per message in the node)."""
     sentinels = ()
     cells = reported_cells(v, cv) if len(cv) else None  # (the voltage as reported)
-    unknown_v, unknown_i = is_mavros_unknown(v, cur)
-    if unknown_v or unknown_i:
-        sentinels = tuple(name for name, u in (("voltage", unknown_v), ("current", unknown_i)) if u)
-        v = math.nan if unknown_v else v
-        cur = math.nan if unknown_i else cur
+    if _MAVROS_V[0] <= v <= _MAVROS_V[1] or _MAVROS_I[0] <= cur <= _MAVROS_I[1]:  # (near them: the exact test)
+        unknown_v, unknown_i = is_mavros_unknown(v, cur)
+        if unknown_v or unknown_i:
+            sentinels = tuple(name for name, u in (("voltage", unknown_v), ("current", unknown_i)) if u)
+            v = math.nan if unknown_v else v
+            cur = math.nan if unknown_i else cur
+    lo, hi = TEMPERATURE_RANGE_C
     return BatterySample(None if sec == 0 and nsec == 0 else sec * NS_PER_S + nsec, v,
                          -cur if cur == cur else math.nan, present, cells,
-                         dc if _isfinite(dc) and dc > 0.0 else None, sentinels, _temperature_c(temperature, ct))
+                         dc if _isfinite(dc) and dc > 0.0 else None, sentinels,
+                         temperature if lo <= temperature <= hi and temperature != 0.0
+                         else _temperature_c(temperature, ct))
+
+
+#: around MAVROS' unknown numbers (wider than is_mavros_unknown's tolerances: it decides)
+_MAVROS_V = (MAVROS_UNKNOWN_VOLTAGE_V - 0.01, MAVROS_UNKNOWN_VOLTAGE_V + 0.01)
+_MAVROS_I = (MAVROS_UNKNOWN_CURRENT_A - 0.001, MAVROS_UNKNOWN_CURRENT_A + 0.001)
 
 
 #: a reported battery temperature outside this range [degC] is taken as "not reported"
@@ -176,26 +192,28 @@ class BatteryStateCDR:
     (:meth:`estimate`).  Built by :func:`battery_state_from_cdr`, which answers None for what it does
     not read (then the bytes go through the real deserializer and the typed path)."""
 
-    __slots__ = ("data", "sample", "frame_id", "location", "_keys", "_p", "_cv", "_ct", "_cv_at", "_ct_at")
+    __slots__ = ("data", "sample", "frame_id", "location", "_keys", "_p", "_st", "_t", "_cv", "_ct", "_cv_at",
+                 "_ct_at")
 
     def estimate(self, stamp_ns: int, soc: float, capacity_total_ah: float, design_capacity_ah: float) -> bytes:
         """:func:`_estimate_in_place` on the bytes: the serialized estimate (rclpy publishes bytes as they are)."""
         out = bytearray(self.data)
         p = self._p
-        sec, nsec = divmod(int(stamp_ns), NS_PER_S)
-        if _CDR_STAMP.unpack_from(out, 4) != (sec, nsec):  # the node-clock fallback of an unset stamp
-            _CDR_STAMP.pack_into(out, 4, sec, nsec)
-        t = _F32.unpack_from(out, p + 4)[0]
+        st = divmod(int(stamp_ns), NS_PER_S)
+        if st != self._st:  # the node-clock fallback of an unset stamp
+            _CDR_STAMP.pack_into(out, 4, *st)
+        t = self._t
         if t - t != 0.0:  # inf (or NaN): the spec's NaN
             _F32.pack_into(out, p + 4, math.nan)
         soc, cap = float(soc), float(capacity_total_ah)
         _CDR_ESTIMATE.pack_into(out, p + 12, soc * cap, cap, float(design_capacity_ah), soc)
         out[p + 31] = 1  # present
-        for vals, at in ((self._cv, self._cv_at), (self._ct, self._ct_at)):
-            if len(vals) and not all(map(_isfinite, vals)):
-                for k, x in enumerate(vals):
-                    if not _isfinite(x):
-                        _F32.pack_into(out, at + 4 * k, math.nan)
+        if self._cv or self._ct:
+            for vals, at in ((self._cv, self._cv_at), (self._ct, self._ct_at)):
+                if not all(map(_isfinite, vals)):
+                    for k, x in enumerate(vals):
+                        if not _isfinite(x):
+                            _F32.pack_into(out, at + 4 * k, math.nan)
         return bytes(out)
 
 
@@ -254,6 +272,7 @@ def battery_state_from_cdr(data: bytes) -> BatteryStateCDR | None:
                 and f[14] <= 1:
             m = BatteryStateCDR()
             m.data, m.frame_id, m.location, m._keys, m._p = data, lay.frame_id, lay.location, lay.keys, lay.p
+            m._st, m._t = f[:2], f[5]
             cv, ct = m._cv, m._ct = f[16:k], f[k + 1:-4]
             m._cv_at, m._ct_at = lay.cv_at, lay.ct_at
             m.sample = _sample(f[0], f[1], f[4], f[6], f[9], f[14] == 1, cv, f[5], ct)
@@ -283,7 +302,7 @@ def battery_state_from_cdr(data: bytes) -> BatteryStateCDR | None:
     except struct.error:
         return None
     m = BatteryStateCDR()
-    m.data, m.frame_id, m.location, m._p = data, frame_id, location, p
+    m.data, m.frame_id, m.location, m._p, m._st, m._t = data, frame_id, location, p, (sec, nsec), t
     m._cv, m._ct, m._cv_at, m._ct_at = cv, ct, cv_at, ct_at
     m.sample = _sample(sec, nsec, v, cur, dc, bool(present), cv, t, ct)
     lay = _CdrLayout(data, n, frame_id, p, len(cv), len(ct), cv_at, ct_at, q_loc, location, q_ser, ser[1])
@@ -738,7 +757,8 @@ def _model_state_empty():
 
 
 def model_state_cdr(stamp_ns: int, ms) -> bytes:
-    """:func:`model_state_msg` serialized (bytes, what rclpy publishes as they are): the numbers written
+    """:func:`model_state_msg` (``ms``: a ModelState or an estimator's ``model_state_row()``) serialized
+    (bytes, what rclpy publishes as they are): the numbers written
     into a template of the message's CDR (its layout never changes)."""
     global _MS_TEMPLATE
     if _MS_TEMPLATE is None:
@@ -756,14 +776,12 @@ _MS_TEMPLATE: bytes | None = None
 
 
 def _model_state_list(stamp_ns: int, ms) -> list[float]:
+    """``ms``: a ModelState, or an estimator's ``model_state_row()`` (its numbers, no arrays)."""
     sec, nsec = divmod(int(stamp_ns), NS_PER_S)
-    c = ms.cov.tolist()
-
-    def opt(x):
-        return -1.0 if x is None else float(x)
-    return [float(sec), float(nsec), float(ms.soc), c[0][0], float(ms.v_d), float(ms.rho), float(ms.kappa),
-            c[0][1], c[0][2], c[1][1], c[1][2], c[2][2],
-            opt(ms.kappa_prior_std), opt(ms.soc_nominal), opt(ms.soc_nominal_var), opt(ms.capacity_ah)]
+    soc, v_d, rho, kappa, c00, c01, c02, c11, c12, c22, kps, sn, snv, cap = ms if type(ms) is tuple else ms.row()
+    return [float(sec), float(nsec), float(soc), c00, float(v_d), float(rho), float(kappa), c01, c02, c11, c12, c22,
+            -1.0 if kps is None else float(kps), -1.0 if sn is None else float(sn),
+            -1.0 if snv is None else float(snv), -1.0 if cap is None else float(cap)]
 
 
 def model_state_values(msg) -> tuple[int, list] | None:

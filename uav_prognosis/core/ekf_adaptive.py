@@ -234,6 +234,15 @@ class ResistanceEKF(BatteryEKF):
         return ModelState(self.soc, self.v_d, self.rho * f, 1.0,
                           np.array(((self.p00, p02, 0.0), (p02, self.p22 * f * f, 0.0), (0.0, 0.0, 0.0))))
 
+    def model_state_row(self) -> tuple:
+        """:meth:`model_state`'s numbers without the arrays (the node sends them with every estimate)."""
+        if type(self).model_state is not ResistanceEKF.model_state:  # a subclass with a model state of its own
+            return super().model_state_row()
+        f = self.temp_factor
+        p02 = self.p02 * f
+        return (self.soc, self.v_d, self.rho * f, 1.0, self.p00, p02, 0.0, self.p22 * f * f, 0.0, 0.0,
+                None, None, None, None)
+
     def health_state(self):
         """rho (times the temperature factor) for the model predictor; the capacity as configured."""
         from .estimator_base import HealthState

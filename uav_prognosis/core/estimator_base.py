@@ -76,6 +76,13 @@ class ModelState:
     def capacity_estimated(self) -> bool:
         return self.kappa_prior_std is not None
 
+    def row(self) -> tuple:
+        """The numbers: (soc, v_d, rho, kappa, cov00, cov01, cov02, cov11, cov12, cov22, kappa_prior_std,
+        soc_nominal, soc_nominal_var, capacity_ah) (:meth:`EstimatorBase.model_state_row`)."""
+        c = self.cov.tolist()
+        return (self.soc, self.v_d, self.rho, self.kappa, c[0][0], c[0][1], c[0][2], c[1][1], c[1][2], c[2][2],
+                self.kappa_prior_std, self.soc_nominal, self.soc_nominal_var, self.capacity_ah)
+
 
 @dataclass
 class HealthState:
@@ -171,6 +178,11 @@ class EstimatorBase:
 
     def model_state(self) -> ModelState:  # pragma: no cover - abstract
         raise NotImplementedError
+
+    def model_state_row(self) -> tuple:
+        """:meth:`model_state` as plain numbers (:meth:`ModelState.row`), for a caller that sends it with
+        every sample (a subclass may give them without building the arrays)."""
+        return self.model_state().row()
 
     def state(self) -> dict:
         """The whole dynamic state (a deep copy: later updates do not change it)."""

@@ -89,7 +89,7 @@ class EstimatorSettings:
                    int(v["stamp_confirm_samples"]), float(v["pack_swap_hold_s"]))
 
 
-@dataclass
+@dataclass(slots=True)
 class EstimateOutput:
     msg: BatteryState  # battery_estimate
     soc: float
@@ -215,7 +215,7 @@ class EstimatorLogic:
         # the estimator's model state at full precision, same stamp: the prognosis stage's input (serialized
         # when the estimate is: a raw subscription's input)
         if type(out.msg) is bytes:
-            ms = conv.model_state_cdr(self.last_ns, self.estimator.model_state())
+            ms = conv.model_state_cdr(self.last_ns, self.estimator.model_state_row())
         else:
             ms = self._ms_msg = conv.model_state_msg(self.last_ns, self.estimator.model_state(), self._ms_msg)
         pubs: list[tuple[str, Any]] = [("battery_model_state", ms)]
