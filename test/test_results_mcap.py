@@ -166,3 +166,29 @@ def test_battery_bag_blocks_equal_message_by_message(tmp_path, flight):
     assert write_battery_bag(tmp_path / "fast", log, chemistry="lipo") == \
         write_battery_bag(tmp_path / "slow", log, chemistry="lipo", fast=False) == len(log)
     assert _raw_messages(tmp_path / "fast") == _raw_messages(tmp_path / "slow")
+
+
+def test_window_row_copies_equal_the_byte_scatter():
+    """logs/rosbag.py assembles the common window (array parts one record each per stamp in a fixed
+    part order, single records between stamps) by row copies: the same bytes and offsets as the
+    per-byte scatter; a single record that falls inside a stamp's group goes the scatter's way."""
+    from uav_prognosis.logs.rosbag import window_bytes
+    rng = np.random.default_rng(4)
+    m = 300
+    ns = np.cumsum(rng.integers(2, 9, m)) * 10
+
+    def parts(sparse_ns, shift):
+        p = [(j, ns + (shift if j == 0 else 0), rng.integers(0, 256, (m, w), dtype=np.uint8))
+             for j, w in enumerate((41, 19, 27))]
+        return p + [(3 + k % 2, [s], [rng.integers(0, 256, 10 + k, dtype=np.uint8).tobytes()])
+                    for k, s in enumerate(sparse_ns)]
+
+    cases = {"between stamps": (parts([ns[3] + 1, ns[3] + 1, ns[100] - 1, ns[-1] + 5, 0], 0), True),
+             "input 1 ns late": (parts([ns[7] + 2, ns[200] + 3], 1), True),
+             "inside a group": (parts([ns[10], ns[50] + 1], 1), False)}
+    for name, (p, fast_path) in cases.items():
+        fast, slow = window_bytes(p), window_bytes(p, fast=False)
+        assert len(fast[4]) > 1 if fast_path else len(fast[4]) == 1, name
+        for a, b in zip(fast[:4], slow[:4]):
+            np.testing.assert_array_equal(a, b)
+        assert b"".join(bytes(x) for x in fast[4]) == bytes(slow[4][0]), name

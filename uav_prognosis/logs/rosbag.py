@@ -519,8 +519,12 @@ def write_mcap_records(path, topics: list[tuple[str, str]], windows, store=None)
     return count
 
 
-def _write_window(writer, st, conns, parts) -> int:
-    """One window's parts merged in (stamp, j) order into the open chunk (closed past 1 MiB)."""
+def window_bytes(parts, fast: bool = True):
+    """A window's parts (as :func:`write_mcap_records` takes them) merged in (stamp, j) order:
+    (stamps, channels j, file order, each message's byte offset, the bytes as pieces), or None
+    for a window without messages.  ``fast``: the common order assembled by row copies
+    (:func:`_interleaved`); otherwise, or for any other order, every record's bytes are scattered
+    to its offset (the same bytes, ``test/test_results_mcap.py``)."""
     ns, js, rows, lens = [], [], [], []
     for j, stamps, recs in parts:
         m = len(stamps)
@@ -532,26 +536,39 @@ def _write_window(writer, st, conns, parts) -> int:
         lens.append(np.full(m, recs.shape[1], dtype=np.int64) if isinstance(recs, np.ndarray)
                     else np.array([len(r) for r in recs], dtype=np.int64))
     if not ns:
-        return 0
+        return None
     ns_all, j_all, len_all = np.concatenate(ns), np.concatenate(js), np.concatenate(lens)
     order = np.lexsort((np.arange(len(ns_all)), j_all, ns_all))  # stable: in-stream order kept
     start = np.empty(len(order), dtype=np.int64)  # each message's offset in the window's bytes
     pos = np.cumsum(len_all[order]) - len_all[order]
     start[order] = pos
-    out = np.empty(int(len_all.sum()), dtype=np.uint8)
-    k = 0
-    for recs in rows:
-        m = len(recs)
-        off = start[k:k + m]
-        if isinstance(recs, np.ndarray):
-            out[off[:, None] + np.arange(recs.shape[1])] = recs
-        else:
-            for o, r in zip(off.tolist(), recs):
-                out[o:o + len(r)] = np.frombuffer(r, dtype=np.uint8)
-        k += m
+    pieces = _interleaved(rows, order) if fast else None
+    if pieces is None:  # each record's bytes scattered to its offset
+        out = np.empty(int(len_all.sum()), dtype=np.uint8)
+        k = 0
+        for recs in rows:
+            m = len(recs)
+            off = start[k:k + m]
+            if isinstance(recs, np.ndarray):
+                out[off[:, None] + np.arange(recs.shape[1])] = recs
+            else:
+                for o, r in zip(off.tolist(), recs):
+                    out[o:o + len(r)] = np.frombuffer(r, dtype=np.uint8)
+            k += m
+        pieces = [out]
+    return ns_all, j_all, order, start, pieces
+
+
+def _write_window(writer, st, conns, parts) -> int:
+    """One window's parts merged in (stamp, j) order into the open chunk (closed past 1 MiB)."""
+    w = window_bytes(parts)
+    if w is None:
+        return 0
+    ns_all, j_all, order, start, pieces = w
     chunk = st.chunk
     base = chunk.bio.tell()
-    chunk.bio.write(out.tobytes())
+    for piece in pieces:
+        chunk.bio.write(piece)  # (C-contiguous arrays and bytes: no extra copy)
     lo, hi = int(ns_all.min()), int(ns_all.max())
     chunk.message_start_time = min(lo, chunk.message_start_time)
     chunk.message_end_time = max(hi, chunk.message_end_time)
@@ -568,6 +585,43 @@ def _write_window(writer, st, conns, parts) -> int:
     if chunk.bio.tell() > 2**20:
         st.close_chunk()
     return len(ns_all)
+
+
+def _interleaved(rows, order):
+    """The window's bytes in file order as pieces, when they are the common case: P array parts of
+    m records each whose merged order (``order``, over the parts' records in sequence) is sample
+    by sample, one record of every array part per sample in one fixed part order, and every list
+    part's record between two samples (results MCAP: input, estimate, SoC, std, model voltage at
+    each stamp; a prediction or event now and then).  The samples' records are then rows of one
+    concatenated array (memory copies, no per-byte offsets).  None for any other order."""
+    P = 0
+    while P < len(rows) and isinstance(rows[P], np.ndarray):
+        P += 1
+    if P == 0 or any(isinstance(r, np.ndarray) for r in rows[P:]):
+        return None
+    m = len(rows[0])
+    if any(len(r) != m for r in rows[:P]):
+        return None
+    n_dense = P * m
+    dense = order < n_dense  # the array parts' records come first in the parts' sequence
+    od = order[dense].reshape(m, P)
+    perm = od[0] // m
+    if not np.array_equal(od, perm[None, :] * m + np.arange(m)[:, None]):
+        return None
+    sp = np.flatnonzero(~dense)
+    before = sp - np.arange(len(sp))  # array records ahead of each list record
+    if np.any(before % P):
+        return None
+    block = np.concatenate([rows[j] for j in perm.tolist()], axis=1)
+    flat = [r for part in rows[P:] for r in part]
+    pieces, g0 = [], 0
+    for q, g in zip(order[sp].tolist(), (before // P).tolist()):
+        if g > g0:
+            pieces.append(block[g0:g])
+            g0 = g
+        pieces.append(flat[q - n_dense])
+    pieces.append(block[g0:])
+    return pieces
 
 
 def _close_chunk(self) -> None:
