@@ -6,7 +6,7 @@ The reference pack (4S 11 Ah, the simulator's equivalent circuit) flies 300 s at
 (not logged), rests ``rest`` seconds (not logged), then the log starts: ``idle`` seconds at 0.5 A
 (ground idle, 10 Hz, voltage noise 0.05 V, current noise 0.3 A) and 120 s at 25 A.  Each log is set
 up as ``replay`` sets it up (initial SoC from the first voltage through the OCV) and run with the
-default EKF, once with ``estimator.unrested_prior_c: 0`` (off) and once with the defaults.  Printed:
+default EKF, once with ``estimator.unrested_start: false`` (off) and once with the defaults.  Printed:
 the initial SoC's error and the worst |SoC error| from the first loaded sample on.
 
     .venv/bin/python bench/bench_unrested.py --real-flights [MEAN,STD ...]
@@ -96,7 +96,7 @@ def real_flights(priors) -> None:
                 b, k = cfg.battery, cfg.battery.cells / 4.0
                 ocv = OCV(b)
                 soc0 = ocv.soc_from_voltage(ocv.voltage(soc0) + mean * k)
-                est = cfg.estimator.replace(initial_vd_std_v=max(std * k, 1e-6), unrested_prior_c=0.0)
+                est = cfg.estimator.replace(initial_vd_std_v=max(std * k, 1e-6), unrested_start=False)
                 return cfg.with_overrides({"estimator": est.to_dict()}), soc0, notes, src
 
             def make(battery, est, kind=None, initial_soc=None, mean=mean):
@@ -129,7 +129,7 @@ def main(argv=None) -> int:
     rows = []
     for rest_s, idle_s in CASES:
         log, soc, k = unrested_log(rest_s, idle_s)
-        _, soc0, off = replay(log, unrested_prior_c=0.0)
+        _, soc0, off = replay(log, unrested_start=False)
         _, _, on = replay(log)
         rows.append({"rest_s": rest_s, "idle_s": idle_s, "initial_soc_error": soc0 - soc[0],
                      "worst_from_load_off": worst_after(off, soc, k), "worst_from_load_on": worst_after(on, soc, k)})

@@ -109,9 +109,9 @@ estimator:
   initial_soc_std: 0.3
   # EKF initial V_d standard deviation [V]; range (0, 10]
   initial_vd_std_v: 0.05
-  # EKF: the load (C-rate) a pack may have carried just before the input starts (flown moments ago): a second filter whose V_d starts with a standard deviation of R_d times this times capacity_ah follows the samples while they stay at light load (light_load_c) from the first; once they have done so for unrested_rest_s it becomes the filter (a recovering voltage is then read as polarisation decaying, not as charge); load before that drops it (0: off) [1/h]; range [0, 100]
-  unrested_prior_c: 2.0
-  # EKF: how long the input must stay at light load from its first sample for the unrested start (unrested_prior_c) to be read from it (at least 5 samples) [s]; range (0, 3600]
+  # EKF: a start that may not be at rest (a pack loaded moments ago): the light-load samples from the first (light_load_c, for at least unrested_rest_s) are fitted with the RC pair's own relaxation; a polarisation decaying there (3 standard deviations) sets the SoC from the relaxed voltage at the first load; a rested pack, or a shorter idle, changes nothing; range [-inf, inf]
+  unrested_start: true
+  # EKF: how long the input must stay at light load from its first sample for the unrested start (unrested_start) to be read from it (at least 5 distinct readings) [s]; range (0, 3600]
   unrested_rest_s: 10.0
   # EKF: a current of at most this C-rate (either sign) is light load (ground idle) [1/h]; range [0, 10]
   light_load_c: 0.25

@@ -1,11 +1,12 @@
 """A start that is not at rest (issue 9 item 5): the simulated pack is loaded, rests briefly
-unlogged, then the log starts at ground idle before the flight.
+unlogged, then the log starts at ground idle before the flight (bench/bench_unrested.py).
 
 Read through the OCV, the first voltage of such a log misses the polarisation still decaying
 (0.36 V on the 4S reference pack after 300 s at 25 A and 10 s of rest: 0.27 of SoC on the flat
-part of the curve).  ``estimator.unrested_prior_c``: a second filter with the V_d prior of a pack
-loaded moments ago follows the light-load samples from the first and becomes the filter once they
-last ``estimator.unrested_rest_s``; a shorter idle changes nothing.
+part of the curve).  ``estimator.unrested_start``: the light-load samples from the first are fitted
+with the RC pair's own relaxation; a significant polarisation sets the SoC from the relaxed voltage
+at the first load; a rested pack or an idle shorter than ``estimator.unrested_rest_s`` changes
+nothing.
 """
 from __future__ import annotations
 
@@ -26,40 +27,49 @@ _log, _replay, _err_at_load = B.unrested_log, B.replay, B.worst_after
 RATE_HZ = B.RATE_HZ
 
 
-def test_a_recovering_voltage_at_idle_is_read_as_polarisation_not_charge():
-    log, soc, k = _log(rest_s=10.0, idle_s=60.0)
-    _, soc0, off = _replay(log, unrested_prior_c=0.0)
-    assert soc0 < soc[0] - 0.2  # the first voltage through the OCV: far too low
+@pytest.mark.parametrize("seed", [1, 2, 3])
+@pytest.mark.parametrize("rest_s,idle_s", [(10.0, 20.0), (10.0, 30.0), (30.0, 30.0)])
+def test_a_recovering_voltage_at_idle_is_read_as_polarisation_not_charge(rest_s, idle_s, seed):
+    log, soc, k = _log(rest_s=rest_s, idle_s=idle_s, seed=seed)
+    _, soc0, off = _replay(log, unrested_start=False)
+    assert soc0 < soc[0] - 0.1  # the first voltage through the OCV: far too low
     _, _, on = _replay(log)  # the defaults
-    assert _err_at_load(off, soc, k) > 0.15
-    assert _err_at_load(on, soc, k) < 0.06
+    assert _err_at_load(off, soc, k) > 0.1
+    assert _err_at_load(on, soc, k) < 0.05
     assert any(key == "unrested_start" for _t, key, _s in on.notices)
 
 
-def test_a_minute_of_rest_before_the_log():
-    log, soc, k = _log(rest_s=60.0, idle_s=40.0)
-    _, _, off = _replay(log, unrested_prior_c=0.0)
+@pytest.mark.parametrize("seed", [1, 2, 3])
+@pytest.mark.parametrize("rest_s,idle_s", [(3600.0, 12.0), (3600.0, 60.0), (120.0, 30.0)])
+def test_a_rested_pack_is_left_alone(rest_s, idle_s, seed):
+    """No polarisation to speak of: bit for bit the filter without the unrested start."""
+    log, _soc, _k = _log(rest_s=rest_s, idle_s=idle_s, seed=seed)
+    _, _, off = _replay(log, unrested_start=False)
     _, _, on = _replay(log)
-    assert _err_at_load(on, soc, k) < 0.5 * _err_at_load(off, soc, k)
-    assert _err_at_load(on, soc, k) < 0.015
-
-
-@pytest.mark.parametrize("idle_s", [20.0, 60.0])
-def test_a_rested_pack_pays_little(idle_s):
-    """Rested for an hour: the wider prior costs at most 0.015 of SoC at the first load."""
-    log, soc, k = _log(rest_s=3600.0, idle_s=idle_s)
-    _, _, off = _replay(log, unrested_prior_c=0.0)
-    _, _, on = _replay(log)
-    assert _err_at_load(on, soc, k) < _err_at_load(off, soc, k) + 0.015
+    assert np.array_equal(on.soc, off.soc) and np.array_equal(on.soc_var, off.soc_var)
+    assert not any(key == "unrested_start" for _t, key, _s in on.notices)
 
 
 def test_an_idle_shorter_than_unrested_rest_s_changes_nothing():
     """The DJI logs start 2-3 s before take-off: bit for bit the filter without the unrested start."""
     log, _soc, _k = _log(rest_s=10.0, idle_s=5.0)
-    _, _, off = _replay(log, unrested_prior_c=0.0)
+    _, _, off = _replay(log, unrested_start=False)
     _, _, on = _replay(log)
     assert np.array_equal(on.soc, off.soc) and np.array_equal(on.soc_var, off.soc_var)
     assert not any(key == "unrested_start" for _t, key, _s in on.notices)
+
+
+def test_held_readings_are_not_new_information():
+    """A log whose rows repeat the battery fields (10 Hz rows, 1 Hz readings) counts each reading once:
+    the same answer as the log of the readings alone."""
+    log, _soc, k = _log(rest_s=10.0, idle_s=30.0)
+    from uav_prognosis.core.estimator_base import make_estimator
+    cfg, soc0, _notes, _src = prepare(log, B.replay_args())
+    held = make_estimator(cfg.battery, cfg.estimator, initial_soc=soc0)
+    for j in range(k):  # each reading held for 10 rows
+        r = j - j % 10
+        held.update(float(log.t_s[j]), float(log.voltage_v[r]), float(log.current_a[r]))
+    assert held._rx[4] == k // 10  # distinct readings counted
 
 
 @pytest.mark.parametrize("kind", ["ekf", "ekf_health"])

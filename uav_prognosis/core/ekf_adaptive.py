@@ -106,10 +106,9 @@ class ResistanceEKF(BatteryEKF):
         s0, vd0, rho0 = self.soc, self.v_d, self.rho
         f = self.temp_factor
         c2 = -f * self.r_int0 * i  # C = [dOCV/dSoC, -1, -f R_int I]
-        if self.p00 > self._gate_var or self._unrested_on:
+        if self.p00 > self._gate_var:
             # the SoC is not known well enough to tell sag from charge gone: rho is held (a
-            # known constant for this update, its cross terms dropped) until the SoC converges;
-            # and during an unrested start's light load (the current cannot tell the resistance)
+            # known constant for this update, its cross terms dropped) until the SoC converges
             self.p02 = self.p12 = 0.0
             c2_gain = 0.0
         else:
@@ -163,9 +162,8 @@ class ResistanceEKF(BatteryEKF):
         self.rho = self.rho_min if rho < self.rho_min else (self.rho_max if rho > self.rho_max else rho)
         self.r_int = f * self.rho * self.r_int0  # what v_est and the node's health report use
 
-    def _scale_vd(self, k: float) -> None:
-        super()._scale_vd(k)
-        self.p12 *= k
+    def _after_unrested(self) -> None:
+        self.p12 = 0.0
 
     def _transient_noise(self, t_s: float, i_block: float) -> None:
         """Add the RC model's error after a current change to this block's measurement variance."""

@@ -96,9 +96,13 @@ class BatteryEKF(EstimatorBase):
     """
 
     kind = "ekf"
-    STATE_FIELDS = ("soc", "v_d", "p00", "p01", "p11", "last_innovation", "_unrested", "_rest_t0", "_unrested_on")
-    #: the unrested start (estimator.unrested_prior_c) needs at least this many samples at light load
+    STATE_FIELDS = ("soc", "v_d", "p00", "p01", "p11", "last_innovation", "_rx")
+    #: the unrested start (estimator.unrested_start): at least this many distinct light-load readings,
+    #: a polarisation at least this many of its standard deviations, and at most 3 R_d times this C-rate
+    #: times the capacity (3 sigma of the polarisation of a pack that carried a 2 C load)
     UNRESTED_MIN_SAMPLES = 5
+    UNRESTED_Z = 3.0
+    UNRESTED_MAX_C = 2.0
 
     def __init__(self, battery: BatteryParams, est: EstimatorParams, initial_soc: float | None = None):
         super().__init__(battery, est)
@@ -115,77 +119,90 @@ class BatteryEKF(EstimatorBase):
         self.r_d = battery.r_d_ohm
         self.tau = battery.r_d_ohm * battery.c_d_f
         self.last_innovation = 0.0
-        # a start that may not be at rest (estimator.unrested_prior_c): a second filter whose V_d prior
-        # is that of a pack loaded moments ago follows the light-load samples from the first on
+        # a start that may not be at rest (estimator.unrested_start): the light-load samples from the
+        # first are fitted with the RC pair's own relaxation (see _fit_relaxation)
         self._light_a = est.light_load_c * battery.capacity_ah
-        sd = battery.r_d_ohm * est.unrested_prior_c * battery.capacity_ah
-        self._rest_t0: float | None = None
-        self._unrested = None
-        self._unrested_on = False  # this filter is the unrested one until the first load
-        if sd > est.initial_vd_std_v and self._light_a > 0.0:
-            # the SoC read off the first voltage is as uncertain as the polarisation it ignored
-            c0 = self.ocv.slope(self.soc)
-            std = min(1.0, math.hypot(est.initial_soc_std, sd / c0 if c0 > 1e-9 else 1.0))
-            sh = type(self)(battery, est.replace(initial_vd_std_v=sd, initial_soc_std=std, unrested_prior_c=0.0),
-                            initial_soc)
-            sh._unrested_on = True  # (at light load the current cannot tell the resistance: held)
-            self._unrested = sh
+        self._rx = [] if est.unrested_start and self._light_a > 0.0 else None
+        self._r_sample = r  # one sample's measurement variance (the fit's floor)
 
     def update(self, t_s: float, v: float, i: float) -> Estimate | None:
-        if self._unrested is None and not self._unrested_on:  # (after the start: one test per sample)
+        if self._rx is None:  # (after the start: one test per sample)
             return _Base.update(self, t_s, v, i)
-        light = -self._light_a <= i <= self._light_a
-        if self._unrested_on and not light:
-            self._end_unrested()
+        if not -self._light_a <= i <= self._light_a and self._usable(t_s, v, i) is None:
+            self._end_unrested()  # the first load: read the relaxation before this sample
+            return _Base.update(self, t_s, v, i)
         e = _Base.update(self, t_s, v, i)
-        sh = self._unrested
-        if sh is not None:
-            e = self._follow_unrested(sh, t_s, v, i, e, light)
+        if e is not None and self._rx is not None:
+            self._add_relaxation(t_s, v, i)
         return e
 
-    def _follow_unrested(self, sh: "BatteryEKF", t_s: float, v: float, i: float, e: Estimate | None, light: bool):
-        """The unrested start: while the samples from the first stay at light load, the second filter
-        (V_d's prior that of a pack loaded moments ago, the SoC's widened to match) takes them too;
-        once they have done so for ``unrested_rest_s`` (and ``UNRESTED_MIN_SAMPLES``) it becomes this
-        filter.  Load earlier drops it: a polarisation's decay shows only over a good part of R_d C_d,
-        and a shorter stretch changes nothing."""
-        if not light:
-            self._unrested = None
-            return e
-        sh.set_temperature(self.temperature_c)
-        es = sh.update(t_s, v, i)
-        if es is None:
-            return e
-        if self._rest_t0 is None:
-            self._rest_t0 = es.t_s
-        rest_s = es.t_s - self._rest_t0
-        if rest_s < self.est.unrested_rest_s or sh.samples < self.UNRESTED_MIN_SAMPLES:
-            return e
-        keep = self.skipped, self.notices  # (the node counts its own skips in this Counter)
-        self.restore(sh.state())  # this filter is now the unrested one (its _unrested is None)
-        self.skipped, self.notices = keep
-        self._notice(t_s, "unrested_start", f"the first {rest_s:.3g} s at light load read as a pack "
-                                            "that may have been loaded moments ago (its polarisation decaying)")
-        return Estimate(es.t_s, self.soc, self.p00, self.v_d, es.v_est_v, None, es.r_int_ohm)
+    def _add_relaxation(self, t_s: float, v: float, i: float) -> None:
+        """One light-load sample into the relaxation fit's running sums (a repeated reading -- a log's
+        held fields -- is not new information and is left out)."""
+        rx = self._rx
+        if not rx:
+            rx += [t_s, t_s, v, i, 0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0]
+        elif v == rx[2] and i == rx[3]:
+            rx[1] = t_s
+            return
+        e = math.exp(-(t_s - rx[0]) / self.tau)
+        y = v + (self.battery.r_int_ohm + self.battery.r_d_ohm) * self.temp_factor * i
+        rx[1:5] = t_s, v, i, rx[4] + 1
+        rx[5] += e
+        rx[6] += e * e
+        rx[7] += y
+        rx[8] += y * e
+        rx[9] += y * y
+        rx[10] = e
+
+    def _fit_relaxation(self) -> tuple[float, float, float, float, float] | None:
+        """The light-load stretch fitted with V + (R_int + R_d) I = OCV - x e^(-t / (R_d C_d)) (least
+        squares from the running sums): (OCV, its std, x, its std, e^(-t/R_d C_d) at the last sample),
+        or None if the stretch is shorter than ``unrested_rest_s`` or has fewer than
+        ``UNRESTED_MIN_SAMPLES`` distinct readings.  The residual variance is at least the configured
+        measurement variance (a quantised reading can repeat a few values)."""
+        rx = self._rx
+        if not rx or rx[1] - rx[0] < self.est.unrested_rest_s or rx[4] < self.UNRESTED_MIN_SAMPLES:
+            return None
+        n, se, see, sy, sye, syy, e_last = rx[4], rx[5], rx[6], rx[7], rx[8], rx[9], rx[10]
+        det = n * see - se * se  # A = [1, -e]: A^T A = [[n, -se], [-se, see]], A^T y = [sy, -sye]
+        if not det > 1e-12 * n * n:
+            return None
+        a = (see * sy - se * sye) / det
+        x = (se * sy - n * sye) / det
+        ssr = syy - a * sy + x * sye  # y^T y - beta^T A^T y
+        s2 = max(ssr / (n - 2), self._r_sample)
+        return a, math.sqrt(s2 * see / det), x, math.sqrt(s2 * n / det), e_last
 
     def _end_unrested(self) -> None:
-        """At the first sample above light load after an unrested start: what is left of V_d's wide
-        prior drops back to ``initial_vd_std_v``.  Under a load step the RC pair's own error (a real
-        pack's take-off sag is faster and deeper than R_d C_d says) looks like a polarisation that was
-        there before, so that part of the prior is read at rest or not at all.  The V_d row and column
-        of P are scaled (a congruence: P stays positive definite, the SoC's variance is untouched)."""
-        self._unrested_on = False
-        v0 = self.est.initial_vd_std_v ** 2
-        if self.p11 > v0:
-            self._scale_vd(math.sqrt(v0 / self.p11))
-        self._notice(self.t_last or 0.0, "unrested_start", f"unrested start: V_d {self.v_d:+.3f} V, SoC "
-                                                           f"{self.soc:.3f} at the first load")
+        """At the first load: if the light-load stretch from the first sample shows a polarisation
+        decaying (x above ``UNRESTED_Z`` of its std: a pack loaded moments ago), the SoC is read off
+        the fitted OCV and V_d is what is left of x (plus the idle current's own); the variances stay
+        the filter's, V_d's at least the fit's.  A rested pack (x not significant) keeps its estimate,
+        bit for bit."""
+        fit = self._fit_relaxation()
+        span = self._rx[1] - self._rx[0] if self._rx else 0.0
+        self._rx = None
+        if fit is None:
+            return
+        a, sa, x, sx, e_last = fit
+        cap = 3.0 * self.battery.r_d_ohm * self.UNRESTED_MAX_C * self.battery.capacity_ah
+        if not (x > self.UNRESTED_Z * sx and x <= cap):
+            return
+        soc = self.ocv.soc_from_voltage(a)
+        i = self.i_last
+        self.soc = soc
+        self.v_d = x * e_last + self.r_d * i
+        self.p11 = max(self.p11, (sx * e_last) ** 2)
+        self.p01 = 0.0
+        self._after_unrested()
+        self._notice(self.t_last, "unrested_start",
+                     f"the first {span:.3g} s at light load show a polarisation decaying "
+                     f"({x:.3f} +- {sx:.3f} V at the first sample: a pack loaded moments ago): SoC read "
+                     f"off the relaxed voltage {a:.3f} V: {soc:.3f}")
 
-    def _scale_vd(self, k: float) -> None:
-        """Scale V_d's row and column of P by k (a congruence: P stays positive definite, the other
-        states' variances are untouched)."""
-        self.p01 *= k
-        self.p11 *= k * k
+    def _after_unrested(self) -> None:
+        """(a subclass's cross terms of V_d go with the re-initialisation)"""
 
     def _temperature_changed(self) -> None:
         # R_int and R_d follow the temperature (C_d does not: the time constant R_d C_d scales too,

@@ -162,9 +162,9 @@ class HealthEKF(ResistanceEKF):
         super()._widen(y, S)
         self.p03 = self.p13 = 0.0
 
-    def _scale_vd(self, k: float) -> None:
-        super()._scale_vd(k)
-        self.p13 *= k
+    def _after_unrested(self) -> None:
+        super()._after_unrested()
+        self.p13 = 0.0
 
     def update(self, t_s: float, v: float, i: float):
         if self.t_last is None and self.plausible(v, i) is None:  # the first sample
@@ -282,7 +282,7 @@ class HealthEKF(ResistanceEKF):
             raise ValueError(f"health state file version {d.get('version')!r}: expected {STATE_FILE_VERSION}")
         if self.t_last is not None:
             raise ValueError("load_state: the estimator has already taken samples")
-        self._unrested = None  # the carried state knows the gap; no unrested start on top of it
+        self._rx = None  # the carried state knows the gap; no unrested start on top of it
         cap, cap_std = float(d["capacity_ah"]), float(d["capacity_std_ah"])
         r, r_std = float(d["r_int_ohm"]), float(d["r_int_std_ohm"])
         if not (cap > 0.0 and r > 0.0 and cap_std >= 0.0 and r_std >= 0.0):

@@ -311,17 +311,15 @@ class EstimatorParams(_Validated):
     initial_soc: float = _p(1.0, "1", 0, 1, doc="SoC the estimator believes at the first sample")
     initial_soc_std: float = _p(0.3, "1", 0, 1, lo_open=True, doc="EKF initial SoC standard deviation")
     initial_vd_std_v: float = _p(0.05, "V", 0, 10, lo_open=True, doc="EKF initial V_d standard deviation")
-    unrested_prior_c: float = _p(2.0, "1/h", 0, 100,
-                                 doc="EKF: the load (C-rate) a pack may have carried just before the input "
-                                     "starts (flown moments ago): a second filter whose V_d starts with a "
-                                     "standard deviation of R_d times this times capacity_ah follows the samples "
-                                     "while they stay at light load (light_load_c) from the first; once they "
-                                     "have done so for unrested_rest_s it becomes the filter (a recovering "
-                                     "voltage is then read as polarisation decaying, not as charge); load "
-                                     "before that drops it (0: off)")
+    unrested_start: bool = _p(True, "", doc="EKF: a start that may not be at rest (a pack loaded moments ago): "
+                              "the light-load samples from the first (light_load_c, for at least "
+                              "unrested_rest_s) are fitted with the RC pair's own relaxation; a polarisation "
+                              "decaying there (3 standard deviations) sets the SoC from the relaxed voltage "
+                              "at the first load; a rested pack, or a shorter idle, changes nothing")
     unrested_rest_s: float = _p(10.0, "s", 0, 3600, lo_open=True,
                                 doc="EKF: how long the input must stay at light load from its first sample for "
-                                    "the unrested start (unrested_prior_c) to be read from it (at least 5 samples)")
+                                    "the unrested start (unrested_start) to be read from it (at least 5 distinct "
+                                    "readings)")
     light_load_c: float = _p(0.25, "1/h", 0, 10,
                              doc="EKF: a current of at most this C-rate (either sign) is light load (ground idle)")
     q_soc: float = _p(1e-9, "1^2 per q_ref_dt_s", 0, 1, doc="process noise variance of SoC")
