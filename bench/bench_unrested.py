@@ -1,6 +1,6 @@
 """A start that is not at rest, simulated: the SoC error at take-off with and without the unrested start.
 
-    .venv/bin/python bench/bench_unrested.py [--json]
+    .venv/bin/python bench/bench_unrested.py [--json] [--seeds N] [--rate-hz R]
 
 The reference pack (4S 11 Ah, the simulator's equivalent circuit) flies 300 s at 25 A from SoC 0.70
 (not logged), rests ``rest`` seconds (not logged), then the log starts: ``idle`` seconds at 0.5 A
@@ -38,22 +38,23 @@ from uav_prognosis.logs.base import BatteryLog  # noqa: E402
 RATE_HZ = 10.0
 LOAD_A = 25.0
 IDLE_A = 0.5
-CASES = ((10.0, 5.0), (10.0, 20.0), (10.0, 40.0), (10.0, 60.0), (60.0, 40.0), (3600.0, 20.0), (3600.0, 60.0))
+CASES = ((10.0, 5.0), (10.0, 12.0), (10.0, 20.0), (10.0, 30.0), (10.0, 40.0), (10.0, 60.0), (30.0, 30.0),
+         (60.0, 40.0), (120.0, 30.0), (3600.0, 20.0), (3600.0, 60.0))
 
 
-def unrested_log(rest_s: float, idle_s: float, flight_s: float = 120.0, seed: int = 1):
+def unrested_log(rest_s: float, idle_s: float, flight_s: float = 120.0, seed: int = 1, rate_hz: float = RATE_HZ):
     """(BatteryLog, true SoC per row, index of the first loaded row) of the flight described above."""
     b = Config().battery
     pack = LiPoBattery(b, soc0=0.70)
-    dt = 1.0 / RATE_HZ
-    for _ in range(int(300 * RATE_HZ)):
+    dt = 1.0 / rate_hz
+    for _ in range(int(300 * rate_hz)):
         pack.step(LOAD_A, dt)
-    for _ in range(int(rest_s * RATE_HZ)):
+    for _ in range(int(rest_s * rate_hz)):
         pack.step(0.0, dt)
     rng = np.random.default_rng(seed)
-    n_idle = int(idle_s * RATE_HZ)
+    n_idle = int(idle_s * rate_hz)
     rows = []
-    for k in range(n_idle + int(flight_s * RATE_HZ)):
+    for k in range(n_idle + int(flight_s * rate_hz)):
         cur = IDLE_A if k < n_idle else LOAD_A
         rows.append((k * dt, pack.terminal_voltage(cur) + rng.normal(0.0, 0.05), cur + rng.normal(0.0, 0.3), pack.soc))
         pack.step(cur, dt)
@@ -119,6 +120,8 @@ def real_flights(priors) -> None:
 def main(argv=None) -> int:
     ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     ap.add_argument("--json", action="store_true")
+    ap.add_argument("--seeds", type=int, default=1, help="noise seeds 1..N (one row each)")
+    ap.add_argument("--rate-hz", type=float, default=RATE_HZ, help="sample rate of the log")
     ap.add_argument("--real-flights", nargs="*", metavar="MEAN,STD",
                     help="the V_d prior through take-off on the real flights (see above)")
     a = ap.parse_args(argv)
@@ -128,18 +131,23 @@ def main(argv=None) -> int:
         return 0
     rows = []
     for rest_s, idle_s in CASES:
-        log, soc, k = unrested_log(rest_s, idle_s)
-        _, soc0, off = replay(log, unrested_start=False)
-        _, _, on = replay(log)
-        rows.append({"rest_s": rest_s, "idle_s": idle_s, "initial_soc_error": soc0 - soc[0],
-                     "worst_from_load_off": worst_after(off, soc, k), "worst_from_load_on": worst_after(on, soc, k)})
+        for seed in range(1, a.seeds + 1):
+            log, soc, k = unrested_log(rest_s, idle_s, seed=seed, rate_hz=a.rate_hz)
+            _, soc0, off = replay(log, unrested_start=False)
+            _, _, on = replay(log)
+            rows.append({"rest_s": rest_s, "idle_s": idle_s, "seed": seed, "initial_soc_error": soc0 - soc[0],
+                         "worst_from_load_off": worst_after(off, soc, k),
+                         "worst_from_load_on": worst_after(on, soc, k)})
     if a.json:
         print(json.dumps(rows, indent=1))
         return 0
-    print(f"{'rest s':>7} {'idle s':>7} {'SoC0 error':>10} {'worst from take-off: off':>25} {'on (default)':>13}")
+    print(f"{a.rate_hz:g} Hz; worst |SoC error| from take-off without (off) and with the unrested start (on)")
+    print(f"{'rest s':>7} {'idle s':>7} {'seed':>5} {'SoC0 error':>10} {'off':>7} {'on':>7}")
     for r in rows:
-        print(f"{r['rest_s']:>7.0f} {r['idle_s']:>7.0f} {r['initial_soc_error']:>+10.3f} "
-              f"{r['worst_from_load_off']:>25.3f} {r['worst_from_load_on']:>13.3f}")
+        print(f"{r['rest_s']:>7.0f} {r['idle_s']:>7.0f} {r['seed']:>5} {r['initial_soc_error']:>+10.3f} "
+              f"{r['worst_from_load_off']:>7.3f} {r['worst_from_load_on']:>7.3f}")
+    worse = sum(r["worst_from_load_on"] > r["worst_from_load_off"] for r in rows)
+    print(f"{len(rows)} runs: {worse} worse with the unrested start")
     return 0
 
 

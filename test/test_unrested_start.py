@@ -50,6 +50,24 @@ def test_a_rested_pack_is_left_alone(rest_s, idle_s, seed):
     assert not any(key == "unrested_start" for _t, key, _s in on.notices)
 
 
+@pytest.mark.parametrize("kind", ["v+0.3", "v-0.3", "v*0.9", "v*1.03", "i*-1", "i=5"])
+def test_one_bad_sample_never_makes_a_rested_pack_unrested(kind):
+    """A single glitch anywhere in a rested pack's idle: the same answer as without the unrested start."""
+    log, _soc, k = _log(rest_s=3600.0, idle_s=40.0)
+    cfg, soc0, _notes, _src = prepare(log, B.replay_args())
+    off_cfg = cfg.with_overrides({"estimator": {"unrested_start": False}})
+    for pos in np.linspace(1, k - 2, 8).astype(int):
+        v, i = log.voltage_v.copy(), log.current_a.copy()
+        if kind[0] == "v":
+            v[pos] = v[pos] + float(kind[2:]) if kind[1] in "+-" else v[pos] * float(kind[2:])
+        else:
+            i[pos] = -i[pos] if kind == "i*-1" else 5.0
+        on = run_offline(cfg, log.t_s, v, i, initial_soc=soc0)
+        off = run_offline(off_cfg, log.t_s, v, i, initial_soc=soc0)
+        assert np.array_equal(on.soc, off.soc), pos
+        assert not any(key == "unrested_start" for _t, key, _s in on.notices)
+
+
 def test_an_idle_shorter_than_unrested_rest_s_changes_nothing():
     """The DJI logs start 2-3 s before take-off: bit for bit the filter without the unrested start."""
     log, _soc, _k = _log(rest_s=10.0, idle_s=5.0)
