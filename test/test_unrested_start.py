@@ -117,3 +117,21 @@ def test_the_node_starts_the_same_way(kind):
     node = np.array(node, dtype=np.float32)
     assert np.array_equal(node[k_load:], off.soc[k_load:])
     assert abs(float(off.soc[k_load + 10]) - soc0) > 0.1  # the unrested start did act here
+
+
+def test_replay_says_so(tmp_path, capsys):
+    """`uav-prognosis replay` of such a log warns that it read the start as unrested (and the summary
+    keeps the warning)."""
+    import json
+
+    from uav_prognosis.cli import main
+    log, soc, k = _log(rest_s=10.0, idle_s=30.0)
+    path = tmp_path / "unrested.csv"
+    np.savetxt(path, np.column_stack([log.t_s, log.voltage_v, log.current_a]), delimiter=",",
+               header="time_s,voltage_v,current_a", comments="", fmt="%.5f")
+    assert main(["replay", str(path), "--capacity-ah", "11", "--cells", "4", "--json"]) == 0
+    out = capsys.readouterr()
+    s = json.loads(out.out)
+    assert any("polarisation decaying" in w for w in s["warnings"])
+    assert "polarisation decaying" in out.err
+    assert abs(s["final_soc"] - soc[-1]) < 0.05

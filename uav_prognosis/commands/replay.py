@@ -164,6 +164,8 @@ def run_notes(run) -> list[str]:
         if key == "filter_widened" and shown < 5:
             out.append(f"at {t:.1f} s: {text}")
             shown += 1
+        elif key == "unrested_start":
+            out.append(f"at {t:.1f} s: {text}")
     if run.widened > shown:
         out.append(f"filter widened {run.widened} times in all")
     return out
