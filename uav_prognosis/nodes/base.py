@@ -118,7 +118,9 @@ class RateMonitor:
         self._t: dict[str, deque] = {}
 
     def tick(self, key, now_s: float) -> None:
-        q = self._t.setdefault(key, deque())
+        q = self._t.get(key)
+        if q is None:
+            q = self._t[key] = deque()
         q.append(now_s)
         while q and now_s - q[0] > self.window_s:
             q.popleft()

@@ -259,20 +259,21 @@ class EstimatorLogic:
                                         "number (MAVROS before BATTERY_STATUS: 65.535 V, +0.01 A): skipped")
             skipped["unknown_marker"] += 1
             return None
-        if not (math.isfinite(v) and v > 0.0):
-            self.warn("bad_voltage", f"battery_state: voltage {v!r} V is not a positive finite number: skipped")
-            skipped["bad_voltage"] += 1
-            return None
-        if math.isnan(i):
-            self.warn("current_unmeasured", "battery_state: current unmeasured (NaN): skipped, "
-                                            "the estimator needs the current")
-            skipped["bad_current"] += 1
-            return None
-        if not math.isfinite(i):
+        if not (0.0 < v < math.inf and -math.inf < i < math.inf):  # (one test for the common case)
+            if not (math.isfinite(v) and v > 0.0):
+                self.warn("bad_voltage", f"battery_state: voltage {v!r} V is not a positive finite number: skipped")
+                skipped["bad_voltage"] += 1
+                return None
+            if math.isnan(i):
+                self.warn("current_unmeasured", "battery_state: current unmeasured (NaN): skipped, "
+                                                "the estimator needs the current")
+                skipped["bad_current"] += 1
+                return None
             self.warn("bad_current", f"battery_state: current {-i!r} A is not finite: skipped")
             skipped["bad_current"] += 1
             return None
-        why = self.estimator.plausible(v, i)  # volts per cell and C-rate of the configured pack
+        # volts per cell and C-rate of the configured pack (estimator.plausible without its finiteness tests)
+        why = self.estimator.plausibility.why_not(v, i)
         if why:
             pl = self.estimator.plausibility
             self.warn(why, f"battery_state: {v:.6g} V, {i:.6g} A is not a measurement of this pack "
