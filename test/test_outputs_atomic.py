@@ -81,6 +81,37 @@ def test_times_after_10000_s_keep_full_precision(tmp_path):
     assert np.array_equal(back, t) and len(set(back)) == t.size
 
 
+def _edge_values(rng) -> np.ndarray:
+    """Values of every kind: sensor-like, float32-derived, every decimal exponent, powers of ten and
+    their neighbours, rounding ties of the 10th digit, zeros, non-finite."""
+    pw = 10.0 ** np.arange(-8, 19)
+    return np.concatenate([rng.uniform(-100, 100, 200_000), rng.uniform(0, 1, 200_000),
+                           10.0 ** rng.uniform(-7, 13, 200_000) * rng.choice([-1, 1], 200_000),
+                           np.round(rng.uniform(0, 30, 50_000), 2), np.round(rng.uniform(10, 17, 50_000), 4),
+                           np.float32(rng.uniform(0, 1, 50_000)).astype(float), rng.integers(-50, 50, 1000) * 1.0,
+                           pw, np.nextafter(pw, 0), np.nextafter(pw, np.inf), -pw,
+                           [0.0, -0.0, np.nan, np.inf, -np.inf, 9.9999999995e-5, 9999999999.5, 1234567890.5,
+                            1234567891.5, 999.99999995, 0.00012345678905, 2.5, 0.0050000000000000001, 16.691]])
+
+
+def test_timeseries_text_is_printf_text(tmp_path):
+    """write_timeseries formats the 10-digit columns with array arithmetic (report.format_g10): the
+    text is exactly C's / Python's "%.10g" (and the times' "%.17g"), i.e. what numpy.savetxt wrote,
+    on ~750,000 values of every kind, ties and edges included."""
+    from uav_prognosis.report import format_g10
+    x = _edge_values(np.random.default_rng(7))
+    got = [bytes(r).replace(b"\0", b"").decode() for r in format_g10(x)]
+    assert got == ["%.10g" % v for v in x.tolist()]
+    n = 40_000  # (several write blocks)
+    rng = np.random.default_rng(8)
+    cols = {"t_s": np.cumsum(rng.uniform(0.001, 0.02, n)) + 9_990.0, "v": x[:n], "soc": np.float32(x[-n:]),
+            "fe_s": x[n:2 * n]}
+    write_timeseries(tmp_path / "ts.csv", cols)
+    np.savetxt(tmp_path / "ref.csv", np.column_stack([np.asarray(c, dtype=float) for c in cols.values()]),
+               fmt=["%.17g", "%.10g", "%.10g", "%.17g"], delimiter=",", header="t_s,v,soc,fe_s", comments="")
+    assert (tmp_path / "ts.csv").read_bytes() == (tmp_path / "ref.csv").read_bytes()
+
+
 def test_staged_path_renames_on_success_only(tmp_path):
     p = tmp_path / "bag"
     with pytest.raises(KeyError):
