@@ -51,6 +51,24 @@ def signals_raise():
         signal.signal(signal.SIGTERM, old)
 
 
+_HELD = (signal.SIGTERM, signal.SIGINT)
+
+
+@contextlib.contextmanager
+def _held():
+    """SIGTERM and SIGINT held back while inside (a no-op outside the main thread): one that comes
+    meanwhile is delivered on the way out, so it cannot fall between creating a staging place and
+    the ``try`` that removes it, nor interrupt that removal."""
+    if threading.current_thread() is not threading.main_thread():
+        yield
+        return
+    old = signal.pthread_sigmask(signal.SIG_BLOCK, _HELD)
+    try:
+        yield
+    finally:
+        signal.pthread_sigmask(signal.SIG_SETMASK, old)
+
+
 def _alive(pid: int) -> bool:
     try:
         os.kill(pid, 0)
@@ -106,8 +124,10 @@ def staged_dir(out):
     parent.mkdir(parents=True, exist_ok=True)
     _sweep(parent, out.name)
     with signals_raise():
-        stage = pathlib.Path(tempfile.mkdtemp(prefix=f".{out.name}.staging-{os.getpid()}-", dir=parent))
+        stage = None
         try:
+            with _held():
+                stage = pathlib.Path(tempfile.mkdtemp(prefix=f".{out.name}.staging-{os.getpid()}-", dir=parent))
             yield stage
             (stage / MARKER).write_text("written by uav-prognosis; the folder is replaced as a whole on reuse\n")
             target = parent / out.name
@@ -120,7 +140,9 @@ def staged_dir(out):
             else:
                 os.rename(stage, target)
         finally:
-            shutil.rmtree(stage, ignore_errors=True)  # after a swap: the previous report
+            with _held():
+                if stage is not None:
+                    shutil.rmtree(stage, ignore_errors=True)  # after a swap: the previous report
 
 
 @contextlib.contextmanager
@@ -134,11 +156,15 @@ def staged_path(path):
     parent.mkdir(parents=True, exist_ok=True)
     _sweep(parent, path.name)
     with signals_raise():
-        holder = pathlib.Path(tempfile.mkdtemp(prefix=f".{path.name}.partial-{os.getpid()}-", dir=parent))
+        holder = None
         try:
+            with _held():
+                holder = pathlib.Path(tempfile.mkdtemp(prefix=f".{path.name}.partial-{os.getpid()}-", dir=parent))
             yield holder / path.name
             if path.exists():
                 raise OutputError(f"{path}: appeared while it was being written; the new one is discarded")
             os.rename(holder / path.name, parent / path.name)
         finally:
-            shutil.rmtree(holder, ignore_errors=True)
+            with _held():
+                if holder is not None:
+                    shutil.rmtree(holder, ignore_errors=True)
