@@ -1,6 +1,6 @@
 """Real flights as a benchmark: every flight in ../shared/data/flights/ replayed with the default options.
 
-    .venv/bin/python bench/bench_flights.py [--json] [--flights DIR] [--only NAME]
+    .venv/bin/python bench/bench_flights.py [--json] [--flights DIR] [--only NAME] [--config FILE]
 
 Each log is read as a user would read it (``read_log``: format detected, the log's own
 gauge and temperature), configured by ``replay``'s own option handling
@@ -22,7 +22,10 @@ good reference, not a truth):
   ``none`` = never fired, late by at least the rest of the flight);
 - RUL error at 25 / 50 / 75 % of the time to the threshold: the latest accepted
   prediction made at or before that time, (FE - t) / (t_thr - t) - 1 in percent.
-  Flights whose threshold step is reached in the first 60 s carry no RUL or event score.
+  Flights whose threshold step is reached in the first 60 s carry no RUL or event score;
+- coverage of the default predictor's 5-95 % bounds: the share of its accepted predictions made
+  before the threshold time whose [fe_lo, fe_hi] holds the gauge's threshold time (from minute 1
+  on: these flights are 2-20 min long), and the bounds' median width over the remaining time.
 
 Targets (issue 9): SoC within 0.05 of the gauge at every step; RUL error within 10 % at
 50 and 75 %; no threshold event early by more than 30 s.
@@ -91,7 +94,7 @@ def _label(p) -> str:
     return p.method + (str(p.order) if p.method == "wls" else "")
 
 
-def score_flight(fl: dict, estimators=ESTIMATORS) -> dict:
+def score_flight(fl: dict, estimators=ESTIMATORS, config: str | None = None) -> dict:
     log = read_log(fl["path"])
     if fl["steps"] is not None:
         steps = dict(fl["steps"])
@@ -102,7 +105,7 @@ def score_flight(fl: dict, estimators=ESTIMATORS) -> dict:
     thr_pct = max(min(steps), MIN_THRESHOLD_PCT)
     t_thr = steps.get(thr_pct)
     scored = t_thr is not None and t_thr >= MIN_THRESHOLD_T_S
-    cfg, soc0, notes, src = prepare(log, _args(threshold_soc=thr_pct / 100.0, **fl["options"]))
+    cfg, soc0, notes, src = prepare(log, _args(threshold_soc=thr_pct / 100.0, config=config, **fl["options"]))
     res = {"flight": fl["name"], "format": log.format, "duration_s": log.duration_s,
            "gauge": [max(steps), min(steps)], "threshold_pct": thr_pct,
            "threshold_t_s": t_thr if scored else None, "initial_soc": soc0,
@@ -133,8 +136,25 @@ def score_flight(fl: dict, estimators=ESTIMATORS) -> dict:
                     p = cand[-1]
                     errs.append(100.0 * ((p.fe_s - ta) / (t_thr - ta) - 1.0))
                 out["rul"][lab] = errs
+            out["coverage_90"], out["bound_width_rel"] = _coverage(run.predictions, default_predictor(), t_thr)
         res["estimators"][kind] = out
     return res
+
+
+def _coverage(predictions, label: str, t_thr: float) -> tuple:
+    """(share of the accepted ``label`` predictions made from minute 1 to the threshold whose 5-95 %
+    bounds hold the threshold time, their median width over the remaining time); (None, None) if none."""
+    inside, width = [], []
+    for p in predictions:
+        lo, hi = p.extra.get("fe_lo_s"), p.extra.get("fe_hi_s")
+        if (_label(p) != label or not p.accepted or p.fe_s is None or lo is None or hi is None
+                or not MIN_THRESHOLD_T_S <= p.t_s < t_thr):
+            continue
+        inside.append(lo <= t_thr <= hi)
+        width.append((hi - lo) / (t_thr - p.t_s))
+    if not inside:
+        return None, None
+    return float(np.mean(inside)), float(np.median(width))
 
 
 def _takes_temperature() -> bool:
@@ -142,8 +162,8 @@ def _takes_temperature() -> bool:
     return "temperature_c" in inspect.signature(run_offline).parameters
 
 
-def score_all(root: pathlib.Path = FLIGHTS, only=None, estimators=ESTIMATORS) -> list[dict]:
-    return [score_flight(f, estimators) for f in discover(root) if not only or f["name"] in only]
+def score_all(root: pathlib.Path = FLIGHTS, only=None, estimators=ESTIMATORS, config: str | None = None) -> list[dict]:
+    return [score_flight(f, estimators, config) for f in discover(root) if not only or f["name"] in only]
 
 
 def targets(results: list[dict], estimator: str = "ekf", predictor: str | None = None) -> dict:
@@ -170,7 +190,8 @@ def format_table(results: list[dict]) -> str:
     lines = [f"default predictor: {dp} (marked *); RUL error in % at 25/50/75 % of the time to the threshold; "
              f"event error in s (negative = early)",
              f"{'flight':<12} {'gauge %':>8} {'thr':>4} {'estimator':<11} {'SoC worst':>9} {'RMS':>6} "
-             f"{'event s':>8}  " + "  ".join(f"{lab:>16}" for lab in ("wls1", "wls2", "model", "px4"))]
+             f"{'event s':>8}  " + "  ".join(f"{lab:>16}" for lab in ("wls1", "wls2", "model", "px4"))
+             + f"  {'cov90':>5} {'w90/RUL':>7}"]
     for r in results:
         for kind, e in r["estimators"].items():
             ev = e["event_error_s"]
@@ -181,8 +202,10 @@ def format_table(results: list[dict]) -> str:
                 v = e["rul"].get(lab)
                 mark = "*" if lab == dp else " "
                 cells.append(f"{mark}{'/'.join(_f(x) for x in v):>15}" if v else f"{'-':>16}")
+            cov, wid = e.get("coverage_90"), e.get("bound_width_rel")
             lines.append(f"{r['flight']:<12} {r['gauge'][0]:>3}-{r['gauge'][1]:<4} {r['threshold_pct']:>4} "
-                         f"{kind:<11} {e['soc_worst']:>9.3f} {e['soc_rms']:>6.3f} {evs:>8}  " + "  ".join(cells))
+                         f"{kind:<11} {e['soc_worst']:>9.3f} {e['soc_rms']:>6.3f} {evs:>8}  " + "  ".join(cells)
+                         + f"  {_f(cov, '{:5.2f}'):>5} {_f(wid, '{:7.2f}'):>7}")
     return "\n".join(lines)
 
 
@@ -191,12 +214,13 @@ def main(argv=None) -> int:
     ap.add_argument("--flights", default=str(FLIGHTS), help="directory of flight folders")
     ap.add_argument("--only", nargs="*", help="flight names")
     ap.add_argument("--json", action="store_true")
+    ap.add_argument("--config", default=None, help="a parameter file (YAML, as replay's --config)")
     a = ap.parse_args(argv)
     root = pathlib.Path(a.flights)
     if not root.exists():
         print(f"no flights at {root}", file=sys.stderr)
         return 2
-    res = score_all(root, a.only)
+    res = score_all(root, a.only, config=a.config)
     if a.json:
         print(json.dumps({"default_predictor": default_predictor(), "flights": res,
                           "targets_ekf_default": targets(res)}, indent=1, default=str))
@@ -208,6 +232,14 @@ def main(argv=None) -> int:
         vals = {f: v[k] for f, v in t.items() if v[k] is not None}
         print(f"target {k} (ekf + {default_predictor()}): met on {sum(vals.values())}/{len(vals)}: "
               f"missed on {', '.join(f for f, v in vals.items() if not v) or 'none'}")
+    cov = {r["flight"]: r["estimators"]["ekf"].get("coverage_90") for r in res}
+    cov = {f: c for f, c in cov.items() if c is not None}
+    if cov:
+        wid = [r["estimators"]["ekf"]["bound_width_rel"] for r in res if r["flight"] in cov]
+        print(f"90 % bounds of ekf + {default_predictor()} holding the gauge's threshold time (predictions from "
+              f"minute 1): mean over {len(cov)} flights {np.mean(list(cov.values())):.2f} (per flight "
+              f"{min(cov.values()):.2f}-{max(cov.values()):.2f}), median width over the remaining time "
+              f"{np.median(wid):.2f}")
     return 0
 
 

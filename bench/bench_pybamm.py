@@ -56,7 +56,8 @@ def main() -> int:
         print(f"\nestimator {est}, {a.seeds} seeds, PyBaMM SPMe + lumped thermal "
               f"({time.perf_counter() - w0:.0f} s wall, {time.process_time() - c0:.0f} s CPU in this process; "
               f"machine shared)")
-        print("max |FE error| from the midpoint / coverage of the 5-95 % bounds after minute 3")
+        print("max |FE error| from the midpoint / coverage of the 5-95 % bounds after minute 3 "
+              "(model: and the bounds' median width over the true remaining time after minute 3)")
         print(f"{'set':<12} {'scenario':<16} {'true FE':>8} " + " ".join(f"{p:>16}" for p in preds))
         for key, d in sc.items():
             name, _, ps = key.partition("@")
@@ -69,7 +70,9 @@ def main() -> int:
             for p in preds:
                 m = d[p]
                 cells.append(f"{fmt(m.get('max_abs_error_pct_after_midpoint'))}/{fmt(m.get('coverage_90_after_3min'), False)}")
-            print(f"{ps:<12} {name:<16} {fe:8.0f} " + " ".join(f"{c:>16}" for c in cells))
+            w = d.get("model", {}).get("median_bound_width_rel_after_3min")
+            print(f"{ps:<12} {name:<16} {fe:8.0f} " + " ".join(f"{c:>16}" for c in cells)
+                  + (f"   w90/RMT {w:.2f}" if w is not None else ""))
         print("threshold events (svt_reached, end_of_discharge_reached) while the true SoC > 0.25:")
         for key, evs in res["events"].items():
             early = [e for e in evs if e["name"] in ("svt_reached", "end_of_discharge_reached") and e["soc_true"] > 0.25]

@@ -64,6 +64,8 @@ def test_fit_leaf_writes_a_config_replay_accepts(tmp_path, capsys):
     assert s["rmse_v"] < 0.025 and s["monotone"]
     cfg = load_config(out)  # the config format of core/params.py
     assert cfg.battery.capacity_ah == pytest.approx(pc["capacity_ah"]) and cfg.battery.cells == 1
+    # a measured capacity comes with its (smaller) prior std; one given on the command line stays the label's
+    assert cfg.battery.capacity_rel_std == 0.03 < BatteryParams().capacity_rel_std
     # the YAML reproduces the fit through the core's own model code
     log = read_log(LEAF)
     soc = 1.0 - (np.r_[0, np.cumsum(log.current_a[:-1] * np.diff(log.t_s))] / 3600

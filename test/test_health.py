@@ -94,9 +94,11 @@ def test_gate_closed_is_the_default_ekf():
             assert a is None and b is None
             continue
         assert (a.soc, a.v_d, a.v_est_v, a.r_int_ohm) == (b.soc, b.v_d, b.v_est_v, b.r_int_ohm)
-        # the reported variance adds the capacity's uncertainty over the charge counted (not in the gain)
+        # the reported variance adds the capacity's uncertainty over the charge counted (not in the gain); the
+        # default ekf's adds its own (battery.capacity_rel_std over its sensitivity ks0, test_capacity_bounds.py)
         g = h._q / h._c0_as
-        assert a.soc_var == pytest.approx(b.soc_var + g * g * h.p33, rel=1e-12)
+        own = b.soc_var - d.ks0 ** 2 * CFG.battery.capacity_rel_std ** 2
+        assert a.soc_var == pytest.approx(own + g * g * h.p33, rel=1e-12)
         assert a.capacity_ah == CFG.battery.capacity_total_ah
         ma, mb = h.model_state(), d.model_state()
         assert (ma.soc, ma.rho, ma.kappa) == (mb.soc, mb.rho, mb.kappa) and ma.soc_nominal == ma.soc

@@ -125,7 +125,7 @@ def predictor_metrics(runs: list[dict], key: str) -> dict:
     if not runs:
         return {"true_fe_s": None, "predictions": [], "note": "the truth never reached the SVT"}
     first = runs[0]
-    cov_all, cov_3 = [], []
+    cov_all, cov_3, width_3 = [], [], []
     al, ra, cra, ph, conv = [], [], [], [], []
     after_mid, from_2 = [], []
     by_minute: dict[int, list[float]] = {}
@@ -137,6 +137,8 @@ def predictor_metrics(runs: list[dict], key: str) -> dict:
             cov_all.append(inside)
             if p["t_s"] >= 180.0:
                 cov_3.append(inside)
+                if p["fe_lo_s"] is not None and p["fe_hi_s"] is not None:
+                    width_3.append((p["fe_hi_s"] - p["fe_lo_s"]) / (fe_true - p["t_s"]))
             e = _err_pct(p, fe_true)
             ae = math.inf if e is None else abs(e)
             if p["t_s"] >= 0.5 * fe_true:
@@ -159,7 +161,7 @@ def predictor_metrics(runs: list[dict], key: str) -> dict:
 
     has_bounds = any(p["fe_lo_s"] is not None for r in runs for p in r["predictions"][key])
     if not has_bounds:  # a point predictor (px4): no calibration to measure
-        cov_all, cov_3 = [], []
+        cov_all, cov_3, width_3 = [], [], []
     return {
         "true_fe_s": first["true_fe_s"],
         "predictions": [{k: p[k] for k in ("t_s", "fe_s", "fe_lo_s", "fe_hi_s", "rmt_s")}
@@ -168,6 +170,8 @@ def predictor_metrics(runs: list[dict], key: str) -> dict:
         "n_predictions": len(cov_all),
         "coverage_90": share(cov_all),
         "coverage_90_after_3min": share(cov_3),
+        # the 5-95 % bounds' width over the true remaining time, median of the predictions after minute 3
+        "median_bound_width_rel_after_3min": float(np.median(width_3)) if width_3 else None,
         "alpha_lambda_pass": bool(all(al)),
         "alpha_lambda_pass_rate": share(al),
         "relative_accuracy": mean(ra),

@@ -77,7 +77,7 @@ def format_tables(res: dict) -> str:
     lines = [f"default predictor (replay, simulate, the prognosis node): {res['default_predictor']}"] \
         if res.get("default_predictor") else []
     hdr = (f"{'scenario':<18} {'predictor':<14} {'cov90':>6} {'cov90>3m':>8} {'a-l':>5} {'RA':>6} {'CRA':>6} "
-           f"{'PH [s]':>7} {'conv[s]':>8} {'max|e|>mid':>10} {'max|e|>2m':>9}")
+           f"{'PH [s]':>7} {'conv[s]':>8} {'max|e|>mid':>10} {'max|e|>2m':>9} {'w90/RMT':>7}")
     lines.append(hdr)
 
     def f(x, fmt):
@@ -99,10 +99,12 @@ def format_tables(res: dict) -> str:
                          f"{'pass' if m['alpha_lambda_pass'] else 'FAIL':>5} {f(m['relative_accuracy'], '6.3f')} "
                          f"{f(m['cumulative_relative_accuracy'], '6.3f')} {f(m['prognostic_horizon_s'], '7.0f')} "
                          f"{f(m['convergence'], '8.0f')} {pct(m['max_abs_error_pct_after_midpoint'], 10)} "
-                         f"{pct(m['max_abs_error_pct_from_2min'], 9)}")
+                         f"{pct(m['max_abs_error_pct_from_2min'], 9)} "
+                         f"{f(m.get('median_bound_width_rel_after_3min'), '7.2f')}")
     lines.append("(cov90: share of the 5-95 % bounds holding the true FE; a-l: alpha-lambda accuracy, alpha 0.2, "
                  "lambda 0.5; max|e|: worst |FE error| in % of the true FE from the midpoint / from minute 2; "
-                 "miss: a prediction without an FE in that range)")
+                 "miss: a prediction without an FE in that range; w90/RMT: median width of the 5-95 % bounds over the true "
+                 "remaining time, predictions after minute 3)")
     for s in ("nominal", "aged"):
         if s not in res["scenarios"]:
             continue

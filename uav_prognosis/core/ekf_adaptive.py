@@ -50,7 +50,7 @@ import math
 import numpy as np
 
 from .battery import resistance_factor
-from .estimator_base import BLOCK_EDGE_S, ModelState
+from .estimator_base import BLOCK_EDGE_S, ModelState, capacity_considered_cov
 from .estimators import BatteryEKF, Estimate
 from .params import BatteryParams, EstimatorParams
 
@@ -63,7 +63,7 @@ IEKF_INNOVATION_SIGMA2 = 9.0
 class ResistanceEKF(BatteryEKF):
     """EKF on x = [SoC, V_d, rho] (see the module docstring)."""
 
-    STATE_FIELDS = BatteryEKF.STATE_FIELDS + ("rho", "p02", "p12", "p22", "r_int", "r", "_bn", "_bv", "_bi", "_bt0",
+    STATE_FIELDS = BatteryEKF.STATE_FIELDS + ("rho", "p02", "p12", "p22", "ks2", "r_int", "r", "_bn", "_bv", "_bi", "_bt0",
                                           "_i_slow", "_tr_t", "_tr_from")
 
     def __init__(self, battery: BatteryParams, est: EstimatorParams, initial_soc: float | None = None):
@@ -72,6 +72,7 @@ class ResistanceEKF(BatteryEKF):
         self.p02 = 0.0
         self.p12 = 0.0
         self.p22 = est.initial_r_scale_std ** 2
+        self.ks2 = 0.0  # rho's error per unit of (true kappa - 1) (ks0, ks1: BatteryEKF)
         self._qr = est.r_scale_q
         self.rho_min, self.rho_max = est.r_scale_min, est.r_scale_max
         self.r_int0, self.r_d0 = battery.r_int_ohm, battery.r_d_ohm
@@ -95,6 +96,8 @@ class ResistanceEKF(BatteryEKF):
         # between corrections (block means) the SoC must stay physical as well
         self.soc = 0.0 if s < 0.0 else (1.0 if s > 1.0 else s)
         self.v_d = a * self.v_d + b * self.rho
+        self.ks0 += i * dt / self.capacity_as
+        self.ks1 = a * self.ks1 + b * self.ks2
         p01, p02, p11, p12, p22 = self.p01, self.p02, self.p11, self.p12, self.p22
         self.p00 += self._qs * dt
         self.p01 = a * p01 + b * p02
@@ -141,6 +144,12 @@ class ResistanceEKF(BatteryEKF):
             if done:
                 break
         self.v_d = vd
+        # the sensitivity to a capacity error through this update, (I - K H) d, H = [c0, -1, c2] (rho's error
+        # is in the voltage whether or not the gain moves rho)
+        hd = (c0 * self.ks0 - self.ks1 + c2 * self.ks2) / S
+        self.ks0 -= u0 * hd
+        self.ks1 -= u1 * hd
+        self.ks2 -= u2 * hd
         self._last_gain = (g, c0, c2 * c2_gain, S, u0, u1, u2)  # for a subclass's extra states (ekf_health)
         inv = 1.0 / S
         self.p00 = max(p00 - u0 * u0 * inv, 1e-14)
@@ -158,6 +167,10 @@ class ResistanceEKF(BatteryEKF):
             rho -= self.p02 * d
             s = 1.0
             self._last_proj = d
+            kd = self.ks0 / self.p00  # the sensitivity projected alike: at full charge the SoC is known
+            self.ks1 -= self.p01 * kd
+            self.ks2 -= self.p02 * kd
+            self.ks0 = 0.0
         self.soc = 0.0 if s < 0.0 else s
         self.rho = self.rho_min if rho < self.rho_min else (self.rho_max if rho > self.rho_max else rho)
         self.r_int = f * self.rho * self.r_int0  # what v_est and the node's health report use
@@ -220,36 +233,47 @@ class ResistanceEKF(BatteryEKF):
             self._bn, self._bv, self._bi = 0, 0.0, 0.0
         self._accepted(t_s, i)
         f = self.temp_factor
-        return Estimate(t_s, self.soc, self.p00, self.v_d,
+        # the SoC variance reported includes the capacity's, considered (model_state's cov[0, 0]; never in the gain)
+        return Estimate(t_s, self.soc, self.p00 + self._considered_capacity_var(), self.v_d,
                         self.ocv.voltage(self.soc) - self.v_d - f * self.rho * self.r_int0 * i,
                         r_int_ohm=self.r_int)
 
-    def model_state(self) -> ModelState:
-        """rho (times the temperature factor) for the model predictor; the capacity as configured.
-        (:meth:`health_state`'s numbers, built directly: the node publishes it with every estimate.)"""
+    def _considered_capacity_var(self) -> float:
+        """The SoC variance the capacity's prior adds, considered (ekf_health: its own consider term instead)."""
+        return self.ks0 * self.ks0 * self._kappa_var
+
+    def _cov3(self) -> np.ndarray:
         f = self.temp_factor
-        p02 = self.p02 * f
-        return ModelState(self.soc, self.v_d, self.rho * f, 1.0,
-                          np.array(((self.p00, p02, 0.0), (p02, self.p22 * f * f, 0.0), (0.0, 0.0, 0.0))))
+        return capacity_considered_cov(self.p00, self.p02 * f, self.p22 * f * f, self.ks0, self.ks2 * f,
+                                       self._kappa_var)
+
+    def model_state(self) -> ModelState:
+        """rho (times the temperature factor) for the model predictor; the capacity as configured, with
+        its prior uncertainty (``battery.capacity_rel_std``) considered through the filter's sensitivity
+        to it.  (:meth:`health_state`'s numbers, built directly: the node publishes it with every estimate.)"""
+        return ModelState(self.soc, self.v_d, self.rho * self.temp_factor, 1.0, self._cov3())
 
     def model_state_row(self) -> tuple:
         """:meth:`model_state`'s numbers without the arrays (the node sends them with every estimate)."""
         if type(self).model_state is not ResistanceEKF.model_state:  # a subclass with a model state of its own
             return super().model_state_row()
         f = self.temp_factor
-        p02 = self.p02 * f
-        return (self.soc, self.v_d, self.rho * f, 1.0, self.p00, p02, 0.0, self.p22 * f * f, 0.0, 0.0,
-                None, None, None, None)
+        v, d0 = self._kappa_var, self.ks0
+        d2 = self.ks2 * f
+        return (self.soc, self.v_d, self.rho * f, 1.0, self.p00 + d0 * d0 * v, self.p02 * f + d0 * d2 * v, -d0 * v,
+                self.p22 * f * f + d2 * d2 * v, -d2 * v, v, None, None, None, None)  # (= _cov3, by hand)
 
     def health_state(self):
-        """rho (times the temperature factor) for the model predictor; the capacity as configured."""
+        """rho (times the temperature factor) for the model predictor; the capacity as configured, its
+        standard deviation the prior's (``battery.capacity_rel_std``: not learnt)."""
         from .estimator_base import HealthState
         f = self.temp_factor
         rho = self.rho * f
         cap = self.battery.capacity_total_ah
-        cov = ((self.p00, self.p02 * f, 0.0), (self.p02 * f, self.p22 * f * f, 0.0), (0.0, 0.0, 0.0))
-        return HealthState(self.soc, self.v_d, rho, 1.0, cov, cap, 0.0, rho * self.r_int0,
-                           math.sqrt(self.p22) * f * self.r_int0, rho * self.r_d0, self.battery.soh)
+        cov = tuple(tuple(float(x) for x in row) for row in self._cov3())
+        return HealthState(self.soc, self.v_d, rho, 1.0, cov, cap, cap * math.sqrt(self._kappa_var),
+                           rho * self.r_int0, math.sqrt(self.p22) * f * self.r_int0, rho * self.r_d0,
+                           self.battery.soh)
 
 
 def make_ekf(battery: BatteryParams, est: EstimatorParams, initial_soc: float | None = None) -> BatteryEKF:

@@ -103,11 +103,27 @@ class HealthState:
     soc_nominal_var: float | None = None
 
 
-def configured_model_state(soc: float, soc_var: float, v_d: float = 0.0) -> ModelState:
-    """The model state of an estimator that learns neither capacity nor resistance."""
-    cov = np.zeros((3, 3))
-    cov[0, 0] = soc_var if soc_var > 0.0 else 0.0
-    return ModelState(soc, v_d, 1.0, 1.0, cov)
+def capacity_considered_cov(soc_var: float, p_sr: float, r_var: float, d_soc: float, d_rho: float,
+                            kappa_var: float) -> np.ndarray:
+    """3x3 covariance of (SoC, rho, kappa) of an estimator that does not learn the capacity, with the
+    capacity's prior uncertainty considered (``battery.capacity_rel_std``; never in the filter's gain).
+
+    ``d_soc``, ``d_rho``: the estimate's error per unit of (true kappa - 1), the filter's linearised
+    sensitivity to a capacity error (the charge counted pushes the SoC off by dQ/C_T0 per unit of
+    kappa, each voltage update takes back its gain's share): the truth is SoC - d_soc (kappa - 1),
+    rho - d_rho (kappa - 1), so a smaller capacity means both a lower SoC now and a faster drain."""
+    v = kappa_var if kappa_var > 0.0 else 0.0
+    return np.array(((soc_var + d_soc * d_soc * v, p_sr + d_soc * d_rho * v, -d_soc * v),
+                     (p_sr + d_soc * d_rho * v, r_var + d_rho * d_rho * v, -d_rho * v),
+                     (-d_soc * v, -d_rho * v, v)))
+
+
+def configured_model_state(soc: float, soc_var: float, v_d: float = 0.0, d_soc: float = 0.0,
+                           kappa_var: float = 0.0) -> ModelState:
+    """The model state of an estimator that learns neither capacity nor resistance (``kappa_var``: the
+    capacity's prior relative variance, considered with the SoC's sensitivity ``d_soc`` to it)."""
+    return ModelState(soc, v_d, 1.0, 1.0,
+                      capacity_considered_cov(soc_var if soc_var > 0.0 else 0.0, 0.0, 0.0, d_soc, 0.0, kappa_var))
 
 
 class EstimatorBase:
@@ -129,6 +145,7 @@ class EstimatorBase:
         self.battery = battery
         self.est = est
         self.capacity_as = 3600.0 * battery.capacity_total_ah
+        self._kappa_var = battery.capacity_rel_std ** 2  # the capacity's prior, considered (model_state)
         self.ocv = OCV(battery)
         # plausibility limits of the configured pack and the innovation gate (core/robust.py)
         self.plausibility = pl = Plausibility.of(battery, est)
@@ -229,8 +246,13 @@ class EstimatorBase:
         """:meth:`state` plus the part every kind understands (for a change of kind)."""
         st = self.state()
         ms = self.model_state()
-        st["common"] = {"soc": ms.soc, "v_d": ms.v_d, "soc_var": ms.soc_var}
+        st["common"] = {"soc": ms.soc, "v_d": ms.v_d, "soc_var": self._common_soc_var(ms)}
         return st
+
+    def _common_soc_var(self, ms: ModelState) -> float:
+        """The SoC variance a change of kind carries (the filter's own: a considered capacity term, which
+        the next kind considers again from its own count, is left out)."""
+        return ms.soc_var
 
     # -- sample admission (shared by every kind) ------------------------------------------------
     #: at least this many consecutive gate failures (and estimator.gate_reset_s) before widening

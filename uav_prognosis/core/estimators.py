@@ -42,7 +42,7 @@ class CoulombCounter(EstimatorBase):
     """
 
     kind = "coulomb"
-    STATE_FIELDS = ("soc", "_res", "_res_var")
+    STATE_FIELDS = ("soc", "_res", "_res_var", "ks0")
     RESID_TAU_S = 1.0
 
     def __init__(self, battery: BatteryParams, est: EstimatorParams, initial_soc: float | None = None):
@@ -51,6 +51,7 @@ class CoulombCounter(EstimatorBase):
         self.r = est.effective_covariances()[2]
         self._res: float | None = None  # running residual
         self._res_var = 0.0  # running variance of (residual - running residual)
+        self.ks0 = 0.0  # the SoC's error per unit of (true kappa - 1): the charge counted over C_T0
 
     def _widen(self, y: float, S: float) -> None:
         self._res = None
@@ -73,13 +74,20 @@ class CoulombCounter(EstimatorBase):
         if self._res is None:
             self._res = res
         if dt:
-            s = self.soc - self.i_last * dt / self.capacity_as
+            q = self.i_last * dt / self.capacity_as
+            s = self.soc - q
             self.soc = 0.0 if s < 0.0 else (1.0 if s > 1.0 else s)
+            self.ks0 += q
         self._accepted(t_s, i)
-        return Estimate(t_s, self.soc, 0.0, 0.0, self.ocv.voltage(self.soc) - self.battery.r_int_ohm * i)
+        # the SoC variance reported: the capacity's, considered over the charge counted (as ekf_health's)
+        return Estimate(t_s, self.soc, self.ks0 * self.ks0 * self._kappa_var, 0.0,
+                        self.ocv.voltage(self.soc) - self.battery.r_int_ohm * i)
 
     def model_state(self) -> ModelState:
-        return configured_model_state(self.soc, 0.0)
+        return configured_model_state(self.soc, 0.0, 0.0, self.ks0, self._kappa_var)
+
+    def _common_soc_var(self, ms: ModelState) -> float:
+        return 0.0
 
 
 class BatteryEKF(EstimatorBase):
@@ -96,7 +104,7 @@ class BatteryEKF(EstimatorBase):
     """
 
     kind = "ekf"
-    STATE_FIELDS = ("soc", "v_d", "p00", "p01", "p11", "last_innovation", "_rx")
+    STATE_FIELDS = ("soc", "v_d", "p00", "p01", "p11", "last_innovation", "_rx", "ks0", "ks1")
     #: the unrested start (estimator.unrested_start): at least this many distinct light-load readings,
     #: a polarisation at least this many of its standard deviations, and at most 3 R_d times this C-rate
     #: times the capacity (3 sigma of the polarisation of a pack that carried a 2 C load)
@@ -124,6 +132,9 @@ class BatteryEKF(EstimatorBase):
         self._light_a = est.light_load_c * battery.capacity_ah
         self._rx = [] if est.unrested_start and self._light_a > 0.0 else None
         self._r_sample = r  # one sample's measurement variance (the fit's floor)
+        # the estimate's error per unit of (true kappa - 1), SoC and V_d: the filter's linearised
+        # sensitivity to a capacity error, for the model predictor's bounds (never in the gain)
+        self.ks0 = self.ks1 = 0.0
 
     def update(self, t_s: float, v: float, i: float) -> Estimate | None:
         if self._rx is None:  # (after the start: one test per sample)
@@ -195,6 +206,7 @@ class BatteryEKF(EstimatorBase):
         self.v_d = x * e_last + self.r_d * i
         self.p11 = max(self.p11, (sx * e_last) ** 2)
         self.p01 = 0.0
+        self.ks0 = self.ks1 = 0.0  # the SoC read afresh off the relaxed voltage
         self._after_unrested()
         self._notice(self.t_last, "unrested_start",
                      f"the first {span:.3g} s at light load show a polarisation decaying "
@@ -214,8 +226,11 @@ class BatteryEKF(EstimatorBase):
 
     def predict(self, dt: float, i: float) -> None:
         a = math.exp(-dt / self.tau)
-        self.soc -= i * dt / self.capacity_as
+        q = i * dt / self.capacity_as
+        self.soc -= q
         self.v_d = a * self.v_d + (1.0 - a) * self.r_d * i
+        self.ks0 += q
+        self.ks1 *= a
         self.p00 += self._qs * dt
         self.p01 *= a
         self.p11 = a * a * self.p11 + self._qv * dt
@@ -240,6 +255,9 @@ class BatteryEKF(EstimatorBase):
         self.last_innovation = y
         s = self.soc + k0 * y
         self.v_d += k1 * y
+        hd = c0 * self.ks0 - self.ks1  # (I - K C) on the sensitivity
+        self.ks0 -= k0 * hd
+        self.ks1 -= k1 * hd
         # Joseph form P = (I - K C) P (I - K C)^T + K R K^T: symmetric and positive definite
         # whatever the rounding (P - K S K^T, its algebraic equal, is not when K S K^T ~ P)
         p00, p01, p11 = self.p00, self.p01, self.p11
@@ -274,23 +292,26 @@ class BatteryEKF(EstimatorBase):
         if dt is None:
             return None
         if dt:
-            prior = (self.soc, self.v_d, self.p00, self.p01, self.p11)
+            prior = (self.soc, self.v_d, self.p00, self.p01, self.p11, self.ks0, self.ks1)
             self.predict(dt, self.i_last)
         innov = self.innovation(v, i)
         g = self._gate(t_s, innov[0], innov[1], self.r_int)
         if not g:
             if dt:  # a skipped sample leaves no trace: back to the state before it
-                self.soc, self.v_d, self.p00, self.p01, self.p11 = prior
+                self.soc, self.v_d, self.p00, self.p01, self.p11, self.ks0, self.ks1 = prior
             return None
         if g == 2:
             innov = self.innovation(v, i)  # the gate has just widened P: the gain from the new P
         self.correct(v, i, innov=innov)
         self._accepted(t_s, i)
-        return Estimate(t_s, self.soc, self.p00, self.v_d,
+        return Estimate(t_s, self.soc, self.p00 + self.ks0 * self.ks0 * self._kappa_var, self.v_d,
                         self.ocv.voltage(self.soc) - self.v_d - self.r_int * i)
 
     def model_state(self) -> ModelState:
-        return configured_model_state(self.soc, self.p00, self.v_d)
+        return configured_model_state(self.soc, self.p00, self.v_d, self.ks0, self._kappa_var)
+
+    def _common_soc_var(self, ms: ModelState) -> float:
+        return self.p00
 
     def _restore_common(self, soc: float, v_d: float, soc_var: float | None) -> None:
         self.soc, self.v_d = soc, v_d

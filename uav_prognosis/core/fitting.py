@@ -40,6 +40,11 @@ import numpy as np
 from .battery import SOC_LOG_FLOOR
 from .params import BatteryParams, ParameterError
 
+#: ``battery.capacity_rel_std`` of a capacity measured by the test: the charge drawn at the test's rate and
+#: temperature, not the flight's (a few per cent), through the cycler's current sensor; it holds while the pack
+#: is as tested (an aged pack: raise it, or let the health filter's logbook track the capacity)
+MEASURED_CAPACITY_REL_STD = 0.03
+
 
 @dataclass
 class FitResult:
@@ -61,10 +66,13 @@ class FitResult:
     soc: np.ndarray | None = field(repr=False)  # None: fit_ecm(keep_series=False)
     v_model: np.ndarray | None = field(repr=False)
     warnings: list = field(default_factory=list)
+    capacity_measured: bool = True  # the capacity is the charge the test drew (False: the one given)
 
     def battery_params(self, cells: int = 1) -> BatteryParams:
-        """A pack of ``cells`` such cells in series (resistances x N, C_d / N, OCV per cell)."""
-        return BatteryParams(cells=cells, capacity_ah=self.capacity_ah, soh=1.0,
+        """A pack of ``cells`` such cells in series (resistances x N, C_d / N, OCV per cell); a measured
+        capacity with ``battery.capacity_rel_std`` = :data:`MEASURED_CAPACITY_REL_STD`."""
+        extra = {"capacity_rel_std": MEASURED_CAPACITY_REL_STD} if self.capacity_measured else {}
+        return BatteryParams(cells=cells, capacity_ah=self.capacity_ah, soh=1.0, **extra,
                              r_int_ohm=self.r_int_ohm * cells, r_d_ohm=self.r_d_ohm * cells,
                              c_d_f=self.c_d_f / cells, ocv_lambdas=tuple(self.lambdas),
                              ocv_lambda_ln=self.lambda_ln, v_full_per_cell=self.v_full_per_cell,
@@ -205,6 +213,7 @@ def fit_ecm(t_s, v_cell, i_a, order: int = 6, tau_bounds_s=(1.0, 3000.0),
     if not ok:
         raise ParameterError("fit: times must increase and all values be finite")
     warnings = []
+    measured = capacity_ah is None
     q_min, k_full, q_last = math.inf, 0, 0.0
     for k0, _, q in _charge_blocks(t, i, chunk):
         j = int(np.argmin(q))
@@ -290,7 +299,8 @@ def fit_ecm(t_s, v_cell, i_a, order: int = 6, tau_bounds_s=(1.0, 3000.0),
                      rmse_v=math.sqrt(ss / n), max_abs_error_v=r_max,
                      rmse_from_full_v=math.sqrt(ss_full / (n - k_full)),
                      samples=n, v_full_per_cell=max(v_full, float(ocv_g[-1])), v_eod_per_cell=v_eod,
-                     monotone=monotone, order=order, soc=soc_all, v_model=v_model, warnings=warnings)
+                     monotone=monotone, order=order, soc=soc_all, v_model=v_model, warnings=warnings,
+                     capacity_measured=measured)
 
 
 def model_voltage(bp: BatteryParams, t_s, i_a, soc0: float = 1.0) -> np.ndarray:

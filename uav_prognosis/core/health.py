@@ -219,6 +219,12 @@ class HealthEKF(ResistanceEKF):
         return ModelState(self.soc, self.v_d, self.rho * self.temp_factor, self.kappa, self._cov3(), s0, v0,
                           self.kappa_prior_std, self._c0_as / 3600.0 / self.kappa)
 
+    def _considered_capacity_var(self) -> float:
+        return 0.0  # (its own: kappa's prior over the charge counted, added in update)
+
+    def _common_soc_var(self, ms: ModelState) -> float:
+        return ms.soc_var  # (its own consider term included, as before)
+
     def health_state(self) -> HealthState:
         k = self.kappa
         cap0 = self.battery.capacity_total_ah

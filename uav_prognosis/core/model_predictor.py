@@ -47,8 +47,13 @@ conditioned on kappa = 1, ``soc_nominal``): early in a flight a 2 % capacity "ch
 configuration is kept; a clearly aged pack is taken as measured.
 
 Bounds: sigma points at +-1 standard deviation along the Cholesky axes of the
-covariance of (SoC, rho, kappa) from the estimator and along the load scale
-(relative standard deviation from the forecast); the FE deviations of each axis,
+covariance of (kappa, SoC, rho) from the estimator -- kappa first, so the first axis is the
+capacity's: a smaller capacity with the lower SoC and the rho that go with it -- and along the load
+scale (relative standard deviation from the forecast).  The estimators that do not learn the capacity
+(ekf, coulomb) give kappa the prior variance ``battery.capacity_rel_std``^2 and its covariance with the
+SoC and rho from their own sensitivity to a capacity error (``ks0``, ``ks2``: the charge counted over
+C_T0, less what each voltage update took back), so the bounds know the capacity may be wrong while the
+central FE is the filter's (``capacity_rel_std`` and ``fe_capacity_std_s`` in the prediction); the FE deviations of each axis,
 taken separately below and above the central FE and combined in quadrature, scale
 to the 5 % and 95 % quantiles (``z`` = 1.645) -- asymmetric where the model is; the model's own
 error (``prognosis.model_rel_std``, 4 % of the remaining time: a real pack is not the model) adds in
@@ -249,13 +254,18 @@ class ModelPredictor(Predictor):
         v_now = self.ocv.voltage(soc_now) - st.v_d
         t_guess = (soc_now - self.soc_svt) * self.capacity_as / st.kappa * v_now / p_mean
         horizon = min(max(1.3 * t_guess, 60.0), self.p.horizon_s)
-        # sigma points: centre, then +-1 sd along the Cholesky axes of (soc, rho, kappa), then load
-        cov = st.cov.copy()
+        # sigma points: centre, then +-1 sd along the Cholesky axes of (kappa, soc, rho) -- kappa first, so
+        # the first axis is the capacity's with everything that goes with it (the SoC's and rho's
+        # regression on it), the others the state given the capacity -- then load
+        perm = [2, 0, 1]
+        cov = st.cov[np.ix_(perm, perm)]
         cov[np.diag_indices(3)] = np.maximum(np.diag(cov), 0.0)
         try:
-            L = np.linalg.cholesky(cov + np.eye(3) * 1e-15)
+            Lp = np.linalg.cholesky(cov + np.eye(3) * 1e-15)
         except np.linalg.LinAlgError:
-            L = np.diag(np.sqrt(np.diag(cov)))
+            Lp = np.diag(np.sqrt(np.diag(cov)))
+        L = np.empty((3, 3))
+        L[perm, :] = Lp  # the axes back in (soc, rho, kappa) coordinates; column 0 = the capacity's
         x0 = np.array([soc_now, st.rho, st.kappa])
         pts = [x0] + [x0 + sgn * L[:, j] for j in range(3) for sgn in (1.0, -1.0)]
         X = np.array(pts)
@@ -280,14 +290,17 @@ class ModelPredictor(Predictor):
         rmt = fe[0] - t_a
         rel_tot = math.sqrt(rel * rel + self.model_rel_std ** 2)
         fe_ls = (t_a + rmt / (1.0 + rel_tot), t_a + rmt / (1.0 - min(rel_tot, 0.9)))
-        lo2 = hi2 = 0.0
+        parts = []
         for j in range(3):
             a, b = fe[1 + 2 * j], fe[2 + 2 * j]
             a = a if math.isfinite(a) else t_a + self.p.horizon_s
             b = b if math.isfinite(b) else t_a + self.p.horizon_s
-            lo2 += max(fe[0] - min(a, b), 0.0) ** 2
-            hi2 += max(max(a, b) - fe[0], 0.0) ** 2
-        pred.extra["_sigma_parts"] = {"state": (math.sqrt(lo2), math.sqrt(hi2)),
+            parts.append((max(fe[0] - min(a, b), 0.0), max(max(a, b) - fe[0], 0.0)))
+        cap_lo, cap_hi = parts[0]
+        lo2 = cap_lo ** 2 + parts[1][0] ** 2 + parts[2][0] ** 2
+        hi2 = cap_hi ** 2 + parts[1][1] ** 2 + parts[2][1] ** 2
+        pred.extra["_sigma_parts"] = {"capacity": (cap_lo, cap_hi),
+                                      "state": (math.hypot(parts[1][0], parts[2][0]), math.hypot(parts[1][1], parts[2][1])),
                                       "load": (fe[0] - fe_ls[0], fe_ls[1] - fe[0])}
         lo2 += (fe[0] - fe_ls[0]) ** 2
         hi2 += (fe_ls[1] - fe[0]) ** 2
@@ -299,7 +312,8 @@ class ModelPredictor(Predictor):
         pred.extra.update(fe_lo_s=float(fe_lo), fe_hi_s=float(fe_hi), rmt_lo_s=float(fe_lo - t_a),
                           rmt_hi_s=float(fe_hi - t_a), load_w=float(p_mean), load_rel_std=float(rel),
                           soh_est=float(self.battery.soh / st.kappa), r_scale_est=float(st.rho),
-                          p_as_configured=float(w_nominal))
+                          p_as_configured=float(w_nominal), capacity_rel_std=float(math.sqrt(max(st.cov[2, 2], 0.0))),
+                          fe_capacity_std_s=float(0.5 * (cap_lo + cap_hi)))
         return pred
 
 

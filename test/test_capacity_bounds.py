@@ -1,0 +1,89 @@
+"""battery.capacity_rel_std: the usable capacity's prior uncertainty, considered by the estimators that do
+not learn it (ekf, coulomb) and propagated into the model predictor's FE bounds (issue 9, aged packs)."""
+import numpy as np
+import pytest
+
+from uav_prognosis.core.ekf_adaptive import ResistanceEKF
+from uav_prognosis.core.estimators import CoulombCounter
+from uav_prognosis.core.mission import Truth, simulate_mission
+from uav_prognosis.core.params import Config
+from uav_prognosis.core.pipeline import run_offline
+from uav_prognosis.core.predictor_base import build_predictors
+
+CFG = Config()
+
+
+@pytest.fixture(scope="module")
+def flights():
+    # the aged pack of `evaluate`'s "aged" scenario, unknown to the estimator; and the nominal pack
+    return {"aged": simulate_mission(CFG, Truth(soh=0.85, resistance_scale=1.3), seed=1),
+            "nominal": simulate_mission(CFG, Truth(), seed=1)}
+
+
+def _soc_run(est, m, until_s):
+    for t, v, i in zip(m.t_s.tolist(), m.voltage_v.tolist(), m.current_a.tolist()):
+        if t > until_s:
+            break
+        e = est.update(t, v, i)
+        est.last_estimate = e if e is not None else getattr(est, "last_estimate", None)
+    return est
+
+
+def test_sensitivity_is_the_filters_own_response_to_a_capacity_error(flights):
+    """ks0 is d(SoC estimate)/d(kappa): two default EKFs on the same flight, configured 3 % apart in
+    capacity, differ by ks0 * (their kappa difference) -- through every voltage update in between."""
+    m = flights["aged"]
+    t = 0.6 * m.true_fe_s
+    a = _soc_run(ResistanceEKF(CFG.battery, CFG.estimator, 1.0), m, t)
+    b = _soc_run(ResistanceEKF(CFG.battery.replace(soh=0.97), CFG.estimator, 1.0), m, t)
+    dk = 1.0 / 0.97 - 1.0  # kappa of the truth seen by a minus that seen by b (C_a / C_true - C_b / C_true)
+    d_soc = (a.soc - b.soc) / (dk * 0.97 / 0.85)  # ... over the true capacity 0.85 C_0
+    assert a.ks0 > 0.05  # the charge counted is ~0.5 of C_0: the voltage takes some of it back
+    assert d_soc == pytest.approx(a.ks0, rel=0.15)
+    # the model state carries it: the truth is SoC - ks0 (kappa - 1), a smaller capacity a lower SoC
+    ms = a.model_state()
+    var_k = CFG.battery.capacity_rel_std ** 2
+    assert ms.cov[2, 2] == pytest.approx(var_k) and ms.cov[0, 2] == pytest.approx(-a.ks0 * var_k)
+    assert ms.cov[0, 0] == pytest.approx(a.p00 + a.ks0 ** 2 * var_k)
+    assert ms.kappa == 1.0 and ms.soc == a.soc  # the point estimate is the filter's, unchanged
+    assert a.last_estimate.soc_var == pytest.approx(ms.cov[0, 0], rel=1e-9)  # and reported (as ekf_health's)
+    # Coulomb counting: exactly the charge counted over C_T0
+    c = _soc_run(CoulombCounter(CFG.battery, CFG.estimator, 1.0), m, t)
+    assert c.ks0 == pytest.approx(1.0 - c.soc, rel=1e-9)
+
+
+def _model_preds(cfg, m):
+    run = run_offline(cfg, m.t_s, m.voltage_v, m.current_a, estimator_kind="ekf", initial_soc=1.0,
+                      predictors=build_predictors(cfg, ["model"]))
+    return [p for p in run.predictions if p.accepted and p.fe_s is not None and 180.0 <= p.t_s < m.true_fe_s]
+
+
+def test_fe_bounds_know_the_capacity_may_be_wrong(flights):
+    """With the capacity as labelled, an aged pack (SoH 0.85, R x1.3) is inside the 90 % bounds; with the
+    capacity taken as exact (capacity_rel_std 0) it is outside all of them.  The point FE is the same."""
+    m = flights["aged"]
+    exact = Config(battery=CFG.battery.replace(capacity_rel_std=0.0))
+    honest, blind = _model_preds(CFG, m), _model_preds(exact, m)
+    # (a wider sigma point may need a longer horizon: the same FE on a coarser grid)
+    assert [p.fe_s for p in honest] == pytest.approx([p.fe_s for p in blind], rel=1e-5)
+    fe = m.true_fe_s
+
+    def cover(ps):
+        return np.mean([p.extra["fe_lo_s"] <= fe <= p.extra["fe_hi_s"] for p in ps])
+    assert cover(blind) < 0.2 and cover(honest) >= 0.8
+    p = honest[len(honest) // 2]
+    assert p.extra["capacity_rel_std"] == pytest.approx(CFG.battery.capacity_rel_std)
+    assert p.extra["fe_capacity_std_s"] > 0.5 * (p.extra["fe_hi_s"] - p.extra["fe_lo_s"]) / (2 * 1.645)
+
+
+def test_bounds_stay_sensible_on_the_pack_as_configured(flights):
+    """The nominal pack: inside the bounds, the bounds wider than without the capacity term but not absurd."""
+    m = flights["nominal"]
+    exact = Config(battery=CFG.battery.replace(capacity_rel_std=0.0))
+    honest, blind = _model_preds(CFG, m), _model_preds(exact, m)
+    fe = m.true_fe_s
+    assert all(p.extra["fe_lo_s"] <= fe <= p.extra["fe_hi_s"] for p in honest)
+    w = [(p.extra["fe_hi_s"] - p.extra["fe_lo_s"]) / (fe - p.t_s) for p in honest]
+    w0 = [(p.extra["fe_hi_s"] - p.extra["fe_lo_s"]) / (fe - p.t_s) for p in blind]
+    assert np.median(w) > np.median(w0)
+    assert np.median(w) < 1.0  # 2 x 1.645 x 0.12 ~ 0.4 of the remaining time from the capacity at the start
