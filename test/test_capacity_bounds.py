@@ -47,6 +47,8 @@ def test_sensitivity_is_the_filters_own_response_to_a_capacity_error(flights):
     assert ms.cov[0, 0] == pytest.approx(a.p00 + a.ks0 ** 2 * var_k)
     assert ms.kappa == 1.0 and ms.soc == a.soc  # the point estimate is the filter's, unchanged
     assert a.last_estimate.soc_var == pytest.approx(ms.cov[0, 0], rel=1e-9)  # and reported (as ekf_health's)
+    # the node's battery_model_state numbers (built by hand, without the arrays) are the same
+    assert a.model_state_row()[:10] == pytest.approx(ms.row()[:10], rel=1e-12, abs=1e-18)
     # Coulomb counting: exactly the charge counted over C_T0
     c = _soc_run(CoulombCounter(CFG.battery, CFG.estimator, 1.0), m, t)
     assert c.ks0 == pytest.approx(1.0 - c.soc, rel=1e-9)
