@@ -95,13 +95,14 @@ def _edge_values(rng) -> np.ndarray:
 
 
 def test_timeseries_text_is_printf_text(tmp_path):
-    """write_timeseries formats the 10-digit columns with array arithmetic (report.format_g10): the
-    text is exactly C's / Python's "%.10g" (and the times' "%.17g"), i.e. what numpy.savetxt wrote,
-    on ~750,000 values of every kind, ties and edges included."""
-    from uav_prognosis.report import format_g10
+    """write_timeseries formats its columns with array arithmetic (report.format_g): the text is
+    exactly C's / Python's "%.10g" and "%.17g" (the times), i.e. what numpy.savetxt wrote, on ~750,000
+    values of every kind, ties and edges included, and on times of a long 200 Hz log."""
+    from uav_prognosis.report import format_g
     x = _edge_values(np.random.default_rng(7))
-    got = [bytes(r).replace(b"\0", b"").decode() for r in format_g10(x)]
-    assert got == ["%.10g" % v for v in x.tolist()]
+    for p, y in ((10, x), (17, np.concatenate([x, 0.005 * np.arange(100_000) + 12_345.0]))):
+        got = [bytes(r).replace(b"\0", b"").decode() for r in format_g(y, p)]
+        assert got == [f"%.{p}g" % v for v in y.tolist()], p
     n = 40_000  # (several write blocks)
     rng = np.random.default_rng(8)
     cols = {"t_s": np.cumsum(rng.uniform(0.001, 0.02, n)) + 9_990.0, "v": x[:n], "soc": np.float32(x[-n:]),

@@ -60,7 +60,7 @@ def write_timeseries(path: pathlib.Path, columns: dict) -> None:
     the other columns with 10 significant digits (beyond every sensor's resolution).  Columns are
     arrays or :class:`BlockColumn`; written in blocks (a log of millions of rows never needs its
     whole table as one matrix): the text of ``numpy.savetxt`` with these formats (``%.17g``,
-    ``%.10g``), the 10-digit columns formatted by :func:`format_g10` (whole arrays at once)."""
+    ``%.10g``), formatted by :func:`format_g` (whole arrays at once)."""
     names = list(columns)
     cols = [c if isinstance(c, BlockColumn) else np.asarray(c) for c in (columns[k] for k in names)]
     n = len(cols[0]) if cols else 0
@@ -75,17 +75,15 @@ def write_timeseries(path: pathlib.Path, columns: dict) -> None:
             fields = []
             for c, fl in zip(cols, full):
                 x = c[sl].astype(float)
-                fields += [_format_py(x, "%.17g", _G17_WIDTH) if fl else format_g10(x), _COMMA[:len(x)]]
+                fields += [format_g(x, 17 if fl else 10), _COMMA[:len(x)]]
             fields[-1] = _NEWLINE[:len(fields[0])]
             m = np.concatenate(fields, axis=1)
-            f.write(m[m != 0].tobytes())  # (the fields' padding is byte 0)
+            f.write(m.tobytes().translate(None, b"\0"))  # (the fields' padding is byte 0)
 
 
 _TIMESERIES_BLOCK = 1 << 14
 _COMMA = np.full((_TIMESERIES_BLOCK, 1), ord(","), dtype=np.uint8)
 _NEWLINE = np.full((_TIMESERIES_BLOCK, 1), ord("\n"), dtype=np.uint8)
-_G17_WIDTH = 24  # bytes per field: the longest %.17g text ("-1.2345678901234567e-100")
-_G10_WIDTH = 17  # and %.10g's
 #: 10**k as exact doubles
 _POW10 = 10.0 ** np.arange(23)
 
@@ -95,81 +93,117 @@ def _format_py(x: np.ndarray, fmt: str, width: int) -> np.ndarray:
     return np.array([fmt % v for v in x.tolist()], dtype=f"S{width}").view(np.uint8).reshape(len(x), width)
 
 
-def format_g10(x: np.ndarray) -> np.ndarray:
-    """``"%.10g" % v`` of every value of ``x`` (float64) as (n, _G10_WIDTH) bytes padded with byte 0.
+def format_g(x: np.ndarray, p: int) -> np.ndarray:
+    """``"%.<p>g" % v`` of every value of ``x`` (float64; p = 10 or 17) as (n, p + 7) bytes padded
+    with byte 0 (the longest fixed-point text: sign, "0.000" and p digits).
 
-    The values whose text is fixed-point (decimal exponent -4..9, C's rule for %g) are formatted with
-    array arithmetic: the 10 significant digits are the nearest integer to |x| * 10**(9 - exponent)
-    (one correctly rounded multiplication or division by an exact power of ten: within 1e-6 of the
-    exact product), trailing zeros dropped, the characters placed by the exponent's layout.  A value
-    within 1e-4 of a rounding tie, non-finite, zero, or of another exponent goes through Python's own
-    ``%`` (the text is the same either way: ``test/test_outputs_atomic.py`` compares them on ~750,000
-    values, ties and edges included)."""
-    n = len(x)
+    The values whose text is fixed-point (decimal exponent e in -4..p-1, C's rule for %g) are
+    formatted with array arithmetic: the p significant digits are |x| * 10**(p-1-e) rounded to the
+    nearest integer, the product taken exactly (Dekker's two-product: a double and its rounding
+    error), trailing zeros dropped, the characters placed by the exponent's layout.  An exact
+    rounding tie, a value that is non-finite, below 1e-4 or of exponent notation goes through
+    Python's own ``%`` (the text is the same either way: ``test/test_outputs_atomic.py`` compares
+    them on ~750,000 values, ties and edges included)."""
+    n, width = len(x), p + 7
     with np.errstate(divide="ignore", invalid="ignore", over="ignore"):
         a = np.abs(x)
-        ok = np.isfinite(a) & (a >= 1e-4) & (a < 1e10)
+        ok = np.isfinite(a) & (a >= 1e-4) & (a < 10.0 ** p)
         a = np.where(ok, a, 1.0)
         e = np.floor(np.log10(a)).astype(np.int64)
-        y = _scaled(a, e)
-        off = np.flatnonzero((y < 1e9) | (y >= 1e10))  # log10 is off by one next to a power of ten
-        if len(off):
-            e[off] += np.where(y[off] < 1e9, -1, 1)
-            y[off] = _scaled(a[off], e[off])
-        fr = y - np.floor(y)
-        ok &= (np.abs(fr - 0.5) > 1e-4) & (y >= 1e9) & (y < 1e10)
-    mant = np.rint(y).astype(np.int64)
-    up = mant >= 10_000_000_000  # rounded up to the next power of ten
-    mant[up] = 1_000_000_000
+        hi_p = a * _POW10[np.clip(p - 1 - e, 0, 22)]
+        off = np.flatnonzero((hi_p < 10.0 ** (p - 1)) | (hi_p >= 10.0 ** p))  # log10 off by one near 10**k
+        e[off] += np.where(hi_p[off] < 10.0 ** (p - 1), -1, 1)
+        prod, err = _two_product(a, e, p)
+        r = np.rint(prod)
+        d = (prod - r) + err  # the exact product is r + d (up to 1e-16 of d)
+        fd = np.abs(d) - np.floor(np.abs(d))
+        ok &= np.abs(fd - 0.5) > 1e-9  # (an exact tie needs C's round-half-even of the exact value)
+        mant = np.where(ok, r, 0.0).astype(np.int64) + np.rint(np.where(ok, d, 0.0)).astype(np.int64)
+    up = mant >= 10 ** p  # rounded up to the next power of ten
+    mant[up] = 10 ** (p - 1)
     e += up
-    ok &= (e >= -4) & (e <= 9)
-    hi, lo = np.divmod(mant, 100_000)
-    hi = np.where(ok, hi, 10_000)
-    # the 10 digits, most significant first, without the trailing zeros (the integer part's stay)
-    chars = np.concatenate((np.take(_DIGITS5, hi, axis=0), np.take(_DIGITS5, lo, axis=0)), axis=1)
-    sig = 10 - np.where(lo != 0, np.take(_TRAILING0, lo), 5 + np.take(_TRAILING0, hi))
-    chars *= np.take(_SHOWN, np.clip(np.maximum(sig, e + 1), 0, 10), axis=0)
-    sign = np.where(x < 0, ord("-"), 0).astype(np.uint8)
+    ok &= (e >= -4) & (e <= p - 1) & (mant >= 10 ** (p - 1)) & (mant < 10 ** p)
+    mant = np.where(ok, mant, 10 ** (p - 1))
+    # the p digits, most significant first: groups of five from the right, each from a table
+    groups, q = [], mant
+    for _ in range(-(-p // 5)):
+        q, r5 = np.divmod(q, 100_000)
+        groups.append(r5)
+    chars = np.concatenate([np.take(_DIGITS5, g, axis=0) for g in groups[::-1]], axis=1)[:, 5 * len(groups) - p:]
+    sig = p - _trailing_zeros(groups)
+    chars *= np.take(_shown(p), np.clip(np.maximum(sig, e + 1), 0, p), axis=0)  # (the integer part's zeros stay)
+    sign = np.where(np.signbit(x), ord("-"), 0).astype(np.uint8)
     point = np.where(sig > e + 1, ord("."), 0).astype(np.uint8)
-    # rows grouped by exponent (each group's layout is fixed), then put back in order
-    groups = [np.flatnonzero(ok & (e == ex)) for ex in range(-4, 10)]
-    bad = np.flatnonzero(~ok)
-    if len(bad) == 0 and any(len(g) == n for g in groups):
-        perm = None
-        parts = [(ex, slice(None)) for ex, g in zip(range(-4, 10), groups) if len(g)]
+    # rows grouped by exponent (each group's layout is fixed; zeros are one more), then put back in order
+    zero = x == 0.0
+    key = np.where(ok, e + 4, np.where(zero, p + 4, p + 5))
+    present = np.flatnonzero(np.bincount(key, minlength=p + 6)[:p + 5]).tolist()
+    if len(present) == 1 and not np.any(key == p + 5):
+        perm, parts = None, [(present[0] - 4, slice(None))]
     else:
-        perm = np.concatenate(groups + [bad])
-        parts = [(ex, g) for ex, g in zip(range(-4, 10), groups) if len(g)]
+        parts = [(k - 4, np.flatnonzero(key == k)) for k in present]
+        bad = np.flatnonzero(key == p + 5)
+        perm = np.concatenate([g for _, g in parts] + [bad])
     blocks = []
     for ex, sel in parts:
-        ch = chars[sel] if isinstance(sel, slice) else np.take(chars, sel, axis=0)
-        o = np.zeros((len(ch), _G10_WIDTH), dtype=np.uint8)
+        o = np.zeros((len(sign[sel]), width), dtype=np.uint8)
         o[:, 0] = sign[sel]
+        if ex == p:  # zero: "0" or "-0"
+            o[:, 1] = ord("0")
+            blocks.append(o)
+            continue
+        ch = chars[sel] if isinstance(sel, slice) else np.take(chars, sel, axis=0)
         if ex >= 0:  # ddd.ddd
             o[:, 1:ex + 2] = ch[:, :ex + 1]
             o[:, ex + 2] = point[sel]
-            o[:, ex + 3:12] = ch[:, ex + 1:]
+            o[:, ex + 3:p + 2] = ch[:, ex + 1:]
         else:  # 0.00ddd
             z = -ex - 1
             o[:, 1:3 + z] = _ZERO_POINT[:2 + z]
-            o[:, 3 + z:13 + z] = ch
+            o[:, 3 + z:3 + z + p] = ch
         blocks.append(o)
     if perm is None:
         return blocks[0]
     if len(bad):
-        blocks.append(_format_py(x[bad], "%.10g", _G10_WIDTH))
+        blocks.append(_format_py(x[bad], f"%.{p}g", width))  # (non-finite, tiny, exponent notation, ties)
     inv = np.empty(n, dtype=np.intp)
     inv[perm] = np.arange(n)
     return np.take(np.concatenate(blocks), inv, axis=0)
 
 
+def _two_product(a: np.ndarray, e: np.ndarray, p: int) -> tuple[np.ndarray, np.ndarray]:
+    """a * 10**(p-1-e) as a double and its exact rounding error (Dekker; 10**k exact for k <= 22)."""
+    b = _POW10[np.clip(p - 1 - e, 0, 22)]
+    prod = a * b
+    ca, cb = _SPLIT * a, _SPLIT * b
+    ah, bh = ca - (ca - a), cb - (cb - b)
+    al, bl = a - ah, b - bh
+    return prod, ((ah * bh - prod) + ah * bl + al * bh) + al * bl
+
+
+def _trailing_zeros(groups) -> np.ndarray:
+    """Trailing decimal zeros of the number whose five-digit groups are ``groups`` (least significant first)."""
+    tz = np.zeros(len(groups[0]), dtype=np.int64)
+    done = np.zeros(len(groups[0]), dtype=bool)
+    for k, g in enumerate(groups):
+        nz = (g != 0) & ~done
+        tz[nz] = 5 * k + np.take(_TRAILING0, g[nz])
+        done |= nz
+    return tz
+
+
+def _shown(p: int) -> np.ndarray:
+    """Row s: 1 for the first s of p digits, 0 for the rest."""
+    return (np.arange(p)[None, :] < np.arange(p + 1)[:, None]).astype(np.uint8)
+
+
+_SPLIT = 134217729.0  # 2**27 + 1 (Veltkamp's split of a double into two 26-bit halves)
 _ZERO_POINT = np.frombuffer(b"0.000", dtype=np.uint8)
-_SHOWN = (np.arange(10)[None, :] < np.arange(11)[:, None]).astype(np.uint8)  # digits shown: 0..10
 
 
 def _digit_tables() -> tuple[np.ndarray, np.ndarray]:
-    """The five ASCII digits of 0..99999 (and a row for 10**5: never shown) and their trailing zeros."""
-    k = np.arange(100_001)
+    """The five ASCII digits of 0..99999 and their trailing zeros."""
+    k = np.arange(100_000)
     d = (k[:, None] // 10 ** np.arange(4, -1, -1)[None, :]) % 10
     tz = np.zeros(len(k), dtype=np.int64)
     for j in range(1, 6):
@@ -178,12 +212,6 @@ def _digit_tables() -> tuple[np.ndarray, np.ndarray]:
 
 
 _DIGITS5, _TRAILING0 = _digit_tables()
-
-
-def _scaled(a: np.ndarray, e: np.ndarray) -> np.ndarray:
-    """a * 10**(9 - e), by one multiplication or division by an exact power of ten."""
-    k = np.clip(9 - e, -22, 22)
-    return np.where(k >= 0, a * _POW10[np.abs(k)], a / _POW10[np.abs(k)])
 
 
 #: the keys every run summary (simulate, replay, stack) has, with the same meaning
