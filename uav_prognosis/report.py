@@ -100,8 +100,8 @@ def format_g(x: np.ndarray, p: int) -> np.ndarray:
     The values whose text is fixed-point (decimal exponent e in -4..p-1, C's rule for %g) are
     formatted with array arithmetic: the p significant digits are |x| * 10**(p-1-e) rounded to the
     nearest integer, the product taken exactly (Dekker's two-product: a double and its rounding
-    error), trailing zeros dropped, the characters placed by the exponent's layout.  An exact
-    rounding tie, a value that is non-finite, below 1e-4 or of exponent notation goes through
+    error), trailing zeros dropped, the characters placed by the exponent's layout.  A rounding
+    tie (within 1e-9 of one), a value that is non-finite, below 1e-4 or of exponent notation goes through
     Python's own ``%`` (the text is the same either way: ``test/test_outputs_atomic.py`` compares
     them on ~750,000 values, ties and edges included)."""
     n, width = len(x), p + 7
