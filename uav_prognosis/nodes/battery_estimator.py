@@ -5,7 +5,10 @@ A thin adapter: :class:`EstimatorLogic` turns each BatteryState into a core samp
 (:func:`uav_prognosis.core.estimators.make_estimator`, EKF of eq. 14 or Coulomb
 counting of eq. 1) and turns the estimate back into messages; the Node around it
 only wires topics and parameters.  The logic is usable without a running graph
-(the property test drives it directly).
+(the property test drives it directly).  The node's ``battery_state`` subscription is raw: the
+CDR bytes are read by ``ros_conversions.battery_state_of`` (a BatteryStateCDR, or the deserialized
+message for what its reader does not read) and the estimate and model state go out serialized,
+the same fields as the typed path (``test/test_raw_battery_state.py``).
 
 With ``estimator.kind: ekf_health`` (core/health.py) the usable capacity found in flight
 goes out as ``battery_estimate.capacity``, and ``~/health`` (String JSON, at most 1 Hz)
