@@ -77,6 +77,10 @@ def test_replay_report_is_self_contained(flight_csv, tmp_path):
     markup = re.sub(r"<script>.*?</script>", "", page, flags=re.S)  # the page without the inline scripts
     assert not re.findall(r"(?:src|href)=\"https?://", markup) and "<link" not in markup
     assert "Plotly.newPlot" in page and len(page) > 1_000_000
+    # the plots are decimated for display, and the page says so (the data files keep every sample)
+    rows = sum(1 for _ in open(out / "timeseries.csv")) - 1
+    shown = re.search(rf"<th>plotted</th><td>([\d,]+) of {rows:,} samples, evenly spaced", page)
+    assert rows > 9000 and shown and int(shown.group(1).replace(",", "")) <= 2000
     s = json.loads((out / "summary.json").read_text())
     assert s["predictions"] and all(f"{p['t_s'] / 60.0}" in page for p in s["predictions"] if p["fe_s"])
 

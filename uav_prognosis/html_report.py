@@ -255,7 +255,10 @@ def flight_page(log, cfg, run, summary: dict, js: str = "inline", title: str | N
             ("initial SoC", f"{summary.get('initial_soc', float('nan')):.3f}"),
             ("final SoC", None if summary.get("final_soc") is None else f"{summary['final_soc']:.3f}"),
             ("threshold SoC", None if soc_svt is None else f"{soc_svt:.3f}"),
-            ("events", ", ".join(f"{e['name']} at {e['t_s'] / 60:.1f} min" for e in evs) or "none")]
+            ("events", ", ".join(f"{e['name']} at {e['t_s'] / 60:.1f} min" for e in evs) or "none"),
+            ("plotted", "every sample" if len(k) == len(t) else
+             f"{len(k):,} of {len(t):,} samples, evenly spaced, for display (timeseries.csv and results/ hold "
+             f"every sample)")]
     hs = run.health if getattr(run, "health", None) is not None else None
     if hs is not None:
         head.append(("health estimate", f"capacity {hs.capacity_ah:.3f} +- {hs.capacity_std_ah:.3f} Ah, "
