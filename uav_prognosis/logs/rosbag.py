@@ -576,7 +576,7 @@ def _write_window(writer, st, conns, parts) -> int:
     st.message_end_time = max(hi, st.message_end_time)
     writer.min_timestamp = min(lo, writer.min_timestamp)
     writer.max_timestamp = max(hi, writer.max_timestamp)
-    for j in np.unique(j_all).tolist():
+    for j in np.flatnonzero(np.bincount(j_all)).tolist():  # (the channels present, in order)
         sel = order[j_all[order] == j]  # this channel's messages in file order
         cid = conns[j].id
         chunk.msgs[cid].append(np.column_stack([ns_all[sel], base + start[sel]]).astype("<u8"))
