@@ -90,6 +90,8 @@
       adapt_soc_std_gate: 0.1
       # ekf with adapt_resistance: the RC model's error after a current change, as a multiple of the modelled sag of that change (rho (R_int + R_d) times the block current minus its mean over R_d C_d), added to the measurement std while the change settles: a take-off's sag teaches rho and V_d, not the SoC (0: off, the default; 1.5 helps the real DJI flights and hurts the PyBaMM high-resistance pack, see README); unit: -; range: [0, 100]; default: 0.0
       transient_noise: 0.0
+      # ekf with adapt_resistance: at a current step between blocks the SoC learns as if the block's voltage were uncertain by this many times the shift one reading of V/I skew makes (rho (R_int + R_d) times the step over the block's samples); rho and V_d as if by that shift once (0: off); unit: -; range: [0, 100]; default: 4.0
+      adapt_step_sigmas: 4.0
       # ekf with adapt_resistance: the correction runs on block means of V and I over this long (0: every sample); unit: s; range: [0, 60]; default: 1.0
       adapt_block_s: 1.0
       # a pack voltage below this per cell is not a measurement (dropout, wrong cell count): skipped and counted; unit: V; range: [0.5, 4.5]; default: 2.0

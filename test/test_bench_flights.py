@@ -14,16 +14,22 @@ _spec.loader.exec_module(B)
 #: flight -> (worst |SoC - gauge| at the gauge's 5 % steps, threshold-event error [s] (None: no
 #: threshold step after the first minute, or never fired), RUL error [%] at 25/50/75 % of the time
 #: to the threshold)
+#: with the adaptive EKF's fixed block cells and step-aware SoC gain (issue 12: one sample at the start of a
+#: 1 Hz record re-grouped every block and moved the FE by up to 10 %); before it: mini2 0.120 / (28, 33, 67),
+#: phantom3_0 0.098, phantom3_1 0.028 / +14 s / (-3, 2, 5), phantom3_2 0.046 / +65 s / (18, 23, 51),
+#: phantom3_3 0.018 / +15 s / (-, 27, 30), phantom3_5 0.023 / +10 s / (-5, -16, -22),
+#: phantom3_6 0.047 / -41 s / (-, -50, -92), phantom3_7 0.021 / +35 s / (22, 22, 44),
+#: phantom4pro 0.021 / +9 s / (-, -22, -12)
 PINNED = {
-    "mini2": (0.120, None, (28, 33, 67)),
-    "phantom3_0": (0.098, None, None),
-    "phantom3_1": (0.028, 14, (-3, 2, 5)),
-    "phantom3_2": (0.046, 65, (18, 23, 51)),
-    "phantom3_3": (0.018, 15, (None, 27, 30)),
+    "mini2": (0.131, None, (28, 35, 73)),
+    "phantom3_0": (0.094, None, None),
+    "phantom3_1": (0.021, 0, (-1, -5, -5)),
+    "phantom3_2": (0.018, 20, (15, 14, 24)),
+    "phantom3_3": (0.015, 18, (None, 23, 32)),
     "phantom3_4": (0.030, None, None),
-    "phantom3_5": (0.023, 10, (-5, -16, -22)),
-    "phantom3_6": (0.047, -41, (None, -50, -92)),
-    "phantom3_7": (0.021, 35, (22, 22, 44)),
+    "phantom3_5": (0.028, -3, (-11, -19, -31)),
+    "phantom3_6": (0.013, 2, (None, 5, -5)),
+    "phantom3_7": (0.017, 31, (23, 20, 37)),
     # the innovation gate (issue 12) counts the current's step variance (core/robust.py::current_step_var):
     # the 10 rows at 41 s whose voltage shows a load step before the current does are folded in again
     # (skipped, this flight read 0.034 / -8 s / -30/-29 %)
@@ -33,7 +39,8 @@ PINNED = {
     # (11 block phases give 0.018-0.041: the 1 s at 41 s where V and I disagree decides it)
     # ... and read_log now shifts this export's current onto its voltage's rows (core/skew.py: the current is
     # one 1 s battery record behind): 0.021 / +9 s / -22/-12 %, the same within 0.1 % at every block phase
-    "phantom4pro": (0.021, 9, (None, -22, -12)),
+    # ... and with the fixed block cells and step-aware SoC gain: 0.014 / +28 s / +18/+52 % (worse at 75 %)
+    "phantom4pro": (0.014, 28, (None, 18, 52)),
 }
 SOC_TOL = 0.01  # SoC points of 1
 RUL_TOL = 10.0  # percentage points
@@ -73,9 +80,10 @@ def test_targets_met_where_they_were(results):
     t = B.targets(list(results.values()))
     soc_ok = {f for f, v in t.items() if v["soc_within_0.05"]}
     assert soc_ok >= set(PINNED) - {"mini2", "phantom3_0"}
-    assert {f for f, v in t.items() if v["rul_within_10pct_50_75"]} >= {"phantom3_1"}
+    # phantom3_6 -50/-92 -> +5/-5 with the fixed block cells and step-aware SoC gain
+    assert {f for f, v in t.items() if v["rul_within_10pct_50_75"]} >= {"phantom3_1", "phantom3_6"}
     early = {f for f, v in t.items() if v["event_not_early_30s"] is False}
-    assert early <= {"phantom3_6", "phantom4pro"}  # phantom4pro: its block phase (PINNED above)
+    assert not early, early  # (phantom3_6 fired 38 s early before the fixed block cells)
 
 
 def test_default_bounds_hold_the_gauge_threshold(results):

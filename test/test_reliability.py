@@ -139,6 +139,47 @@ def test_a_burst_of_up_to_one_second(kf, u, dur, which, value):
     _check(fl, ref, got, f"{fl.name}: {which}[{k}:{k + n}] = {value!r}", k, n)
 
 
+#: the 1 Hz Phantom 3 records whose answer hinged on their first samples (bench_glitch before the adaptive
+#: EKF's fixed block cells and step-aware SoC gain: 9.8 / 2.6 / 2.5 / 2.5 % for one of samples 1-2 missing)
+FIRST_SAMPLES_1HZ = ("phantom3_0", "phantom3_4", "phantom3_5", "phantom3_6")
+#: what one of the first two samples missing may still move their early FE (measured <= 2.6 %, phantom3_0:
+#: its FE at 61 s of a 109 s flight; the target is 1 %): the SoC's covariance at 1 Hz is set by the one to
+#: three samples before take-off, so one of them less changes how much the flight teaches the SoC.  (A
+#: plausible wrong current there, 0 A or halved, is not rejected and is not covered: README "where we lose".)
+FIRST_SAMPLES_TOL = 0.03
+
+
+@functools.lru_cache(maxsize=None)
+def _real_clean(name: str):
+    fl = {f.name: f for f in faults.dji_flights()}[name]
+    return fl, faults.answer(fl, fl.t, fl.v, fl.i)
+
+
+@pytest.mark.parametrize("name", FIRST_SAMPLES_1HZ)
+def test_a_glitch_in_the_first_samples_of_a_1hz_flight(name):
+    """A glitch (a value, a stamp) in sample 1 or 2 of a short 1 Hz record: rejected, exactly the answer
+    without that sample, which moves the FE by at most FIRST_SAMPLES_TOL (9.8 % before the adaptive EKF's
+    fixed block cells and step-aware SoC gain), and no event fires early."""
+    if name not in {f.name for f in faults.dji_flights()}:
+        pytest.skip("real flights not present")
+    fl, ref = _real_clean(name)
+    for k in (1, 2):
+        gone = faults.answer(fl, *faults.drop_samples(fl.t, fl.v, fl.i, k), t_eval_s=ref.t_eval_s)
+        rejected = [("v", 0.001), ("v", 3.4e38), ("i", math.nan), ("stamp", "negative"), ("stamp", "duplicate")]
+        for which, x in rejected:
+            if which == "stamp":
+                arrays = faults.stamp_fault(fl.t, fl.v, fl.i, k, x)
+            else:
+                arrays = faults.glitch_value(fl.t, fl.v, fl.i, k, which, x)
+            got = faults.answer(fl, *arrays, t_eval_s=ref.t_eval_s)
+            what = f"{name}: {which}[{k}] {x!r}"
+            assert got.refused is None, what
+            mv = faults.fe_move(ref, got)
+            assert mv <= FIRST_SAMPLES_TOL, f"{what}: FE moved {100 * mv:.2f} % ({ref.fe_s} -> {got.fe_s})"
+            assert not faults.early_events(ref, got), f"{what}: early events (clean {ref.events}: {got.events})"
+            assert faults.fe_move(gone, got) <= 1e-9, what
+
+
 @pytest.mark.parametrize("kind", faults.UNIT_MISTAKES)
 def test_unit_mistakes_are_converted_or_refused(kind):
     for kf in range(N_FLIGHTS):

@@ -61,7 +61,13 @@ def test_one_glitch_is_skipped_counted_and_leaves_no_trace(flight, kind, glitch)
                                 "innovation_gate"}
     assert est.widened == 0
     assert abs(getattr(est, "v_d", 0.0)) < 5.0  # never the 1e305 of issue 12
-    assert np.nanmax(np.abs(got - ref)) < 1e-3
+    # no trace: exactly the flight with that sample left out ...
+    _, gone = _run(cfg, kind, np.delete(t, k), np.delete(m.voltage_v, k), np.delete(m.current_a, k))
+    assert np.nanmax(np.abs(np.delete(got, k) - gone)) < 1e-9
+    # ... which is the clean flight within 1e-3 (ekf_health: its capacity gate opens on a threshold, and one
+    # sample less at 200 s moves the opening by one block and the SoC by 0.003; main before the fixed
+    # block cells did the same for a sample at 230 s)
+    assert np.nanmax(np.abs(got - ref)) < (5e-3 if kind == "ekf_health" else 1e-3)
 
 
 def test_sentinel_values_inside_the_limits_are_skipped():

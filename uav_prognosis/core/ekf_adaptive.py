@@ -23,7 +23,25 @@ I over ``adapt_block_s`` (measurement variance R / samples in the block): the cu
 sensor's noise in the regressor of rho would otherwise bias rho low (errors in variables)
 and the SoC with it.  While the SoC's standard deviation is above ``adapt_soc_std_gate``
 (an initial SoC nobody measured, the default 0.3) rho is held: the filter first finds the
-SoC as eq. 14's EKF does, then learns the resistance.
+SoC as eq. 14's EKF does, then learns the resistance.  The blocks are fixed cells of ``adapt_block_s`` on the time since the
+first sample, so a sample's block depends on its own stamp only: a block that began at the
+first sample after the last one closed (as before) let one sample more or less at the start
+re-group every later sample (at 1 Hz a "1 s" block was two or three samples, in a phase the
+first samples set).  A block is corrected when a sample of a later cell arrives, before the
+state is propagated to it (the correction is at the block's last sample, as it was).
+
+Current steps: a low-rate log's voltage and current are not read at one instant (a DJI
+log's voltage already shows the next reading's current), so a block's mean voltage at a
+current step is off by up to rho (R_int + R_d) dI / n (a one-reading shift of the step dI
+between this block's mean current and the last one's, over the block's n samples).  Such a
+block teaches rho and V_d as if its voltage were uncertain by that shift, and the SoC as if
+by ``adapt_step_sigmas`` times it (the SoC's gain uses the larger innovation variance, the
+covariance follows the Joseph form for the gains used): a resistance error is corrected
+within seconds of steady flight, a SoC error stays (the SoC is barely observable in steady
+flight); a 10x current at the take-off (plausible while rho is unknown) no longer teaches rho
+all of its sag either.  On the 1 Hz Phantom 3 flights one skewed take-off
+sample moved the SoC by up to 0.04, and one rest sample more or less changed how much, so
+the FE a minute later moved by up to 10 %.
 
 Transients: one RC pair is a coarse picture of a real pack after a current step (a second,
 faster pair, diffusion, the ESCs' own filtering): on the real flights the take-off's sag
@@ -64,6 +82,7 @@ class ResistanceEKF(BatteryEKF):
     """EKF on x = [SoC, V_d, rho] (see the module docstring)."""
 
     STATE_FIELDS = BatteryEKF.STATE_FIELDS + ("rho", "p02", "p12", "p22", "ks2", "r_int", "r", "_bn", "_bv", "_bi", "_bt0",
+                                          "_bcell", "_ib_prev",
                                           "_i_slow", "_tr_t", "_tr_from")
 
     def __init__(self, battery: BatteryParams, est: EstimatorParams, initial_soc: float | None = None):
@@ -80,6 +99,10 @@ class ResistanceEKF(BatteryEKF):
         self._gate_var = est.adapt_soc_std_gate ** 2
         self._r0 = self.r
         self._bn, self._bv, self._bi, self._bt0 = 0, 0.0, 0.0, 0.0
+        self._bcell = None  # the open block's cell (index of adapt_block_s since the first sample)
+        self._ib_prev = None  # the last corrected block's mean current
+        self._step_k2 = est.adapt_step_sigmas ** 2
+        self._step_e1 = self._step_e2 = 0.0  # the block's extra innovation variance: rho and V_d's, the SoC's
         self._g_n, self._g_s, self._g_e, self._g_c0 = -1, None, 0.0, 0.0  # the gate's OCV linearisation
         self._tr_k = est.transient_noise * (battery.r_int_ohm + battery.r_d_ohm)
         self._i_slow, self._tr_t = None, 0.0  # block current's mean over R_d C_d, its stamp
@@ -118,6 +141,9 @@ class ResistanceEKF(BatteryEKF):
             c2_gain = 1.0
         p00, p01, p02, p11, p12, p22 = self.p00, self.p01, self.p02, self.p11, self.p12, self.p22
         s, vd, rho = s0, vd0, rho0
+        # at a current step (once the SoC is known): the innovation variance S + e1 (the one-reading
+        # shift's square) for rho and V_d, S + e2 (adapt_step_sigmas^2 times it) for the SoC
+        e1, e2 = (self._step_e1, self._step_e2) if c2_gain else (0.0, 0.0)
         # iterated EKF: the OCV is re-linearised at the updated SoC while the SoC is uncertain (a
         # wrong initial SoC: the OCV's slope at full charge is 2x that at 80 %) or the innovation
         # is large against its own uncertainty; one pass otherwise
@@ -131,9 +157,10 @@ class ResistanceEKF(BatteryEKF):
             y = v - h - (c0 * (s0 - s) - (vd0 - vd) + c2 * (rho0 - rho))
             if it == 0:
                 self.last_innovation = y
-                if c2_gain and y * y < IEKF_INNOVATION_SIGMA2 * S:
+                if e2 or (c2_gain and y * y < IEKF_INNOVATION_SIGMA2 * S):
+                    S += e1
                     g = y / S
-                    s, vd, rho = s0 + u0 * g, vd0 + u1 * g, rho0 + u2 * g
+                    s, vd, rho = s0 + u0 * y / (S - e1 + e2), vd0 + u1 * g, rho0 + u2 * g
                     break
             g = y / S
             s_new = s0 + u0 * g
@@ -152,7 +179,10 @@ class ResistanceEKF(BatteryEKF):
         self.ks2 -= u2 * hd
         self._last_gain = (g, c0, c2 * c2_gain, S, u0, u1, u2)  # for a subclass's extra states (ekf_health)
         inv = 1.0 / S
-        self.p00 = max(p00 - u0 * u0 * inv, 1e-14)
+        # Joseph form for the gains used (K_soc = u0 / (S0 + e2), the others u / S, S = S0 + e1 the
+        # innovation variance with the step's shift): only p00 differs from the standard update
+        se = S - e1 + e2
+        self.p00 = max(p00 - u0 * u0 / se * (2.0 - S / se), 1e-14)
         self.p01 = p01 - u0 * u1 * inv
         self.p02 = p02 - u0 * u2 * inv
         self.p11 = max(p11 - u1 * u1 * inv, 1e-14)
@@ -208,10 +238,33 @@ class ResistanceEKF(BatteryEKF):
         self.p02 = self.p12 = 0.0  # (rho keeps its variance; the cross terms go with the widening)
         self._g_s = None
 
+    def _close_block(self, t_s: float) -> None:
+        """Correct on the open block's means (the state is at its last sample, ``t_s``)."""
+        n = self._bn
+        self.r = self._r0 / n
+        ib = self._bi / n
+        e1 = 0.0
+        if self._step_k2 and self._ib_prev is not None:
+            # a current step between blocks: its one-reading shift, (rho (R_int + R_d) dI / n)^2
+            d = self.temp_factor * self.rho * (self.r_int0 + self.r_d0) * (ib - self._ib_prev) / n
+            e1 = d * d
+        self._step_e1, self._step_e2 = e1, self._step_k2 * e1
+        self._ib_prev = ib
+        if self._tr_k:
+            self._transient_noise(t_s, ib)
+        self.correct(self._bv / n, ib)
+        self._bn, self._bv, self._bi = 0, 0.0, 0.0
+
     def _step(self, t_s: float, v: float, i: float) -> Estimate | None:
         dt = self._admit(t_s, v, i)
         if dt is None:
             return None
+        # the blocks are cells of adapt_block_s since the first sample (BLOCK_EDGE_S: a stamp on a
+        # cell edge belongs to the later cell whatever its rounding); a sample of a later cell
+        # completes the open block, corrected at its last sample (the state is not propagated yet)
+        cell = math.floor((t_s + BLOCK_EDGE_S) / self._block_s) if self._block_s > 0.0 else None
+        if self._bn and cell != self._bcell:
+            self._close_block(self.t_last)
         if self.t_last is not None and not self._gate(t_s, *self._sample_innovation(v, i),
                                                       self.temp_factor * self.rho * self.r_int0):
             return None
@@ -221,16 +274,12 @@ class ResistanceEKF(BatteryEKF):
         # regressor of rho (errors in variables) would bias rho low and the SoC with it
         if self._bn == 0:
             self._bt0 = t_s
+            self._bcell = cell
         self._bn += 1
         self._bv += v
         self._bi += i
-        if t_s - self._bt0 >= self._block_s - BLOCK_EDGE_S or self.samples == 0:  # (see BLOCK_EDGE_S)
-            n = self._bn
-            self.r = self._r0 / n
-            if self._tr_k:
-                self._transient_noise(t_s, self._bi / n)
-            self.correct(self._bv / n, self._bi / n)
-            self._bn, self._bv, self._bi = 0, 0.0, 0.0
+        if cell is None or self.samples == 0:  # every sample (adapt_block_s 0); the first at once
+            self._close_block(t_s)
         self._accepted(t_s, i)
         f = self.temp_factor
         # the SoC variance reported includes the capacity's, considered (model_state's cov[0, 0]; never in the gain)

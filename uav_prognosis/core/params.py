@@ -365,6 +365,11 @@ class EstimatorParams(_Validated):
                                     "change settles: a take-off's sag teaches rho and V_d, not the SoC (0: off, the "
                                     "default; 1.5 helps the real DJI flights and hurts the PyBaMM high-resistance pack, "
                                     "see README)")
+    adapt_step_sigmas: float = _p(4.0, "1", 0, 100,
+                                  doc="ekf with adapt_resistance: at a current step between blocks the SoC learns as "
+                                      "if the block's voltage were uncertain by this many times the shift one reading "
+                                      "of V/I skew makes (rho (R_int + R_d) times the step over the block's samples); "
+                                      "rho and V_d as if by that shift once (0: off)")
     adapt_block_s: float = _p(1.0, "s", 0, 60,
                               doc="ekf with adapt_resistance: the correction runs on block means of V and I "
                                   "over this long (0: every sample)")
