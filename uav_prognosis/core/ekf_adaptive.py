@@ -174,7 +174,7 @@ class ResistanceEKF(BatteryEKF):
         # the sensitivity to a capacity error through this update, (I - K H) d, H = [c0, -1, c2] (rho's error
         # is in the voltage whether or not the gain moves rho)
         hd = (c0 * self.ks0 - self.ks1 + c2 * self.ks2) / S
-        self.ks0 -= u0 * hd
+        self.ks0 -= u0 * hd * S / (S - e1 + e2)  # (the SoC's gain at a current step: u0 / (S0 + e2))
         self.ks1 -= u1 * hd
         self.ks2 -= u2 * hd
         self._last_gain = (g, c0, c2 * c2_gain, S, u0, u1, u2)  # for a subclass's extra states (ekf_health)
