@@ -39,8 +39,14 @@ from uav_prognosis.core.params import Config, EstimatorParams, MissionParams  # 
 
 
 def soc_track(est, m):
-    return np.array([est.update(t, v, i).soc for t, v, i in zip(m.t_s.tolist(), m.voltage_v.tolist(),
-                                                                 m.current_a.tolist())])
+    """The estimate per sample; a sample the estimator skips or withholds (issue 12's sample gate and spike
+    hold: the simulator's own current-sensor spikes) holds the last estimate."""
+    out, last = [], math.nan
+    for t, v, i in zip(m.t_s.tolist(), m.voltage_v.tolist(), m.current_a.tolist()):
+        e = est.update(t, v, i)
+        last = e.soc if e is not None else last
+        out.append(last)
+    return np.array(out)
 
 
 def section_rmse(seeds):

@@ -40,7 +40,7 @@ def test_learns_a_doubled_resistance_where_the_plain_ekf_reads_sag_as_charge(mis
     adapt = ResistanceEKF(CFG.battery, CFG.estimator)
     e_plain, e_adapt = _run(plain, m), _run(adapt, m)
     assert adapt.rho == pytest.approx(2.0, rel=0.1)
-    assert e_adapt < 0.03 and e_plain > 0.3  # measured: 0.019 vs 0.396 (seed 3)
+    assert e_adapt < 0.03 and e_plain > 0.3  # measured: 0.013 vs 0.396 (seed 3; 0.019 before the fixed block cells)
     h = adapt.health_state()  # what the model predictor propagates
     assert h.rho == pytest.approx(adapt.rho) and h.kappa == 1.0 and h.r_int_ohm == pytest.approx(2 * 0.032, rel=0.1)
 
