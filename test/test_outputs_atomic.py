@@ -188,3 +188,37 @@ def test_convert_stopped_by_sigterm_leaves_no_bag(tmp_path):
                        capture_output=True, text=True, timeout=120)
     assert r.returncode == 0, r.stderr  # the name is free: a new bag is written
     assert (bag / "metadata.yaml").exists()
+
+
+class _SignalInFinalizer:
+    """A signal whose handler runs inside a finalizer (a weakref callback, ``__del__``: matplotlib and
+    the GC run them all the time): Python prints "Exception ignored in ..." and carries on."""
+
+    def __init__(self, sig):
+        self.sig = sig
+
+    def __del__(self):
+        signal.raise_signal(self.sig)
+        sum(range(1000))  # (the handler runs here, its exception swallowed)
+
+
+@pytest.mark.filterwarnings("ignore::pytest.PytestUnraisableExceptionWarning")  # (the swallowed one)
+@pytest.mark.parametrize("sig", [signal.SIGTERM, signal.SIGINT])
+@pytest.mark.parametrize("kind", ["dir", "path"])
+def test_a_signal_swallowed_by_a_finalizer_still_stops_the_output(tmp_path, sig, kind):
+    """Ctrl-C (or SIGTERM) handled inside a finalizer must not let the run commit its output and
+    exit 0 (seen: `replay --out` got SIGINT while writing its figures, printed "Exception ignored
+    ... KeyboardInterrupt", wrote the report and exited 0): the staging place is removed and
+    the signal's exception comes out of the ``with``."""
+    target = tmp_path / ("out" if kind == "dir" else "x.bag")
+    expected = KeyboardInterrupt if sig == signal.SIGINT else SystemExit
+    with pytest.raises(expected) as e:
+        with (staged_dir(target) if kind == "dir" else staged_path(target)) as stage:
+            if kind == "path":
+                stage.mkdir()
+            (stage / "data.txt").write_text("x")
+            _SignalInFinalizer(sig)  # dropped at once: __del__ runs here
+    if sig == signal.SIGTERM:
+        assert e.value.code == 143
+    assert not target.exists()
+    assert [p.name for p in tmp_path.iterdir()] == []

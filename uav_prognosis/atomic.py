@@ -10,7 +10,8 @@
   written under a staging name, renamed into place on success.
 
 SIGTERM and SIGINT while staging raise in the main thread (``KeyboardInterrupt`` /
-``SystemExit(128 + signum)``), so the staging place is removed before the process ends.
+``SystemExit(128 + signum)``), so the staging place is removed before the process ends; one
+whose exception a finalizer swallowed still stops the commit (:func:`signals_raise`).
 Staging places of processes that no longer exist (SIGKILL, power loss) are removed by the next
 run writing to the same place.
 """
@@ -36,19 +37,36 @@ class OutputError(OSError):
 
 @contextlib.contextmanager
 def signals_raise():
-    """While inside: SIGTERM raises SystemExit(143) (SIGINT already raises KeyboardInterrupt), so
-    ``finally`` blocks run.  A no-op outside the main thread."""
+    """While inside: SIGTERM raises SystemExit(143) and SIGINT KeyboardInterrupt (where Python's own
+    handler is in place), so ``finally`` blocks run.  Yields the signals received: a handler that ran
+    inside a finalizer (a weakref callback, ``__del__``) had its exception swallowed ("Exception
+    ignored in ..."), so the staging code asks :func:`_stop_if_signalled` before it commits, and the
+    ``with`` raises on its way out.  A no-op outside the main thread."""
+    got: list[int] = []
     if threading.current_thread() is not threading.main_thread():
-        yield
+        yield got
         return
 
-    def _term(signum, _frame):
-        raise SystemExit(128 + signum)
-    old = signal.signal(signal.SIGTERM, _term)
+    def _raise(signum, _frame):
+        got.append(signum)
+        _stop_if_signalled(got)
+    old = {signal.SIGTERM: signal.signal(signal.SIGTERM, _raise)}
+    if signal.getsignal(signal.SIGINT) is signal.default_int_handler:  # (not an ignored or custom SIGINT)
+        old[signal.SIGINT] = signal.signal(signal.SIGINT, _raise)
     try:
-        yield
+        yield got
     finally:
-        signal.signal(signal.SIGTERM, old)
+        for signum, handler in old.items():
+            signal.signal(signum, handler)
+    _stop_if_signalled(got)  # (only without an exception on the way out)
+
+
+def _stop_if_signalled(got: list[int]) -> None:
+    """Raise what the first signal in ``got`` stands for (KeyboardInterrupt, SystemExit(128 + signum))."""
+    if got:
+        if got[0] == signal.SIGINT:
+            raise KeyboardInterrupt
+        raise SystemExit(128 + got[0])
 
 
 _HELD = (signal.SIGTERM, signal.SIGINT)
@@ -123,12 +141,13 @@ def staged_dir(out):
     parent = out.resolve().parent
     parent.mkdir(parents=True, exist_ok=True)
     _sweep(parent, out.name)
-    with signals_raise():
+    with signals_raise() as got:
         stage = None
         try:
             with _held():
                 stage = pathlib.Path(tempfile.mkdtemp(prefix=f".{out.name}.staging-{os.getpid()}-", dir=parent))
             yield stage
+            _stop_if_signalled(got)
             (stage / MARKER).write_text("written by uav-prognosis; the folder is replaced as a whole on reuse\n")
             target = parent / out.name
             if target.exists():
@@ -155,12 +174,13 @@ def staged_path(path):
     parent = path.resolve().parent
     parent.mkdir(parents=True, exist_ok=True)
     _sweep(parent, path.name)
-    with signals_raise():
+    with signals_raise() as got:
         holder = None
         try:
             with _held():
                 holder = pathlib.Path(tempfile.mkdtemp(prefix=f".{path.name}.partial-{os.getpid()}-", dir=parent))
             yield holder / path.name
+            _stop_if_signalled(got)
             if path.exists():
                 raise OutputError(f"{path}: appeared while it was being written; the new one is discarded")
             os.rename(holder / path.name, parent / path.name)
