@@ -26,12 +26,12 @@ import numpy as np
 
 from .robust import SENTINELS, current_step_var, sentinel
 
-#: a block of samples (the block means of the adaptive-resistance EKF and ekf_health) is full this
-#: much before its nominal length: on a regular stream (the simulator, a 10 Hz driver) the block
-#: length is a multiple of the sample period, and without it the stamps' rounding (float seconds
-#: against integer nanoseconds: 1e-13 s; microseconds in a log: 5e-7 s) decided whether the sample
-#: at the edge closed the block or opened the next -- a sample moved between blocks moves the SoC
-#: by ~1e-4 (the FE by up to 2 %, live against offline).  Half-way between microsecond ticks.
+#: a block of samples (the block means of the adaptive-resistance EKF and ekf_health: fixed cells of
+#: ``estimator.adapt_block_s`` on the time since the first sample) ends this much before its nominal
+#: edge: on a regular stream (the simulator, a 10 Hz driver) samples fall on the cell edges, and
+#: without it the stamps' rounding (float seconds against integer nanoseconds: 1e-13 s; microseconds
+#: in a log: 5e-7 s) decided which cell the sample at the edge joined -- a sample moved between blocks
+#: moves the SoC by ~1e-4 (the FE by up to 2 %, live against offline).  Half-way between microsecond ticks.
 BLOCK_EDGE_S = 2.5e-6
 
 
