@@ -135,3 +135,37 @@ def test_replay_says_so(tmp_path, capsys):
     assert any("polarisation decaying" in w for w in s["warnings"])
     assert "polarisation decaying" in out.err
     assert abs(s["final_soc"] - soc[-1]) < 0.05
+
+
+@pytest.mark.parametrize("kind", ["ekf", "ekf_health"])
+def test_switching_it_off_at_run_time_takes_effect(kind):
+    """`ros2 param set /battery_estimator estimator.unrested_start false` during the idle: the node
+    rebuilds its estimator with the new configuration and restores the state (EstimatorLogic.reconfigure);
+    the stretch collected so far must not carry the unrested start on (it did: the SoC was read off
+    the relaxed voltage at the first load all the same).  The answer is the filter's without it."""
+    from uav_prognosis.core.estimator_base import make_estimator
+    log, _soc, k = _log(rest_s=10.0, idle_s=30.0, flight_s=30.0)
+    cfg, soc0, _notes, _src = prepare(log, B.replay_args())
+    cfg = cfg.with_overrides({"estimator": {"kind": kind}})
+    off = cfg.with_overrides({"estimator": {"unrested_start": False}})
+
+    def run(switch_at):
+        est = make_estimator(cfg.battery, cfg.estimator, initial_soc=soc0)
+        out = []
+        for j in range(len(log.t_s)):
+            if j == switch_at:
+                new = make_estimator(off.battery, off.estimator, initial_soc=soc0)
+                new.restore(est.state_with_common())
+                est = new
+            est.update(float(log.t_s[j]), float(log.voltage_v[j]), float(log.current_a[j]))
+            out.append(est.soc)
+        return np.array(out), est
+
+    ref, ref_est = run(0)
+    for switch_at in (k // 2, k - 1):
+        soc, est = run(switch_at)
+        assert not any(key == "unrested_start" for _t, key, _s in est.notices)
+        assert np.array_equal(soc, ref)
+    on, on_est = run(len(log.t_s))  # never switched: it does act on this log
+    assert any(key == "unrested_start" for _t, key, _s in on_est.notices)
+    assert abs(on[k + 10] - ref[k + 10]) > 0.1

@@ -147,6 +147,11 @@ class BatteryEKF(EstimatorBase):
             self._add_relaxation(t_s, v, i)
         return e
 
+    def restore(self, state: dict) -> None:
+        super().restore(state)
+        if not (self.est.unrested_start and self._light_a > 0.0):
+            self._rx = None  # switched off (a run-time change, ros2 param set): at once, not at the first load
+
     def _add_relaxation(self, t_s: float, v: float, i: float) -> None:
         """One light-load sample into the relaxation fit's running sums (a repeated reading -- a log's
         held fields -- is not new information and is left out)."""
