@@ -182,3 +182,28 @@ def test_fit_memory_grows_by_under_40_bytes_per_row(tmp_path):
     per_row = (rss[600_000] - rss[300_000]) * 1024 / 300_000
     print(f"peak RSS {rss} KiB: {per_row:.1f} bytes per row")
     assert per_row < 40, f"fit: {per_row:.1f} bytes per row (peak RSS {rss} KiB)"
+
+
+def test_fit_files_are_readable_like_any_file_the_user_writes(tmp_path, capsys):
+    """`fit --out/--ros-params` replace the file in one step; the new file has the mode the umask gives
+    (a temporary file's 0600 made a params file the vehicle's service user could not read), and no
+    temporary file is left beside it."""
+    import os
+    import stat
+    bp = BatteryParams(cells=1, capacity_ah=2.0, r_int_ohm=0.030, r_d_ohm=0.020, c_d_f=2000.0)
+    t, v, i = synthetic_hppc(bp)
+    csv = tmp_path / "hppc.csv"
+    np.savetxt(csv, np.column_stack([t, v, i]), delimiter=",", header="time_s,voltage_v,current_a", comments="")
+    out = tmp_path / "out"
+    out.mkdir()
+    (out / "cfg.yaml").write_text("old\n")
+    old = os.umask(0o022)
+    try:
+        assert main(["fit", str(csv), "--out", str(out / "cfg.yaml"), "--ros-params", str(out / "ros.yaml")]) == 0
+    finally:
+        os.umask(old)
+    capsys.readouterr()
+    for name in ("cfg.yaml", "ros.yaml"):
+        assert stat.S_IMODE((out / name).stat().st_mode) == 0o644, name
+    assert sorted(p.name for p in out.iterdir()) == ["cfg.yaml", "ros.yaml"]
+    assert load_config(out / "cfg.yaml").battery.capacity_ah > 0

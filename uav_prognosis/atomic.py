@@ -8,6 +8,7 @@
   that is not a report of this package (no marker file) is refused, never replaced.
 * :func:`staged_path` -- a new file or directory that must not exist yet (a rosbag2 bag):
   written under a staging name, renamed into place on success.
+* :func:`replace_file` -- a small text file (``fit --out``) replaced in one step, with the umask's mode.
 
 SIGTERM and SIGINT while staging raise in the main thread (``KeyboardInterrupt`` /
 ``SystemExit(128 + signum)``), so the staging place is removed before the process ends; one
@@ -188,3 +189,29 @@ def staged_path(path):
             with _held():
                 if holder is not None:
                     shutil.rmtree(holder, ignore_errors=True)
+
+
+def replace_file(path, text: str) -> None:
+    """Write ``text`` to ``path`` in one step (a temporary file beside it renamed over it): a reader
+    sees the old file or the new one, never half of it.  The new file gets the mode the umask gives
+    (``tempfile``'s own 0600 would hide a parameter file from the vehicle's service user); on any
+    failure or SIGTERM/SIGINT the temporary file is removed."""
+    path = pathlib.Path(path)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    with signals_raise():
+        tmp = None
+        try:
+            with _held():
+                fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", dir=path.parent)
+            umask = os.umask(0)
+            os.umask(umask)
+            os.fchmod(fd, 0o666 & ~umask)
+            with os.fdopen(fd, "w") as f:
+                f.write(text)
+            os.replace(tmp, path)
+            tmp = None
+        finally:
+            with _held():
+                if tmp is not None:
+                    with contextlib.suppress(OSError):
+                        os.unlink(tmp)

@@ -15,14 +15,12 @@ and the fit error.
 """
 from __future__ import annotations
 
-import os
-import pathlib
 import sys
-import tempfile
 
 import numpy as np
 
 from .. import argtypes
+from ..atomic import replace_file
 from ..core.fitting import fit_ecm
 from ..core.params import ParameterError
 from ..logs import read_log
@@ -64,14 +62,6 @@ def to_yaml(bp, res, source: str, ros: bool = False) -> str:
     return "\n".join(head) + "\n" + yaml.safe_dump(body, sort_keys=False, default_flow_style=None)
 
 
-def _write_atomic(path: pathlib.Path, text: str) -> None:
-    path.parent.mkdir(parents=True, exist_ok=True)
-    fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", dir=path.parent)
-    with os.fdopen(fd, "w") as f:
-        f.write(text)
-    os.replace(tmp, path)
-
-
 def run(a) -> int:
     log = read_log(a.input, a.format, a.topic, a.instance, getattr(a, "columns", None))
     cells = a.cells or log.cells or 1
@@ -101,9 +91,9 @@ def run(a) -> int:
                "rmse_from_full_v": res.rmse_from_full_v, "monotone": res.monotone,
                "battery": bp.to_dict(), "warnings": res.warnings}
     if a.out:
-        _write_atomic(pathlib.Path(a.out), to_yaml(bp, res, a.input))
+        replace_file(a.out, to_yaml(bp, res, a.input))
     if a.ros_params:
-        _write_atomic(pathlib.Path(a.ros_params), to_yaml(bp, res, a.input, ros=True))
+        replace_file(a.ros_params, to_yaml(bp, res, a.input, ros=True))
     if a.figure:
         _figure(a.figure, log.t_s, v_cell, res)
     if a.json:
