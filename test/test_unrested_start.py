@@ -169,3 +169,20 @@ def test_switching_it_off_at_run_time_takes_effect(kind):
     on, on_est = run(len(log.t_s))  # never switched: it does act on this log
     assert any(key == "unrested_start" for _t, key, _s in on_est.notices)
     assert abs(on[k + 10] - ref[k + 10]) > 0.1
+
+
+@pytest.mark.parametrize("rate_hz", [10.0, 1.0])
+@pytest.mark.parametrize("spike_a", [5.0, 30.0, -5.0])
+def test_a_one_sample_current_spike_in_the_idle_is_not_the_first_load(rate_hz, spike_a):
+    """A current reading that jumps for one sample while the voltage does not follow (the spike hold's
+    suspect) early in an unrested pack's idle: it ended the light-load stretch before unrested_rest_s,
+    so the unrested start never acted (0.24 of SoC off at the first load, as without it).  Now the next
+    sample decides, as for the spike hold: back at idle, the stretch goes on."""
+    log, soc, k = _log(rest_s=10.0, idle_s=30.0, flight_s=30.0, rate_hz=rate_hz)
+    cfg, soc0, _notes, _src = prepare(log, B.replay_args())
+    i = log.current_a.copy()
+    i[int(5.0 * rate_hz)] = spike_a
+    on = run_offline(cfg, log.t_s, log.voltage_v, i, initial_soc=soc0)
+    assert any(key == "unrested_start" for _t, key, _s in on.notices)
+    assert any(key == "current_spike" for _t, key, _s in on.notices)
+    assert _err_at_load(on, soc, k) < 0.05

@@ -140,7 +140,14 @@ class BatteryEKF(EstimatorBase):
         if self._rx is None:  # (after the start: one test per sample)
             return _Base.update(self, t_s, v, i)
         if not -self._light_a <= i <= self._light_a and self._usable(t_s, v, i) is None:
-            self._end_unrested()  # the first load: read the relaxation before this sample
+            sp = self._spike
+            if sp is not None:
+                if sp.pending is None and self.t_last is not None and sp._suspect(self, v, i):
+                    return _Base.update(self, t_s, v, i)  # a one-sample spike? the next sample tells
+                if sp.pending is not None:  # the load a suspect began, confirmed: the idle's own current
+                    self._end_unrested(self._rx[3] if self._rx else self.i_last)
+                    return _Base.update(self, t_s, v, i)
+            self._end_unrested(self.i_last)  # the first load: read the relaxation before this sample
             return _Base.update(self, t_s, v, i)
         e = _Base.update(self, t_s, v, i)
         if e is not None and self._rx is not None:
@@ -190,12 +197,12 @@ class BatteryEKF(EstimatorBase):
         s2 = max(ssr / (n - 2), self._r_sample)
         return a, math.sqrt(s2 * see / det), x, math.sqrt(s2 * n / det), e_last
 
-    def _end_unrested(self) -> None:
+    def _end_unrested(self, i: float) -> None:
         """At the first load: if the light-load stretch from the first sample shows a polarisation
         decaying (x above ``UNRESTED_Z`` of its std: a pack loaded moments ago), the SoC is read off
         the fitted OCV and V_d is what is left of x (plus the idle current's own); the variances stay
         the filter's, V_d's at least the fit's.  A rested pack (x not significant) keeps its estimate,
-        bit for bit."""
+        bit for bit.  ``i``: the light-load current the stretch ended with."""
         fit = self._fit_relaxation()
         span = self._rx[1] - self._rx[0] if self._rx else 0.0
         self._rx = None
@@ -206,7 +213,6 @@ class BatteryEKF(EstimatorBase):
         if not (x > self.UNRESTED_Z * sx and x <= cap):
             return
         soc = self.ocv.soc_from_voltage(a)
-        i = self.i_last
         self.soc = soc
         self.v_d = x * e_last + self.r_d * i
         self.p11 = max(self.p11, (sx * e_last) ** 2)
