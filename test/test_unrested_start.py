@@ -186,3 +186,28 @@ def test_a_one_sample_current_spike_in_the_idle_is_not_the_first_load(rate_hz, s
     assert any(key == "unrested_start" for _t, key, _s in on.notices)
     assert any(key == "current_spike" for _t, key, _s in on.notices)
     assert _err_at_load(on, soc, k) < 0.05
+
+
+def test_a_light_load_stretch_is_read_within_five_time_constants():
+    """A log that never leaves light load (a big pack flown gently: 0.1 C for 20 min) stops fitting
+    after UNRESTED_WINDOW_TAU time constants: the unrested pack's polarisation is read then (as at a
+    first load), a rested pack's answer is the filter's without the unrested start, bit for bit, and
+    the rest of the flight runs without the fit."""
+    from uav_prognosis.core.estimator_base import make_estimator
+    from uav_prognosis.core.estimators import BatteryEKF
+    log, soc, k = _log(rest_s=10.0, idle_s=1200.0, flight_s=1.0)
+    cfg, soc0, _notes, _src = prepare(log, B.replay_args())
+    est = make_estimator(cfg.battery, cfg.estimator, initial_soc=soc0)
+    window = BatteryEKF.UNRESTED_WINDOW_TAU * cfg.battery.r_d_ohm * cfg.battery.c_d_f
+    ended = None
+    for t, v, i in zip(log.t_s[:k], log.voltage_v[:k], log.current_a[:k]):
+        est.update(float(t), float(v), float(i))
+        if ended is None and getattr(est, "_rx", None) is None:
+            ended = float(t) - float(log.t_s[0])
+    assert ended is not None and window < ended <= window + 2.0 / RATE_HZ, (ended, window)
+    assert any(key == "unrested_start" for _t, key, _s in est.notices)
+    assert abs(est.soc - soc[k - 1]) < 0.05
+    rested, _soc, kr = _log(rest_s=3600.0, idle_s=1200.0, flight_s=1.0)
+    _, _, off = _replay(rested, unrested_start=False)
+    _, _, on = _replay(rested)
+    assert np.array_equal(on.soc, off.soc) and np.array_equal(on.soc_var, off.soc_var)

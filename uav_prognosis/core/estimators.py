@@ -111,6 +111,10 @@ class BatteryEKF(EstimatorBase):
     UNRESTED_MIN_SAMPLES = 5
     UNRESTED_Z = 3.0
     UNRESTED_MAX_C = 2.0
+    #: the fit covers at most this many R_d C_d from the first sample: by then the relaxation it looks
+    #: for is over (e^-5 of it left), and a longer light-load stretch (a gentle flight on a big pack, a
+    #: long ground idle) would fit the discharge itself; the stretch is read then as at a first load
+    UNRESTED_WINDOW_TAU = 5.0
 
     def __init__(self, battery: BatteryParams, est: EstimatorParams, initial_soc: float | None = None):
         super().__init__(battery, est)
@@ -138,6 +142,10 @@ class BatteryEKF(EstimatorBase):
 
     def update(self, t_s: float, v: float, i: float) -> Estimate | None:
         if self._rx is None:  # (after the start: one test per sample)
+            return _Base.update(self, t_s, v, i)
+        rx = self._rx
+        if rx and t_s - rx[0] > self.UNRESTED_WINDOW_TAU * self.tau and self._usable(t_s, v, i) is None:
+            self._end_unrested(self.i_last)  # the window is over: read it now, as at a first load
             return _Base.update(self, t_s, v, i)
         if not -self._light_a <= i <= self._light_a and self._usable(t_s, v, i) is None:
             sp = self._spike
