@@ -205,13 +205,18 @@ class _SignalInFinalizer:
 @pytest.mark.filterwarnings("ignore::pytest.PytestUnraisableExceptionWarning")  # (the swallowed one)
 @pytest.mark.parametrize("sig", [signal.SIGTERM, signal.SIGINT])
 @pytest.mark.parametrize("kind", ["dir", "path"])
-def test_a_signal_swallowed_by_a_finalizer_still_stops_the_output(tmp_path, sig, kind):
+def test_a_signal_swallowed_by_a_finalizer_still_stops_the_output(tmp_path, sig, kind, request):
     """Ctrl-C (or SIGTERM) handled inside a finalizer must not let the run commit its output and
     exit 0 (seen: `replay --out` got SIGINT while writing its figures, printed "Exception ignored
     ... KeyboardInterrupt", wrote the report and exited 0): the staging place is removed and
     the signal's exception comes out of the ``with``."""
     target = tmp_path / ("out" if kind == "dir" else "x.bag")
     expected = KeyboardInterrupt if sig == signal.SIGINT else SystemExit
+    if sig == signal.SIGINT and signal.getsignal(signal.SIGINT) is not signal.default_int_handler:
+        # a fresh `replay` process has Python's own SIGINT handler; in the suite an earlier test may
+        # have left another (rclpy's, after a node test) or an ignored one (a background CI shell)
+        prev = signal.signal(signal.SIGINT, signal.default_int_handler)
+        request.addfinalizer(lambda: signal.signal(signal.SIGINT, prev))
     with pytest.raises(expected) as e:
         with (staged_dir(target) if kind == "dir" else staged_path(target)) as stage:
             if kind == "path":

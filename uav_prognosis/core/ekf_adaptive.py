@@ -82,7 +82,7 @@ class ResistanceEKF(BatteryEKF):
     """EKF on x = [SoC, V_d, rho] (see the module docstring)."""
 
     STATE_FIELDS = BatteryEKF.STATE_FIELDS + ("rho", "p02", "p12", "p22", "ks2", "r_int", "r", "_bn", "_bv", "_bi", "_bt0",
-                                          "_bcell", "_ib_prev",
+                                          "_bcell", "_ib_prev", "_step_e1", "_step_e2",
                                           "_i_slow", "_tr_t", "_tr_from")
 
     def __init__(self, battery: BatteryParams, est: EstimatorParams, initial_soc: float | None = None):
