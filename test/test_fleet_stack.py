@@ -19,10 +19,13 @@ def test_three_vehicles_on_one_graph_match_their_offline_runs(short_yaml, ros): 
     def watch():
         ros.executor.spin_once(timeout_sec=0.05)
         seen.update(f"{ns.rstrip('/')}/{n}" for n, ns in probe.get_node_names_and_namespaces())
-    # the short flights can end before a loaded machine's discovery reaches the probe: fly again (at
-    # most 3 times) until the probe has seen the whole graph; every flight must match its offline run
+    # as fast as they can, the short flights are over in about a second, before a loaded machine's
+    # discovery reaches the probe (it then missed 1-3 of the 3 vehicles in 5 of 5 tries): fly them at
+    # 20x real time (about 10 s each), and again (at most 3 times) until the probe has seen the whole
+    # graph; every flight must match its offline run
     for _ in range(3):
-        res = run_fleet(3, domain_id=ros.domain_id, config=str(short_yaml), seed0=5, timeout_s=300, watch=watch)
+        res = run_fleet(3, domain_id=ros.domain_id, config=str(short_yaml), seed0=5, timeout_s=300, watch=watch,
+                        real_time_factor=20.0)
         if want <= seen:
             break
     assert want <= seen, sorted(seen)

@@ -75,8 +75,13 @@ def compare(summary: dict, ref: dict) -> tuple[int, float, int]:
 
 
 def run_fleet(n: int, *, domain_id: int, config: str | None = None, seed0: int = 0, processes: bool = False,
-              executor: str = "events", timeout_s: float = 1800.0, watch=None) -> FleetResult:
-    """``watch()``, if given, is called about every 50 ms while the vehicles fly (e.g. to look at the graph)."""
+              executor: str = "events", timeout_s: float = 1800.0, watch=None,
+              real_time_factor: float = 0.0) -> FleetResult:
+    """``watch()``, if given, is called about every 50 ms while the vehicles fly (e.g. to look at the graph).
+
+    ``real_time_factor`` 0 flies as fast as each graph keeps up; a watcher that must see every vehicle
+    on the graph needs them alive for longer than discovery takes on a loaded machine (a short flight
+    at 0 can be over in about a second)."""
     import tempfile
 
     from ..core.params import load_config
@@ -90,7 +95,8 @@ def run_fleet(n: int, *, domain_id: int, config: str | None = None, seed0: int =
         for k in range(n):
             cmd = [sys.executable, "-m", "uav_prognosis.cli", "stack", "--namespace", f"uav{k + 1}",
                    "--seed", str(seed0 + k), "--domain-id", str(domain_id), "--json", "--quiet",
-                   "--executor", executor, "--timeout", str(timeout_s), "--no-figures"]
+                   "--executor", executor, "--timeout", str(timeout_s), "--no-figures",
+                   "--real-time-factor", repr(float(real_time_factor))]
             if config:
                 cmd += ["--config", str(config)]
             if processes:
