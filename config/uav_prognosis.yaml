@@ -23,8 +23,10 @@ battery:
   ocv_lambda_ln: -11.12154293993541
   # how far a real pack's OCV may be from this curve, per cell (chemistry presets: lipo/liion fitted 0.01, lihv not fitted 0.04); ekf_health adapts the capacity only once the charge counted carries an OCV change well above it [V]; range [0, 1]
   ocv_error_v: 0.01
-  # prior relative standard deviation of the usable capacity C_T = capacity_ah * soh: how far the real pack may be from it. 0.12 for a capacity that is only the label: packs flown until 80 % of it hold 80-100 % (RMS about the label 0.116); the Mini 2's gauge counts -12 %. `fit` writes 0.03 with the capacity it measures. The estimators that do not learn the capacity (ekf, coulomb) carry it as a considered parameter: their SoC's sensitivity to it and the model predictor's FE bounds, never their gain or SoC; ekf_health uses its own capacity posterior instead; range [0.0, 0.5]
+  # prior relative standard deviation of the usable capacity C_T = capacity_ah * soh below it (above it: capacity_rel_std_above): how far the real pack may be from it. 0.12 for a capacity that is only the label: packs flown until 80 % of it hold 80-100 % (RMS about the label 0.116); the Mini 2's gauge counts -12 %. `fit` writes 0.03 with the capacity it measures. The estimators that do not learn the capacity (ekf, coulomb) carry it as a considered parameter: their SoC's sensitivity to it and the model predictor's FE bounds, never their gain or SoC; ekf_health uses its own capacity posterior instead; range [0.0, 0.5]
   capacity_rel_std: 0.12
+  # the same prior's relative standard deviation on the side above C_T (capacity_rel_std is then the side below: a split normal with its mode at C_T): packs fade, few hold more than their label (a new cell's tolerance, a few per cent at a UAV's 1-3 C), so the FE bounds' upper side narrows and the lower one stays. At most capacity_rel_std (a measured capacity, 0.03, stays symmetric); range [0.0, 0.5]
+  capacity_rel_std_above: 0.04
   # full-charge voltage per cell (Li-Po 4.20 V) [V]; range [2.0, 5.0]
   v_full_per_cell: 4.2
   # end of discharge per cell (paper: 12 V for 4S) [V]; range [1.5, 4.5]

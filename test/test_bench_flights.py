@@ -3,6 +3,7 @@ table reports, pinned so a regression fails.  Skips without ../shared/data/fligh
 import importlib.util
 import pathlib
 
+import numpy as np
 import pytest
 
 ROOT = pathlib.Path(__file__).resolve().parents[1]
@@ -90,9 +91,12 @@ def test_default_bounds_hold_the_gauge_threshold(results):
     """The default predictor's 5-95 % bounds know the capacity may be wrong (battery.capacity_rel_std):
     measured 0.94 mean over the 8 scored flights (0.67-1.00; 0.73 with capacity_rel_std 0), median width
     0.85-1.53 of the remaining time; since the adaptive EKF's fixed block cells and step-aware SoC gain 0.92
-    mean (0.44 mini2, whose SoC error grew 0.120 -> 0.131, to 1.00), width 0.84-2.12."""
+    mean (0.44 mini2, whose SoC error grew 0.120 -> 0.131, to 1.00), width 0.84-2.12; with the split-normal
+    prior (battery.capacity_rel_std_above 0.04: the upper side narrower) the same coverage, width 0.64-1.99,
+    median 1.01 (1.26 symmetric)."""
     cov = {f: r["estimators"]["ekf"]["coverage_90"] for f, r in results.items()
            if r["estimators"]["ekf"].get("coverage_90") is not None}
     assert len(cov) == 8
     assert sum(cov.values()) / len(cov) >= 0.85 and min(cov.values()) >= 0.4, cov
-    assert all(r["estimators"]["ekf"]["bound_width_rel"] < 2.5 for f, r in results.items() if f in cov)
+    wid = [r["estimators"]["ekf"]["bound_width_rel"] for f, r in results.items() if f in cov]
+    assert max(wid) < 2.2 and np.median(wid) < 1.15, wid

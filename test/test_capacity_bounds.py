@@ -89,3 +89,29 @@ def test_bounds_stay_sensible_on_the_pack_as_configured(flights):
     w0 = [(p.extra["fe_hi_s"] - p.extra["fe_lo_s"]) / (fe - p.t_s) for p in blind]
     assert np.median(w) > np.median(w0)
     assert np.median(w) < 1.0  # 2 x 1.645 x 0.12 ~ 0.4 of the remaining time from the capacity at the start
+
+
+def test_the_prior_is_narrower_above_the_label(flights):
+    """battery.capacity_rel_std_above: packs fade, few hold more than their label, so the capacity's
+    considered prior is a split normal: against a symmetric one (above = below) the lower FE bound is the
+    same, the upper one nearer the central FE, the central FE unchanged, and the aged pack stays inside."""
+    b = CFG.battery
+    assert b.capacity_rel_std_above < b.capacity_rel_std
+    sym = Config(battery=b.replace(capacity_rel_std_above=b.capacity_rel_std))
+    for name in ("aged", "nominal"):
+        m = flights[name]
+        split, even = _model_preds(CFG, m), _model_preds(sym, m)
+        assert [p.fe_s for p in split] == pytest.approx([p.fe_s for p in even], rel=1e-5)
+        # (the same lower bound; a narrower sigma point may need a shorter horizon: a finer grid, 1e-4 apart)
+        assert [p.extra["fe_lo_s"] for p in split] == pytest.approx([p.extra["fe_lo_s"] for p in even], rel=1e-3)
+        up = np.array([p.extra["fe_hi_s"] - p.fe_s for p in split])
+        up_even = np.array([p.extra["fe_hi_s"] - p.fe_s for p in even])
+        assert np.all(up <= up_even + 1e-6) and np.median(up / up_even) < 0.8
+        fe = m.true_fe_s
+        assert np.mean([p.extra["fe_lo_s"] <= fe <= p.extra["fe_hi_s"] for p in split]) >= (0.8 if name == "aged" else 1.0)
+        p = split[len(split) // 2]
+        assert p.extra["capacity_rel_std_above"] == pytest.approx(b.capacity_rel_std_above)
+    # capped at the side below: a measured capacity (fit's 0.03) stays symmetric
+    from uav_prognosis.core.model_predictor import capacity_above_ratio
+    assert capacity_above_ratio(b.replace(capacity_rel_std=0.03)) == 1.0
+    assert capacity_above_ratio(b) == pytest.approx(b.capacity_rel_std_above / b.capacity_rel_std)

@@ -53,7 +53,10 @@ scale (relative standard deviation from the forecast).  The estimators that do n
 (ekf, coulomb) give kappa the prior variance ``battery.capacity_rel_std``^2 and its covariance with the
 SoC and rho from their own sensitivity to a capacity error (``ks0``, ``ks2``: the charge counted over
 C_T0, less what each voltage update took back), so the bounds know the capacity may be wrong while the
-central FE is the filter's (``capacity_rel_std`` and ``fe_capacity_std_s`` in the prediction); the FE deviations of each axis,
+central FE is the filter's (``capacity_rel_std`` and ``fe_capacity_std_s`` in the prediction); that prior
+is a split normal, its std above C_T ``battery.capacity_rel_std_above`` (packs fade: the larger capacity's
+sigma point, the upper FE bound, is the narrower one; ``capacity_rel_std_above`` in the prediction); the FE
+deviations of each axis,
 taken separately below and above the central FE and combined in quadrature, scale
 to the 5 % and 95 % quantiles (``z`` = 1.645) -- asymmetric where the model is; the model's own
 error (``prognosis.model_rel_std``, 4 % of the remaining time: a real pack is not the model) adds in
@@ -111,6 +114,13 @@ def average_with_nominal(st: ModelState, prior_std: float | None, p_nominal: flo
         cov[2, 2] = (1.0 - w) * var + w * (1.0 - w) * d * d
     return ModelState(min(max(soc, 0.0), 1.0), st.v_d, st.rho, 1.0 + (1.0 - w) * d, cov,
                       kappa_prior_std=st.kappa_prior_std, capacity_ah=st.capacity_ah), w
+
+
+def capacity_above_ratio(battery: BatteryParams) -> float:
+    """The considered capacity prior's std above C_T over that below (``battery.capacity_rel_std_above``,
+    at most ``capacity_rel_std``): packs fade, few hold more than their label."""
+    below = battery.capacity_rel_std
+    return min(battery.capacity_rel_std_above, below) / below if below > 0.0 else 1.0
 
 
 class ObservedState:
@@ -190,6 +200,7 @@ class ModelPredictor(Predictor):
         self.r_int0 = battery.r_int_ohm
         self.r_d0 = battery.r_d_ohm
         self.tau0 = battery.r_d_ohm * battery.c_d_f
+        self.capacity_above_ratio = capacity_above_ratio(battery)
 
     # -- core integration (vectorised over sigma points) --------------------------------------
     def _integrate(self, t_a: float, s0, kappa, rho, pscale, v_d0: float, load, horizon_s: float):
@@ -268,6 +279,10 @@ class ModelPredictor(Predictor):
         L[perm, :] = Lp  # the axes back in (soc, rho, kappa) coordinates; column 0 = the capacity's
         x0 = np.array([soc_now, st.rho, st.kappa])
         pts = [x0] + [x0 + sgn * L[:, j] for j in range(3) for sgn in (1.0, -1.0)]
+        if not st.capacity_estimated:
+            # the considered prior is a split normal (battery.capacity_rel_std_above): the larger capacity's
+            # sigma point (kappa down, the later FE) along the same axis, scaled to the upper side's std
+            pts[2] = x0 - self.capacity_above_ratio * L[:, 0]
         X = np.array(pts)
         X[:, 0] = np.clip(X[:, 0], 0.0, 1.0)
         X[:, 1] = np.maximum(X[:, 1], 0.05)
@@ -306,13 +321,16 @@ class ModelPredictor(Predictor):
         hi2 += (fe_ls[1] - fe[0]) ** 2
         fe_lo = max(t_a, fe[0] - self.z * math.sqrt(lo2))
         fe_hi = fe[0] + self.z * math.sqrt(hi2)
+        k_std = math.sqrt(max(st.cov[2, 2], 0.0))
         pred.fe_s = float(fe[0])
         pred.rmt_s = float(rmt)
         pred.accepted = True
         pred.extra.update(fe_lo_s=float(fe_lo), fe_hi_s=float(fe_hi), rmt_lo_s=float(fe_lo - t_a),
                           rmt_hi_s=float(fe_hi - t_a), load_w=float(p_mean), load_rel_std=float(rel),
                           soh_est=float(self.battery.soh / st.kappa), r_scale_est=float(st.rho),
-                          p_as_configured=float(w_nominal), capacity_rel_std=float(math.sqrt(max(st.cov[2, 2], 0.0))),
+                          p_as_configured=float(w_nominal), capacity_rel_std=float(k_std),
+                          capacity_rel_std_above=float(k_std * (1.0 if st.capacity_estimated
+                                                                else self.capacity_above_ratio)),
                           fe_capacity_std_s=float(0.5 * (cap_lo + cap_hi)))
         return pred
 

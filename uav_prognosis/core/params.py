@@ -202,13 +202,21 @@ class BatteryParams(_Validated):
                                 "only once the charge counted carries an OCV change well above it")
     capacity_rel_std: float = _p(0.12, "1", 0.0, 0.5,
                                  doc="prior relative standard deviation of the usable capacity C_T = capacity_ah * "
-                                     "soh: how far the real pack may be from it. 0.12 for a capacity that is only "
+                                     "soh below it (above it: capacity_rel_std_above): how far the real pack may "
+                                     "be from it. 0.12 for a capacity that is only "
                                      "the label: packs flown until 80 % of it hold 80-100 % (RMS about the label "
                                      "0.116); the Mini 2's gauge counts -12 %. `fit` writes 0.03 with the capacity it "
                                      "measures. The estimators that do not learn the capacity (ekf, coulomb) carry "
                                      "it as a considered parameter: their SoC's sensitivity to it and the model "
                                      "predictor's FE bounds, never their gain or SoC; ekf_health uses its own "
                                      "capacity posterior instead")
+    capacity_rel_std_above: float = _p(0.04, "1", 0.0, 0.5,
+                                       doc="the same prior's relative standard deviation on the side above C_T "
+                                           "(capacity_rel_std is then the side below: a split normal with its mode "
+                                           "at C_T): packs fade, few hold more than their label (a new cell's "
+                                           "tolerance, a few per cent at a UAV's 1-3 C), so the FE bounds' upper "
+                                           "side narrows and the lower one stays. At most capacity_rel_std (a "
+                                           "measured capacity, 0.03, stays symmetric)")
     v_full_per_cell: float = _p(4.2, "V", 2.0, 5.0, doc="full-charge voltage per cell (Li-Po 4.20 V)")
     v_eod_per_cell: float = _p(3.0, "V", 1.5, 4.5, doc="end of discharge per cell (paper: 12 V for 4S)")
     r_temp_coeff_k: float = _p(2350.0, "K", 0, 20000,
