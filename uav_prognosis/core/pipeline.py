@@ -21,6 +21,7 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
+from . import ekf_rows
 from .battery import OCV
 from .estimator_base import Estimate, make_estimator
 from .health import health_of
@@ -187,12 +188,15 @@ class OfflineRun:
 
 def run_offline(cfg: Config, t_s, v, i, estimator_kind: str | None = None, orders=None,
                 initial_soc: float | None = None, predictors=None, progress=None, health_in: dict | None = None,
-                t_start_s: float | None = None, t_start_is_epoch: bool = False, temperature_c=None) -> OfflineRun:
+                t_start_s: float | None = None, t_start_is_epoch: bool = False, temperature_c=None,
+                fast_rows: bool = True) -> OfflineRun:
     """:class:`OnlinePipeline` over arrays; rows of skipped samples hold the last estimate (NaN before).
 
     ``health_in``: a health state file (ekf_health), the pack's state after its last flight.
     ``temperature_c`` (optional array, NaN where unknown) is the battery temperature the
     estimator's resistance follows (:func:`uav_prognosis.core.battery.resistance_factor`).
+    ``fast_rows``: the default EKF's samples through :func:`.ekf_rows.run_rows` (its ``update`` bit for
+    bit, many rows a call); False: every sample through ``update`` (the reference the tests compare with).
     """
     pipe = OnlinePipeline(cfg, estimator_kind, orders, initial_soc, predictors)
     if health_in is not None:
@@ -226,8 +230,9 @@ def run_offline(cfg: Config, t_s, v, i, estimator_kind: str | None = None, order
     pending = True
     t0 = None
     nan = math.nan
-    last = None
-    ls = lv = lm = nan  # the last estimate's values (held on skipped rows)
+    ls = lv = lm = nan  # the last estimate's values (held on skipped rows; ls: the final SoC, NaN: none)
+    est = pipe.estimator
+    rows = ekf_rows.run_rows if (fast_rows and ekf_rows.applies(est)) else None
     chunk = 0x4000
     for k0 in range(0, n, chunk):
         if progress is not None:
@@ -249,7 +254,18 @@ def run_offline(cfg: Config, t_s, v, i, estimator_kind: str | None = None, order
             prog.add_block(t_s[g] - t0, np.array(ss[a:b])[sel], np.array(vs[a:b])[sel], v[g], i[g])
 
         f0 = 0  # rows f0.. of this block: estimates not yet fed to the prognosis
-        for k in range(m):
+        k = 0
+        while k < m:
+            if rows is not None and t0 is not None and not pending:
+                # the default EKF's rows path (core/ekf_rows.py: update() bit for bit, many rows a call)
+                k, hit, (ls, lv, lm) = rows(est, tl, vl, il, tc, t0, k, m, nxt, top, ks, ss, vs, ms, (ls, lv, lm))
+                if hit:  # row k - 1's estimate makes a prediction or an event
+                    j = k - 1
+                    feed(f0, j)
+                    prog.step(tl[j] - t0, ss[j], vs[j], vl[j], il[j])
+                    f0 = k
+                    nxt, top, pending = quiet()
+                continue
             if tc is not None and tc[k] == tc[k]:
                 set_temp(tc[k])
             if t0 is None:  # up to the first estimate: the per-sample path (it sets the time origin)
@@ -266,16 +282,16 @@ def run_offline(cfg: Config, t_s, v, i, estimator_kind: str | None = None, order
                     f0 = k + 1
                     nxt, top, pending = quiet()
             if e is not None:
-                last = e
                 ks[k] = True
                 ss[k] = ls = e.soc
                 vs[k] = lv = e.soc_var
                 ms[k] = lm = e.v_est_v
             else:
                 ss[k], vs[k], ms[k] = ls, lv, lm
+            k += 1
         feed(f0, m)
         kept[k0:k1], soc[k0:k1], var[k0:k1], vest[k0:k1] = ks, ss, vs, ms
     return OfflineRun(pipe.kind, kept, soc, var, vest, pipe.engine.predictions, pipe.engine.events,
                       dict(pipe.skipped), pipe.estimator.gaps, health_of(pipe.estimator), pipe.estimator,
-                      None if last is None else last.soc, list(pipe.estimator.notices), pipe.estimator.widened,
+                      ls if ls == ls else None, list(pipe.estimator.notices), pipe.estimator.widened,
                       t_s, math.nan if pipe.t0 is None else pipe.t0)
