@@ -35,7 +35,7 @@ from dataclasses import dataclass, field
 #: file name endings of the formats replay reads (directory search); a rosbag2 directory is one log
 LOG_SUFFIXES = (".ulg", ".bin", ".log", ".csv", ".db3", ".mcap")
 #: options of ``replay`` that change a flight's result (the rerun key)
-REPLAY_OPTIONS = ("format", "topic", "instance", "battery", "columns", "config", "capacity_ah", "cells", "chemistry",
+REPLAY_OPTIONS = ("format", "topic", "instance", "battery", "columns", "config", "capacity_ah", "capacity_rel_std", "cells", "chemistry",
                   "initial_soc", "svt_v_per_cell", "threshold_soc", "model", "power_profile")
 FLIGHTS_DIR = "flights"
 #: most logs per Dask task: a task costs a few ms of scheduler and worker CPU (messages, transitions)

@@ -10,7 +10,10 @@ Where the pack description comes from, first match wins:
              cell voltages), else the only cell count the first resting voltage allows.
 - capacity:  ``--capacity-ah``, ``battery.capacity_ah`` in ``--config``, the log
              (``BATT_CAPACITY``, ULog ``capacity``, BatteryState ``design_capacity``);
-             there is no silent default: without one the command stops.
+             there is no silent default: without one the command stops.  Its std
+             ``battery.capacity_rel_std``: ``--capacity-rel-std``, else the config's unless
+             ``--capacity-ah`` replaces the config's capacity (then the label-only default:
+             ``core/params.capacity_layer``).
 - OCV:       ``--chemistry``, an OCV in ``--config`` (e.g. from ``uav-prognosis fit``),
              the log's chemistry (DJI records: ``lihv``), else ``lipo``.
 - initial SoC: ``--initial-soc``, ``estimator.initial_soc`` in ``--config``, else the
@@ -30,7 +33,7 @@ import numpy as np
 from .core import chemistry
 from .core.battery import OCV
 from .core.metrics import gauge_step_times, soc_vs_gauge_steps
-from .core.params import BatteryParams, Config, ParameterError, load_config
+from .core.params import BatteryParams, Config, ParameterError, capacity_layer, load_config
 from .core.pipeline import run_offline
 from .core.prognosis import mark_primary, prediction_label, svt_soc
 from .logs import BatteryLog
@@ -140,7 +143,18 @@ def prepare(log: BatteryLog, a) -> tuple[Config, float, list[str], dict]:
     if src["capacity_ah"] is None:
         raise PackSetupError(f"{log.source}: the log does not state the pack capacity; pass --capacity-ah "
                         f"(or battery.capacity_ah in --config)")
-    if cap is not None:
+    rel_std = getattr(a, "capacity_rel_std", None)
+    if src["capacity_ah"].startswith("--") or rel_std is not None:  # the flags: a layer over the config
+        flags = {"capacity_ah": cap} if src["capacity_ah"].startswith("--") else {}
+        if rel_std is not None:
+            flags["capacity_rel_std"] = rel_std
+        reset = capacity_layer(flags, b.capacity_ah, b.capacity_rel_std)
+        if reset:
+            notes.append(f"battery.capacity_rel_std {reset['capacity_rel_std']:g} (a capacity that is only the label) "
+                         f"for --capacity-ah {cap:g}: the config's {b.capacity_rel_std:g} was for its own capacity "
+                         f"{b.capacity_ah:g} Ah (pass --capacity-rel-std to state another)")
+        b = b.replace(**flags, **reset)
+    elif cap is not None:  # the log's: under the config's word, which did not give one
         b = b.replace(capacity_ah=cap)
     if log.soh and "soh" not in bexp:
         b = b.replace(soh=min(1.0, log.soh))

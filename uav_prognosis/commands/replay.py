@@ -11,7 +11,9 @@ Where the pack description comes from, first match wins:
              cell voltages), else the only cell count the first resting voltage allows.
 - capacity:  ``--capacity-ah``, ``battery.capacity_ah`` in ``--config``, the log
              (``BATT_CAPACITY``, ULog ``capacity``, BatteryState ``design_capacity``);
-             there is no silent default: without one the command stops.
+             there is no silent default: without one the command stops.  Its relative
+             std (``battery.capacity_rel_std``): ``--capacity-rel-std``, else the config's
+             unless ``--capacity-ah`` replaces the config's capacity, else 0.12 (a label).
 - OCV:       ``--chemistry``, an OCV in ``--config`` (e.g. from ``uav-prognosis fit``),
              the log's chemistry (DJI records: ``lihv``), else ``lipo``.
 - initial SoC: ``--initial-soc``, ``estimator.initial_soc`` in ``--config``, else the
@@ -74,6 +76,9 @@ def add_pack_args(p) -> None:
     p.add_argument("--config", metavar="FILE", help="YAML configuration (sections battery, estimator, prognosis, ...)")
     p.add_argument("--capacity-ah", type=argtypes.field("battery.capacity_ah"), metavar="X",
                    help="pack capacity C_0 [Ah] (default: from the log)")
+    p.add_argument("--capacity-rel-std", type=argtypes.field("battery.capacity_rel_std"), metavar="X",
+                   help="relative std of the usable capacity (default: 0.12, a capacity that is only the label; "
+                        "a --config's own value unless --capacity-ah replaces its capacity)")
     p.add_argument("--cells", type=argtypes.field("battery.cells"), metavar="N",
                    help="cells in series (default: from the log)")
     p.add_argument("--chemistry", choices=chemistry.CHEMISTRIES,

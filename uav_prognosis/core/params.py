@@ -175,6 +175,10 @@ class _Validated:
         return rows
 
 
+#: ``battery.capacity_rel_std`` of a capacity that is only the label (the default; :func:`capacity_layer`)
+CAPACITY_REL_STD_LABEL = 0.12
+
+
 @dataclass(frozen=True)
 class BatteryParams(_Validated):
     """Li-Po pack of ``cells`` identical cells in series (eqs. 1-4).
@@ -200,13 +204,15 @@ class BatteryParams(_Validated):
                             doc="how far a real pack's OCV may be from this curve, per cell (chemistry presets: "
                                 "lipo/liion fitted 0.01, lihv not fitted 0.04); ekf_health adapts the capacity "
                                 "only once the charge counted carries an OCV change well above it")
-    capacity_rel_std: float = _p(0.12, "1", 0.0, 0.5,
+    capacity_rel_std: float = _p(CAPACITY_REL_STD_LABEL, "1", 0.0, 0.5,
                                  doc="prior relative standard deviation of the usable capacity C_T = capacity_ah * "
                                      "soh below it (above it: capacity_rel_std_above): how far the real pack may "
                                      "be from it. 0.12 for a capacity that is only "
                                      "the label: packs flown until 80 % of it hold 80-100 % (RMS about the label "
                                      "0.116); the Mini 2's gauge counts -12 %. `fit` writes 0.03 with the capacity it "
-                                     "measures. The estimators that do not learn the capacity (ekf, coulomb) carry "
+                                     "measures; a capacity_ah given again later without it (replay --capacity-ah, "
+                                     "-p, ros2 param set) is a label again: 0.12. The estimators that do not "
+                                     "learn the capacity (ekf, coulomb) carry "
                                      "it as a considered parameter: their SoC's sensitivity to it and the model "
                                      "predictor's FE bounds, never their gain or SoC; ekf_health uses its own "
                                      "capacity posterior instead")
@@ -505,6 +511,23 @@ def check_config(cfg: "Config") -> None:
             f"battery.v_full_per_cell")
 
 
+def capacity_layer(changes: Mapping[str, Any], capacity_ah: Any, capacity_rel_std: Any) -> dict[str, Any]:
+    """The one rule for ``battery.capacity_rel_std`` when settings come in layers, each over the last (a
+    ``--config`` file, then the command-line flags; a node's parameter files and ``-p`` in their order,
+    then each SetParameters request): the std describes the capacity it was given with, so a layer that
+    gives ``capacity_ah`` a new value without stating ``capacity_rel_std`` hands it the label-only
+    default again (``fit``'s 0.03 is for the capacity it measured, not for one typed in by hand).
+
+    ``changes`` are the layer's battery keys (``capacity_ah``, ...); ``capacity_ah`` and
+    ``capacity_rel_std`` the values it lands on.  Returns the extra change: ``{"capacity_rel_std":
+    default}``, or ``{}`` when nothing is to be reset."""
+    default = CAPACITY_REL_STD_LABEL
+    if ("capacity_ah" in changes and "capacity_rel_std" not in changes
+            and changes["capacity_ah"] != capacity_ah and capacity_rel_std != default):
+        return {"capacity_rel_std": default}
+    return {}
+
+
 def _section_from_dict(name: str, cls, values: Mapping[str, Any], base=None):
     if not isinstance(values, Mapping):
         raise ParameterError(f"{name}: expected a mapping of keys, got {type(values).__name__}")
@@ -513,7 +536,10 @@ def _section_from_dict(name: str, cls, values: Mapping[str, Any], base=None):
         if k not in known:
             raise ParameterError(f"{name}.{k}: unknown key (known: {', '.join(sorted(known))})")
     base = base if base is not None else cls()
-    return dataclasses.replace(base, **dict(values))
+    values = dict(values)
+    if cls is BatteryParams:
+        values.update(capacity_layer(values, base.capacity_ah, base.capacity_rel_std))
+    return dataclasses.replace(base, **values)
 
 
 def config_from_dict(data: Mapping[str, Any] | None, base: Config | None = None) -> Config:

@@ -2,6 +2,7 @@
 from __future__ import annotations
 
 import os
+import re
 import signal
 import sys
 import threading
@@ -18,12 +19,13 @@ from rclpy.node import Node
 from rclpy.parameter import Parameter
 from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy
 
-from ..core.params import ParameterError
+from ..core.params import ParameterError, capacity_layer
 from ..core.robust import StampDecision, StampGate
 from .params import ParamSpec
 from .specs import NodeInfo, all_parameter_names
 
 RCLError = _rclpy.RCLError
+CAP_AH, CAP_STD = "battery.capacity_ah", "battery.capacity_rel_std"
 
 
 def best_effort_qos(depth: int) -> QoSProfile:
@@ -217,6 +219,7 @@ class AdapterNode(Node):
             self.declare_parameter(s.name, s.default, s.descriptor())
         self.warn = ThrottledWarnings(self.get_logger().warning)
         self._refused: dict[str, str] = {}
+        self._derived = ""  # what _pre_set_parameters added to a request, and why (for the log line)
         self.add_pre_set_parameters_callback(self._pre_set_parameters)
 
     def callback_failed(self, what: str, e: Exception) -> None:
@@ -240,6 +243,23 @@ class AdapterNode(Node):
                                      f"(see {self.INFO.name} --help or config/{self.INFO.name}.yaml)")
             value = spec.check(_plain(p.value))
             self._parameter_overrides[name] = Parameter(name, value=_ros_value(value, spec.kind))
+        if _START_ARGV is not None and {CAP_AH, CAP_STD} <= set(self.specs):
+            self._capacity_std_at_start(start_layers(_START_ARGV, self.get_fully_qualified_name()))
+
+    def _capacity_std_at_start(self, layers: list[dict]) -> None:
+        """The parameter files and ``-p`` in their order are layers, one over the last (as rcl merges
+        them): ``capacity_layer``'s rule across them, e.g. ``-p battery.capacity_ah:=5.0`` after a
+        ``fit`` file's capacity and its 0.03 puts the label-only default back."""
+        ah, std = self.specs[CAP_AH].default, self.specs[CAP_STD].default
+        for layer in layers:
+            changes = {k.removeprefix("battery."): v for k, v in layer.items() if k.startswith("battery.")}
+            changes.update(capacity_layer(changes, ah, std))
+            ah, std = changes.get("capacity_ah", ah), changes.get("capacity_rel_std", std)
+        given = self._parameter_overrides.get(CAP_STD)
+        if given is not None and given.value != std:
+            self.get_logger().info(f"{CAP_STD} = {std:g} (a capacity that is only the label), not {given.value:g}: "
+                                   f"{CAP_AH} was given again after it, without it")
+            self._parameter_overrides[CAP_STD] = Parameter(CAP_STD, value=float(std))
 
     def _pre_set_parameters(self, params: list) -> list:
         """Run time: check each value with the core's validator before rclpy's descriptor checks
@@ -258,6 +278,13 @@ class AdapterNode(Node):
             except ParameterError as e:
                 self._refused[p.name] = str(e)
                 out.append(self.get_parameter(p.name))
+        self._derived = ""
+        if {CAP_AH, CAP_STD} <= set(self.specs) and not self._refused:  # the request is one layer
+            changes = {p.name.removeprefix("battery."): p.value for p in out if p.name in (CAP_AH, CAP_STD)}
+            reset = capacity_layer(changes, self.get_parameter(CAP_AH).value, self.get_parameter(CAP_STD).value)
+            if reset:
+                out.append(Parameter(CAP_STD, value=float(reset["capacity_rel_std"])))
+                self._derived = f" ({CAP_STD}: the label-only default, for a {CAP_AH} set without it)"
         return out
 
     def start_parameters(self) -> None:
@@ -292,7 +319,8 @@ class AdapterNode(Node):
         except (ParameterError, ValueError) as e:
             self.get_logger().warning(f"parameter change refused: {e}")
             return SetParametersResult(successful=False, reason=str(e))
-        self.get_logger().info("parameters applied: " + ", ".join(f"{k}={values[k]!r}" for k in changed))
+        self.get_logger().info("parameters applied: " + ", ".join(f"{k}={values[k]!r}" for k in changed)
+                               + self._derived)
         return SetParametersResult(successful=True)
 
     def _configure(self, values: dict[str, Any], changed: set[str]) -> None:
@@ -364,6 +392,59 @@ def check_params_files(argv: list[str]) -> None:
                                  "{ros__parameters: {NAME: VALUE, ...}}")
 
 
+def _matches(key: str, fqn: str) -> bool:
+    """A parameter file's node key (``/**``, ``/**/prognosis``, ``/uav1/*``, ``prognosis``) against a node's
+    fully qualified name, as rcl matches them (``**``: any tokens, ``*``: one)."""
+    pattern = "".join("(?:/[^/]+)*" if t == "**" else "/[^/]+" if t == "*" else "/" + re.escape(t)
+                      for t in key.strip("/").split("/"))
+    return re.fullmatch(pattern, fqn) is not None
+
+
+def _flat(d: dict, prefix: str = "") -> dict:
+    out = {}
+    for k, v in d.items():
+        if isinstance(v, dict):
+            out.update(_flat(v, f"{prefix}{k}."))
+        else:
+            out[f"{prefix}{k}"] = v
+    return out
+
+
+def start_layers(argv: list[str], fqn: str) -> list[dict]:
+    """The start-up parameter layers of the node ``fqn`` in their order: each ``--params-file`` (its
+    entries for this node) and each run of ``-p NAME:=VALUE``, as rcl applies them one over the last."""
+    import yaml
+    args = argv[argv.index("--ros-args") + 1:] if "--ros-args" in argv else []
+    layers: list[dict] = []
+    flags: dict | None = None
+    for k, a in enumerate(args[:-1]):
+        if a == "--params-file":
+            flags = None
+            try:
+                with open(args[k + 1], encoding="utf-8") as fh:
+                    data = yaml.safe_load(fh) or {}
+            except (OSError, UnicodeDecodeError, yaml.YAMLError):
+                continue  # (check_params_files reported it)
+            layer = {}
+            for key, entry in data.items() if isinstance(data, dict) else ():
+                if isinstance(key, str) and isinstance(entry, dict) and isinstance(entry.get("ros__parameters"), dict) \
+                        and _matches(key, fqn):
+                    layer.update(_flat(entry["ros__parameters"]))
+            layers.append(layer)
+        elif a in ("-p", "--param") and ":=" in args[k + 1]:
+            name, _, text = args[k + 1].partition(":=")
+            if flags is None:
+                flags = {}
+                layers.append(flags)
+            try:
+                flags[name] = yaml.safe_load(text)
+            except yaml.YAMLError:
+                flags[name] = text
+        elif a.startswith("-") and a not in ("-p", "--param"):
+            flags = None
+    return layers
+
+
 def rcl_message(e: Exception) -> str:
     """One line of an rcl error (they carry the C source locations after a comma)."""
     msg = str(e).strip().splitlines()[0] if str(e).strip() else type(e).__name__
@@ -411,9 +492,13 @@ def _quiet_sigint():
 
 #: set by a SIGINT (also one before rclpy.init, which rclpy's handler does not see yet)
 _STOP = threading.Event()
+#: the executable's command line (its parameter layers, :func:`start_layers`); None in-process (a graph)
+_START_ARGV: list[str] | None = None
 
 
 def _run_node(cls, argv: list[str]) -> int:
+    global _START_ARGV
+    _START_ARGV = argv
     try:
         check_params_files(argv)
         rclpy.init(args=argv)
