@@ -122,3 +122,19 @@ def test_minus_p_capacity_after_a_fit_params_file_gives_the_label_default(ros, t
             p.terminate()
             out, _ = p.communicate(timeout=30)
         assert got == want, (args, out[-2000:])
+
+
+def test_an_executables_command_line_does_not_reach_a_node_made_later_in_the_process(ros, tmp_path):
+    pytest.importorskip("rclpy")
+    from rclpy.parameter import Parameter
+
+    from uav_prognosis.nodes.base import run_node
+    from uav_prognosis.nodes.battery_estimator import BatteryEstimatorNode
+    f = tmp_path / "fit.yaml"
+    f.write_text(yaml.safe_dump({"/**": {"ros__parameters": {"battery": FIT["battery"]}}}))
+    # an in-process run (as the tests do) that stops at start-up: a bad -p value
+    assert run_node(BatteryEstimatorNode, ["battery_estimator", "--ros-args", "--params-file", str(f),
+                                           "-p", "battery.capacity_ah:=2.5", "-p", "battery.cells:=0"]) == 2
+    node = ros.add(BatteryEstimatorNode(context=ros.context, start_parameter_services=False, parameter_overrides=[
+        Parameter("battery.capacity_ah", value=2.0), Parameter("battery.capacity_rel_std", value=0.03)]))
+    assert node.get_parameter("battery.capacity_rel_std").value == 0.03

@@ -500,6 +500,13 @@ def _run_node(cls, argv: list[str]) -> int:
     global _START_ARGV
     _START_ARGV = argv
     try:
+        return _run_node_args(cls, argv)
+    finally:
+        _START_ARGV = None  # (a node made in this process later, e.g. by a test, has its own parameters)
+
+
+def _run_node_args(cls, argv: list[str]) -> int:
+    try:
         check_params_files(argv)
         rclpy.init(args=argv)
     except (ParameterError, RCLError) as e:  # an unreadable --params-file, a bad --ros-args
