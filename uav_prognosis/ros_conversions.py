@@ -758,21 +758,29 @@ def _model_state_empty():
 
 def model_state_cdr(stamp_ns: int, ms) -> bytes:
     """:func:`model_state_msg` (``ms``: a ModelState or an estimator's ``model_state_row()``) serialized
-    (bytes, what rclpy publishes as they are): the numbers written
-    into a template of the message's CDR (its layout never changes)."""
-    global _MS_TEMPLATE
-    if _MS_TEMPLATE is None:
-        from rclpy.serialization import serialize_message
-        m = _model_state_empty()
-        m.data = [0.0] * _MS_N
-        _MS_TEMPLATE = serialize_message(m)
-    out = bytearray(_MS_TEMPLATE)
-    _MS_CDR.pack_into(out, len(out) - _MS_CDR.size, *_model_state_list(stamp_ns, ms))
-    return bytes(out)
+    (bytes, what rclpy publishes as they are): the numbers packed after the CDR of everything before
+    them (the layout's, never changes)."""
+    head = _MS_HEAD
+    if head is None:
+        head = _model_state_head()
+    sec, nsec = divmod(int(stamp_ns), NS_PER_S)
+    soc, v_d, rho, kappa, c00, c01, c02, c11, c12, c22, kps, sn, snv, cap = ms if type(ms) is tuple else ms.row()
+    return head + _MS_CDR.pack(sec, nsec, soc, c00, v_d, rho, kappa, c01, c02, c11, c12, c22,
+                               -1.0 if kps is None else kps, -1.0 if sn is None else sn,
+                               -1.0 if snv is None else snv, -1.0 if cap is None else cap)
+
+
+def _model_state_head() -> bytes:
+    global _MS_HEAD
+    from rclpy.serialization import serialize_message
+    m = _model_state_empty()
+    m.data = [0.0] * _MS_N
+    _MS_HEAD = serialize_message(m)[:-_MS_CDR.size]
+    return _MS_HEAD
 
 
 _MS_CDR = struct.Struct(f"<{_MS_N}d")  # Float64MultiArray.data: the last field, 8-aligned, after its count
-_MS_TEMPLATE: bytes | None = None
+_MS_HEAD: bytes | None = None
 
 
 def _model_state_list(stamp_ns: int, ms) -> list[float]:

@@ -37,37 +37,68 @@ class PackCheck:
         self.settings = settings
         self._v: deque = deque(maxlen=max(1, settings.window))
         self.problems: list[str] = []
-        self.v_per_cell: float | None = None
         self.cells_reported: int | None = None
         self.design_capacity_ah: float | None = None
+        #: volts per cell the window's median is outside of: no problem while none of its values is
+        #: (the median lies between them), so the common sample needs no median
+        self._lo, self._hi = battery.v_eod_per_cell - settings.sag_v_per_cell, \
+            battery.v_full_per_cell + settings.over_v_per_cell
+        self._n_out = 0  # values in the window outside [lo, hi] per cell
+        self._ok_rest = True  # the reported cells and design capacity match (or are not reported)
 
     @property
     def ok(self) -> bool:
         return not self.problems
 
+    @property
+    def v_per_cell(self) -> float | None:
+        """The window's median per configured cell (None before a voltage, or with the check disabled)."""
+        if not self._v or not self.settings.enabled:
+            return None
+        return self._median() / self.battery.cells
+
+    def _median(self) -> float:
+        vs = sorted(self._v)
+        return vs[len(vs) // 2] if len(vs) % 2 else 0.5 * (vs[len(vs) // 2 - 1] + vs[len(vs) // 2])
+
     def update(self, voltage_v: float, cells_reported: int | None = None,
                design_capacity_ah: float | None = None) -> list[str]:
         """Fold in one sample's facts; returns the current list of problems ([] = plausible)."""
+        if 0.0 < voltage_v < math.inf:
+            q, c, lo, hi = self._v, self.battery.cells, self._lo, self._hi
+            if len(q) == q.maxlen and not lo <= q[0] / c <= hi:  # (the value that leaves the window)
+                self._n_out -= 1
+            q.append(voltage_v)
+            if not lo <= voltage_v / c <= hi:
+                self._n_out += 1
+        if cells_reported is not None or design_capacity_ah is not None:
+            self._facts(cells_reported, design_capacity_ah)
+        if self._n_out == 0 and self._ok_rest or not self.settings.enabled:
+            self.problems = []  # (no value outside the limits: neither is the median)
+            return self.problems
+        return self._problems()
+
+    def _facts(self, cells_reported: int | None, design_capacity_ah: float | None) -> None:
         b, s = self.battery, self.settings
-        if math.isfinite(voltage_v) and voltage_v > 0.0:
-            self._v.append(voltage_v)
         if cells_reported is not None:
             self.cells_reported = int(cells_reported)
         if design_capacity_ah is not None and math.isfinite(design_capacity_ah) and design_capacity_ah > 0.0:
             self.design_capacity_ah = float(design_capacity_ah)
+        self._ok_rest = (self.cells_reported is None or self.cells_reported == b.cells) and (
+            self.design_capacity_ah is None or not abs(self.design_capacity_ah / b.capacity_ah - 1.0)
+            > s.capacity_tolerance)
+
+    def _problems(self) -> list[str]:
+        b, s = self.battery, self.settings
         problems = []
-        if not s.enabled:
-            self.problems = problems
-            return problems
         if self._v:
-            vs = sorted(self._v)
-            med = vs[len(vs) // 2] if len(vs) % 2 else 0.5 * (vs[len(vs) // 2 - 1] + vs[len(vs) // 2])
-            self.v_per_cell = med / b.cells
-            lo, hi = b.v_eod_per_cell - s.sag_v_per_cell, b.v_full_per_cell + s.over_v_per_cell
-            if not lo <= self.v_per_cell <= hi:
+            med = self._median()
+            v_per_cell = med / b.cells
+            lo, hi = self._lo, self._hi
+            if not lo <= v_per_cell <= hi:
                 n_lo, n_hi = math.ceil(med / b.v_full_per_cell), max(1, math.floor(med / b.v_eod_per_cell))
                 fits = f"{n_lo} cells" if n_lo >= n_hi else f"{n_lo}-{n_hi} cells"
-                problems.append(f"{med:.2f} V is {self.v_per_cell:.2f} V per cell for the configured "
+                problems.append(f"{med:.2f} V is {v_per_cell:.2f} V per cell for the configured "
                                 f"{b.cells} cells (plausible {lo:.2f}-{hi:.2f} V): wrong battery.cells? "
                                 f"({fits} would fit)")
         if self.cells_reported is not None and self.cells_reported != b.cells:

@@ -307,6 +307,16 @@ class StampGate:
         self.last_ns, self.last_t_s = ns, t
         return t
 
+    def plain(self, ns: int) -> float | None:
+        """:meth:`admit`'s time for the plain case -- a stamp after the last one by at most ``forward_s``,
+        nothing pending -- else None (nothing changed: call :meth:`admit`).  The same time and state as
+        ``admit(ns).t_s`` there, without the decision object (once per message in the nodes)."""
+        last = self.last_ns
+        if last is not None and 0 < ns - last <= self.forward_ns and self._prev is None and not self._cand \
+                and ns >= self.min_ns:
+            return self._accept(ns)
+        return None
+
     def admit(self, ns: int | None) -> StampDecision:
         if ns is None:
             self._count("unset_stamp")

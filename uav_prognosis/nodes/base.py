@@ -173,6 +173,17 @@ class TimeBase:
     def counts(self) -> dict:
         return {**self.gate.counts, "messages_missing_est": self.gate.missing}
 
+    def plain(self, stamp_ns: int | None) -> float | None:
+        """The time of a set stamp that is the plain next one (:meth:`StampGate.plain`); None: ask :meth:`admit`
+        (nothing was changed)."""
+        if stamp_ns is None:
+            return None
+        t = self.gate.plain(stamp_ns)
+        if t is not None:
+            self.unset_run = 0
+            self.node_clock = False
+        return t
+
     def admit(self, stamp_ns: int | None, now_ns: Callable[[], int]) -> StampDecision:
         if stamp_ns is None:
             self.unset_run += 1

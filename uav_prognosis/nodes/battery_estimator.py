@@ -47,7 +47,7 @@ from ..core.estimator_base import make_estimator
 from ..core.health import health_of, read_state_file, write_state_file
 from ..core.packcheck import PackCheck, PackCheckSettings
 from ..core.params import Config
-from ..core.robust import Debouncer
+from ..core.robust import SENTINELS, Debouncer
 from .base import (
     AdapterNode,
     RateMonitor,
@@ -229,7 +229,8 @@ class EstimatorLogic:
                     if m is not None:
                         pubs.append((topic, m))
         # ekf_health only: capacity and resistance found in flight (looked at once a second: it costs)
-        if self._health_t is not None and 0.0 <= self.last_t_s - self._health_t < 1.0:
+        if self._health_t is not None and 0.0 <= self.last_t_s - self._health_t < 1.0 \
+                or getattr(self.estimator, "health_state", None) is None:  # (health_of's test: None for most)
             return pubs
         h = health_of(self.estimator)
         if h is not None:
@@ -248,84 +249,124 @@ class EstimatorLogic:
 
     def on_battery_state(self, msg: BatteryState, now_ns: Callable[[], int]) -> EstimateOutput | None:
         """One input: a BatteryState, or a :class:`uav_prognosis.ros_conversions.BatteryStateCDR` (the node's raw
-        subscription; the same conversions read it, and the estimate and model state come out serialized)."""
+        subscription; the same conversions read it, and the estimate and model state come out serialized).
+
+        Written for the common sample (once per message in the node: the checks inline, each one's rare
+        case in its own method); every check is the one described above, in the same order."""
         self.received += 1
-        s = conv.battery_state_to_sample(msg)
+        s = msg.sample if type(msg) is conv.BatteryStateCDR else conv.battery_state_to_sample(msg)
         if not s.present and not self.settings.ignore_present:
             self.warn("not_present", "battery_state: present = false, samples skipped until the pack is back")
             self.was_absent = True
             return None
         v, i = s.voltage_v, s.i_draw_a
+        est = self.estimator
+        if s.sentinels or not (0.0 < v < math.inf and -math.inf < i < math.inf):
+            return self._unusable(s, v, i)
+        # volts per cell and C-rate of the configured pack, then the drivers' markers (Plausibility.why_not)
+        pl = est.plausibility
+        if not (pl.v_min <= v <= pl.v_max and -pl.i_max <= i <= pl.i_max) or v in SENTINELS \
+                or (i if i >= 0.0 else -i) in SENTINELS:
+            return self._implausible(v, i)
+        v_comp = v + self.r_int * i  # the voltage corrected for the ohmic drop
+        if self.pack_check.update(v_comp, s.cells, s.design_capacity_ah) and self._pack_mismatch():
+            return None
+        t = self.timebase.plain(s.stamp_ns)  # the shared stamp gate (nodes/base.py): a plain sample
+        if t is None:
+            t = self._admit_unusual(s.stamp_ns, now_ns)
+            if t is None:
+                return None
+            est = self.estimator
+        lv = self.level_v
+        if lv is not None and v_comp - lv <= self.swap_v and self._swap.since is None:
+            self.level_v = lv + 0.2 * (v_comp - lv)  # (_pack_swapped's plain case: no jump up, none pending)
+        elif self._pack_swapped(t, v_comp):
+            soc0 = self.ocv.soc_from_voltage(v_comp)
+            self.warn("pack_swap", f"battery_state: voltage jumped up {v_comp - self.level_v:.2f} V "
+                                   f"and stayed (new pack?): SoC re-initialised to {soc0:.3f} from the voltage")
+            self.reset("pack_swap", initial_soc=soc0)
+            est = self.estimator
+        self.was_absent = False
+        raw = s.stamp_ns
+        if raw is None:
+            raw = now_ns()
+        if self._health_in is not None and est.t_last is None:
+            # the pack's last flight (estimator.health_state_file), from the first sample's stamp on
+            est.load_state(self._health_in, raw / 1e9, raw > EPOCH_NS)
+            self._health_in = None
+        temp = s.temperature_c
+        if temp == temp:  # BatteryState.temperature: the resistance follows it
+            est.set_temperature(temp)
+        e = est.update(t, v, i)
+        if est.notices:
+            self._report_notices()
+        if e is None:  # the core refused it (counted in estimator.skipped)
+            return None
+        if s.stamp_ns is None:
+            raw = now_ns()
+        self.last_ns, self.last_t_s = raw, t
+        cap = e.capacity_ah  # estimated in flight by ekf_health; else the configured C_T
+        if cap is None or not (0.0 < cap < math.inf):
+            cap = self.capacity_total_ah
+        soc = e.soc
+        if type(msg) is conv.BatteryStateCDR:
+            out = msg.estimate(raw, soc, cap, self.cfg.battery.capacity_ah)
+        else:
+            out = conv.estimate_to_battery_state(msg, raw, soc, cap, self.cfg.battery.capacity_ah,
+                                                 msg if self.in_place else None)
+        self.published += 1
+        return EstimateOutput(out, soc, e.v_est_v)
+
+    def _unusable(self, s: conv.BatterySample, v: float, i: float) -> None:
+        """A sample with a driver's 'unknown' number, or a voltage/current that is no number to estimate from."""
         skipped = self.estimator.skipped
         if s.sentinels:
             self.warn("unknown_marker", f"battery_state: {' and '.join(s.sentinels)} carry the driver's 'unknown' "
                                         "number (MAVROS before BATTERY_STATUS: 65.535 V, +0.01 A): skipped")
             skipped["unknown_marker"] += 1
-            return None
-        if not (0.0 < v < math.inf and -math.inf < i < math.inf):  # (one test for the common case)
-            if not (math.isfinite(v) and v > 0.0):
-                self.warn("bad_voltage", f"battery_state: voltage {v!r} V is not a positive finite number: skipped")
-                skipped["bad_voltage"] += 1
-                return None
-            if math.isnan(i):
-                self.warn("current_unmeasured", "battery_state: current unmeasured (NaN): skipped, "
-                                                "the estimator needs the current")
-                skipped["bad_current"] += 1
-                return None
+        elif not (math.isfinite(v) and v > 0.0):
+            self.warn("bad_voltage", f"battery_state: voltage {v!r} V is not a positive finite number: skipped")
+            skipped["bad_voltage"] += 1
+        elif math.isnan(i):
+            self.warn("current_unmeasured", "battery_state: current unmeasured (NaN): skipped, "
+                                            "the estimator needs the current")
+            skipped["bad_current"] += 1
+        else:
             self.warn("bad_current", f"battery_state: current {-i!r} A is not finite: skipped")
             skipped["bad_current"] += 1
-            return None
-        # volts per cell and C-rate of the configured pack (estimator.plausible without its finiteness tests)
-        why = self.estimator.plausibility.why_not(v, i)
-        if why:
-            pl = self.estimator.plausibility
-            self.warn(why, f"battery_state: {v:.6g} V, {i:.6g} A is not a measurement of this pack "
-                           f"({pl.describe(self.cfg.battery.cells, self.cfg.battery.capacity_ah)}): skipped")
-            skipped[why] += 1
-            return None
-        problems = self.pack_check.update(v + self.r_int * i, s.cells, s.design_capacity_ah)
-        if problems:
-            self.error("pack_mismatch", "battery_state does not look like the configured pack: " + "; ".join(problems)
-                       + (" -- no estimate until it does (pack_check.withhold)" if self.settings.pack_check_withhold
-                          else ""))
-            if self.settings.pack_check_withhold:
-                skipped["pack_mismatch"] += 1
-                return None
-        d = self.timebase.admit(s.stamp_ns, now_ns)  # the shared stamp gate (nodes/base.py)
+        return None
+
+    def _implausible(self, v: float, i: float) -> None:
+        """Outside the configured pack's plausibility limits, or a driver's marker (estimator.plausible)."""
+        pl = self.estimator.plausibility
+        why = pl.why_not(v, i)
+        self.warn(why, f"battery_state: {v:.6g} V, {i:.6g} A is not a measurement of this pack "
+                       f"({pl.describe(self.cfg.battery.cells, self.cfg.battery.capacity_ah)}): skipped")
+        self.estimator.skipped[why] += 1
+        return None
+
+    def _pack_mismatch(self) -> bool:
+        """The pack check found problems: said loudly; True when the sample is withheld (pack_check.withhold)."""
+        self.error("pack_mismatch", "battery_state does not look like the configured pack: "
+                   + "; ".join(self.pack_check.problems)
+                   + (" -- no estimate until it does (pack_check.withhold)" if self.settings.pack_check_withhold
+                      else ""))
+        if self.settings.pack_check_withhold:
+            self.estimator.skipped["pack_mismatch"] += 1
+            return True
+        return False
+
+    def _admit_unusual(self, stamp_ns: int | None, now_ns: Callable[[], int]) -> float | None:
+        """The stamp gate's decision for a stamp that is not a plain next one (unset, duplicate, a jump)."""
+        d = self.timebase.admit(stamp_ns, now_ns)
         if d.t_s is None:
-            skipped[d.reason] += 1
+            self.estimator.skipped[d.reason] += 1
             return None
         if d.reason == "restart":  # the stamps went back and stayed: a bag played again
             self.reset("time_jump")
         elif d.reason == "clock_switch":  # a forward jump that the next samples confirmed
             self.resets["clock_switch"] += 1
-        t = d.t_s
-        if self._pack_swapped(t, v + self.r_int * i):
-            soc0 = self.ocv.soc_from_voltage(v + self.r_int * i)
-            self.warn("pack_swap", f"battery_state: voltage jumped up {v + self.r_int * i - self.level_v:.2f} V "
-                                   f"and stayed (new pack?): SoC re-initialised to {soc0:.3f} from the voltage")
-            self.reset("pack_swap", initial_soc=soc0)
-        self.was_absent = False
-        raw = s.stamp_ns if s.stamp_ns is not None else now_ns()
-        if self._health_in is not None and self.estimator.t_last is None:
-            # the pack's last flight (estimator.health_state_file), from the first sample's stamp on
-            self.estimator.load_state(self._health_in, raw / 1e9, raw > EPOCH_NS)
-            self._health_in = None
-        if s.temperature_c == s.temperature_c:  # BatteryState.temperature: the resistance follows it
-            self.estimator.set_temperature(s.temperature_c)
-        est = self.estimator.update(t, v, i)
-        self._report_notices()
-        if est is None:  # the core refused it (counted in estimator.skipped)
-            return None
-        raw = s.stamp_ns if s.stamp_ns is not None else now_ns()
-        self.last_ns, self.last_t_s = raw, t
-        cap = est.capacity_ah  # estimated in flight by ekf_health; else the configured C_T
-        if cap is None or not (math.isfinite(cap) and cap > 0.0):
-            cap = self.capacity_total_ah
-        out = conv.estimate_to_battery_state(msg, raw, est.soc, cap, self.cfg.battery.capacity_ah,
-                                             msg if self.in_place else None)
-        self.published += 1
-        return EstimateOutput(out, est.soc, est.v_est_v)
+        return d.t_s
 
     def _report_notices(self) -> None:
         """The estimator's notices (innovation gate, filter widened, gaps) as throttled warnings."""
