@@ -116,10 +116,12 @@ def average_with_nominal(st: ModelState, prior_std: float | None, p_nominal: flo
                       kappa_prior_std=st.kappa_prior_std, capacity_ah=st.capacity_ah), w
 
 
-def capacity_above_ratio(battery: BatteryParams) -> float:
+def capacity_above_ratio(battery: BatteryParams, below: float | None = None) -> float:
     """The considered capacity prior's std above C_T over that below (``battery.capacity_rel_std_above``,
-    at most ``capacity_rel_std``): packs fade, few hold more than their label."""
-    below = battery.capacity_rel_std
+    at most the one below): packs fade, few hold more than their label.  ``below``: the std the estimator's
+    model state carries (its own ``battery.capacity_rel_std``: in the graph the battery_estimator's, which
+    the prognosis node's does not override); None: ``battery``'s."""
+    below = battery.capacity_rel_std if below is None else below
     return min(battery.capacity_rel_std_above, below) / below if below > 0.0 else 1.0
 
 
@@ -200,7 +202,6 @@ class ModelPredictor(Predictor):
         self.r_int0 = battery.r_int_ohm
         self.r_d0 = battery.r_d_ohm
         self.tau0 = battery.r_d_ohm * battery.c_d_f
-        self.capacity_above_ratio = capacity_above_ratio(battery)
 
     # -- core integration (vectorised over sigma points) --------------------------------------
     def _integrate(self, t_a: float, s0, kappa, rho, pscale, v_d0: float, load, horizon_s: float):
@@ -279,10 +280,12 @@ class ModelPredictor(Predictor):
         L[perm, :] = Lp  # the axes back in (soc, rho, kappa) coordinates; column 0 = the capacity's
         x0 = np.array([soc_now, st.rho, st.kappa])
         pts = [x0] + [x0 + sgn * L[:, j] for j in range(3) for sgn in (1.0, -1.0)]
+        k_std = math.sqrt(max(st.cov[2, 2], 0.0))
+        above = 1.0 if st.capacity_estimated else capacity_above_ratio(self.battery, k_std)
         if not st.capacity_estimated:
             # the considered prior is a split normal (battery.capacity_rel_std_above): the larger capacity's
             # sigma point (kappa down, the later FE) along the same axis, scaled to the upper side's std
-            pts[2] = x0 - self.capacity_above_ratio * L[:, 0]
+            pts[2] = x0 - above * L[:, 0]
         X = np.array(pts)
         X[:, 0] = np.clip(X[:, 0], 0.0, 1.0)
         X[:, 1] = np.maximum(X[:, 1], 0.05)
@@ -321,7 +324,6 @@ class ModelPredictor(Predictor):
         hi2 += (fe_ls[1] - fe[0]) ** 2
         fe_lo = max(t_a, fe[0] - self.z * math.sqrt(lo2))
         fe_hi = fe[0] + self.z * math.sqrt(hi2)
-        k_std = math.sqrt(max(st.cov[2, 2], 0.0))
         pred.fe_s = float(fe[0])
         pred.rmt_s = float(rmt)
         pred.accepted = True
@@ -329,8 +331,7 @@ class ModelPredictor(Predictor):
                           rmt_hi_s=float(fe_hi - t_a), load_w=float(p_mean), load_rel_std=float(rel),
                           soh_est=float(self.battery.soh / st.kappa), r_scale_est=float(st.rho),
                           p_as_configured=float(w_nominal), capacity_rel_std=float(k_std),
-                          capacity_rel_std_above=float(k_std * (1.0 if st.capacity_estimated
-                                                                else self.capacity_above_ratio)),
+                          capacity_rel_std_above=float(k_std * above),
                           fe_capacity_std_s=float(0.5 * (cap_lo + cap_hi)))
         return pred
 

@@ -221,6 +221,9 @@ class AdapterNode(Node):
     """
 
     INFO: NodeInfo
+    #: parameters refused at run time, with the reason ({ns}: the node's namespace, '' at the root): ones the
+    #: node declares (a shared /** file sets them) but whose value in the graph is another node's
+    RUN_TIME_REFUSED: dict[str, str] = {}
 
     def __init__(self, **kwargs):
         super().__init__(self.INFO.name, **kwargs)
@@ -254,8 +257,11 @@ class AdapterNode(Node):
                                      f"(see {self.INFO.name} --help or config/{self.INFO.name}.yaml)")
             value = spec.check(_plain(p.value))
             self._parameter_overrides[name] = Parameter(name, value=_ros_value(value, spec.kind))
-        if _START_ARGV is not None and {CAP_AH, CAP_STD} <= set(self.specs):
+        if _START_ARGV is not None and self._capacity_std_is_own():
             self._capacity_std_at_start(start_layers(_START_ARGV, self.get_fully_qualified_name()))
+
+    def _capacity_std_is_own(self) -> bool:
+        return {CAP_AH, CAP_STD} <= set(self.specs) and CAP_STD not in self.RUN_TIME_REFUSED
 
     def _capacity_std_at_start(self, layers: list[dict]) -> None:
         """The parameter files and ``-p`` in their order are layers, one over the last (as rcl merges
@@ -284,13 +290,17 @@ class AdapterNode(Node):
             if spec is None:
                 out.append(p)
                 continue
+            if p.name in self.RUN_TIME_REFUSED:
+                self._refused[p.name] = self.RUN_TIME_REFUSED[p.name].format(ns=self.get_namespace().rstrip("/"))
+                out.append(self.get_parameter(p.name))
+                continue
             try:
                 out.append(Parameter(p.name, value=_ros_value(spec.check(_plain(p.value)), spec.kind)))
             except ParameterError as e:
                 self._refused[p.name] = str(e)
                 out.append(self.get_parameter(p.name))
         self._derived = ""
-        if {CAP_AH, CAP_STD} <= set(self.specs) and not self._refused:  # the request is one layer
+        if self._capacity_std_is_own() and not self._refused:  # the request is one layer
             changes = {p.name.removeprefix("battery."): p.value for p in out if p.name in (CAP_AH, CAP_STD)}
             reset = capacity_layer(changes, self.get_parameter(CAP_AH).value, self.get_parameter(CAP_STD).value)
             if reset:

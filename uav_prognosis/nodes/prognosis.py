@@ -380,6 +380,11 @@ class PrognosisLogic:
 
 class PrognosisNode(AdapterNode):
     INFO = NODES["prognosis"]
+    RUN_TIME_REFUSED = {
+        "battery.capacity_rel_std": "battery.capacity_rel_std is battery_estimator's: the FE bounds take the "
+                                    "capacity's std from its battery_model_state (without one, from "
+                                    "model.capacity_std_rel), so set it there: ros2 param set "
+                                    "{ns}/battery_estimator battery.capacity_rel_std VALUE"}
 
     def __init__(self, **kwargs):
         super().__init__(**kwargs)
