@@ -83,7 +83,9 @@ class ResistanceEKF(BatteryEKF):
 
     STATE_FIELDS = BatteryEKF.STATE_FIELDS + ("rho", "p02", "p12", "p22", "ks2", "r_int", "r", "_bn", "_bv", "_bi", "_bt0",
                                           "_bcell", "_ib_prev", "_step_e1", "_step_e2",
-                                          "_i_slow", "_tr_t", "_tr_from")
+                                          "_i_slow", "_tr_t", "_tr_from", "_cap_ev")
+    #: estimator.capacity_evidence applies (ekf_health learns the capacity itself)
+    CAPACITY_EVIDENCE = True
 
     def __init__(self, battery: BatteryParams, est: EstimatorParams, initial_soc: float | None = None):
         super().__init__(battery, est, initial_soc)
@@ -110,6 +112,19 @@ class ResistanceEKF(BatteryEKF):
         # deviation below the gate (a resting voltage), else once the filter has had R_d C_d to find it
         self._tr_from = None
         self._tr_wait = 0.0 if est.initial_soc_std <= est.adapt_soc_std_gate else self.tau
+        self._cap_ev = None  # in-flight capacity evidence (estimator.capacity_evidence, core/capacity_evidence.py)
+        if est.capacity_evidence and self.CAPACITY_EVIDENCE:
+            from .capacity_evidence import CapacityEvidence
+            self._cap_ev = CapacityEvidence(battery)
+
+    def restore(self, state: dict) -> None:
+        super().restore(state)
+        # this configuration's estimator.capacity_evidence (a run-time parameter change keeps the windows)
+        if not (self.est.capacity_evidence and self.CAPACITY_EVIDENCE):
+            self._cap_ev = None
+        elif getattr(self, "_cap_ev", None) is None:
+            from .capacity_evidence import CapacityEvidence
+            self._cap_ev = CapacityEvidence(self.battery)
 
     def predict(self, dt: float, i: float) -> None:
         a = math.exp(-dt / self.tau)
@@ -253,6 +268,9 @@ class ResistanceEKF(BatteryEKF):
         if self._tr_k:
             self._transient_noise(t_s, ib)
         self.correct(self._bv / n, ib)
+        if self._cap_ev is not None:
+            self._cap_ev.block(t_s, self._bv / n, ib, self.temp_factor, self.soc, self.rho, self.p22,
+                               self.p00 <= self._gate_var)
         self._bn, self._bv, self._bi = 0, 0.0, 0.0
 
     def _step(self, t_s: float, v: float, i: float) -> Estimate | None:
@@ -300,12 +318,26 @@ class ResistanceEKF(BatteryEKF):
         """rho (times the temperature factor) for the model predictor; the capacity as configured, with
         its prior uncertainty (``battery.capacity_rel_std``) considered through the filter's sensitivity
         to it.  (:meth:`health_state`'s numbers, built directly: the node publishes it with every estimate.)"""
+        ev = self._cap_ev.posterior if self._cap_ev is not None else None
+        if ev is not None:
+            return self._evidence_model_state(*ev)
         return ModelState(self.soc, self.v_d, self.rho * self.temp_factor, 1.0, self._cov3())
+
+    def _evidence_model_state(self, kappa: float, var: float) -> ModelState:
+        """The model state with the capacity measured in flight (estimator.capacity_evidence): kappa (the drain
+        rate) and its variance; the SoC and rho stay the filter's (the measurement comes from the same voltage
+        the filter's SoC has followed: moving the SoC by its considered sensitivity, ks0 (kappa - 1), as well
+        counts it twice, and measured worse: simulator nominal 0.96 -> 2.32 %, PyBaMM Ai2020 nominal 4.06 ->
+        4.98 %)."""
+        f = self.temp_factor
+        cov = capacity_considered_cov(self.p00, self.p02 * f, self.p22 * f * f, self.ks0, self.ks2 * f, var)
+        return ModelState(self.soc, self.v_d, self.rho * f, kappa, cov)
 
     def model_state_row(self) -> tuple:
         """:meth:`model_state`'s numbers without the arrays (the node sends them with every estimate)."""
-        if type(self).model_state is not ResistanceEKF.model_state:  # a subclass with a model state of its own
-            return super().model_state_row()
+        if type(self).model_state is not ResistanceEKF.model_state or (
+                self._cap_ev is not None and self._cap_ev.posterior is not None):
+            return super().model_state_row()  # a subclass's model state, or the capacity measured in flight
         f = self.temp_factor
         v, d0 = self._kappa_var, self.ks0
         d2 = self.ks2 * f

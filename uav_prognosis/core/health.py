@@ -60,6 +60,7 @@ class HealthEKF(ResistanceEKF):
     """The default EKF (:class:`ResistanceEKF`) plus the capacity state kappa (module docstring)."""
 
     kind = "ekf_health"
+    CAPACITY_EVIDENCE = False  # (it learns the capacity itself)
     STATE_FIELDS = ResistanceEKF.STATE_FIELDS + (
         "kappa", "p03", "p13", "p23", "p33", "capacity_as", "_qr", "_qv", "kappa_free", "rho_free", "_q", "_q_kappa0",
         "_k_sig", "_carried", "carried_soc", "_flights", "_rest0", "cross_flight")

@@ -384,6 +384,12 @@ class EstimatorParams(_Validated):
                                       "if the block's voltage were uncertain by this many times the shift one reading "
                                       "of V/I skew makes (rho (R_int + R_d) times the step over the block's samples); "
                                       "rho and V_d as if by that shift once (0: off)")
+    capacity_evidence: bool = _p(False, "", doc="ekf with adapt_resistance: measure the capacity in flight from the "
+                                                "OCV-derived SoC drop against the charge counted between two windows at "
+                                                "comparable load (core/capacity_evidence.py), for the model predictor's "
+                                                "capacity and bounds only, where its std is below capacity_rel_std "
+                                                "(off: it does not bring the aged PyBaMM packs within 3 % by the "
+                                                "flight's midpoint, see README)")
     adapt_block_s: float = _p(1.0, "s", 0, 60,
                               doc="ekf with adapt_resistance: the correction runs on block means of V and I "
                                   "over this long (0: every sample)")
