@@ -115,3 +115,17 @@ def test_the_prior_is_narrower_above_the_label(flights):
     from uav_prognosis.core.model_predictor import capacity_above_ratio
     assert capacity_above_ratio(b.replace(capacity_rel_std=0.03)) == 1.0
     assert capacity_above_ratio(b) == pytest.approx(b.capacity_rel_std_above / b.capacity_rel_std)
+
+
+def test_a_pack_a_little_above_its_label_stays_inside(flights):
+    """The upper side is narrower, not absent: a pack 5 % above its label (the nominal flight, the estimator
+    configured 5 % low) is inside the default bounds (measured 0.95 after minute 3) and outside the ones
+    without an upper side (capacity_rel_std_above 0: 0.37); 8 % above (2 sigma) it is 0.42 with the default."""
+    m = flights["nominal"]
+    b = CFG.battery.replace(capacity_ah=CFG.battery.capacity_ah / 1.05)
+    fe = m.true_fe_s
+
+    def cover(cfg):
+        return np.mean([p.extra["fe_lo_s"] <= fe <= p.extra["fe_hi_s"] for p in _model_preds(cfg, m)])
+    assert cover(Config(battery=b)) >= 0.8
+    assert cover(Config(battery=b.replace(capacity_rel_std_above=0.0))) < 0.5
