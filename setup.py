@@ -13,7 +13,7 @@ setup(
     data_files=[
         ("share/ament_index/resource_index/packages", ["resource/" + package_name]),
         ("share/" + package_name, ["package.xml"]),
-        ("share/" + package_name + "/config", glob.glob("config/*.yaml")),
+        ("share/" + package_name + "/config", glob.glob("config/*.yaml") + glob.glob("config/*_layout.*")),
         ("share/" + package_name + "/launch", glob.glob("launch/*.launch.py")),
     ],
     python_requires=">=3.10",

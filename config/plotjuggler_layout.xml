@@ -2,7 +2,7 @@
 <!-- PlotJuggler layout for uav_prognosis (File > Load layout; ROS 2 topic subscriber or a bag):
      SoC estimate, FE with its 5-95 % bounds, RMT, and the events as dots (each event's t_s
      [s since the first estimate] at its stamp; the name is in the message). Without a
-     namespace; under -r __ns:=/uav1 the topics are /uav1/... (PlotJuggler asks to remap). -->
+     namespace; for a vehicle's (namespace:=uav1), `uav-prognosis layouts` writes them (README). -->
 <root>
  <tabbed_widget name="Main Window" parent="main_window">
   <Tab containers="1" tab_name="uav_prognosis">

@@ -166,19 +166,34 @@ def _field_type(cls, fields: list[str]) -> str:
     return t
 
 
-def test_every_plot_layout_path_is_a_numeric_field_of_the_published_type(msg_packages):
+def _layout_texts(tmp_path, ns: str) -> tuple[str, str]:
+    """config/'s layouts at the root; under a namespace, what `uav-prognosis layouts` writes."""
+    if not ns:
+        return ((ROOT / "config" / "foxglove_layout.json").read_text(),
+                (ROOT / "config" / "plotjuggler_layout.xml").read_text())
+    from uav_prognosis.cli import main
+    assert main(["layouts", "--namespace", ns, "--out", str(tmp_path)]) == 0
+    return (tmp_path / "foxglove_layout.json").read_text(), (tmp_path / "plotjuggler_layout.xml").read_text()
+
+
+@pytest.mark.parametrize("ns", ["", "/uav1", "fleet/uav_2"])
+def test_every_plot_layout_path_is_a_numeric_field_of_the_published_type(msg_packages, tmp_path, ns):
     """Each curve of the PlotJuggler layout and each path of the Foxglove layout names a topic a node
     publishes and, in the generated message class of that topic's type, a numeric field (a Foxglove
     filter ``{f==v}`` a field of that message); PlotJuggler's ``/topic/field`` and Foxglove's
-    ``/topic.field`` are both resolved the way the apps split them (longest topic that matches)."""
+    ``/topic.field`` are both resolved the way the apps split them (longest topic that matches).
+    Under a namespace (the layouts `uav-prognosis layouts --namespace` writes) the topics are the
+    nodes' names resolved there: relative under it, ``~/`` under the node, ``/diagnostics`` global."""
     msg_packages()
     from uav_prognosis.nodes.specs import NODES
+    pre = "/" + ns.strip("/") if ns else ""
     types = {}
     for node, info in NODES.items():
         for d, n, t, _ in info.topics:
             if d == "pub":
-                types["/" + (n.replace("~", node) if n.startswith("~") else n)] = t
-    xml = ET.parse(ROOT / "config" / "plotjuggler_layout.xml").getroot()
+                types[n if n.startswith("/") else pre + "/" + (n.replace("~", node) if n.startswith("~") else n)] = t
+    fox_text, pj_text = _layout_texts(tmp_path, ns)
+    xml = ET.fromstring(pj_text)
     curves = [c.get("name") for c in xml.iter("curve")]
     assert len(curves) >= 6
     for c in curves:
@@ -187,9 +202,14 @@ def test_every_plot_layout_path_is_a_numeric_field_of_the_published_type(msg_pac
         assert _field_type(_message_class(types[topic]), c[len(topic) + 1:].split("/")) in NUMERIC, c
     selected = {t.get("name") for t in xml.iter("topic")}
     assert selected <= set(types) and {c.rsplit("/", 1)[0] for c in curves} <= selected
-    fox = json.loads((ROOT / "config" / "foxglove_layout.json").read_text())
+    fox = json.loads(fox_text)
     paths = [s["value"] for p in fox["configById"].values() for s in p.get("paths", [])]
     assert len(paths) >= 6
+    if ns:  # the same panels as the root's, every topic of them the vehicle's
+        root = json.loads((ROOT / "config" / "foxglove_layout.json").read_text())
+        assert [len(p.get("paths", [])) for p in fox["configById"].values()] == [
+            len(p.get("paths", [])) for p in root["configById"].values()]
+        assert all(x.startswith(pre + "/") for x in paths + curves)
     for p in paths:
         head, field = p.split(".", 1)
         topic, _, filt = head.partition("{")
