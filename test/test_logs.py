@@ -245,6 +245,30 @@ def test_time_going_backwards_is_dropped_and_counted(tmp_path):
                  np.full(30, 5.0), fmt="csv", source="x")
 
 
+def test_times_that_repeat_by_float_precision_are_called_that_not_going_backwards(tmp_path, capsys):
+    """1.7e18 + k * 0.1 (sub-ns steps on an ns epoch, or an epoch offset): a float64 there resolves 256, so
+    the rows repeat; the message names precision and the time unit, not several recordings."""
+    k = np.arange(3000)
+    with pytest.raises(LogError, match="floating-point precision") as e:
+        finalize(1.7e18 + k * 0.1, np.full(k.size, 16.0), np.full(k.size, 5.0), fmt="csv", source="x")
+    assert "resolves only 256" in str(e.value) and "backwards" not in str(e.value)
+    # through replay, as a user reads such a CSV: one error line
+    from uav_prognosis.cli import main
+    f = tmp_path / "ns.csv"
+    f.write_text("time_s,voltage_v,current_a\n" + "".join(f"{1.7e18 + x * 0.1!r},16.0,5.0\n" for x in range(3000)))
+    capsys.readouterr()
+    assert main(["replay", str(f), "--capacity-ah", "5", "--json"]) == 2
+    err = capsys.readouterr().err.strip().splitlines()
+    assert len(err) == 1 and "floating-point precision" in err[0] and "time unit" in err[0], err
+    # a held time column (repeats, exact steps elsewhere) and one that goes backwards keep their own words
+    t = np.repeat(np.arange(10.0), 5)
+    with pytest.raises(LogError, match="time repeats in 40 of 50 rows .a time column held"):
+        finalize(t, np.full(t.size, 16.0), np.full(t.size, 5.0), fmt="csv", source="x")
+    with pytest.raises(LogError, match="goes backwards"):
+        finalize(np.r_[np.arange(10.0), np.arange(10.0) - 20, np.arange(10.0) - 40], np.full(30, 16.0),
+                 np.full(30, 5.0), fmt="csv", source="x")
+
+
 def test_all_nan_current_is_an_error_partial_nan_a_warning():
     t = np.arange(20.0)
     with pytest.raises(LogError, match="current has no finite values"):

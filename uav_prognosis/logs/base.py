@@ -141,11 +141,15 @@ def finalize(t, v, i, *, fmt: str, source: str, sign: float = 1.0, valid=None,
         warnings = list(warnings or []) + tnotes
     # time going backwards: keep only rows after the running maximum of the kept times before
     # them (one scratch array, no concatenation: this runs on logs of tens of millions of rows)
+    repeats = 0  # of the rows dropped as not after the last kept one, those equal to it
     if not (keep.all() and np.all(t[1:] > t[:-1])):  # (every row kept and increasing: nothing to do)
         run_max = np.where(keep, t, -np.inf)
         np.maximum.accumulate(run_max, out=run_max)
         back = np.zeros(n_in, dtype=bool)
         np.less_equal(t[1:], run_max[:-1], out=back[1:])
+        back &= keep
+        if np.count_nonzero(back) > 0.5 * n_in:  # (the error below: which it is)
+            repeats = int(np.count_nonzero(back[1:] & (t[1:] == run_max[:-1])))
         del run_max
         drop(back, "time_backwards")
         del back
@@ -154,8 +158,7 @@ def finalize(t, v, i, *, fmt: str, source: str, sign: float = 1.0, valid=None,
         why = ", ".join(f"{c} {DROP_REASONS.get(k, k)}" for k, c in dropped.items())
         raise LogError(f"{source}: no usable battery samples ({why})")
     if dropped.get("time_backwards", 0) > 0.5 * n_in:
-        raise LogError(f"{source}: time goes backwards in {dropped['time_backwards']} of {n_in} rows; "
-                       f"is this several recordings in one file?")
+        raise LogError(_time_order_error(source, t, dropped["time_backwards"], repeats, n_in))
     if n_keep < 2:
         raise LogError(f"{source}: only {n_keep} usable battery sample; need at least 2")
     warns = list(warnings or [])
@@ -184,6 +187,26 @@ def finalize(t, v, i, *, fmt: str, source: str, sign: float = 1.0, valid=None,
     return BatteryLog(t, v, i, fmt, source, t0_s=t0, warnings=warns, dropped=dropped,
                       cell_voltage_v=cv, gauge_soc=g, gauge_source=gauge_source if g is not None else None,
                       temperature_c=tc, remaining_time_s=rt, **meta)
+
+
+def _time_order_error(source: str, t, n_back: int, n_repeat: int, n_in: int) -> str:
+    """Why most rows' time is not after the last one: repeated by floating-point precision (times too
+    large for their steps: ns epoch stamps as float, an epoch offset), repeated (a held time column), or
+    going backwards (several recordings in one file)."""
+    if n_repeat <= 0.5 * n_back:
+        return f"{source}: time goes backwards in {n_back} of {n_in} rows; is this several recordings in one file?"
+    fin = t[np.isfinite(t)]
+    big = float(np.max(np.abs(fin)))
+    ulp = float(np.spacing(big))
+    steps = np.diff(fin)
+    steps = steps[steps > 0]
+    if (steps.size and float(steps.min()) <= 4.0 * ulp) or (not steps.size and ulp >= 1.0):
+        return (f"{source}: time repeats in {n_repeat} of {n_in} rows because of floating-point precision, not "
+                f"the clock: at {big:.6g} a float64 resolves only {ulp:.6g} of the time column's unit, coarser "
+                f"than the steps between samples. A wrong time unit or offset (epoch nanoseconds as float?): "
+                f"write the times relative to the first sample")
+    return (f"{source}: time repeats in {n_repeat} of {n_in} rows (a time column held between updates, or "
+            f"rounded to {float(steps.min()) if steps.size else 0.0:.6g}?): not a time base to estimate on")
 
 
 def _optional(x, keep, lo: float, hi: float) -> np.ndarray | None:
