@@ -44,13 +44,17 @@ def main() -> int:
     ap.add_argument("--all", action="store_true", help="also the high-resistance and sensor scenarios")
     ap.add_argument("--jobs", type=int, default=min(2, os.cpu_count() or 1))
     ap.add_argument("--config", default=None, help="a parameter file (YAML, as replay's --config)")
+    ap.add_argument("--capacity-known", action="store_true",
+                    help="the estimator is given each pack's true capacity with a measured one's sigma (0.03): "
+                         "a logbook or a capacity test, the oracle of what a capacity from outside the flight gives")
     a = ap.parse_args()
     sets = tuple(s for s in a.sets.split(",") if s)
     scen = MAIN + (EXTRA if a.all else ("high_resistance",))
     cfg = load_config(a.config) if a.config else Config()
     for est in a.estimators.split(","):
         c0, w0 = time.process_time(), time.perf_counter()
-        res = evaluate(cfg, scen, seeds=a.seeds, estimator=est, jobs=a.jobs, truth="pybamm", pybamm_sets=sets)
+        res = evaluate(cfg, scen, seeds=a.seeds, estimator=est, jobs=a.jobs, truth="pybamm", pybamm_sets=sets,
+                       capacity_known=a.capacity_known)
         sc = res["scenarios"]
         preds = [p for p in next(iter(sc.values()))]
         print(f"\nestimator {est}, {a.seeds} seeds, PyBaMM SPMe + lumped thermal "

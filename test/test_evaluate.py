@@ -106,3 +106,17 @@ def test_worker_pool_beside_dds_threads_finishes_and_equals_one_job():
     assert r.returncode == 0, r.stderr[-2000:]
     got = json.loads(r.stdout.strip().splitlines()[-1])
     assert got["same"] and got["method"] != "fork", got
+
+
+def test_a_capacity_known_from_outside_the_flight_meets_the_aged_target():
+    """evaluate(capacity_known=True) (bench_pybamm --capacity-known): the default ekf given the aged pack's true
+    capacity with a measured one's sigma (a logbook, a capacity test) meets the aged target the in-flight
+    estimate misses (model: 17.7 % from the midpoint as configured; PyBaMM 1.05 % / 1.06 % with it, README)."""
+    from uav_prognosis import evaluation as E
+    from uav_prognosis.core.params import Config
+    res = E.evaluate(Config(), scenarios=("aged",), seeds=1, jobs=1, estimator="ekf", capacity_known=True)
+    m = res["scenarios"]["aged"]["model"]
+    assert res["parameters"]["capacity_known"] is True
+    assert m["max_abs_error_pct_after_midpoint"] <= 3.0 and m["coverage_90_after_3min"] >= 0.8, m
+    b = E.capacity_known(Config(), 0.85).battery
+    assert b.capacity_total_ah == pytest.approx(0.85 * Config().battery.capacity_total_ah) and b.capacity_rel_std == 0.03

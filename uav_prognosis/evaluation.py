@@ -25,6 +25,7 @@ passed in every seed), ``relative_accuracy`` (at lambda = 0.5, mean over seeds),
 """
 from __future__ import annotations
 
+import dataclasses
 import math
 import pathlib
 import tempfile
@@ -65,12 +66,22 @@ def planned_profile(cfg: Config, path: pathlib.Path) -> pathlib.Path:
     return path
 
 
+def capacity_known(cfg: Config, true_soh: float) -> Config:
+    """What the estimator believes when the pack's capacity comes from outside the flight (a logbook, a
+    capacity test: ``fit``'s σ): the true pack's C_T, ``battery.capacity_rel_std`` = the measured one."""
+    from .core.fitting import MEASURED_CAPACITY_REL_STD
+    return dataclasses.replace(cfg, battery=cfg.battery.replace(soh=cfg.battery.soh * true_soh,
+                                                                capacity_rel_std=MEASURED_CAPACITY_REL_STD))
+
+
 def run_one(job) -> dict:
     """One scenario and seed: simulate, run every predictor, return its predictions."""
     name, seed, cfg, estimator, profile_path, truth = job[:6]
     truth = truth or {"model": "ecm"}
     sf = scenario_flight(name, cfg, seed, truth["model"], truth.get("set", "Ai2020"), truth.get("pybamm_model", "SPMe"))
     m, cfg = sf.mission, sf.cfg
+    if truth.get("capacity_known"):
+        cfg = capacity_known(cfg, m.truth.soh)
     t, v, i = sf.t_s, sf.voltage_v, sf.current_a
     profile = PowerProfile.from_csv(profile_path) if profile_path else None
     names = [k for k in PREDICTORS if k != "model_profile" or profile is not None]
@@ -195,9 +206,11 @@ def pool_context():
 
 def evaluate(cfg: Config, scenarios=SCENARIOS, seeds: int = 5, estimator: str | None = None, jobs: int = 2,
              workdir: pathlib.Path | None = None, progress=None, truth: str = "ecm",
-             pybamm_sets=("Ai2020", "Marquis2019"), pybamm_model: str = "SPMe") -> dict:
+             pybamm_sets=("Ai2020", "Marquis2019"), pybamm_model: str = "SPMe", capacity_known: bool = False) -> dict:
     """``truth``: "ecm" (the built-in simulator) or "pybamm" (each scenario on each of ``pybamm_sets``).
-    ``estimator``: the kind every predictor runs on (None: ``cfg.estimator.kind``, as replay and simulate)."""
+    ``estimator``: the kind every predictor runs on (None: ``cfg.estimator.kind``, as replay and simulate).
+    ``capacity_known``: the estimator is given each pack's true capacity with a measured one's σ
+    (:func:`capacity_known`: a logbook or a capacity test; the benches' oracle), not the new pack's."""
     if estimator is None:
         estimator = cfg.estimator.kind
     if seeds < 1:
@@ -213,6 +226,8 @@ def evaluate(cfg: Config, scenarios=SCENARIOS, seeds: int = 5, estimator: str | 
             estimator_config(cfg, PybammPack(tr["set"], pybamm_model))
     else:
         truths = [{"model": "ecm"}]
+    if capacity_known:
+        truths = [{**tr, "capacity_known": True} for tr in truths]
     tmp = None
     if workdir is None:
         tmp = tempfile.TemporaryDirectory(prefix="uav-prognosis-eval-")
@@ -249,7 +264,7 @@ def evaluate(cfg: Config, scenarios=SCENARIOS, seeds: int = 5, estimator: str | 
         out["scenarios"][s] = {k: predictor_metrics(runs, k) for k in runs[0]["predictions"]}
         out["health"][s] = runs[0]["health"]
         out["events"][s] = [e for r in runs for e in r["events"]]
-    out["parameters"] = {"seeds": seeds, "estimator": estimator, "truth": truth,
+    out["parameters"] = {"seeds": seeds, "estimator": estimator, "truth": truth, "capacity_known": capacity_known,
                          **({"pybamm_sets": list(pybamm_sets), "pybamm_model": pybamm_model} if truth == "pybamm"
                             else {}),
                          "alpha": ALPHA, "lambda": LAMBDA,
