@@ -129,3 +129,26 @@ def test_a_pack_a_little_above_its_label_stays_inside(flights):
         return np.mean([p.extra["fe_lo_s"] <= fe <= p.extra["fe_hi_s"] for p in _model_preds(cfg, m)])
     assert cover(Config(battery=b)) >= 0.8
     assert cover(Config(battery=b.replace(capacity_rel_std_above=0.0))) < 0.5
+
+
+def test_ekf_health_bounds_use_its_own_capacity_prior_not_capacity_rel_std(flights):
+    """Documented, not consistent (README "Bounds that know the capacity may be wrong"): ekf_health learns the
+    capacity, so its uncertainty is its own filter state -- prior ``estimator.health_initial_capacity_std``, which
+    also sets its capacity gate -- and its bounds the model average of "as configured" and what it learnt; the
+    considered ``battery.capacity_rel_std`` of the filters that do not learn it plays no part (replay says so
+    when one is given)."""
+    m = flights["aged"]
+    until = 0.7 * m.true_fe_s
+    sel = m.t_s <= until
+
+    def preds(**health_over):
+        cfg = CFG.with_overrides({"estimator": {"kind": "ekf_health", **health_over.pop("est", {})},
+                                  "battery": health_over})
+        run = run_offline(cfg, m.t_s[sel], m.voltage_v[sel], m.current_a[sel], estimator_kind="ekf_health",
+                          initial_soc=1.0, predictors=build_predictors(cfg, ["model"]))
+        return [(p.t_s, p.fe_s, p.extra.get("fe_lo_s"), p.extra.get("fe_hi_s")) for p in run.predictions]
+    base = preds()
+    assert len(base) >= 5 and all(x[2] is not None for x in base)
+    assert preds(capacity_rel_std=0.0) == base and preds(capacity_rel_std=0.5) == base
+    # what does act: its own prior
+    assert preds(est={"health_initial_capacity_std": 0.3}) != base

@@ -138,3 +138,17 @@ def test_an_executables_command_line_does_not_reach_a_node_made_later_in_the_pro
     node = ros.add(BatteryEstimatorNode(context=ros.context, start_parameter_services=False, parameter_overrides=[
         Parameter("battery.capacity_ah", value=2.0), Parameter("battery.capacity_rel_std", value=0.03)]))
     assert node.get_parameter("battery.capacity_rel_std").value == 0.03
+
+
+@pytest.mark.skipif(not os.path.exists(FLIGHT), reason="shared flight data not present")
+def test_replay_says_ekf_health_does_not_use_a_given_capacity_rel_std(tmp_path, capsys):
+    cfg = tmp_path / "health.yaml"
+    cfg.write_text(yaml.safe_dump({"estimator": {"kind": "ekf_health"}}))
+    for extra in (["--config", str(cfg)], ["--health-out", str(tmp_path / "h.json")]):
+        capsys.readouterr()
+        assert main(["replay", FLIGHT, "--cells", "2", "--capacity-ah", "2.25", "--capacity-rel-std", "0.05",
+                     "--json", *extra]) == 0
+        err = capsys.readouterr().err
+        assert "ekf_health learns it, from its own prior estimator.health_initial_capacity_std 0.1" in err, err
+    assert main(["replay", FLIGHT, "--cells", "2", "--capacity-ah", "2.25", "--capacity-rel-std", "0.05", "--json"]) == 0
+    assert "ekf_health learns it" not in capsys.readouterr().err  # the default ekf uses it

@@ -33,7 +33,7 @@ import numpy as np
 from .core import chemistry
 from .core.battery import OCV
 from .core.metrics import gauge_step_times, soc_vs_gauge_steps
-from .core.params import BatteryParams, Config, ParameterError, capacity_layer, load_config
+from .core.params import CAPACITY_REL_STD_LABEL, BatteryParams, Config, ParameterError, capacity_layer, load_config
 from .core.pipeline import run_offline
 from .core.prognosis import mark_primary, prediction_label, svt_soc
 from .logs import BatteryLog
@@ -156,6 +156,11 @@ def prepare(log: BatteryLog, a) -> tuple[Config, float, list[str], dict]:
         b = b.replace(**flags, **reset)
     elif cap is not None:  # the log's: under the config's word, which did not give one
         b = b.replace(capacity_ah=cap)
+    health = getattr(a, "health_in", None) or getattr(a, "health_out", None) or cfg.estimator.kind == "ekf_health"
+    if health and (rel_std is not None or ("capacity_rel_std" in bexp and b.capacity_rel_std != CAPACITY_REL_STD_LABEL)):
+        notes.append(f"battery.capacity_rel_std {b.capacity_rel_std:g} is for the estimators that keep the configured "
+                     f"capacity (ekf, coulomb): ekf_health learns it, from its own prior "
+                     f"estimator.health_initial_capacity_std {cfg.estimator.health_initial_capacity_std:g}")
     if log.soh and "soh" not in bexp:
         b = b.replace(soh=min(1.0, log.soh))
         src["soh"] = f"log ({log.soh:.3f})"

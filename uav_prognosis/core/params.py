@@ -215,7 +215,7 @@ class BatteryParams(_Validated):
                                      "learn the capacity (ekf, coulomb) carry "
                                      "it as a considered parameter: their SoC's sensitivity to it and the model "
                                      "predictor's FE bounds, never their gain or SoC; ekf_health uses its own "
-                                     "capacity posterior instead")
+                                     "capacity posterior instead (prior: estimator.health_initial_capacity_std)")
     capacity_rel_std_above: float = _p(0.04, "1", 0.0, 0.5,
                                        doc="the same prior's relative standard deviation on the side above C_T "
                                            "(capacity_rel_std is then the side below: a split normal with its mode "
