@@ -9,7 +9,7 @@ export ROS_AUTOMATIC_DISCOVERY_RANGE := LOCALHOST
 export ROS_DOMAIN_ID ?= 90
 export MPLBACKEND := Agg
 
-.PHONY: demo test bench install clean msgs
+.PHONY: demo test bench install clean msgs foxglove
 
 $(STAMP): setup.py setup.cfg package.xml
 	test -x $(PY) || $(PYTHON) -m venv $(VENV)
@@ -25,10 +25,15 @@ install: $(STAMP)
 msgs: $(STAMP)
 	$(PY) scripts/build_msgs.py px4_msgs uav_prognosis_msgs composition_interfaces
 
+# Foxglove Studio 1.48's open-source core (@foxglove/studio-base, MPL-2.0) + React 17, pinned by
+# tools/foxglove/package-lock.json, npm ci into build/foxglove (kept; without npm: a note, the test skips)
+foxglove:
+	$(PYTHON) scripts/install_foxglove.py
+
 demo: $(STAMP)
 	$(VENV)/bin/uav-prognosis demo --out out/demo
 
-test: $(STAMP)
+test: $(STAMP) foxglove
 	$(VENV)/bin/ruff check .
 	$(PY) -m pytest -q test
 

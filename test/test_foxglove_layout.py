@@ -1,0 +1,339 @@
+"""config/foxglove_layout.json opened in the real Foxglove Studio (1.48's open-source core,
+@foxglove/studio-base, ``make foxglove``) in headless Chromium, on the results MCAP of ``replay`` of a
+real DJI flight served over HTTP on 127.0.0.1 (Studio's "remote file" data source, Range requests).
+
+tools/foxglove/harness.js renders Studio's ``App`` with the layout preselected and the playhead at
+the recording's end, and POSTs what every panel shows; the checks come from the layout itself: each
+enabled plot path shows, in its legend, the value of its topic's last message as read here from the
+MCAP with mcap_ros2 (the message path's filter and field applied); the Raw Messages panel shows the
+last event; Studio found every topic the layout names; no console error; migrateLayout left the
+layout as written.  A layout with a misspelled field or topic fails the same checks.
+"""
+from __future__ import annotations
+
+import copy
+import datetime
+import http.server
+import json
+import math
+import pathlib
+import re
+import shutil
+import subprocess
+import sys
+import threading
+import time
+
+import pytest
+
+from uav_prognosis.cli import main
+
+REPO = pathlib.Path(__file__).resolve().parents[1]
+FLIGHT = REPO.parent / "shared" / "data" / "flights" / "dji_phantom3" / "phantom3_1.csv"
+BROWSER = next(filter(None, map(shutil.which, ("chromium", "chromium-browser", "google-chrome"))), None)
+mcap_reader = pytest.importorskip("mcap.reader")
+mcap_ros2_decoder = pytest.importorskip("mcap_ros2.decoder")
+pytestmark = [pytest.mark.skipif(BROWSER is None, reason="no headless browser: install Debian's chromium "
+                                                         "(apt-get install chromium; .ci/run does)"),
+              pytest.mark.skipif(shutil.which("npm") is None,
+                                 reason="npm not found: Foxglove Studio's core cannot be installed")]
+sys.path.insert(0, str(REPO / "scripts"))
+import install_foxglove  # noqa: E402
+
+PATH_RE = re.compile(r"^(/[^.{]+)(?:\{(\w+)==([^}]+)\})?\.([\w.]+)$")
+
+
+@pytest.fixture(scope="module")
+def studio():
+    return install_foxglove.install()
+
+
+@pytest.fixture(scope="module")
+def results(tmp_path_factory):
+    """The results MCAP of ``replay`` of a real Phantom 3 flight, with the default options."""
+    out = tmp_path_factory.mktemp("fox") / "out"
+    assert main(["replay", str(FLIGHT), "--out", str(out), "--no-figures"]) == 0
+    (mcap,) = (out / "results").glob("*.mcap")
+    return mcap
+
+
+def _messages(mcap: pathlib.Path) -> dict[str, list[tuple[int, int, object]]]:
+    """topic -> [(log time, header stamp or log time, decoded message)], from the file's own schemas."""
+    got: dict[str, list] = {}
+    with open(mcap, "rb") as f:
+        r = mcap_reader.make_reader(f, decoder_factories=[mcap_ros2_decoder.DecoderFactory()])
+        for _s, ch, m, dec in r.iter_decoded_messages():
+            st = getattr(getattr(dec, "header", None), "stamp", None)
+            stamp = st.sec * 10**9 + st.nanosec if st is not None else m.log_time
+            got.setdefault(ch.topic, []).append((m.log_time, stamp, dec))
+    return got
+
+
+def _field(msg, dotted: str):
+    for part in dotted.split("."):
+        msg = getattr(msg, part)
+    return msg
+
+
+def _matches(value, literal: str) -> bool:
+    if literal in ("true", "false"):
+        return value is (literal == "true")
+    try:
+        return value == float(literal)
+    except ValueError:
+        return str(value) == literal.strip("\"'")
+
+
+def expected_value(path: dict, got: dict, t_end_ns: int):
+    """The value Studio's legend shows for a plot path at the playhead ``t_end_ns``: that of the last
+    message on the path's time axis (header stamp or receive time) at or before it; None if none."""
+    m = PATH_RE.match(path["value"])
+    assert m, f"message path not understood by the test: {path['value']}"
+    topic, key, literal, field = m.groups()
+    header = path.get("timestampMethod") == "headerStamp"
+    pts = [(stamp if header else log, dec) for log, stamp, dec in got.get(topic, [])
+           if key is None or _matches(getattr(dec, key), literal)]
+    pts = [p for p in pts if p[0] <= t_end_ns]
+    try:
+        return _field(max(pts, key=lambda p: p[0])[1], field) if pts else None
+    except AttributeError:  # no such field
+        return None
+
+
+class _Handler(http.server.BaseHTTPRequestHandler):
+    files: dict[str, pathlib.Path] = {}
+    node_modules: pathlib.Path
+    reports: list[dict]
+
+    def log_message(self, *_a):
+        pass
+
+    def _file(self) -> pathlib.Path | None:
+        p = self.path.split("?")[0]
+        if p in self.files:
+            return self.files[p]
+        if p.startswith("/node_modules/"):
+            f = (self.node_modules / p[len("/node_modules/"):]).resolve()
+            if self.node_modules.resolve() in f.parents and f.is_file():
+                return f
+        return None
+
+    def do_GET(self):  # noqa: N802 (http.server's name)
+        f = self._file()
+        if f is None:
+            self.send_error(404)
+            return
+        data = f.read_bytes()
+        rng = re.match(r"bytes=(\d+)-(\d*)$", self.headers.get("Range", ""))
+        if rng:  # Studio reads a remote MCAP by ranges (summary first, then the chunks it needs)
+            a = int(rng.group(1))
+            b = int(rng.group(2)) if rng.group(2) else len(data) - 1
+            body = data[a:b + 1]
+            self.send_response(206)
+            self.send_header("Content-Range", f"bytes {a}-{a + len(body) - 1}/{len(data)}")
+        else:
+            body = data
+            self.send_response(200)
+        types = {".js": "text/javascript", ".html": "text/html", ".json": "application/json",
+                 ".wasm": "application/wasm", ".css": "text/css"}
+        self.send_header("Content-Type", types.get(f.suffix, "application/octet-stream"))
+        self.send_header("Accept-Ranges", "bytes")
+        self.send_header("Content-Length", str(len(body)))
+        self.end_headers()
+        try:
+            self.wfile.write(body)
+        except (BrokenPipeError, ConnectionResetError):  # Studio cancels its probe GET of the MCAP
+            pass
+
+    def do_POST(self):  # noqa: N802
+        n = int(self.headers.get("Content-Length", 0))
+        self.reports.append(json.loads(self.rfile.read(n)))
+        self.send_response(204)
+        self.end_headers()
+
+
+def _rfc3339(ns: int) -> str:
+    s, frac = divmod(ns, 10**9)
+    return datetime.datetime.fromtimestamp(s, datetime.timezone.utc).strftime("%Y-%m-%dT%H:%M:%S") + f".{frac:09d}Z"
+
+
+def open_in_studio(studio: pathlib.Path, layout: dict, mcap: pathlib.Path, tmp_path: pathlib.Path, t_end_ns: int,
+                   done, timeout_s: float = 50.0) -> list[dict]:
+    """Every report harness.js POSTed while Studio showed ``layout`` on ``mcap`` with the playhead at
+    ``t_end_ns``, until ``done(reports)`` or ``timeout_s``."""
+    (tmp_path / "layout.json").write_text(json.dumps(layout))
+    handler = type("H", (_Handler,), {
+        "files": {"/": REPO / "tools/foxglove/harness.html", "/harness.js": REPO / "tools/foxglove/harness.js",
+                  "/layout.json": tmp_path / "layout.json", "/" + mcap.name: mcap},
+        "node_modules": studio / "node_modules", "reports": []})
+    srv = http.server.ThreadingHTTPServer(("127.0.0.1", 0), handler)
+    threading.Thread(target=srv.serve_forever, daemon=True).start()
+    base = f"http://127.0.0.1:{srv.server_address[1]}"
+    url = f"{base}/?ds=remote-file&ds.url={base}/{mcap.name}&layoutId=uav_prognosis&time={_rfc3339(t_end_ns)}"
+    log = open(tmp_path / "chromium.log", "w")
+    browser = subprocess.Popen([BROWSER, "--headless=new", "--no-sandbox", "--disable-gpu", "--no-first-run",
+                                "--disable-extensions", "--window-size=1600,1000", "--remote-debugging-port=0",
+                                f"--user-data-dir={tmp_path / 'chromium-profile'}", url],
+                               stdout=subprocess.DEVNULL, stderr=log)
+    try:
+        deadline = time.monotonic() + timeout_s
+        while time.monotonic() < deadline and browser.poll() is None and not done(handler.reports):
+            time.sleep(0.2)
+        assert browser.poll() is None, f"chromium exited: {(tmp_path / 'chromium.log').read_text()[-2000:]}"
+        return list(handler.reports)
+    finally:
+        browser.terminate()
+        try:
+            browser.wait(10)
+        except subprocess.TimeoutExpired:
+            browser.kill()
+            browser.wait()
+        log.close()
+        srv.shutdown()
+        srv.server_close()
+
+
+def _tile(report: dict, panel_id: str) -> str | None:
+    for t in report["tiles"]:
+        if t["id"] == panel_id:
+            return t["text"]
+    return None
+
+
+def _legend(text: str, label: str) -> str | None:
+    """The value line under ``label`` in a plot legend (None when the legend shows no value)."""
+    lines = [ln.strip() for ln in text.splitlines()]
+    if label not in lines:
+        return None
+    nxt = lines[lines.index(label) + 1:lines.index(label) + 2]
+    return nxt[0] if nxt and re.fullmatch(r"-?(\d[\d.e+-]*|NaN|Infinity)", nxt[0]) else None
+
+
+def problems(layout: dict, report: dict, got: dict, t_end_ns: int) -> list[str]:
+    """What the rendered layout gets wrong, panel by panel (empty: every panel shows its data)."""
+    out = []
+    if report["migrated"] is None:
+        return ["migrateLayout failed"] + report["errors"]
+    if report["migrated"]["configById"] != layout["configById"] or report["migrated"]["layout"] != layout["layout"]:
+        out.append("migrateLayout changed the layout")
+    out += [e for e in report["errors"] if not e.startswith("warn:")]
+    topics_found = set(re.findall(r"^(/\S+)$", report["body"], re.M))  # the data source's topic list
+    for pid, cfg in layout["configById"].items():
+        text = _tile(report, pid)
+        if text is None:
+            out.append(f"{pid}: panel not rendered")
+            continue
+        kind = pid.split("!")[0]
+        if cfg.get("title") and next(t["title"] for t in report["tiles"] if t["id"] == pid) != cfg["title"]:
+            out.append(f"{pid}: title {cfg['title']!r} not shown")
+        if kind == "Plot":
+            for p in cfg["paths"]:
+                topic = PATH_RE.match(p["value"]).group(1) if PATH_RE.match(p["value"]) else p["value"]
+                if topic not in topics_found:
+                    out.append(f"{pid}: {topic} not among the recording's topics in Studio")
+                if not p.get("enabled", True):
+                    continue
+                want = expected_value(p, got, t_end_ns)
+                shown = _legend(text, p["label"])
+                if want is None or shown is None:
+                    out.append(f"{pid}: {p['value']}: legend shows {shown!r}, the recording {want!r}")
+                elif not (math.isnan(want) and shown == "NaN" or
+                          shown not in ("NaN",) and math.isclose(float(shown), float(want), rel_tol=1e-9, abs_tol=1e-12)):
+                    out.append(f"{pid}: {p['value']}: legend {shown} != {want} in the recording")
+        elif kind == "RawMessages":
+            topic = re.split(r"[.{]", cfg["topicPath"])[0]
+            if topic not in topics_found:
+                out.append(f"{pid}: {topic} not among the recording's topics in Studio")
+            if not re.search(r" @ \d+\.\d+ sec", text):  # the panel's header over a message it shows
+                out.append(f"{pid}: shows no message: {text[:200]!r}")
+                continue
+            last = max(got[topic], key=lambda m: m[0])[2]
+            strings = {f: getattr(last, f) for f in getattr(last, "__slots__", ()) if isinstance(getattr(last, f), str)}
+            for f, v in strings.items():
+                if v and json.dumps(v) not in text:
+                    out.append(f"{pid}: the last message's {f} {v!r} not shown: {text[:300]!r}")
+            if not any(strings.values()):
+                out.append(f"{pid}: the test found no text field to look for in {topic}")
+        elif kind == "DiagnosticSummary":
+            # a replay has no /diagnostics (the live nodes' status): the panel can only wait for it
+            if f"Waiting for {cfg['topicToRender']} messages" not in text:
+                out.append(f"{pid}: {text[:200]!r}")
+        else:
+            out.append(f"{pid}: no check for this panel type")
+    return out
+
+
+def _run(studio, layout, mcap, tmp_path, expect_ok=True, timeout_s=50.0):
+    """(problems, last report, wall s) of ``layout`` opened on ``mcap``. Expecting it to pass, it waits
+    until no problem is left (or the deadline); expecting a failure, until nothing has changed for 6
+    reports (3 s) after Studio listed the recording's topics."""
+    got = _messages(mcap)
+    t_end = max(m[0] for msgs in got.values() for m in msgs)
+    stable = {"n": 0, "last": None}
+
+    def done(reports):
+        if not reports:
+            return False
+        r = reports[-1]
+        if not problems(layout, r, got, t_end):
+            return True
+        key = json.dumps([r["tiles"], r["errors"], r["body"]])
+        stable["n"] = stable["n"] + 1 if key == stable["last"] else 0
+        stable["last"] = key
+        return not expect_ok and stable["n"] >= 6 and re.search(r"^/\S+$", r["body"], re.M) is not None
+
+    t0 = time.monotonic()
+    reports = open_in_studio(studio, layout, mcap, tmp_path, t_end, done, timeout_s)
+    assert reports, f"harness never reported; chromium log: {(tmp_path / 'chromium.log').read_text()[-2000:]}"
+    return problems(layout, reports[-1], got, t_end), reports[-1], time.monotonic() - t0
+
+
+def _under_namespace(mcap: pathlib.Path, ns: str, dest: pathlib.Path) -> pathlib.Path:
+    """The recording as a vehicle under ``ns`` publishes it: the results' topics are all relative or
+    private (~/) names of the nodes, so each becomes ``ns`` + its root name (/diagnostics, the one
+    absolute topic, is not in a replay)."""
+    from mcap.writer import Writer
+    with open(mcap, "rb") as f, open(dest, "wb") as g:
+        r = mcap_reader.make_reader(f)
+        w = Writer(g)
+        w.start()
+        schemas, channels = {}, {}
+        for schema, ch, m in r.iter_messages(log_time_order=False):
+            assert ch.topic != "/diagnostics"
+            if ch.id not in channels:
+                if schema.id not in schemas:
+                    schemas[schema.id] = w.register_schema(schema.name, schema.encoding, schema.data)
+                channels[ch.id] = w.register_channel(ns + ch.topic, ch.message_encoding, schemas[schema.id],
+                                                     ch.metadata)
+            w.add_message(channels[ch.id], m.log_time, m.data, m.publish_time, m.sequence)
+        w.finish()
+    return dest
+
+
+def test_layout_opens_in_foxglove_studio_on_a_replayed_flight(studio, results, tmp_path):
+    layout = json.loads((REPO / "config" / "foxglove_layout.json").read_text())
+    bad, report, wall = _run(studio, layout, results, tmp_path)
+    assert not bad, "\n".join(bad) + f"\n(after {wall:.1f} s)"
+
+
+def test_a_misspelled_field_or_topic_fails(studio, results, tmp_path):
+    layout = json.loads((REPO / "config" / "foxglove_layout.json").read_text())
+    wrong = copy.deepcopy(layout)
+    fe = wrong["configById"]["Plot!fe"]["paths"]
+    fe[0]["value"] = fe[0]["value"].replace(".fe_s", ".fe_sec")  # misspelled field
+    wrong["configById"]["RawMessages!events"]["topicPath"] = "/prognosis_events_msg"  # misspelled topic
+    bad, report, _ = _run(studio, wrong, results, tmp_path, expect_ok=False)
+    assert any(".fe_sec" in b and "legend shows None" in b for b in bad), bad
+    assert any("RawMessages!events" in b for b in bad), bad
+    # everything else in the layout still shows its data
+    assert all(".fe_sec" in b or "RawMessages!events" in b for b in bad), bad
+
+
+def test_namespaced_layout_opens_on_that_vehicles_recording(studio, results, tmp_path):
+    """``uav-prognosis layouts --namespace /uav1``'s Foxglove layout on the flight as /uav1 publishes it."""
+    assert main(["layouts", "--namespace", "/uav1", "--out", str(tmp_path / "layouts")]) == 0
+    layout = json.loads((tmp_path / "layouts" / "foxglove_layout.json").read_text())
+    assert "/uav1/prognosis/prediction_msg" in json.dumps(layout)
+    mcap = _under_namespace(results, "/uav1", tmp_path / "uav1.mcap")
+    bad, report, wall = _run(studio, layout, mcap, tmp_path)
+    assert not bad, "\n".join(bad) + f"\n(after {wall:.1f} s)"
