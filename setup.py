@@ -88,11 +88,11 @@ setup(
         "console_scripts": [
             "uav-prognosis = uav_prognosis.cli:main",
             # the ROS 2 nodes: `ros2 run uav_prognosis <name>` (setup.cfg puts them in lib/uav_prognosis)
-            "sim_propulsion = uav_prognosis.nodes.sim_propulsion:main",
-            "battery_estimator = uav_prognosis.nodes.battery_estimator:main",
-            "prognosis = uav_prognosis.nodes.prognosis:main",
+            "sim_propulsion = uav_prognosis.nodes.entry:sim_propulsion",
+            "battery_estimator = uav_prognosis.nodes.entry:battery_estimator",
+            "prognosis = uav_prognosis.nodes.entry:prognosis",
             # plays a rosbag2 into the graph with /clock (ros2 bag play stand-in)
-            "bag_player = uav_prognosis.nodes.bag_player:main",
+            "bag_player = uav_prognosis.nodes.entry:bag_player",
         ],
     },
 )

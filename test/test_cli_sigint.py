@@ -31,12 +31,13 @@ def _command(name: str, out: str) -> list[str]:
             "simulate": ["simulate", "--out", out]}[name]
 
 
-def _loading_numpy(pid: int) -> bool:
+def _loading_numpy(pid: int, marks=("_multiarray_umath",)) -> bool:
     try:
         with open(f"/proc/{pid}/maps") as f:
-            return "_multiarray_umath" in f.read()
+            maps = f.read()
     except OSError:
         return False
+    return any(m in maps for m in marks)
 
 
 @pytest.mark.parametrize("command", ["convert", "replay", "fit", "simulate"])
@@ -64,3 +65,36 @@ def test_ctrl_c_while_the_command_loads_is_one_line(command, tmp_path):
     assert p.returncode == 130, f"exit {p.returncode}\n{stderr[-3000:]}"
     assert stderr.strip() == "interrupted", stderr[-3000:]
     assert not out.exists() and list(tmp_path.iterdir()) == [], list(tmp_path.iterdir())
+
+
+def _console_script(name: str) -> str:
+    """What setup.py's console script ``name`` runs: ``from MODULE import FUNC; sys.exit(FUNC())``."""
+    import re
+    text = open(os.path.join(ROOT, "setup.py")).read()
+    module, func = re.search(rf'"{name} = ([\w.]+):(\w+)"', text).groups()
+    return f"import sys; from {module} import {func}; sys.exit({func}())"
+
+
+@pytest.mark.parametrize("node", ["battery_estimator", "prognosis", "sim_propulsion", "bag_player"])
+def test_ctrl_c_while_a_node_executable_loads_is_a_clean_stop(node, node_test_domain):
+    """The node executables (as setup.py installs them) import rclpy and numpy for ~0.7 s first: a SIGINT
+    then (``ros2 launch`` stopped at once) is a clean stop, exit 0 as a running node's, no traceback."""
+    pytest.importorskip("rclpy")
+    env = dict(os.environ, ROS_DOMAIN_ID=str(node_test_domain), ROS_AUTOMATIC_DISCOVERY_RANGE="LOCALHOST",
+               PYTHONPATH=os.pathsep.join(filter(None, [ROOT, os.environ.get("PYTHONPATH", "")])))
+    p = subprocess.Popen([sys.executable, "-c", _console_script(node)], env=env, stdout=subprocess.PIPE,
+                         stderr=subprocess.PIPE, text=True)
+    try:
+        deadline = time.monotonic() + 60
+        marks = ("_multiarray_umath", "_rclpy_pybind11")
+        while not _loading_numpy(p.pid, marks) and p.poll() is None and time.monotonic() < deadline:
+            time.sleep(0.0005)
+        assert p.poll() is None, "the executable ended before it loaded numpy or rclpy"
+        p.send_signal(signal.SIGINT)
+        stdout, stderr = p.communicate(timeout=60)
+    finally:
+        if p.poll() is None:
+            p.kill()
+            p.communicate()
+    assert p.returncode == 0, f"exit {p.returncode}\n{stderr[-3000:]}"
+    assert "Traceback" not in stderr and "Error" not in stderr, stderr[-3000:]
