@@ -6,8 +6,8 @@ tools/foxglove/harness.js renders Studio's ``App`` with the layout preselected a
 the recording's end, and POSTs what every panel shows; the checks come from the layout itself: each
 enabled plot path shows, in its legend, the value of its topic's last message as read here from the
 MCAP with mcap_ros2 (the message path's filter and field applied); the Raw Messages panel shows the
-last event; Studio found every topic the layout names; no console error; migrateLayout left the
-layout as written.  A layout with a misspelled field or topic fails the same checks.
+last event; Studio found every topic the layout names and no problem with the recording; no console
+error; migrateLayout left the layout as written.  A layout with a misspelled field or topic fails the same checks.
 """
 from __future__ import annotations
 
@@ -218,6 +218,9 @@ def problems(layout: dict, report: dict, got: dict, t_end_ns: int) -> list[str]:
         out.append("migrateLayout changed the layout")
     out += [e for e in report["errors"] if not e.startswith("warn:")]
     topics_found = set(re.findall(r"^(/\S+)$", report["body"], re.M))  # the data source's topic list
+    badge = re.search(r"^Problems\n(\d+)$", report["body"], re.M)  # the sidebar's count of player problems
+    if badge:
+        out.append(f"Studio lists {badge.group(1)} problem(s) with the recording")
     for pid, cfg in layout["configById"].items():
         text = _tile(report, pid)
         if text is None:
@@ -263,11 +266,11 @@ def problems(layout: dict, report: dict, got: dict, t_end_ns: int) -> list[str]:
     return out
 
 
-def _run(studio, layout, mcap, tmp_path, expect_ok=True, timeout_s=50.0):
-    """(problems, last report, wall s) of ``layout`` opened on ``mcap``. Expecting it to pass, it waits
-    until no problem is left (or the deadline); expecting a failure, until nothing has changed for 6
-    reports (3 s) after Studio listed the recording's topics."""
-    got = _messages(mcap)
+def _run(studio, layout, mcap, tmp_path, expect_ok=True, timeout_s=50.0, truth=None):
+    """(problems, last report, wall s) of ``layout`` opened on ``mcap`` (its messages read from ``truth``,
+    default ``mcap``). Expecting it to pass, it waits until no problem is left (or the deadline);
+    expecting a failure, until nothing has changed for 6 reports (3 s) after Studio listed the topics."""
+    got = _messages(truth or mcap)
     t_end = max(m[0] for msgs in got.values() for m in msgs)
     stable = {"n": 0, "last": None}
 
@@ -288,26 +291,31 @@ def _run(studio, layout, mcap, tmp_path, expect_ok=True, timeout_s=50.0):
     return problems(layout, reports[-1], got, t_end), reports[-1], time.monotonic() - t0
 
 
-def _under_namespace(mcap: pathlib.Path, ns: str, dest: pathlib.Path) -> pathlib.Path:
-    """The recording as a vehicle under ``ns`` publishes it: the results' topics are all relative or
-    private (~/) names of the nodes, so each becomes ``ns`` + its root name (/diagnostics, the one
-    absolute topic, is not in a replay)."""
+def _rewrite(mcap: pathlib.Path, dest: pathlib.Path, topic=lambda t: t, schema=lambda t, data: data) -> pathlib.Path:
+    """``mcap`` copied message by message with each channel's topic and schema text passed through."""
     from mcap.writer import Writer
     with open(mcap, "rb") as f, open(dest, "wb") as g:
         r = mcap_reader.make_reader(f)
         w = Writer(g)
         w.start()
-        schemas, channels = {}, {}
-        for schema, ch, m in r.iter_messages(log_time_order=False):
-            assert ch.topic != "/diagnostics"
+        channels = {}
+        for sch, ch, m in r.iter_messages(log_time_order=False):
             if ch.id not in channels:
-                if schema.id not in schemas:
-                    schemas[schema.id] = w.register_schema(schema.name, schema.encoding, schema.data)
-                channels[ch.id] = w.register_channel(ns + ch.topic, ch.message_encoding, schemas[schema.id],
-                                                     ch.metadata)
+                sid = w.register_schema(sch.name, sch.encoding, schema(ch.topic, sch.data))
+                channels[ch.id] = w.register_channel(topic(ch.topic), ch.message_encoding, sid, ch.metadata)
             w.add_message(channels[ch.id], m.log_time, m.data, m.publish_time, m.sequence)
         w.finish()
     return dest
+
+
+def _under_namespace(mcap: pathlib.Path, ns: str, dest: pathlib.Path) -> pathlib.Path:
+    """The recording as a vehicle under ``ns`` publishes it: the results' topics are all relative or
+    private (~/) names of the nodes, so each becomes ``ns`` + its root name (/diagnostics, the one
+    absolute topic, is not in a replay)."""
+    def rename(t):
+        assert t != "/diagnostics"
+        return ns + t
+    return _rewrite(mcap, dest, topic=rename)
 
 
 def test_layout_opens_in_foxglove_studio_on_a_replayed_flight(studio, results, tmp_path):
@@ -317,16 +325,23 @@ def test_layout_opens_in_foxglove_studio_on_a_replayed_flight(studio, results, t
 
 
 def test_a_misspelled_field_or_topic_fails(studio, results, tmp_path):
+    """The same checks on a layout with a misspelled field and topic, opened on the recording with one
+    schema Studio cannot parse (/remaining_mission_time's): each is reported, nothing else."""
     layout = json.loads((REPO / "config" / "foxglove_layout.json").read_text())
     wrong = copy.deepcopy(layout)
     fe = wrong["configById"]["Plot!fe"]["paths"]
     fe[0]["value"] = fe[0]["value"].replace(".fe_s", ".fe_sec")  # misspelled field
     wrong["configById"]["RawMessages!events"]["topicPath"] = "/prognosis_events_msg"  # misspelled topic
-    bad, report, _ = _run(studio, wrong, results, tmp_path, expect_ok=False)
+    broken = _rewrite(results, tmp_path / "broken.mcap", schema=lambda t, data: b"float64 data\nnot a definition"
+                      if t == "/remaining_mission_time" else data)
+    bad, report, _ = _run(studio, wrong, broken, tmp_path, expect_ok=False, truth=results)
     assert any(".fe_sec" in b and "legend shows None" in b for b in bad), bad
     assert any("RawMessages!events" in b for b in bad), bad
+    assert any(re.match(r"Studio lists \d+ problem", b) for b in bad), bad
+    assert any("/remaining_mission_time" in b and "problem" in b.lower() for b in bad), bad
+    assert any(b.startswith("Plot!rmt") for b in bad), bad
     # everything else in the layout still shows its data
-    assert all(".fe_sec" in b or "RawMessages!events" in b for b in bad), bad
+    assert all(re.search(r"\.fe_sec|RawMessages!events|problem|Player|Plot!rmt", b) for b in bad), bad
 
 
 def test_namespaced_layout_opens_on_that_vehicles_recording(studio, results, tmp_path):

@@ -6,10 +6,17 @@
 (function () {
   "use strict";
   const errors = [];
+  const show = (a) => {
+    if (a && a.stack) return a.stack;
+    if (a && typeof a === "object") {
+      try { return JSON.stringify(a, (_k, v) => (v instanceof Error ? v.message : v)); } catch (_e) { /* cyclic */ }
+    }
+    return String(a);
+  };
   for (const level of ["error", "warn"]) {
     const orig = console[level].bind(console);
     console[level] = (...args) => {
-      errors.push(level + ": " + args.map((a) => (a && a.stack) || String(a)).join(" ").slice(0, 2000));
+      errors.push(level + ": " + args.map(show).join(" ").slice(0, 2000));
       orig(...args);
     };
   }
