@@ -11,6 +11,7 @@ names the lockfile it came from).  Without npm this says so and exits 0: the tes
 from __future__ import annotations
 
 import hashlib
+import os
 import pathlib
 import shutil
 import subprocess
@@ -39,7 +40,7 @@ def install(dest: pathlib.Path = DEST) -> pathlib.Path:
     npm = shutil.which("npm")
     if npm is None:
         raise FileNotFoundError("npm not found")
-    tmp = dest.with_name(dest.name + ".partial")
+    tmp = dest.with_name(f"{dest.name}.partial-{os.getpid()}")
     shutil.rmtree(tmp, ignore_errors=True)
     tmp.mkdir(parents=True)
     for f in FILES:
@@ -47,6 +48,9 @@ def install(dest: pathlib.Path = DEST) -> pathlib.Path:
     subprocess.run([npm, "ci", "--ignore-scripts", "--no-audit", "--no-fund", "--loglevel=error"],
                    cwd=tmp, check=True)
     (tmp / ".lock-sha256").write_text(lock_digest() + "\n")
+    if installed(dest):  # another process (a parallel test run) finished first: keep its copy
+        shutil.rmtree(tmp)
+        return dest
     shutil.rmtree(dest, ignore_errors=True)
     tmp.rename(dest)
     return dest

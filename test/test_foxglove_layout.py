@@ -14,13 +14,13 @@ from __future__ import annotations
 import copy
 import datetime
 import http.server
+import importlib.util
 import json
 import math
 import pathlib
 import re
 import shutil
 import subprocess
-import sys
 import threading
 import time
 
@@ -37,8 +37,9 @@ pytestmark = [pytest.mark.skipif(BROWSER is None, reason="no headless browser: i
                                                          "(apt-get install chromium; .ci/run does)"),
               pytest.mark.skipif(shutil.which("npm") is None,
                                  reason="npm not found: Foxglove Studio's core cannot be installed")]
-sys.path.insert(0, str(REPO / "scripts"))
-import install_foxglove  # noqa: E402
+_spec = importlib.util.spec_from_file_location("install_foxglove", REPO / "scripts" / "install_foxglove.py")
+install_foxglove = importlib.util.module_from_spec(_spec)
+_spec.loader.exec_module(install_foxglove)
 
 PATH_RE = re.compile(r"^(/[^.{]+)(?:\{(\w+)==([^}]+)\})?\.([\w.]+)$")
 
