@@ -30,7 +30,9 @@ def test_a_later_layer_with_a_new_capacity_and_no_std_gets_the_label_default():
     assert fit.with_overrides({"battery": {"capacity_ah": 2.0}}).battery.capacity_rel_std == 0.03  # the same capacity
     assert fit.with_overrides({"battery": {"cells": 3}}).battery.capacity_rel_std == 0.03
     assert config_from_dict({"battery": {"capacity_rel_std": 0.05}}).battery.capacity_rel_std == 0.05
-    assert capacity_layer({"capacity_ah": 3.0}, 2.0, CAPACITY_REL_STD_LABEL) == {}
+    assert fit.with_overrides({"battery": {"soh": 0.8}}).battery.capacity_rel_std == CAPACITY_REL_STD_LABEL  # C_T too
+    assert capacity_layer({"capacity_ah": 3.0}, {"capacity_ah": 2.0, "soh": 1.0,
+                                                 "capacity_rel_std": CAPACITY_REL_STD_LABEL}) == {}
 
 
 def _replay(tmp_path, capsys, *extra) -> tuple[dict, str]:
@@ -96,6 +98,8 @@ def test_ros2_param_set_of_the_capacity_alone_gives_the_label_default(ros):
     assert all(r.successful for r in set_(battery__capacity_ah=2.0, battery__capacity_rel_std=0.03))
     assert values("battery.capacity_ah", "battery.capacity_rel_std") == [2.0, 0.03]
     assert node.logic.cfg.battery.capacity_rel_std == 0.03
+    assert all(r.successful for r in set_(battery__soh=0.9))  # the usable capacity C_T = capacity_ah * soh
+    assert values("battery.soh", "battery.capacity_rel_std") == [0.9, CAPACITY_REL_STD_LABEL]
 
 
 def test_minus_p_capacity_after_a_fit_params_file_gives_the_label_default(ros, tmp_path):

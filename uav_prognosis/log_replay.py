@@ -148,7 +148,7 @@ def prepare(log: BatteryLog, a) -> tuple[Config, float, list[str], dict]:
         flags = {"capacity_ah": cap} if src["capacity_ah"].startswith("--") else {}
         if rel_std is not None:
             flags["capacity_rel_std"] = rel_std
-        reset = capacity_layer(flags, b.capacity_ah, b.capacity_rel_std)
+        reset = capacity_layer(flags, {"capacity_ah": b.capacity_ah, "soh": b.soh, "capacity_rel_std": b.capacity_rel_std})
         if reset:
             notes.append(f"battery.capacity_rel_std {reset['capacity_rel_std']:g} (a capacity that is only the label) "
                          f"for --capacity-ah {cap:g}: the config's {b.capacity_rel_std:g} was for its own capacity "

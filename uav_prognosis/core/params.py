@@ -177,6 +177,8 @@ class _Validated:
 
 #: ``battery.capacity_rel_std`` of a capacity that is only the label (the default; :func:`capacity_layer`)
 CAPACITY_REL_STD_LABEL = 0.12
+#: the battery keys of the usable capacity C_T = capacity_ah * soh, whose std capacity_rel_std is
+CAPACITY_KEYS = ("capacity_ah", "soh")
 
 
 @dataclass(frozen=True)
@@ -210,8 +212,8 @@ class BatteryParams(_Validated):
                                      "be from it. 0.12 for a capacity that is only "
                                      "the label: packs flown until 80 % of it hold 80-100 % (RMS about the label "
                                      "0.116); the Mini 2's gauge counts -12 %. `fit` writes 0.03 with the capacity it "
-                                     "measures; a capacity_ah given again later without it (replay --capacity-ah, "
-                                     "-p, ros2 param set) is a label again: 0.12. The estimators that do not "
+                                     "measures; a capacity_ah or soh given again later without it (replay "
+                                     "--capacity-ah, -p, ros2 param set) is a label again: 0.12. The estimators that do not "
                                      "learn the capacity (ekf, coulomb) carry "
                                      "it as a considered parameter: their SoC's sensitivity to it and the model "
                                      "predictor's FE bounds, never their gain or SoC; ekf_health uses its own "
@@ -517,19 +519,21 @@ def check_config(cfg: "Config") -> None:
             f"battery.v_full_per_cell")
 
 
-def capacity_layer(changes: Mapping[str, Any], capacity_ah: Any, capacity_rel_std: Any) -> dict[str, Any]:
+def capacity_layer(changes: Mapping[str, Any], current: Mapping[str, Any]) -> dict[str, Any]:
     """The one rule for ``battery.capacity_rel_std`` when settings come in layers, each over the last (a
     ``--config`` file, then the command-line flags; a node's parameter files and ``-p`` in their order,
-    then each SetParameters request): the std describes the capacity it was given with, so a layer that
-    gives ``capacity_ah`` a new value without stating ``capacity_rel_std`` hands it the label-only
-    default again (``fit``'s 0.03 is for the capacity it measured, not for one typed in by hand).
+    then each SetParameters request): the std describes the usable capacity C_T = ``capacity_ah`` x
+    ``soh`` it was given with, so a layer that gives either a new value without stating
+    ``capacity_rel_std`` hands it the label-only default again (``fit``'s 0.03 is for the capacity it
+    measured, not for one typed in by hand).
 
-    ``changes`` are the layer's battery keys (``capacity_ah``, ...); ``capacity_ah`` and
-    ``capacity_rel_std`` the values it lands on.  Returns the extra change: ``{"capacity_rel_std":
-    default}``, or ``{}`` when nothing is to be reset."""
+    ``changes`` are the layer's battery keys (``capacity_ah``, ``soh``, ...); ``current`` the values it
+    lands on (``capacity_ah``, ``soh``, ``capacity_rel_std``).  Returns the extra change:
+    ``{"capacity_rel_std": default}``, or ``{}`` when nothing is to be reset."""
     default = CAPACITY_REL_STD_LABEL
-    if ("capacity_ah" in changes and "capacity_rel_std" not in changes
-            and changes["capacity_ah"] != capacity_ah and capacity_rel_std != default):
+    if "capacity_rel_std" in changes or current.get("capacity_rel_std") == default:
+        return {}
+    if any(k in changes and changes[k] != current.get(k) for k in CAPACITY_KEYS):
         return {"capacity_rel_std": default}
     return {}
 
@@ -544,7 +548,7 @@ def _section_from_dict(name: str, cls, values: Mapping[str, Any], base=None):
     base = base if base is not None else cls()
     values = dict(values)
     if cls is BatteryParams:
-        values.update(capacity_layer(values, base.capacity_ah, base.capacity_rel_std))
+        values.update(capacity_layer(values, {k: getattr(base, k) for k in (*CAPACITY_KEYS, "capacity_rel_std")}))
     return dataclasses.replace(base, **values)
 
 

@@ -26,6 +26,7 @@ from .specs import NodeInfo, all_parameter_names
 
 RCLError = _rclpy.RCLError
 CAP_AH, CAP_STD = "battery.capacity_ah", "battery.capacity_rel_std"
+CAP_KEYS = (CAP_AH, "battery.soh", CAP_STD)  # (core/params.capacity_layer's, as parameter names)
 
 
 def best_effort_qos(depth: int) -> QoSProfile:
@@ -267,15 +268,16 @@ class AdapterNode(Node):
         """The parameter files and ``-p`` in their order are layers, one over the last (as rcl merges
         them): ``capacity_layer``'s rule across them, e.g. ``-p battery.capacity_ah:=5.0`` after a
         ``fit`` file's capacity and its 0.03 puts the label-only default back."""
-        ah, std = self.specs[CAP_AH].default, self.specs[CAP_STD].default
+        now = {k.removeprefix("battery."): self.specs[k].default for k in CAP_KEYS if k in self.specs}
         for layer in layers:
-            changes = {k.removeprefix("battery."): v for k, v in layer.items() if k.startswith("battery.")}
-            changes.update(capacity_layer(changes, ah, std))
-            ah, std = changes.get("capacity_ah", ah), changes.get("capacity_rel_std", std)
+            changes = {k.removeprefix("battery."): v for k, v in layer.items() if k in CAP_KEYS}
+            changes.update(capacity_layer(changes, now))
+            now.update(changes)
+        std = now["capacity_rel_std"]
         given = self._parameter_overrides.get(CAP_STD)
         if given is not None and given.value != std:
             self.get_logger().info(f"{CAP_STD} = {std:g} (a capacity that is only the label), not {given.value:g}: "
-                                   f"{CAP_AH} was given again after it, without it")
+                                   f"{CAP_AH} or battery.soh was given again after it, without it")
             self._parameter_overrides[CAP_STD] = Parameter(CAP_STD, value=float(std))
 
     def _pre_set_parameters(self, params: list) -> list:
@@ -301,11 +303,12 @@ class AdapterNode(Node):
                 out.append(self.get_parameter(p.name))
         self._derived = ""
         if self._capacity_std_is_own() and not self._refused:  # the request is one layer
-            changes = {p.name.removeprefix("battery."): p.value for p in out if p.name in (CAP_AH, CAP_STD)}
-            reset = capacity_layer(changes, self.get_parameter(CAP_AH).value, self.get_parameter(CAP_STD).value)
+            changes = {p.name.removeprefix("battery."): p.value for p in out if p.name in CAP_KEYS}
+            now = {k.removeprefix("battery."): self.get_parameter(k).value for k in CAP_KEYS if k in self.specs}
+            reset = capacity_layer(changes, now)
             if reset:
                 out.append(Parameter(CAP_STD, value=float(reset["capacity_rel_std"])))
-                self._derived = f" ({CAP_STD}: the label-only default, for a {CAP_AH} set without it)"
+                self._derived = f" ({CAP_STD}: the label-only default, for a capacity set without it)"
         return out
 
     def start_parameters(self) -> None:
