@@ -15,6 +15,7 @@ import numpy as np  # noqa: E402
 
 from .core.prognosis import WlsPolynomial  # noqa: E402
 
+#: points per curve (report.FIGURE_POINTS: report.thin_figures thins alike; test_report_memory checks it)
 MAX_POINTS = 4000
 
 
@@ -149,7 +150,7 @@ def fig15_fe(path, predictions: list[dict], true_fe_s=None, title="Fig. 15: flig
 
 
 def fig16_17_curves(path, t_s, soc_est, predictions: list[dict], order: int, at_min=(1, 6, 8),
-                    soc_svt=None, fig_no=16):
+                    soc_svt=None, fig_no=16, t_max_s=None):
     """Prediction curves eta(t) made at the given minutes, over the estimated SoC."""
     fig, ax = plt.subplots(figsize=(7, 4))
     t, y = _dec(t_s, soc_est)
@@ -160,7 +161,7 @@ def fig16_17_curves(path, t_s, soc_est, predictions: list[dict], order: int, at_
         if not cands:
             continue
         p = min(cands, key=lambda q: abs(q["t_s"] - 60 * m))
-        tend = p["fe_s"] if p.get("fe_s") else float(np.nanmax(t_s))
+        tend = p["fe_s"] if p.get("fe_s") else (t_max_s if t_max_s is not None else float(np.nanmax(t_s)))
         tt = np.linspace(0, max(tend, p["t_s"]) * 1.05, 300)
         ax.plot(tt / 60, WlsPolynomial.evaluate(np.asarray(p["_alpha"]), tt), "--",
                 label=f"prediction at {p['t_s'] / 60:.0f} min")
@@ -200,9 +201,10 @@ def fig18_rmt(path, predictions: list[dict], true_fe_s=None, decision_t_s=None):
 
 def write_all(out: pathlib.Path, *, ocv, soc_svt, svt_v, eod_v, t_s, current_a, voltage_v, voltage_est_v,
               soc_curves: dict, soc_for_fig8, predictions: list[dict], soc_est_primary, true_fe_s=None,
-              pos_m=None, decision_t_s=None, soc_truth_key: str = "true SoC") -> list[str]:
+              pos_m=None, decision_t_s=None, soc_truth_key: str = "true SoC", t_max_s=None) -> list[str]:
     """The paper's figure set; returns the file names written.  ``soc_truth_key`` names the
-    reference curve of Fig. 14 (the simulator's truth, or a log's own gauge)."""
+    reference curve of Fig. 14 (the simulator's truth, or a log's own gauge); ``t_max_s`` the last
+    time when ``t_s`` is thinned (:func:`uav_prognosis.report.thin_figures`)."""
     out = pathlib.Path(out)
     names = []
 
@@ -218,8 +220,8 @@ def write_all(out: pathlib.Path, *, ocv, soc_svt, svt_v, eod_v, t_s, current_a, 
     fig14_soc(n("fig14_soc.png"), t_s, soc_curves, truth_key=soc_truth_key)
     fig15_fe(n("fig15_fe_predictions.png"), predictions, true_fe_s)
     fig16_17_curves(n("fig16_prediction_order1.png"), t_s, soc_est_primary, predictions, 1, soc_svt=soc_svt,
-                    fig_no=16)
+                    fig_no=16, t_max_s=t_max_s)
     fig16_17_curves(n("fig17_prediction_order2.png"), t_s, soc_est_primary, predictions, 2, soc_svt=soc_svt,
-                    fig_no=17)
+                    fig_no=17, t_max_s=t_max_s)
     fig18_rmt(n("fig18_rmt.png"), predictions, true_fe_s, decision_t_s)
     return names

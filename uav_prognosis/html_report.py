@@ -101,7 +101,8 @@ def _interp_finite(t, y, x: float) -> float | None:
     idx = [k for k in (_finite_near(y, j - 1, -1), _finite_near(y, j, 1)) if k is not None]
     if not idx:
         return None
-    return float(np.interp(x, np.asarray(t, dtype=float)[idx], np.asarray(y, dtype=float)[idx]))
+    # (the two rows only: np.asarray(y, dtype=float) of a float32 column copied the whole log)
+    return float(np.interp(x, np.asarray(t[idx], dtype=float), np.asarray(y[idx], dtype=float)))
 
 
 def _page(title: str, body: str, plots: list[tuple[str, dict, dict]], js: str) -> str:

@@ -232,9 +232,40 @@ class RunReport:
     extras: list = field(default_factory=list)
 
 
+#: points per curve of the figures: ``figures.py`` draws every step-th sample, step = n // FIGURE_POINTS
+FIGURE_POINTS = 4000
+#: the per-sample arrays among :func:`uav_prognosis.figures.write_all`'s arguments
+_FIGURE_ARRAYS = ("t_s", "current_a", "voltage_v", "voltage_est_v", "soc_for_fig8", "soc_est_primary", "pos_m")
+
+
+def thin_figures(fig: dict) -> dict:
+    """``write_all``'s arguments with every per-sample array replaced by a copy of the samples the
+    figures draw (every step-th, step = n // FIGURE_POINTS, as ``figures._dec`` takes them; thinned
+    again there it is step 1) and ``t_max_s`` the last time: the same figures, from a few thousand
+    points, so a log of millions of rows need not be held while they are drawn."""
+    def thin(a):
+        if a is None:
+            return None
+        a = np.asarray(a)
+        return a[::max(1, len(a) // FIGURE_POINTS)].copy()
+    out = dict(fig)
+    if "t_s" in fig and len(fig["t_s"]):
+        out["t_max_s"] = float(np.nanmax(fig["t_s"]))
+    for k in _FIGURE_ARRAYS:
+        if k in fig:
+            out[k] = thin(fig[k])
+    out["soc_curves"] = {k: thin(v) for k, v in fig["soc_curves"].items()}
+    return out
+
+
 def write_report(out, report: RunReport, figures: bool = True) -> dict:
     """Write ``report`` into ``out`` all or nothing (:func:`uav_prognosis.atomic.staged_dir`):
-    a reused ``out`` holds only this run's files.  Returns the summary."""
+    a reused ``out`` holds only this run's files.  Returns the summary.
+
+    The report's per-sample data (``columns``, ``extras``, the figures' arrays) is released once
+    ``timeseries.csv`` and the extras are written: the figures are drawn from their thinned copies
+    (:func:`thin_figures`), so a caller that holds nothing else of a big log frees it before
+    matplotlib is loaded."""
     missing = [k for k in SUMMARY_KEYS if k not in report.summary]
     if missing:
         raise ValueError(f"run summary without {missing}")
@@ -246,7 +277,11 @@ def write_report(out, report: RunReport, figures: bool = True) -> dict:
         for f in report.extras:
             f(d)
             trim()
-        if figures and report.figures is not None:
+        f = None  # (the last extra's closure holds the log)
+        fig = thin_figures(report.figures) if (figures and report.figures is not None) else None
+        report.columns, report.extras, report.figures = {}, [], None  # (the log's arrays, if no one else holds them)
+        trim()
+        if fig is not None:
             from . import figures as F
-            F.write_all(d, **report.figures)
+            F.write_all(d, **fig)
     return report.summary

@@ -238,18 +238,23 @@ def run(a) -> int:
                                 pack_id=log.info.get("pack_id"))
             write_state_file(a.health_out, st)
             s["health_state_out"] = st
+    b = cfg.battery
+    head = (f"{log.format} {log.source}: {len(log)} samples over {log.duration_s:.1f} s; "
+            f"{b.cells}S {b.capacity_ah:g} Ah, initial SoC {soc0:.3f} ({src['initial_soc']})")
+    info = log.info
     if a.out:
-        write_report(a.out, replay_report(log, cfg, runres, s, mcap=not a.no_mcap, gauge_label=GAUGE_LABEL),
-                     figures=not a.no_figures)
+        report = replay_report(log, cfg, runres, s, mcap=not a.no_mcap, gauge_label=GAUGE_LABEL)
+        # the report holds the only references to the log's and the run's arrays from here on:
+        # write_report releases them before the figures (10 million rows: 370 MB)
+        del log, runres
+        write_report(a.out, report, figures=not a.no_figures)
     if a.json:
         sys.stdout.write(dumps(s) + "\n")
     else:
-        b = cfg.battery
-        print(f"{log.format} {log.source}: {len(log)} samples over {log.duration_s:.1f} s; "
-              f"{b.cells}S {b.capacity_ah:g} Ah, initial SoC {soc0:.3f} ({src['initial_soc']})")
-        packs = log.info.get("packs") or log.info.get("instances")
+        print(head)
+        packs = info.get("packs") or info.get("instances")
         if packs and len(packs) > 1:
-            print(f"packs found: {', '.join(map(str, packs))}; this is {log.info.get('pack', log.info.get('instance'))}")
+            print(f"packs found: {', '.join(map(str, packs))}; this is {info.get('pack', info.get('instance'))}")
         print(format_predictions(s))
         print(f"final SoC {s['final_soc']:.3f}" if s["final_soc"] is not None else "no estimate")
         g = s.get("gauge")

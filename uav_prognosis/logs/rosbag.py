@@ -687,9 +687,9 @@ def battery_state_blocks(log: BatteryLog, frame_id: str = "battery", chemistry: 
     full = cap * log.soh if (log.capacity_ah and log.soh) else math.nan
     tech = TECHNOLOGY.get(chemistry or log.chemistry or "", 0)
     layout = cdr.battery_state(frame_id, cells, serial_number=str(log.info.get("pack_id") or ""))
-    first = np.round(log.stamps_s[:1] * 1e9).astype(np.int64)
+    first = np.round((log.t0_s + log.t_s[:1]) * 1e9).astype(np.int64)  # (stamps_s[:1]: not a whole-log copy)
     if len(first) and first[0] < 0:
-        raise LogError(f"{log.source}: the first sample is at {log.stamps_s[0]:.3f} s, before time 0; "
+        raise LogError(f"{log.source}: the first sample is at {log.t0_s + log.t_s[0]:.3f} s, before time 0; "
                        f"a ROS stamp cannot be negative")
     shift = 1 if (len(first) and first[0] == 0) else 0  # 0/0 is ROS's unset stamp (battery_messages)
     t0 = log.t0_s
