@@ -95,6 +95,12 @@ def _data(name, tmp_path):
 @pytest.mark.parametrize("name", DATA)
 def test_rows_path_equals_update_sample_by_sample(name, tmp_path):
     cfg, soc0, t, v, i, temp = _data(name, tmp_path)
+    if name in ("sim100", "long200", "dji_mini2"):
+        _rows_equal_update(name, cfg, soc0, t, v, i, None, plain=True)  # (no temperature: the plain rows path)
+    _rows_equal_update(name, cfg, soc0, t, v, i, temp)
+
+
+def _rows_equal_update(name, cfg, soc0, t, v, i, temp, plain=False):
     ref = make_estimator(cfg.battery, cfg.estimator, None, soc0)
     est = make_estimator(cfg.battery, cfg.estimator, None, soc0)
     assert ekf_rows.applies(est)
@@ -117,8 +123,10 @@ def test_rows_path_equals_update_sample_by_sample(name, tmp_path):
         return upd(*a)
 
     est.update = counted
+    if plain:  # every value passes the estimator's value checks: run_rows skips them per row
+        assert ekf_rows.plain_block(est, t - t0, v, i)
     k, hit, _ = ekf_rows.run_rows(est, tl, vl, il, tc, t0, 0, n, math.inf, -math.inf, ks, ss, vs, ms,
-                                  (math.nan,) * 3)
+                                  (math.nan,) * 3, plain)
     del est.update
     assert (k, hit) == (n, False)
     assert ks == [w is not None for w in want]

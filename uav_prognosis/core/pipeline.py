@@ -255,10 +255,14 @@ def run_offline(cfg: Config, t_s, v, i, estimator_kind: str | None = None, order
 
         f0 = 0  # rows f0.. of this block: estimates not yet fed to the prognosis
         k = 0
+        plain = None
         while k < m:
             if rows is not None and t0 is not None and not pending:
                 # the default EKF's rows path (core/ekf_rows.py: update() bit for bit, many rows a call)
-                k, hit, (ls, lv, lm) = rows(est, tl, vl, il, tc, t0, k, m, nxt, top, ks, ss, vs, ms, (ls, lv, lm))
+                if plain is None:  # the block's values all pass the estimator's value checks (ekf_rows.plain_block)
+                    plain = tc is None and ekf_rows.plain_block(est, t_s[k0:k1] - t0, v[k0:k1], i[k0:k1])
+                k, hit, (ls, lv, lm) = rows(est, tl, vl, il, tc, t0, k, m, nxt, top, ks, ss, vs, ms, (ls, lv, lm),
+                                            plain)
                 if hit:  # row k - 1's estimate makes a prediction or an event
                     j = k - 1
                     feed(f0, j)
