@@ -1,16 +1,19 @@
 """config/foxglove_layout.json opened in the real Foxglove Studio (1.48's open-source core,
 @foxglove/studio-base, ``make foxglove``) in headless Chromium, on the results MCAP of ``replay`` of a
-real DJI flight served over HTTP on 127.0.0.1 (Studio's "remote file" data source, Range requests).
+real DJI flight served over HTTP on 127.0.0.1 (Studio's "remote file" data source, Range requests), and
+the layout of ``layouts --namespace /uav1`` on a recording of the real nodes flying that flight as /uav1.
 
 tools/foxglove/harness.js renders Studio's ``App`` with the layout preselected and the playhead at
 the recording's end, and POSTs what every panel shows; the checks come from the layout itself: each
 enabled plot path shows, in its legend, the value of its topic's last message as read here from the
 MCAP with mcap_ros2 (the message path's filter and field applied); the Raw Messages panel shows the
-last event; Studio found every topic the layout names and no problem with the recording; no console
-error; migrateLayout left the layout as written.  A layout with a misspelled field or topic fails the same checks.
+last event, the diagnostics panel the last statuses (a replay has none: it waits for them); Studio
+found every topic the layout names and no problem with the recording; no console error;
+migrateLayout left the layout as written.  A misspelled field or topic fails the same checks.
 """
 from __future__ import annotations
 
+import argparse
 import copy
 import datetime
 import http.server
@@ -85,20 +88,33 @@ def _matches(value, literal: str) -> bool:
         return str(value) == literal.strip("\"'")
 
 
-def expected_value(path: dict, got: dict, t_end_ns: int):
-    """The value Studio's legend shows for a plot path at the playhead ``t_end_ns``: that of the last
-    message on the path's time axis (header stamp or receive time) at or before it; None if none."""
+def _last(msgs, t_end_ns: int) -> list:
+    """The messages of ``msgs`` ([(time, message)]) at the latest time at or before ``t_end_ns``: Studio
+    shows one of them (several share it when a sim clock stood still at the end of the flight)."""
+    msgs = [m for m in msgs if m[0] <= t_end_ns]
+    t = max((m[0] for m in msgs), default=None)
+    return [m for tm, m in msgs if tm == t]
+
+
+def expected_values(path: dict, got: dict, t_end_ns: int) -> list:
+    """The values Studio's legend may show for a plot path at the playhead ``t_end_ns``: the last
+    message's on the path's time axis (header stamp or receive time); [] if there is none."""
     m = PATH_RE.match(path["value"])
     assert m, f"message path not understood by the test: {path['value']}"
     topic, key, literal, field = m.groups()
     header = path.get("timestampMethod") == "headerStamp"
     pts = [(stamp if header else log, dec) for log, stamp, dec in got.get(topic, [])
            if key is None or _matches(getattr(dec, key), literal)]
-    pts = [p for p in pts if p[0] <= t_end_ns]
     try:
-        return _field(max(pts, key=lambda p: p[0])[1], field) if pts else None
+        return [_field(dec, field) for dec in _last(pts, t_end_ns)]
     except AttributeError:  # no such field
-        return None
+        return []
+
+
+def _same(shown: str, want) -> bool:
+    if isinstance(want, float) and math.isnan(want):
+        return shown == "NaN"
+    return shown != "NaN" and math.isclose(float(shown), float(want), rel_tol=1e-9, abs_tol=1e-12)
 
 
 class _Handler(http.server.BaseHTTPRequestHandler):
@@ -237,12 +253,11 @@ def problems(layout: dict, report: dict, got: dict, t_end_ns: int) -> list[str]:
                     out.append(f"{pid}: {topic} not among the recording's topics in Studio")
                 if not p.get("enabled", True):
                     continue
-                want = expected_value(p, got, t_end_ns)
+                want = expected_values(p, got, t_end_ns)
                 shown = _legend(text, p["label"])
-                if want is None or shown is None:
+                if not want or shown is None:
                     out.append(f"{pid}: {p['value']}: legend shows {shown!r}, the recording {want!r}")
-                elif not (math.isnan(want) and shown == "NaN" or
-                          shown not in ("NaN",) and math.isclose(float(shown), float(want), rel_tol=1e-9, abs_tol=1e-12)):
+                elif not any(_same(shown, w) for w in want):
                     out.append(f"{pid}: {p['value']}: legend {shown} != {want} in the recording")
         elif kind == "RawMessages":
             topic = re.split(r"[.{]", cfg["topicPath"])[0]
@@ -251,17 +266,28 @@ def problems(layout: dict, report: dict, got: dict, t_end_ns: int) -> list[str]:
             if not re.search(r" @ \d+\.\d+ sec", text):  # the panel's header over a message it shows
                 out.append(f"{pid}: shows no message: {text[:200]!r}")
                 continue
-            last = max(got[topic], key=lambda m: m[0])[2]
-            strings = {f: getattr(last, f) for f in getattr(last, "__slots__", ()) if isinstance(getattr(last, f), str)}
-            for f, v in strings.items():
-                if v and json.dumps(v) not in text:
-                    out.append(f"{pid}: the last message's {f} {v!r} not shown: {text[:300]!r}")
-            if not any(strings.values()):
+            def strings(m):
+                return [v for f in getattr(m, "__slots__", ()) if isinstance(v := getattr(m, f), str) and v]
+            last = _last([(log, dec) for log, _, dec in got[topic]], t_end_ns)
+            if not all(strings(m) for m in last):
                 out.append(f"{pid}: the test found no text field to look for in {topic}")
+            elif not any(all(json.dumps(v) in text for v in strings(m)) for m in last):
+                out.append(f"{pid}: the last message's text ({strings(last[-1])}) not shown: {text[:300]!r}")
         elif kind == "DiagnosticSummary":
-            # a replay has no /diagnostics (the live nodes' status): the panel can only wait for it
-            if f"Waiting for {cfg['topicToRender']} messages" not in text:
-                out.append(f"{pid}: {text[:200]!r}")
+            topic = cfg["topicToRender"]
+            diag = [t for t, msgs in got.items() if type(msgs[0][2]).__name__ == "DiagnosticArray"]
+            if not diag:  # a replay has no /diagnostics (the live nodes' status): the panel can only wait
+                if f"Waiting for {topic} messages" not in text:
+                    out.append(f"{pid}: {text[:200]!r}")
+                continue
+            if topic not in topics_found:
+                out.append(f"{pid}: {topic} not among the recording's topics in Studio")
+            # at the playhead: the statuses of the last DiagnosticArray (hardware_id: name, then message)
+            last = _last([(log, dec) for log, _, dec in got.get(topic, [])], t_end_ns)
+            if not any(all(f"{st.hardware_id}: {st.name}" in text and st.message in text for st in d.status)
+                       for d in last):
+                out.append(f"{pid}: the last statuses on {topic} (the recording's diagnostics: {diag}) not shown: "
+                           f"{text[:300]!r}")
         else:
             out.append(f"{pid}: no check for this panel type")
     return out
@@ -292,8 +318,8 @@ def _run(studio, layout, mcap, tmp_path, expect_ok=True, timeout_s=50.0, truth=N
     return problems(layout, reports[-1], got, t_end), reports[-1], time.monotonic() - t0
 
 
-def _rewrite(mcap: pathlib.Path, dest: pathlib.Path, topic=lambda t: t, schema=lambda t, data: data) -> pathlib.Path:
-    """``mcap`` copied message by message with each channel's topic and schema text passed through."""
+def _rewrite(mcap: pathlib.Path, dest: pathlib.Path, schema) -> pathlib.Path:
+    """``mcap`` copied message by message, each channel's schema text passed through ``schema(topic, text)``."""
     from mcap.writer import Writer
     with open(mcap, "rb") as f, open(dest, "wb") as g:
         r = mcap_reader.make_reader(f)
@@ -303,20 +329,77 @@ def _rewrite(mcap: pathlib.Path, dest: pathlib.Path, topic=lambda t: t, schema=l
         for sch, ch, m in r.iter_messages(log_time_order=False):
             if ch.id not in channels:
                 sid = w.register_schema(sch.name, sch.encoding, schema(ch.topic, sch.data))
-                channels[ch.id] = w.register_channel(topic(ch.topic), ch.message_encoding, sid, ch.metadata)
+                channels[ch.id] = w.register_channel(ch.topic, ch.message_encoding, sid, ch.metadata)
             w.add_message(channels[ch.id], m.log_time, m.data, m.publish_time, m.sequence)
         w.finish()
     return dest
 
 
-def _under_namespace(mcap: pathlib.Path, ns: str, dest: pathlib.Path) -> pathlib.Path:
-    """The recording as a vehicle under ``ns`` publishes it: the results' topics are all relative or
-    private (~/) names of the nodes, so each becomes ``ns`` + its root name (/diagnostics, the one
-    absolute topic, is not in a replay)."""
-    def rename(t):
-        assert t != "/diagnostics"
-        return ns + t
-    return _rewrite(mcap, dest, topic=rename)
+@pytest.fixture
+def vehicle_recording(ros, msg_packages, tmp_path) -> pathlib.Path:
+    """phantom3_1 flown as vehicle /uav1 through the real nodes and recorded as ``ros2 bag record`` would
+    under sim time: the flight as a bag on /uav1/battery_state (convert's writer) played by bag_player at
+    100x into battery_estimator and prognosis under /uav1 (with replay's configuration for the log), and
+    every topic they publish, /diagnostics included, recorded as received (CDR) at the /clock time."""
+    pytest.importorskip("rclpy")
+    msg_packages()  # the typed outputs (uav_prognosis_msgs)
+    from rclpy.parameter import Parameter
+    from rclpy.qos import QoSProfile, ReliabilityPolicy
+    from rosbags.rosbag2 import StoragePlugin, Writer
+    from rosidl_runtime_py.utilities import get_message
+
+    from uav_prognosis.layouts import published_topics
+    from uav_prognosis.log_replay import prepare
+    from uav_prognosis.logs import read_log
+    from uav_prognosis.logs.rosbag import write_battery_bag
+    from uav_prognosis.nodes.bag_player import BagPlayerNode
+    from uav_prognosis.nodes.battery_estimator import BatteryEstimatorNode
+    from uav_prognosis.nodes.params import values_from_config
+    from uav_prognosis.nodes.prognosis import PrognosisNode
+    from uav_prognosis.nodes.specs import NODES
+    from uav_prognosis.results_mcap import results_typestore
+    ns = "/uav1"
+    log = read_log(FLIGHT)
+    cfg, soc0, _, _ = prepare(log, argparse.Namespace())
+    write_battery_bag(tmp_path / "flight", log, "mcap", topic=ns + "/battery_state")
+    sim_time = [Parameter("use_sim_time", value=True)]
+
+    def params(node, **extra):
+        values = {**values_from_config(cfg, NODES[node].specs()), **extra}
+        return [Parameter(k, value=v) for k, v in values.items()] + sim_time
+    est = ros.add(BatteryEstimatorNode(context=ros.context, namespace=ns, parameter_overrides=params(
+        "battery_estimator", **{"estimator.initial_soc": float(soc0), "input_queue_depth": 2000})))
+    pro = ros.add(PrognosisNode(context=ros.context, namespace=ns,
+                                parameter_overrides=params("prognosis", input_queue_depth=2000)))
+    rec = ros.node("recorder", parameter_overrides=sim_time)
+    topics = {n: t if "/msg/" in t else t.replace("/", "/msg/", 1) for n, t in published_topics(ns).items()
+              if n.startswith(ns + "/") and "<" not in n and "/sim_propulsion/" not in n}
+    topics["/diagnostics"] = "diagnostic_msgs/msg/DiagnosticArray"
+    got = []
+    qos = QoSProfile(depth=5000, reliability=ReliabilityPolicy.RELIABLE)
+    for name, typ in topics.items():
+        rec.create_subscription(get_message(typ), name, lambda raw, n=name, t=typ: got.append(
+            (rec.get_clock().now().nanoseconds, n, t, raw)), qos, raw=True)
+    # the prognosis and the recorder hear the first estimate, the recorder both nodes' statuses
+    assert ros.spin_until(lambda: rec.count_subscribers(ns + "/battery_estimate") >= 2
+                          and rec.count_publishers("/diagnostics") >= 2, 10.0)
+    player = ros.add(BagPlayerNode(tmp_path / "flight", rate=100.0, wait_for_subscribers_s=10.0, context=ros.context))
+    assert ros.spin_until(lambda: player.done and est.logic.received == len(log), 60.0), (player.played, len(log))
+    estimates = lambda: sum(n == ns + "/battery_estimate" for _, n, _, _ in got)  # noqa: E731
+    assert ros.spin_until(lambda: pro.logic.received == est.logic.published == estimates(), 10.0)
+    n = len(got)  # then one more status report of each node, after everything it published before
+    assert ros.spin_until(lambda: {r[1] for r in got[n:]} >= {"/diagnostics"}, 10.0)
+    ts, _ = results_typestore()
+    w = Writer(tmp_path / "recorded", version=9, storage_plugin=StoragePlugin.MCAP)
+    w.open()
+    conns = {}
+    for t_ns, name, typ, raw in sorted(got, key=lambda r: r[0]):
+        if name not in conns:
+            conns[name] = w.add_connection(name, typ, typestore=ts)
+        w.write(conns[name], t_ns, raw)
+    w.close()
+    (mcap,) = (tmp_path / "recorded").glob("*.mcap")
+    return mcap
 
 
 def test_layout_opens_in_foxglove_studio_on_a_replayed_flight(studio, results, tmp_path):
@@ -333,7 +416,7 @@ def test_a_misspelled_field_or_topic_fails(studio, results, tmp_path):
     fe = wrong["configById"]["Plot!fe"]["paths"]
     fe[0]["value"] = fe[0]["value"].replace(".fe_s", ".fe_sec")  # misspelled field
     wrong["configById"]["RawMessages!events"]["topicPath"] = "/prognosis_events_msg"  # misspelled topic
-    broken = _rewrite(results, tmp_path / "broken.mcap", schema=lambda t, data: b"float64 data\nnot a definition"
+    broken = _rewrite(results, tmp_path / "broken.mcap", lambda t, data: b"float64 data\nnot a definition"
                       if t == "/remaining_mission_time" else data)
     bad, report, _ = _run(studio, wrong, broken, tmp_path, expect_ok=False, truth=results)
     assert any(".fe_sec" in b and "legend shows None" in b for b in bad), bad
@@ -345,11 +428,11 @@ def test_a_misspelled_field_or_topic_fails(studio, results, tmp_path):
     assert all(re.search(r"\.fe_sec|RawMessages!events|problem|Player|Plot!rmt", b) for b in bad), bad
 
 
-def test_namespaced_layout_opens_on_that_vehicles_recording(studio, results, tmp_path):
-    """``uav-prognosis layouts --namespace /uav1``'s Foxglove layout on the flight as /uav1 publishes it."""
+def test_namespaced_layout_opens_on_that_vehicles_recording(studio, vehicle_recording, tmp_path):
+    """``uav-prognosis layouts --namespace /uav1``'s Foxglove layout on the live graph of that vehicle,
+    recorded: every panel, the diagnostics too (the nodes' last statuses), shows its data."""
     assert main(["layouts", "--namespace", "/uav1", "--out", str(tmp_path / "layouts")]) == 0
     layout = json.loads((tmp_path / "layouts" / "foxglove_layout.json").read_text())
     assert "/uav1/prognosis/prediction_msg" in json.dumps(layout)
-    mcap = _under_namespace(results, "/uav1", tmp_path / "uav1.mcap")
-    bad, report, wall = _run(studio, layout, mcap, tmp_path)
+    bad, report, wall = _run(studio, layout, vehicle_recording, tmp_path)
     assert not bad, "\n".join(bad) + f"\n(after {wall:.1f} s)"
