@@ -224,7 +224,10 @@ class BatteryParams(_Validated):
                                            "at C_T): packs fade, few hold more than their label (a new cell's "
                                            "tolerance, a few per cent at a UAV's 1-3 C), so the FE bounds' upper "
                                            "side narrows and the lower one stays. At most capacity_rel_std (a "
-                                           "measured capacity, 0.03, stays symmetric)")
+                                           "measured capacity, 0.03, stays symmetric). In the graph it acts in the "
+                                           "prognosis node (its model predictor's upper side; the std below comes "
+                                           "with battery_model_state) and, with estimator.capacity_evidence, in "
+                                           "battery_estimator")
     v_full_per_cell: float = _p(4.2, "V", 2.0, 5.0, doc="full-charge voltage per cell (Li-Po 4.20 V)")
     v_eod_per_cell: float = _p(3.0, "V", 1.5, 4.5, doc="end of discharge per cell (paper: 12 V for 4S)")
     r_temp_coeff_k: float = _p(2350.0, "K", 0, 20000,
