@@ -20,8 +20,8 @@
        <range left="0" right="1" top="1" bottom="0"/>
        <limitY/>
        <curve name="/flight_endurance/data" color="#d62728"/>
-       <curve name="/prognosis/prediction_msg/fe_lo_s" color="#ff9896"/>
-       <curve name="/prognosis/prediction_msg/fe_hi_s" color="#ff9896"/>
+       <curve name="/prognosis/primary_prediction/fe_lo_s" color="#ff9896"/>
+       <curve name="/prognosis/primary_prediction/fe_hi_s" color="#ff9896"/>
       </plot>
      </DockArea>
      <DockArea name="Remaining mission time [s]">
@@ -53,7 +53,7 @@
     <topic name="/battery_estimate"/>
     <topic name="/flight_endurance"/>
     <topic name="/remaining_mission_time"/>
-    <topic name="/prognosis/prediction_msg"/>
+    <topic name="/prognosis/primary_prediction"/>
     <topic name="/prognosis_event_msg"/>
    </selected_topics>
   </plugin>

@@ -57,8 +57,9 @@ def test_typed_prediction_and_event_messages(ros, msg_packages):
     msg_packages()
     from uav_prognosis_msgs.msg import Prediction, PrognosisEvent
     pro, probe, pub = prognosis_rig(ros, typed_outputs="on")
-    typed, js = [], []
+    typed, js, prim = [], [], []
     probe.create_subscription(Prediction, "prognosis/prediction_msg", typed.append, RELIABLE)
+    probe.create_subscription(Prediction, "prognosis/primary_prediction", prim.append, RELIABLE)
     probe.create_subscription(String, "prognosis/prediction", lambda m: js.append(json.loads(m.data)), RELIABLE)
     feed_line(ros, pro, pub, 61)
     assert ros.spin_until(lambda: len(typed) == len(js) >= 12, 5.0), (len(typed), len(js))
@@ -70,6 +71,11 @@ def test_typed_prediction_and_event_messages(ros, msg_packages):
             assert conv.stamp_to_ns(m.fe_stamp) == T0_NS + conv.s_to_ns(d["fe_s"])
         else:
             assert math.isnan(m.fe_s) and m.reason == d["reason"]
+    # the default predictor's alone, the same messages (what PlotJuggler plots the bounds from)
+    want = [m for m in typed if m.primary]
+    assert ros.spin_until(lambda: len(prim) == len(want), 5.0), (len(prim), len(want))
+    from rclpy.serialization import serialize_message as ser  # bytes: a NaN FE (not accepted) != itself
+    assert len(want) < len(typed) and [ser(m) for m in prim] == [ser(m) for m in want]
     late = []  # TRANSIENT_LOCAL: a late subscriber still gets the events
     probe.create_subscription(PrognosisEvent, "prognosis_event_msg", late.append,
                               QoSProfile(depth=10, reliability=ReliabilityPolicy.RELIABLE,
@@ -141,9 +147,9 @@ def test_analyzer_and_plot_layouts_name_real_topics():
     xml = ET.parse(ROOT / "config" / "plotjuggler_layout.xml").getroot()
     curves = {c.get("name") for c in xml.iter("curve")}
     for c in ("/battery_estimate/percentage", "/flight_endurance/data", "/remaining_mission_time/data",
-              "/prognosis/prediction_msg/fe_lo_s", "/prognosis/prediction_msg/fe_hi_s"):
+              "/prognosis/primary_prediction/fe_lo_s", "/prognosis/primary_prediction/fe_hi_s"):
         assert c in curves, c
-    assert "prognosis_event_msg" in topics and "~/prediction_msg" in topics
+    assert "prognosis_event_msg" in topics and "~/primary_prediction" in topics
 
 
 NUMERIC = {"float", "double", "int8", "uint8", "int16", "uint16", "int32", "uint32", "int64", "uint64", "boolean",

@@ -65,6 +65,13 @@ def test_results_mcap_holds_input_and_results(replayed):
             assert m.fe_s == pytest.approx(p["fe_s"]) and m.fe_lo_s <= m.fe_s <= m.fe_hi_s
         else:
             assert math.isnan(m.fe_s)
+    # the default predictor's alone: every typed prediction marked primary, nothing else
+    want = [m for m in typed if m.primary]
+    same = [(m.t_s, m.predictor, m.fe_s, m.fe_lo_s, m.fe_hi_s) for _, m in got["/prognosis/primary_prediction"]]
+    got_b = np.array([x[2:] for x in same], dtype=float)
+    assert 0 < len(want) < len(typed) and np.array_equal(
+        got_b, np.array([(m.fe_s, m.fe_lo_s, m.fe_hi_s) for m in want]), equal_nan=True)
+    assert [x[:2] for x in same] == [(m.t_s, m.predictor) for m in want]
     prim = [p for p in s["predictions"] if p["accepted"] and p["order"] == s["parameters"]["prognosis"]["polynomial_order"]
             and p["method"] == "wls"]
     assert [m.data for _, m in got["/flight_endurance"]] == pytest.approx([p["fe_s"] for p in prim])

@@ -18,6 +18,7 @@ topic                                   type                             what
 ``/remaining_mission_time``             std_msgs/Float64                 primary accepted RMT [s]
 ``/prognosis/prediction``               std_msgs/String                  every prediction, JSON (as the node)
 ``/prognosis/prediction_msg``           uav_prognosis_msgs/Prediction    every prediction, typed
+``/prognosis/primary_prediction``       uav_prognosis_msgs/Prediction    the default predictor's, typed
 ``/prognosis_event``                    std_msgs/String                  threshold events, JSON
 ``/prognosis_event_msg``                uav_prognosis_msgs/PrognosisEvent threshold events, typed
 ======================================  ===============================  ==================================
@@ -148,8 +149,10 @@ def write_results_bag(path, log, cfg, run, summary: dict, fast: bool = True) -> 
         P = ts.types["uav_prognosis_msgs/msg/Prediction"]
         E = ts.types["uav_prognosis_msgs/msg/PrognosisEvent"]
 
-        def pred_msgs():
+        def pred_msgs(primary_only: bool = False):
             for p in preds:
+                if primary_only and not is_primary(p):
+                    continue
                 ns = _ns(t0, p["t_s"])
                 acc = bool(p.get("accepted")) and p.get("fe_s") is not None
                 fe = _f(p.get("fe_s")) if acc else nan
@@ -171,6 +174,7 @@ def write_results_bag(path, log, cfg, run, summary: dict, fast: bool = True) -> 
                             detail=str(e.get("detail") or ""))
 
         streams += [("/prognosis/prediction_msg", "uav_prognosis_msgs/msg/Prediction", pred_msgs()),
+                    ("/prognosis/primary_prediction", "uav_prognosis_msgs/msg/Prediction", pred_msgs(True)),
                     ("/prognosis_event_msg", "uav_prognosis_msgs/msg/PrognosisEvent", event_msgs())]
     if fast:
         return _write_fast(path, log, cfg, run, streams, ts, cap)

@@ -229,8 +229,11 @@ class PrognosisLogic:
         pubs: list[tuple[str, Any]] = [("~/prediction", conv.prediction_json(p, out.stamp_ns, out.t0_ns, primary))
                                        for p, primary in out.predictions]
         if self.typed is not None:
-            pubs += [("~/prediction_msg", conv.prediction_msg(self.typed[0], p, out.stamp_ns, out.t0_ns, primary))
+            typed = [(conv.prediction_msg(self.typed[0], p, out.stamp_ns, out.t0_ns, primary), primary)
                      for p, primary in out.predictions]
+            pubs += [("~/prediction_msg", m) for m, _ in typed]
+            # the default predictor's alone: a plot of its bounds without a message filter (PlotJuggler)
+            pubs += [("~/primary_prediction", m) for m, primary in typed if primary]
         if out.fe_s is not None:
             fe, rmt = conv.float64(out.fe_s), conv.float64(out.rmt_s)
             if fe is not None and rmt is not None:
@@ -406,6 +409,7 @@ class PrognosisNode(AdapterNode):
         if self.logic.typed is not None:
             P, E, _ = self.logic.typed
             self.pubs["~/prediction_msg"] = self.create_publisher(P, "~/prediction_msg", reliable_qos(100))
+            self.pubs["~/primary_prediction"] = self.create_publisher(P, "~/primary_prediction", reliable_qos(100))
             self.pubs["prognosis_event_msg"] = self.create_publisher(E, "prognosis_event_msg",
                                                                      latched_qos(EVENT_HISTORY))
         qos = {"reliable": reliable_qos, "best_effort": best_effort_qos, "transient_local": latched_qos}

@@ -239,6 +239,8 @@ PROGNOSIS_TOPICS = (
     ("pub", "remaining_mission_time", "std_msgs/Float64", "RMT = FE - now [s], each accepted update and counted "
                                                           "down every rmt_period_s between them"),
     ("pub", "~/prediction_msg", "uav_prognosis_msgs/Prediction", "typed: every prediction (typed_outputs)"),
+    ("pub", "~/primary_prediction", "uav_prognosis_msgs/Prediction",
+     "typed: the default predictor's predictions only (prognosis.default_predictor), to plot without a filter"),
     ("pub", "prognosis_event_msg", "uav_prognosis_msgs/PrognosisEvent", "typed events, TRANSIENT_LOCAL, last 10"),
     ("pub", "prognosis_event", "std_msgs/String", "JSON {t_s, name, detail, ...}; TRANSIENT_LOCAL, last 10"),
     ("pub", "~/prediction", "std_msgs/String", "JSON {t_s, method, order, fe_s, rmt_s, r2, accepted, "
