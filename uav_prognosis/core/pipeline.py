@@ -247,11 +247,17 @@ def run_offline(cfg: Config, t_s, v, i, estimator_kind: str | None = None, order
             """The quiet estimates of rows a..b-1 of this block to the prognosis, in one step."""
             if b <= a:
                 return
-            sel = np.array(ks[a:b])
+            # (np.fromiter: the same float64 values as np.array of the list, several times faster)
+            if all(ks[a:b]):  # every row an estimate (the usual block): slices, no mask
+                prog.add_block(t_s[k0 + a:k0 + b] - t0, np.fromiter(ss[a:b], float, b - a),
+                               np.fromiter(vs[a:b], float, b - a), v[k0 + a:k0 + b], i[k0 + a:k0 + b])
+                return
+            sel = np.fromiter(ks[a:b], bool, b - a)
             if not sel.any():
                 return
             g = k0 + a + np.flatnonzero(sel)
-            prog.add_block(t_s[g] - t0, np.array(ss[a:b])[sel], np.array(vs[a:b])[sel], v[g], i[g])
+            prog.add_block(t_s[g] - t0, np.fromiter(ss[a:b], float, b - a)[sel],
+                           np.fromiter(vs[a:b], float, b - a)[sel], v[g], i[g])
 
         f0 = 0  # rows f0.. of this block: estimates not yet fed to the prognosis
         k = 0
@@ -294,7 +300,9 @@ def run_offline(cfg: Config, t_s, v, i, estimator_kind: str | None = None, order
                 ss[k], vs[k], ms[k] = ls, lv, lm
             k += 1
         feed(f0, m)
-        kept[k0:k1], soc[k0:k1], var[k0:k1], vest[k0:k1] = ks, ss, vs, ms
+        # (a list assigned to a float32 slice converts at ~130 ns a value; np.fromiter at ~35, the same float32)
+        kept[k0:k1] = ks
+        soc[k0:k1], var[k0:k1], vest[k0:k1] = (np.fromiter(x, float, m) for x in (ss, vs, ms))
     return OfflineRun(pipe.kind, kept, soc, var, vest, pipe.engine.predictions, pipe.engine.events,
                       dict(pipe.skipped), pipe.estimator.gaps, health_of(pipe.estimator), pipe.estimator,
                       ls if ls == ls else None, list(pipe.estimator.notices), pipe.estimator.widened,
