@@ -189,10 +189,11 @@ def breakdown(cfg, log, repeat: int) -> None:
         u, la = p.estimator.update, p.load.add
         for k in range(n):
             e = u(tl[k], vl[k], il[k])
-            la(e.t_s, vl[k], il[k])
+            if e is not None:  # (None: a skipped sample, or the spike hold's suspect)
+                la(e.t_s, vl[k], il[k])
 
     print(f"per sample (CPU): estimator.update {best(estimator_only):.2f} us; + load tracker "
-          f"{best(estimator_and_load):.2f} us; run_offline (OnlinePipeline per sample) "
+          f"{best(estimator_and_load):.2f} us; run_offline (the estimator's rows path, core/ekf_rows.py) "
           f"{best(lambda: run_offline(cfg, t, v, i)):.2f} us")
     return 0
 
