@@ -6,10 +6,11 @@ reads and writes, about 4 us of the 5 us a row costs.  :func:`run_rows` does the
 for the common sample with the filter state in local variables: a usable sample (every check of
 ``EstimatorBase._usable``) inside the open block (no correction due), that passes the innovation
 gate, no gap longer than ``max_dt_s``, no current jump that the spike hold would suspect, no
-temperature change, after the unrested start's window.  Every expression is the one of
+temperature change, after the unrested start's window (a sample that completes a block: the block's
+correction, ``ResistanceEKF._close_block``, on the state written back, then the sample goes on here).  Every expression is the one of
 ``SpikeHold.update`` / ``ResistanceEKF._step`` / ``_sample_innovation`` / ``_gate`` / ``predict`` /
 ``_accepted`` in the same order, so the numbers are bit for bit those of ``update``.  Any other
-sample (a block's correction, a skip, a gate failure, a suspect, the first samples) writes the
+sample (a skip, a gate failure, a suspect, a gap, the first samples) writes the
 state back and goes through ``estimator.update`` itself; the state is then read again.
 
 ``test/test_replay_fastpath.py`` replays real flights, the simulator and a log full of glitches
@@ -107,7 +108,7 @@ def run_rows(est, tl, vl, il, tc, t0, k, m, nxt, top, ks, ss, vs, ms, held, plai
         cell_lo, cell_hi = (float(bcell), float(bcell + 1)) if bn else (0.0, 0.0)
         dtp = -1.0  # the interval the propagation's constants below are for
         a = aa = ta = oma = qsd = qvd = qrd = 0.0
-        slow = hit = False
+        slow = hit = close = False
         k1 = k
         if not fast:
             slow = k1 < m
@@ -143,8 +144,8 @@ def run_rows(est, tl, vl, il, tc, t0, k, m, nxt, top, ks, ss, vs, ms, held, plai
                     slow = True
                     break
                 x = (t + edge) / block_s
-                if bn and not cell_lo <= x < cell_hi:  # the open block is complete: its correction
-                    slow = True
+                if bn and not cell_lo <= x < cell_hi:  # the open block is complete: its correction, then on
+                    close = True
                     break
                 # ResistanceEKF._sample_innovation
                 if need_g:
@@ -225,6 +226,9 @@ def run_rows(est, tl, vl, il, tc, t0, k, m, nxt, top, ks, ss, vs, ms, held, plai
         for a_, x_ in zip(_MUTABLE, (soc, v_d, ks0, ks1, p00, p01, p11, p12, p22, t_last, i_last, samples, isv,
                                      bn, bv, bi, bt0, bcell, fail_n, max_chi2, dv_last, g_n, g_s, g_e, g_c0)):
             setattr(est, a_, x_)
+        if close:  # ResistanceEKF._step: the open block corrected at its last sample, this sample goes on
+            est._close_block(est.t_last)
+            continue
         if not slow:  # the end of the rows, or an estimate the prognosis must see
             return k, hit, (ls, lv, lm)
         if tc is not None and tc[k] == tc[k]:
