@@ -194,3 +194,34 @@ def test_a_pack_swap_run_broken_by_one_normal_sample_starts_again():
     k += 1
     lg.on_battery_state(_msg(k, 17.1, 10.0), lambda: 0)
     assert lg.resets["pack_swap"] == 1
+
+
+def test_the_ocv_written_out_is_the_horner_loop_to_the_bit():
+    """OCV.voltage/slope for the default order 6 (the loop written out, once per sample in the EKF) against
+    the loop itself, and another order through the loop."""
+    import struct
+
+    from uav_prognosis.core.battery import OCV, SOC_LOG_FLOOR
+
+    def horner(cs, s):
+        acc = 0.0
+        for c in cs:
+            acc = acc * s + c
+        return acc
+
+    def ref(o, soc):
+        s = 0.0 if soc < 0.0 else (1.0 if soc > 1.0 else soc)
+        lg = math.log(s if s > SOC_LOG_FLOOR else SOC_LOG_FLOOR)
+        return horner(o._c, s) + o._ln * s * lg, horner(o._dc, s) + o._ln * (lg + 1.0)
+
+    rnd = random.Random(3)
+    socs = [rnd.random() for _ in range(20000)] + [0.0, 1.0, -0.5, 1.5, 1e-5, SOC_LOG_FLOOR, 0.999999, math.nan]
+    b = BatteryParams()
+    other = OCV(b)
+    other._c, other._dc = other._c[2:], other._dc[2:]  # an order the loop evaluates
+    for o in (OCV(b), other):
+        for soc in socs:
+            v, d = ref(o, soc)
+            assert struct.pack("<d", o.voltage(soc)) == struct.pack("<d", v), soc
+            assert struct.pack("<d", o.slope(soc)) == struct.pack("<d", d), soc
+    assert len(OCV(b)._c) == 7  # the default is the order written out

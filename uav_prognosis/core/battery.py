@@ -55,18 +55,28 @@ class OCV:
     def voltage(self, soc: float) -> float:
         """V_OCV(soc) for the pack [V]; soc is clamped to [0, 1]."""
         s = 0.0 if soc < 0.0 else (1.0 if soc > 1.0 else soc)
-        acc = 0.0
-        for c in self._c:
-            acc = acc * s + c
+        c = self._c
+        if len(c) == 7:  # the default order 6: the Horner loop below written out (the same operations)
+            c0, c1, c2, c3, c4, c5, c6 = c
+            acc = ((((((0.0 * s + c0) * s + c1) * s + c2) * s + c3) * s + c4) * s + c5) * s + c6
+        else:
+            acc = 0.0
+            for x in c:
+                acc = acc * s + x
         sl = s if s > SOC_LOG_FLOOR else SOC_LOG_FLOOR
         return acc + self._ln * s * math.log(sl)
 
     def slope(self, soc: float) -> float:
         """dV_OCV/dSoC for the pack [V per unit SoC]."""
         s = 0.0 if soc < 0.0 else (1.0 if soc > 1.0 else soc)
-        acc = 0.0
-        for c in self._dc:
-            acc = acc * s + c
+        c = self._dc
+        if len(c) == 6:  # the default order 6 (as in voltage)
+            c0, c1, c2, c3, c4, c5 = c
+            acc = (((((0.0 * s + c0) * s + c1) * s + c2) * s + c3) * s + c4) * s + c5
+        else:
+            acc = 0.0
+            for x in c:
+                acc = acc * s + x
         sl = s if s > SOC_LOG_FLOOR else SOC_LOG_FLOOR
         return acc + self._ln * (math.log(sl) + 1.0)
 
