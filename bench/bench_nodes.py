@@ -17,7 +17,11 @@
 4. EventsExecutor vs SingleThreadedExecutor: the latency of 1. with each, against each one's echo floor
    (no node) and against an echo node between (republishes its input: the least any node there costs,
    one more hop than the floor; typed, and raw: bytes in and out as battery_estimator's subscription),
-   ``--repeats`` interleaved runs of each, medians.
+   ``--repeats`` interleaved runs of each, medians.  Floor, echo nodes and estimator run on the same
+   executor kind with the same BatteryState, received by the same typed probe subscription; the
+   floor's hop is reliable/volatile (the node publishes transient local, depth 1000: the floor
+   published that way measured the same).  Messages go back to back (see :func:`latency`): the figure
+   is the node's whole work per message plus the hops.
 5. The 100 Hz simulated stack in one process with each executor: samples per CPU second (x real
    time; the machine is shared, so CPU time, not wall time, is the figure), same predictions.
 
@@ -123,8 +127,10 @@ class Graph:
         rclpy.try_shutdown(context=self.ctx)
 
 
-def latency(domain: int, n: int, with_estimator, executor: str = "single") -> tuple[float, float]:
-    """(median, p99) [ms] of BatteryState in -> out over ``n`` messages (after 200 of warm-up)."""
+def latency(domain: int, n: int, with_estimator, executor: str = "single") -> tuple[float, float, float]:
+    """(median, p90, p99) [ms] of BatteryState in -> out over ``n`` messages (after 200 of warm-up), published
+    back to back: the next message goes out when the last one came back (no idle time between messages, so
+    work a node leaves for later lands in the next message's figure)."""
     g = Graph(domain, with_estimator, executor)
     try:
         for i in range(n + 200):
@@ -135,7 +141,8 @@ def latency(domain: int, n: int, with_estimator, executor: str = "single") -> tu
             if i == 199:
                 g.lat.clear()  # warm-up
         lat = sorted(g.lat)
-        return statistics.median(lat) * 1e3, lat[int(0.99 * (len(lat) - 1))] * 1e3
+        return (statistics.median(lat) * 1e3, lat[int(0.90 * (len(lat) - 1))] * 1e3,
+                lat[int(0.99 * (len(lat) - 1))] * 1e3)
     finally:
         g.close()
 
@@ -199,12 +206,14 @@ def executors(domain: int, n: int, max_time_s: float | None, repeats: int = 3, s
                 runs[k].append(latency(domain, n, with_estimator=w, executor=ex))
         cpu = time.process_time() - c0
         (fm, fp), (cm, cp), (rm, rp), (em, ep) = (
-            (statistics.median(r[0] for r in runs[k]), statistics.median(r[1] for r in runs[k]))
+            (statistics.median(r[0] for r in runs[k]), statistics.median(r[2] for r in runs[k]))
             for k in ("floor", "echo", "raw_echo", "est"))
+        e90, f90 = (statistics.median(r[1] for r in runs[k]) for k in ("est", "floor"))
         lat[ex] = (fm, em)
         print(f"4. {ex:6} executor ({repeats} runs of {n}, medians): latency BatteryState -> battery_estimate median "
-              f"{em:.3f} ms (p99 {ep:.3f}; runs {', '.join(f'{r[0]:.3f}' for r in runs['est'])}); "
-              f"echo floor (no node: the probe hears its own topic) median {fm:.3f} ms (p99 {fp:.3f}): {em / fm:.1f}x "
+              f"{em:.3f} ms (p90 {e90:.3f}, p99 {ep:.3f}; runs {', '.join(f'{r[0]:.3f}' for r in runs['est'])}); "
+              f"echo floor (no node: the probe hears its own topic) median {fm:.3f} ms (p90 {f90:.3f}, p99 {fp:.3f}): "
+              f"{em / fm:.2f}x "
               f"(target <= 2x: {'ok' if em <= 2 * fm else 'missed'}); echo node (republishes its input) median "
               f"{cm:.3f} ms (p99 {cp:.3f}): {cm / fm:.1f}x the floor, the estimator {em / cm:.2f}x the echo node "
               f"(<= 2x: {'ok' if em <= 2 * cm else 'missed'}); raw echo node (takes and publishes the bytes) median "
@@ -291,10 +300,10 @@ def main() -> int:
         executors(a.domain_id, a.n, a.stack_max_time_s, a.repeats, a.stack_repeats)
         return 0
     print(f"ROS_DOMAIN_ID {a.domain_id}, loopback-only discovery, {os.cpu_count()} CPUs")
-    fm, fp = latency(a.domain_id, a.n, with_estimator=False)
-    em, ep = latency(a.domain_id, a.n, with_estimator=True)
-    print(f"1. latency BatteryState -> battery_estimate, in-process: median {em:.3f} ms, p99 {ep:.3f} ms "
-          f"(executor floor, plain echo: median {fm:.3f} ms, p99 {fp:.3f} ms; n = {a.n})")
+    fm, f90, fp = latency(a.domain_id, a.n, with_estimator=False)
+    em, e90, ep = latency(a.domain_id, a.n, with_estimator=True)
+    print(f"1. latency BatteryState -> battery_estimate, in-process: median {em:.3f} ms, p90 {e90:.3f}, p99 {ep:.3f} ms "
+          f"(executor floor, plain echo: median {fm:.3f} ms, p90 {f90:.3f}, p99 {fp:.3f} ms; n = {a.n})")
     best = None
     for r in (250, 500, 1000, 1500, 2000, 2500, 3000, 4000, 5000, 6000, 8000):
         pub, rec, ach = sustained(a.domain_id, r, 3.0)
