@@ -252,6 +252,27 @@ def _replay(capsys, path, *extra):
     return rc, (json.loads(out) if rc == 0 else None), err
 
 
+def test_a_short_epoch_log_is_read_in_the_unit_its_first_stamp_is_unix_time_in(tmp_path, capsys):
+    """30 s at 100 Hz in epoch ns also reads as us at 0.1 Hz for 8 h (both plausible): it was taken as us, each
+    interval 1000 times too long and the charge counted with it; epoch us as ms, epoch ms as s, the same."""
+    k = np.arange(3000)
+    for f, unit in ((1e3, "ms"), (1e6, "us"), (1e9, "ns")):
+        t = (1.7e9 + k * 0.01) * f
+        factor, warn, err = check_time_units(t - t[0], t0=float(t[0]))
+        assert factor == pytest.approx(1 / f) and f"looks like {unit}" in warn and err is None, (unit, warn)
+        assert check_time_units((t - t[0]) / f * 1e9, t0=0.0)[0] == pytest.approx(1e-6)  # relative: as before
+    assert check_time_units(1.7e9 + k * 0.01, t0=0.0) == (1.0, None, None)  # seconds stay seconds
+    assert check_time_units(k * 1.0, t0=1.7e9) == (1.0, None, None)  # (1 Hz: plausible in ms as well)
+    from uav_prognosis.logs.synthetic import synthetic_flight
+    log = synthetic_flight(50, 100, soc0=0.95, seed=3)
+    rc, ref, _ = _replay(capsys, _write(tmp_path / "s.csv", log.t_s, log.voltage_v, log.current_a), "--cells", "4")
+    rc2, got, err = _replay(capsys, _write(tmp_path / "ns.csv", 1.7e18 + np.round(log.t_s * 1e9), log.voltage_v,
+                                           log.current_a), "--cells", "4")
+    assert rc == rc2 == 0 and "looks like ns" in err, err
+    assert got["duration_s"] == pytest.approx(ref["duration_s"], rel=1e-6)
+    assert got["final_soc"] == pytest.approx(ref["final_soc"], abs=1e-6)
+
+
 def test_replay_wrong_cells_and_current_units_are_refused_with_a_hint(csv_flight, capsys):
     d, log = csv_flight
     p = _write(d / "ok.csv", log.t_s, log.voltage_v, log.current_a)

@@ -121,7 +121,7 @@ def answer(fl: Flight, t, v, i, t_eval_s=CLEAN, estimator_kind: str | None = Non
         log = finalize(t, v, i, fmt="csv", source=fl.name)
     except LogError as e:
         return Answer(refused=str(e))
-    f, warn, err = check_time_units(log.t_s)
+    f, warn, err = check_time_units(log.t_s, t0=log.t0_s)
     if err:
         return Answer(refused=err)
     warns = list(log.warnings) + ([warn] if warn else [])

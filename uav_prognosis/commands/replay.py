@@ -139,7 +139,7 @@ class ProgressBar:
 
 def check_units(log: BatteryLog) -> list[str]:
     """Time in ns, us or ms instead of s: converted (warnings returned); an implausible rate: refused."""
-    f, warn, err = check_time_units(log.t_s)
+    f, warn, err = check_time_units(log.t_s, t0=log.t0_s)
     if err:
         raise UserError(f"{log.source}: {err}")
     if f != 1.0:  # divided by the integer 1000, 1e6, 1e9: the round trip from seconds is exact

@@ -416,13 +416,21 @@ def _percentile_sorted(t, q: float) -> float:
     return float(t[lo] + (t[hi] - t[lo]) * (x - lo))
 
 
+#: UNIX times of 2000-01-01 and 2100-01-01 [s]: a log's first stamp between them, in one unit, is epoch time in it
+EPOCH_RANGE_S = (946684800.0, 4102444800.0)
+
+
 def check_time_units(t, max_duration_s: float = 86400.0, min_dt_s: float = 1e-4,
-                     max_dt_s: float = 60.0) -> tuple[float, str | None, str | None]:
-    """(factor, warning, error) for a log's time column that should be in seconds.
+                     max_dt_s: float = 60.0, t0: float = 0.0) -> tuple[float, str | None, str | None]:
+    """(factor, warning, error) for a log's time column that should be in seconds (``t0``: the column's
+    origin when ``t`` is relative to it, a log's ``t0_s``).
 
     Plausible in a unit: the median sample interval within [min_dt_s, max_dt_s] (10 kHz to
     one per minute) and the duration at most ``max_duration_s``.  Seconds if plausible; else
-    the first other unit (ms, us, ns) that is, with a warning; else an error.
+    the first other unit (ms, us, ns) that is, with a warning; else an error.  A log shorter than
+    ``max_duration_s`` in the next unit is plausible in two (epoch ns at 100 Hz for 30 s reads as us at
+    0.1 Hz for 8 h, ms as s): then the one in which the first stamp is a UNIX time (2000-2100) wins
+    (an epoch ns column was divided by 1e6: every interval 1000 times too long, the charge counted with it).
     """
     import numpy as np
     t = np.asarray(t, dtype=float)
@@ -449,12 +457,15 @@ def check_time_units(t, max_duration_s: float = 86400.0, min_dt_s: float = 1e-4,
     def ok(f):
         return min_dt_s <= med * f <= max_dt_s and span * f <= max_duration_s
 
-    if ok(1.0):
-        return 1.0, None, None
-    for f, name in _UNITS[1:]:
-        if ok(f):
-            return f, (f"time_s looks like {name}, not seconds (median interval {med:.6g}, span {span:.6g}): "
-                       f"converted to seconds"), None
+    units = [u for u in _UNITS if ok(u[0])]
+    if units:
+        first, (lo, hi) = t0 + float(t[0]), EPOCH_RANGE_S
+        f, name = next((u for u in units if lo <= first * u[0] <= hi), units[0])
+        if f == 1.0:
+            return 1.0, None, None
+        return f, (f"time_s looks like {name}, not seconds (median interval {med:.6g}, span {span:.6g}"
+                   f"{', the first stamp UNIX time in ' + name if len(units) > 1 and f != units[0][0] else ''}): "
+                   f"converted to seconds"), None
     rate = 1.0 / med if med > 0 else math.inf
     return 1.0, None, (f"time_s: median interval {med:.6g} s ({rate:.6g} Hz) over {span:.6g} s is not a flight log "
                        f"in s, ms, us or ns (expected {1 / max_dt_s:g} Hz to {1 / min_dt_s:g} Hz, at most "
