@@ -182,6 +182,28 @@ def _layout_texts(tmp_path, ns: str) -> tuple[str, str]:
     return (tmp_path / "foxglove_layout.json").read_text(), (tmp_path / "plotjuggler_layout.xml").read_text()
 
 
+def test_layouts_out_that_cannot_take_both_files_writes_neither(tmp_path, capsys, monkeypatch):
+    """--out "" (an unset shell variable) wrote into the current folder; a folder where one layout goes
+    failed after the other had been replaced (a new layout beside an old one) with the temporary file's name."""
+    from uav_prognosis.cli import main
+    monkeypatch.chdir(tmp_path)
+    assert main(["layouts", "--namespace", "uav1", "--out", ""]) == 2
+    assert "--out: an empty folder name" in capsys.readouterr().err and list(tmp_path.iterdir()) == []
+    (tmp_path / "afile").write_text("x")
+    assert main(["layouts", "--out", "afile"]) == 2
+    assert "--out afile: not a folder" in capsys.readouterr().err
+    old = tmp_path / "o"
+    assert main(["layouts", "--namespace", "uav1", "--out", str(old)]) == 0
+    before = (old / "foxglove_layout.json").read_text()
+    (old / "plotjuggler_layout.xml").unlink()
+    (old / "plotjuggler_layout.xml").mkdir()
+    assert main(["layouts", "--namespace", "uav2", "--out", str(old)]) == 2
+    err = capsys.readouterr().err
+    assert "plotjuggler_layout.xml there is a folder" in err and err.count("error:") == 1, err
+    assert (old / "foxglove_layout.json").read_text() == before  # untouched
+    assert sorted(p.name for p in old.iterdir()) == ["foxglove_layout.json", "plotjuggler_layout.xml"]
+
+
 @pytest.mark.parametrize("ns", ["", "/uav1", "fleet/uav_2"])
 def test_every_plot_layout_path_is_a_numeric_field_of_the_published_type(msg_packages, tmp_path, ns):
     """Each curve of the PlotJuggler layout and each path of the Foxglove layout names a topic a node
