@@ -23,8 +23,8 @@ def run(a) -> int:
     import pathlib
 
     from ..atomic import replace_file
-    from ..layouts import layouts
     from ..cli import UserError
+    from ..layouts import layouts
     out = pathlib.Path(a.out)
     if not a.out.strip():  # (an unset shell variable: the current folder would be written to)
         raise UserError("--out: an empty folder name")
