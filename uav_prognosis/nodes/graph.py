@@ -287,11 +287,15 @@ def run_stack(overrides: dict[str, dict[str, Any]], *, namespace: str = "", proc
             from .sim_propulsion import SimPropulsionNode
             classes = {"sim_propulsion": SimPropulsionNode, "battery_estimator": BatteryEstimatorNode,
                        "prognosis": PrognosisNode}
+            made = {}
             for name in NODE_ORDER:
-                n = classes[name](context=ctx, namespace="/" + ns if ns else "",
-                                  parameter_overrides=_parameters(overrides[name]), **lean)
+                # the simulator starts paused (below): matching takes its time within one process too
+                over = {**overrides[name], "paused": True} if name == "sim_propulsion" else overrides[name]
+                n = made[name] = classes[name](context=ctx, namespace="/" + ns if ns else "",
+                                               parameter_overrides=_parameters(over), **lean)
                 nodes.append(n)
                 ex.add_node(n)
+            _start_when_matched(ex, collector, made, alive, timeout_s=min(timeout_s, 60.0))
         complete = _spin_until(ex, collector, timeout_s, stall_s, alive)
         _settle_estimator_counts(ex, collector, alive)
         return StackRun(collector.rec, time.monotonic() - t0, processes, "/" + ns if ns else "/", int(domain_id),
@@ -312,6 +316,24 @@ def run_stack(overrides: dict[str, dict[str, Any]], *, namespace: str = "", proc
             tmp.cleanup()
         if previous is not None:
             signal.signal(signal.SIGINT, previous)
+
+
+def _start_when_matched(ex, collector: StackCollector, nodes: dict, alive, timeout_s: float) -> None:
+    """In one process: start the simulator once the collector's topics and the prognosis' two inputs have
+    their publishers matched.  An estimate that reaches the prognosis before its battery_model_state
+    subscription has matched is processed without its model state (the node cannot know one will come):
+    under load that happened to the first ~1,000 estimates and moved the FE predictions."""
+    pro = nodes["prognosis"]
+    deadline = time.monotonic() + timeout_s
+    while not (collector.connected() and pro.sub.get_publisher_count() >= 1
+               and pro.sub_state.get_publisher_count() >= 1):
+        if time.monotonic() > deadline:
+            raise RuntimeError(f"the nodes did not connect within {timeout_s:g} s")
+        ex.spin_once(timeout_sec=0.05)
+        alive()
+    results = nodes["sim_propulsion"].set_parameters([Parameter("paused", value=False)])
+    if not all(r.successful for r in results):
+        raise RuntimeError("sim_propulsion refused to start: " + "; ".join(r.reason for r in results))
 
 
 def _unpause_when_connected(ex, collector: StackCollector, alive, timeout_s: float) -> None:
