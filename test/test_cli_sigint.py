@@ -24,6 +24,13 @@ SCRIPT = os.path.join(os.path.dirname(sys.executable), "uav-prognosis")
 pytestmark = pytest.mark.skipif(not os.path.isdir("/proc/self"), reason="needs /proc")
 
 
+def _sigint_default():
+    """In the child before exec: SIGINT at its default, as a terminal's foreground job has it.  A shell
+    starts background jobs (``.ci/run &``, nohup'd CI) with SIGINT ignored, which every child inherits and
+    Python then keeps (no KeyboardInterrupt at all): the test would see the command run to its end."""
+    signal.signal(signal.SIGINT, signal.SIG_DFL)
+
+
 def _command(name: str, out: str) -> list[str]:
     return {"convert": ["convert", FLIGHT, out, "--capacity-ah", "2.25", "--cells", "2"],
             "replay": ["replay", FLIGHT, "--capacity-ah", "2.25", "--cells", "2", "--out", out, "--no-progress"],
@@ -50,7 +57,7 @@ def test_ctrl_c_while_the_command_loads_is_one_line(command, tmp_path):
     out = tmp_path / "out"
     env = dict(os.environ, PYTHONPATH=os.pathsep.join(filter(None, [ROOT, os.environ.get("PYTHONPATH", "")])))
     p = subprocess.Popen(exe + _command(command, str(out)), env=env, stdout=subprocess.PIPE,
-                         stderr=subprocess.PIPE, text=True)
+                         stderr=subprocess.PIPE, text=True, preexec_fn=_sigint_default)
     try:
         deadline = time.monotonic() + 60
         while not _loading_numpy(p.pid) and p.poll() is None and time.monotonic() < deadline:
@@ -83,7 +90,7 @@ def test_ctrl_c_while_a_node_executable_loads_is_a_clean_stop(node, node_test_do
     env = dict(os.environ, ROS_DOMAIN_ID=str(node_test_domain), ROS_AUTOMATIC_DISCOVERY_RANGE="LOCALHOST",
                PYTHONPATH=os.pathsep.join(filter(None, [ROOT, os.environ.get("PYTHONPATH", "")])))
     p = subprocess.Popen([sys.executable, "-c", _console_script(node)], env=env, stdout=subprocess.PIPE,
-                         stderr=subprocess.PIPE, text=True)
+                         stderr=subprocess.PIPE, text=True, preexec_fn=_sigint_default)
     try:
         deadline = time.monotonic() + 60
         marks = ("_multiarray_umath", "_rclpy_pybind11")

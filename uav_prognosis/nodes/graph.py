@@ -203,13 +203,16 @@ def _spin_until(ex, collector: StackCollector, timeout_s: float, stall_s: float,
                 alive: Callable[[], None] = lambda: None) -> bool:
     from rclpy.task import Future
     deadline = time.monotonic() + timeout_s
-    last_n, last_change = -1, time.monotonic()
+    last_n, last_change = None, time.monotonic()
     never = Future()  # spin_until_future_complete with a timeout: a slice of events with no Python between
     while time.monotonic() < deadline:
         ex.spin_until_future_complete(never, timeout_sec=SPIN_SLICE_S)
         if collector.done():
             return True
-        n = len(collector.rec.t_stamp_ns) + len(collector.rec.predictions)
+        # progress: estimates, predictions, and the prognosis's own diagnostics stamp (the sample it is at:
+        # with every estimate in, a loaded machine's prognosis process can take longer than stall_s to work
+        # through them between two predictions -- seen at load 11 with one process per node)
+        n = (len(collector.rec.t_stamp_ns), len(collector.rec.predictions), collector.rec.diag_stamp_ns)
         now = time.monotonic()
         if n != last_n:
             last_n, last_change = n, now
