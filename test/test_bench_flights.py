@@ -21,16 +21,21 @@ _spec.loader.exec_module(B)
 #: phantom3_3 0.018 / +15 s / (-, 27, 30), phantom3_5 0.023 / +10 s / (-5, -16, -22),
 #: phantom3_6 0.047 / -41 s / (-, -50, -92), phantom3_7 0.021 / +35 s / (22, 22, 44),
 #: phantom4pro 0.021 / +9 s / (-, -22, -12)
+#: ... and with the load forecast's lowest bin left out and the SoC's gain bounded while rho is unknown (issue 12,
+#: one sample at a 1 Hz take-off moved the FE by 2.6 %); before: mini2 0.131 / (28, 35, 73), phantom3_1 0.021 / +0 s /
+#: (-1, -5, -5), phantom3_2 0.018 / +20 s / (15, 14, 24) (worse now), phantom3_3 0.015 / +18 s / (-, 23, 32),
+#: phantom3_5 0.028 / -3 s / (-11, -19, -31), phantom3_6 0.013 / +2 s / (-, 5, -5) (worse at 75 % now),
+#: phantom3_7 0.017 / +31 s / (23, 20, 37) (worse now)
 PINNED = {
-    "mini2": (0.131, None, (28, 35, 73)),
+    "mini2": (0.134, None, (24, 34, 73)),
     "phantom3_0": (0.094, None, None),
-    "phantom3_1": (0.021, 0, (-1, -5, -5)),
-    "phantom3_2": (0.018, 20, (15, 14, 24)),
-    "phantom3_3": (0.015, 18, (None, 23, 32)),
+    "phantom3_1": (0.017, 2, (-4, -5, -2)),
+    "phantom3_2": (0.022, 25, (12, 14, 28)),
+    "phantom3_3": (0.014, 19, (None, 15, 29)),
     "phantom3_4": (0.030, None, None),
-    "phantom3_5": (0.028, -3, (-11, -19, -31)),
-    "phantom3_6": (0.013, 2, (None, 5, -5)),
-    "phantom3_7": (0.017, 31, (23, 20, 37)),
+    "phantom3_5": (0.026, -2, (-15, -20, -30)),
+    "phantom3_6": (0.007, 8, (None, 5, 9)),
+    "phantom3_7": (0.021, 38, (20, 22, 42)),
     # the innovation gate (issue 12) counts the current's step variance (core/robust.py::current_step_var):
     # the 10 rows at 41 s whose voltage shows a load step before the current does are folded in again
     # (skipped, this flight read 0.034 / -8 s / -30/-29 %)
@@ -41,7 +46,8 @@ PINNED = {
     # ... and read_log now shifts this export's current onto its voltage's rows (core/skew.py: the current is
     # one 1 s battery record behind): 0.021 / +9 s / -22/-12 %, the same within 0.1 % at every block phase
     # ... and with the fixed block cells and step-aware SoC gain: 0.014 / +28 s / +18/+52 % (worse at 75 %)
-    "phantom4pro": (0.014, 28, (None, 18, 52)),
+    # ... and with the lowest load bin left out and the SoC's gain bounded while rho is unknown: 0.011 / -2 s / -9/-6 %
+    "phantom4pro": (0.011, -2, (None, -9, -6)),
 }
 SOC_TOL = 0.01  # SoC points of 1
 RUL_TOL = 10.0  # percentage points
@@ -81,8 +87,9 @@ def test_targets_met_where_they_were(results):
     t = B.targets(list(results.values()))
     soc_ok = {f for f, v in t.items() if v["soc_within_0.05"]}
     assert soc_ok >= set(PINNED) - {"mini2", "phantom3_0"}
-    # phantom3_6 -50/-92 -> +5/-5 with the fixed block cells and step-aware SoC gain
-    assert {f for f, v in t.items() if v["rul_within_10pct_50_75"]} >= {"phantom3_1", "phantom3_6"}
+    # phantom3_6 -50/-92 -> +5/-5 with the fixed block cells and step-aware SoC gain; phantom4pro +18/+52 -> -9/-6
+    # with the SoC's gain bounded while rho is unknown
+    assert {f for f, v in t.items() if v["rul_within_10pct_50_75"]} >= {"phantom3_1", "phantom3_6", "phantom4pro"}
     early = {f for f, v in t.items() if v["event_not_early_30s"] is False}
     assert not early, early  # (phantom3_6 fired 38 s early before the fixed block cells)
 
@@ -93,7 +100,8 @@ def test_default_bounds_hold_the_gauge_threshold(results):
     0.85-1.53 of the remaining time; since the adaptive EKF's fixed block cells and step-aware SoC gain 0.92
     mean (0.44 mini2, whose SoC error grew 0.120 -> 0.131, to 1.00), width 0.84-2.12; with the split-normal
     prior (battery.capacity_rel_std_above 0.04: the upper side narrower) the same coverage, width 0.64-1.99,
-    median 1.01 (1.26 symmetric)."""
+    median 1.01 (1.26 symmetric); since the lowest load bin is left out and the SoC's gain bounded while rho is
+    unknown 0.94 (0.56 mini2 to 1.00), width 0.69-2.06, median 0.97."""
     cov = {f: r["estimators"]["ekf"]["coverage_90"] for f, r in results.items()
            if r["estimators"]["ekf"].get("coverage_90") is not None}
     assert len(cov) == 8

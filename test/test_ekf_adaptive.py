@@ -8,7 +8,7 @@ from uav_prognosis.core.battery import resistance_factor
 from uav_prognosis.core.ekf_adaptive import ResistanceEKF
 from uav_prognosis.core.estimators import BatteryEKF, make_estimator
 from uav_prognosis.core.mission import Truth, simulate_mission
-from uav_prognosis.core.params import BatteryParams, Config, EstimatorParams
+from uav_prognosis.core.params import BatteryParams, Config, EstimatorParams, MissionParams
 from uav_prognosis.core.pipeline import run_offline
 
 CFG = Config()
@@ -125,3 +125,26 @@ def test_stamp_rounding_never_moves_a_sample_into_another_block(kind):
                                                                           m.current_a.tolist())])
     for name in ("ns", "jitter"):
         assert np.max(np.abs(socs[name] - socs["float"])) < 1e-6, name
+
+
+@pytest.mark.parametrize("rate_hz", [1.0, 10.0])
+def test_a_takeoff_sag_while_rho_is_unknown_teaches_rho_not_the_soc(rate_hz):
+    """A pack with twice the configured resistance and its initial SoC known (std 0.05, as replay's resting
+    voltage): while rho is still unknown the SoC learns as if the voltage were uncertain by rho's std x
+    (R_int + R_d) I (estimator.adapt_unknown_r_sigmas), so the take-off's sag goes into rho, not the SoC.
+    Measured (seed 3, 300 s): worst SoC error in the first minute 0.005 (1 Hz) / 0.006 (10 Hz) with it,
+    0.026 / 0.015 without (0: off)."""
+    cfg = Config(mission=MissionParams(sample_rate_hz=rate_hz, max_time_s=300.0))
+    m = simulate_mission(cfg, Truth(resistance_scale=2.0), seed=3)
+    first = m.t_s < 60.0
+    worst = {}
+    for k in (0.0, 1.0):
+        est = ResistanceEKF(cfg.battery, cfg.estimator.replace(initial_soc_std=0.05, adapt_unknown_r_sigmas=k),
+                            initial_soc=float(m.soc_true[0]))
+        soc = np.array([e.soc if (e := est.update(t, v, i)) is not None else np.nan
+                        for t, v, i in zip(m.t_s.tolist(), m.voltage_v.tolist(), m.current_a.tolist())])
+        worst[k] = float(np.nanmax(np.abs(soc - m.soc_true)[first]))
+        assert est.rho == pytest.approx(2.0, rel=0.05)
+    assert worst[1.0] < 0.01 < worst[0.0], worst
+    # an initial SoC nobody measured (the default std 0.3) is found from the voltage first: the term is off
+    assert ResistanceEKF(cfg.battery, cfg.estimator)._unknown_r_k == 0.0

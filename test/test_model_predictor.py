@@ -37,6 +37,30 @@ def _tracker(power_w, seconds=300.0, noise=0.0, seed=0):
     return tr
 
 
+def test_the_lowest_load_bin_is_left_out_so_one_sample_of_the_takeoff_bin_does_not_move_it():
+    """At 1 Hz the first 10 s bin holds the ground idle and the take-off ramp: as a mean over its samples it
+    moved with one of them more or less (phantom3_0: the FE a minute later by 1.2 %). From four bins on the
+    mean power leaves out the lowest bin (never the highest: a power too low is the unsafe error)."""
+    def tracker(drop=None):
+        tr = LoadTracker()
+        p = [10.0, 10.0, 14.0, 45.0, 157.0, 172.0, 172.0, 163.0, 160.0] + [150.0] * 52
+        for k, pw in enumerate(p):
+            if k != drop:
+                tr.add(k + 0.1, 15.0, pw / 15.0)
+        return tr
+    mu = tracker().stats(600.0)[0]
+    assert mu == pytest.approx(150.0, abs=1e-9)  # bins 1..5 and the open one
+    assert all(tracker(k).stats(600.0)[0] == mu for k in range(1, 9))
+    high = LoadTracker()
+    for k, pw in enumerate([150.0] * 40 + [300.0] * 10 + [150.0] * 11):
+        high.add(k + 0.1, 15.0, pw / 15.0)
+    assert high.stats(600.0)[0] > 150.0  # a high bin stays in
+    few = LoadTracker()
+    for k, pw in enumerate([10.0] * 10 + [150.0] * 15):
+        few.add(k + 0.1, 15.0, pw / 15.0)
+    assert few.stats(600.0)[0] == pytest.approx((10.0 + 150.0 + 150.0) / 3)  # three bins: all kept
+
+
 def test_constant_power_without_resistance_matches_the_energy_integral():
     bp = CFG.battery.replace(r_int_ohm=0.0, r_d_ohm=1e-9)
     mp = ModelPredictor(bp, CFG.prognosis, SVT, AverageForecast(), grid_steps=400)

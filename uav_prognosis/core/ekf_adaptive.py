@@ -43,6 +43,15 @@ all of its sag either.  On the 1 Hz Phantom 3 flights one skewed take-off
 sample moved the SoC by up to 0.04, and one rest sample more or less changed how much, so
 the FE a minute later moved by up to 10 %.
 
+While rho is unknown: a SoC that came measured (``initial_soc_std`` at most ``adapt_soc_std_gate``:
+``replay``'s resting voltage) learns from a block as if its voltage were uncertain by
+``adapt_unknown_r_sigmas`` times rho's standard deviation times (R_int + R_d) I as well, what the
+resistance still unknown can make of the voltage at that current (the linear update credits the
+SoC with part of a take-off's sag that rho explains a few blocks later; at 1 Hz a DJI take-off
+sample whose voltage already shows the next reading's current kicked the SoC by 0.024).  The term
+vanishes as rho is learnt; an initial SoC nobody measured is found from the voltage first, as in
+eq. 14's EKF, without it.
+
 Transients: one RC pair is a coarse picture of a real pack after a current step (a second,
 faster pair, diffusion, the ESCs' own filtering): on the real flights the take-off's sag
 settles faster and deeper than R_d C_d says, and a filter that trusts the model there moves
@@ -105,6 +114,9 @@ class ResistanceEKF(BatteryEKF):
         self._ib_prev = None  # the last corrected block's mean current
         self._step_k2 = est.adapt_step_sigmas ** 2
         self._step_e1 = self._step_e2 = 0.0  # the block's extra innovation variance: rho and V_d's, the SoC's
+        # (only for an initial SoC that came measured, with a standard deviation at most the gate: one
+        # nobody measured is found from the voltage first, the take-off's sag teaching it as in eq. 14)
+        self._unknown_r_k = est.adapt_unknown_r_sigmas if est.initial_soc_std <= est.adapt_soc_std_gate else 0.0
         self._g_n, self._g_s, self._g_e, self._g_c0 = -1, None, 0.0, 0.0  # the gate's OCV linearisation
         self._tr_k = est.transient_noise * (battery.r_int_ohm + battery.r_d_ohm)
         self._i_slow, self._tr_t = None, 0.0  # block current's mean over R_d C_d, its stamp
@@ -263,7 +275,13 @@ class ResistanceEKF(BatteryEKF):
             # a current step between blocks: its one-reading shift, (rho (R_int + R_d) dI / n)^2
             d = self.temp_factor * self.rho * (self.r_int0 + self.r_d0) * (ib - self._ib_prev) / n
             e1 = d * d
-        self._step_e1, self._step_e2 = e1, self._step_k2 * e1
+        e2 = self._step_k2 * e1
+        if self._unknown_r_k:
+            # what the resistance's own uncertainty can do to this block's voltage: the SoC must not take
+            # the part of the sag that rho (still unknown at the take-off) will explain
+            d = self._unknown_r_k * math.sqrt(self.p22) * self.temp_factor * (self.r_int0 + self.r_d0) * ib
+            e2 += d * d
+        self._step_e1, self._step_e2 = e1, e2
         self._ib_prev = ib
         if self._tr_k:
             self._transient_noise(t_s, ib)

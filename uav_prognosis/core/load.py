@@ -18,6 +18,9 @@ import numpy as np
 
 from .params import ParameterError
 
+#: from this many bins on (the open one included) the mean power leaves out the lowest (LoadTracker.stats)
+TRIM_MIN_BINS = 4
+
 
 class LoadTracker:
     """Electrical power drawn, as means over ``bin_s`` bins, the last ``window_s`` kept.
@@ -111,6 +114,13 @@ class LoadTracker:
     def stats(self, horizon_s: float, corr_s: float | None = None) -> tuple[float, float]:
         """(mean power [W], relative std of the mean power over the next ``horizon_s``).
 
+        The mean leaves out the lowest bin once there are ``TRIM_MIN_BINS`` (the open one
+        included): the take-off's bin, whose ground idle and ramp make it the lowest early in a
+        flight, is a mean over its samples, so at 1 Hz one of its samples more or less moved the
+        mean power a minute later by up to 1.4 % (phantom3_0); without it no single low bin can
+        lower the forecast.  One-sided on purpose: a power too low is the unsafe error (an FE
+        too long); a high bin stays in (the FE errs short).
+
         The future mean is uncertain because the load varies (bin-to-bin spread sigma_b,
         treated as correlated over ``corr_s``: var = sigma_b^2 min(1, corr_s / T)) and
         because the window's own mean is a finite sample of it (sigma_b^2 corr_s / W).
@@ -119,6 +129,8 @@ class LoadTracker:
         if v.size == 0:
             return math.nan, math.nan
         mu = float(v.mean())
+        if v.size >= TRIM_MIN_BINS and mu > 0:
+            mu = float((v.sum() - v.min()) / (v.size - 1))
         if v.size < 2 or mu <= 0:
             return mu, 0.1  # too little history: a wide, fixed 10 %
         sb2 = float(v.var(ddof=1))
