@@ -96,7 +96,7 @@
       adapt_step_sigmas: 4.0
       # ekf with adapt_resistance: measure the capacity in flight from the OCV-derived SoC drop against the charge counted between two windows at comparable load (core/capacity_evidence.py), for the model predictor's capacity and bounds only, where its std is below capacity_rel_std (off: it does not bring the aged PyBaMM packs within 3 % by the flight's midpoint, see README); unit: -; default: false
       capacity_evidence: false
-      # ekf with adapt_resistance: the SoC learns from a block as if its voltage were uncertain by this many times what the resistance's own uncertainty can do at the block's current (rho's std times (R_int + R_d) I): while rho is unknown (the take-off) the sag teaches rho and V_d, not the SoC; once it is learnt the term vanishes (0: off); unit: -; range: [0, 100]; default: 1.0
+      # ekf with adapt_resistance, an initial SoC that came measured (its std at most adapt_soc_std_gate): the SoC learns from a block as if its voltage were uncertain by this many times what the resistance's own uncertainty can do (rho's std times (R_int + R_d) times the block's or the next reading's current): while rho is unknown (the take-off) the sag teaches rho and V_d, not the SoC; once it is learnt the term vanishes; and the first sample and the ground idle before the first load, whose voltage that SoC was read off, do not correct the SoC (0: both off); unit: -; range: [0, 100]; default: 1.0
       adapt_unknown_r_sigmas: 1.0
       # ekf with adapt_resistance: the correction runs on block means of V and I over this long (0: every sample); unit: s; range: [0, 60]; default: 1.0
       adapt_block_s: 1.0

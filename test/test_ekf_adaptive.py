@@ -148,3 +148,33 @@ def test_a_takeoff_sag_while_rho_is_unknown_teaches_rho_not_the_soc(rate_hz):
     assert worst[1.0] < 0.01 < worst[0.0], worst
     # an initial SoC nobody measured (the default std 0.3) is found from the voltage first: the term is off
     assert ResistanceEKF(cfg.battery, cfg.estimator)._unknown_r_k == 0.0
+
+
+def test_the_ground_idle_a_measured_soc_was_read_off_does_not_correct_it_again():
+    """An initial SoC read off the first voltage (std 0.05, as replay's) is not corrected again by the first
+    sample and the idle readings before the first load (they share that reading's error): one idle reading
+    more or less leaves the SoC at take-off as it is (each idle reading was its own correction before: 0.004
+    of SoC per reading one 0.04 V quantisation step off, the FE at 1 Hz a minute later 1.5 %). An initial SoC
+    nobody measured (std 0.3) is found from the same readings."""
+    cfg = Config()
+    b = cfg.battery
+    soc0 = 0.5
+    from uav_prognosis.core.battery import OCV
+    v_idle = OCV(b).voltage(soc0) - b.r_int_ohm * 0.7 + 0.04  # one quantisation step above the SoC's reading
+    idle = [(float(k), v_idle, 0.7) for k in range(4)]
+    takeoff = [(4.0 + k, OCV(b).voltage(soc0) - (b.r_int_ohm + b.r_d_ohm) * 20.0, 20.0) for k in range(3)]
+
+    def run(std, rows):
+        est = ResistanceEKF(b, cfg.estimator.replace(initial_soc_std=std), initial_soc=soc0)
+        for t, v, i in rows:
+            e = est.update(t, v, i)
+        return est, e
+    measured, e = run(0.05, idle + takeoff[:1])
+    assert e.soc == pytest.approx(soc0 - 0.7 * 4.0 / (3600.0 * b.capacity_total_ah), abs=1e-9)  # charge only
+    assert measured.p00 >= 0.05 ** 2  # not reduced (only the process noise added)
+    a, _ = run(0.05, idle + takeoff)
+    c, _ = run(0.05, idle[:2] + idle[3:] + takeoff)
+    assert abs(a.soc - c.soc) < 5e-4, (a.soc, c.soc)  # measured 2e-4 (1.3e-3 before: the idle moved it 0.013)
+    assert not a._idle and a.rho != 1.0  # the load ended the idle; rho learnt from the take-off
+    unmeasured, e = run(0.3, idle + takeoff[:1])
+    assert e.soc > soc0 + 0.005  # the readings teach an SoC nobody measured

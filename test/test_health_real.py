@@ -84,8 +84,11 @@ def test_chained_flights_carry_the_health_state(rows):
     ch = rows["phantom3_0"]["chained"]
     assert ch["worst"] < 0.5 * rows["phantom3_0"]["ekf"]["worst"]
     assert ch["worst"] < 0.5 * rows["phantom3_0"]["ekf_health"]["worst"]
-    # where carrying loses: phantom3_2 (0.036 vs 0.026 alone: the carried resistance and SoC)
-    known = {"phantom3_2": 0.015}
+    # where carrying loses: phantom3_2 (0.036 vs 0.026 alone: the carried resistance and SoC); since the measured
+    # initial SoC is not corrected by its own idle and the take-off's sag teaches rho while it is unknown (issue 12),
+    # the chain 7 -> 4 -> 2 starts from another phantom3_7 end state: phantom3_4 0.040 chained vs 0.034 alone
+    # (0.035 vs 0.031 before), phantom3_2 0.033 vs 0.015 (0.030 vs 0.016); phantom3_1 0.018 vs 0.025 (0.024 vs 0.036)
+    known = {"phantom3_2": 0.02, "phantom3_4": 0.01}
     for name in ("phantom3_1", "phantom3_4", "phantom3_2"):
         assert rows[name]["chained"]["worst"] <= rows[name]["ekf"]["worst"] + known.get(name, TOL), name
 

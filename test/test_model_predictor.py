@@ -61,6 +61,33 @@ def test_the_lowest_load_bin_is_left_out_so_one_sample_of_the_takeoff_bin_does_n
     assert few.stats(600.0)[0] == pytest.approx((10.0 + 150.0 + 150.0) / 3)  # three bins: all kept
 
 
+def test_one_wrong_sample_in_a_1hz_bin_barely_moves_it():
+    """A bin's power is the mean of its samples without their lowest and highest (from five): at 1 Hz one
+    sample is a tenth of a 10 s bin (a halved current there moved the minute-1 mean power by 1 %); at any
+    rate add_many equals add one by one."""
+    rng = np.random.default_rng(0)
+    p = 150.0 + rng.normal(0.0, 3.0, 61)
+
+    def tracker(pw, many=False):
+        tr = LoadTracker()
+        t = np.arange(len(pw)) + 0.1
+        if many:
+            tr.add_many(t[:25], np.full(25, 15.0), pw[:25] / 15.0)
+            tr.add_many(t[25:], np.full(len(pw) - 25, 15.0), pw[25:] / 15.0)
+        else:
+            for a, x in zip(t.tolist(), pw.tolist()):
+                tr.add(a, 15.0, x / 15.0)
+        return tr
+    mu = tracker(p).stats(600.0)[0]
+    bad = p.copy()
+    bad[33] *= 0.5
+    assert abs(tracker(bad).stats(600.0)[0] - mu) / mu < 0.002  # (the plain bin mean: 0.8 %)
+    for pw in (p, bad):
+        one, many = tracker(pw), tracker(pw, many=True)
+        assert one.values().tolist() == many.values().tolist()
+        assert one.window_mean() == many.window_mean()
+
+
 def test_constant_power_without_resistance_matches_the_energy_integral():
     bp = CFG.battery.replace(r_int_ohm=0.0, r_d_ohm=1e-9)
     mp = ModelPredictor(bp, CFG.prognosis, SVT, AverageForecast(), grid_steps=400)

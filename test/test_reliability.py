@@ -142,13 +142,13 @@ def test_a_burst_of_up_to_one_second(kf, u, dur, which, value):
 #: the 1 Hz Phantom 3 records whose answer hinged on their first samples (bench_glitch before the adaptive
 #: EKF's fixed block cells and step-aware SoC gain: 9.8 / 2.6 / 2.5 / 2.5 % for one of samples 1-2 missing)
 FIRST_SAMPLES_1HZ = ("phantom3_0", "phantom3_4", "phantom3_5", "phantom3_6")
-#: what one of the first two samples missing may still move their early FE (the target is 1 %): measured
-#: 1.24 % (phantom3_0, its FE at 61 s of a 109 s flight; phantom3_5 1.04 %, the others <= 0.42 %) since the
-#: load forecast leaves out its lowest bin and the SoC's gain is bounded while rho is unknown; 2.6 % before
-#: (1.2 % of it the take-off bin's mean power).  What is left: each ground-idle reading before take-off is
-#: its own correction of the SoC, so one of two or three less moves it by 0.004.  (A plausible wrong current
-#: there, 0 A or halved, is not rejected and is not covered: README "where we lose".)
-FIRST_SAMPLES_TOL = 0.015
+#: what one of the first two samples missing may move their early FE: the target, 1 % (measured <= 0.81 % on
+#: these four, <= 0.81 % for any one of samples 1-10 of every real flight, since the load forecast leaves out its
+#: lowest bin, a bin its lowest and highest sample, the ground idle no longer corrects the measured initial SoC
+#: it was read off and the take-off's sag teaches rho while it is unknown; 2.6 % before, 9.8 % before the fixed
+#: block cells).  (A plausible wrong current there, 0 A or halved, is not rejected and is not covered: README
+#: "where we lose".)
+FIRST_SAMPLES_TOL = 0.01
 
 
 @functools.lru_cache(maxsize=None)

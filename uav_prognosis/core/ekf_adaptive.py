@@ -45,12 +45,19 @@ the FE a minute later moved by up to 10 %.
 
 While rho is unknown: a SoC that came measured (``initial_soc_std`` at most ``adapt_soc_std_gate``:
 ``replay``'s resting voltage) learns from a block as if its voltage were uncertain by
-``adapt_unknown_r_sigmas`` times rho's standard deviation times (R_int + R_d) I as well, what the
-resistance still unknown can make of the voltage at that current (the linear update credits the
-SoC with part of a take-off's sag that rho explains a few blocks later; at 1 Hz a DJI take-off
-sample whose voltage already shows the next reading's current kicked the SoC by 0.024).  The term
-vanishes as rho is learnt; an initial SoC nobody measured is found from the voltage first, as in
-eq. 14's EKF, without it.
+``adapt_unknown_r_sigmas`` times rho's standard deviation times (R_int + R_d) times the block's
+current or the next reading's, the larger (a low-rate log's voltage may already show the next
+reading's current): what the resistance still unknown can make of the voltage.  The linear update
+credits the SoC with part of a take-off's sag that rho explains a few blocks later; at 1 Hz a DJI
+take-off sample whose current field was held while its voltage showed the next reading's 8 A kicked
+the SoC by 0.024.  The term vanishes as rho is learnt.  And the first sample and the ground idle
+before the first load (block currents at most ``light_load_c``) do not correct the SoC at all: that
+SoC was read off their voltage, so they share its error (the OCV's, the relaxation's, one
+quantisation step of the reading) and are no new information; V_d and rho learn from them.  (Each
+idle reading was its own correction: one of two or three less moved the SoC by 0.004 and, at 1 Hz
+where the flight barely re-teaches the SoC, the FE a minute later by 1.5 %.)  An initial SoC nobody
+measured is found from the voltage first, as in eq. 14's EKF, without either; a health state carried
+in (``ekf_health`` ``load_state``) knows the pack, its idle is new information.
 
 Transients: one RC pair is a coarse picture of a real pack after a current step (a second,
 faster pair, diffusion, the ESCs' own filtering): on the real flights the take-off's sag
@@ -91,7 +98,7 @@ class ResistanceEKF(BatteryEKF):
     """EKF on x = [SoC, V_d, rho] (see the module docstring)."""
 
     STATE_FIELDS = BatteryEKF.STATE_FIELDS + ("rho", "p02", "p12", "p22", "ks2", "r_int", "r", "_bn", "_bv", "_bi", "_bt0",
-                                          "_bcell", "_ib_prev", "_step_e1", "_step_e2",
+                                          "_bcell", "_ib_prev", "_step_e1", "_step_e2", "_idle",
                                           "_i_slow", "_tr_t", "_tr_from", "_cap_ev")
     #: estimator.capacity_evidence applies (ekf_health learns the capacity itself)
     CAPACITY_EVIDENCE = True
@@ -117,6 +124,8 @@ class ResistanceEKF(BatteryEKF):
         # (only for an initial SoC that came measured, with a standard deviation at most the gate: one
         # nobody measured is found from the voltage first, the take-off's sag teaching it as in eq. 14)
         self._unknown_r_k = est.adapt_unknown_r_sigmas if est.initial_soc_std <= est.adapt_soc_std_gate else 0.0
+        # the ground idle before the first load, whose voltage that initial SoC was read off (see _close_block)
+        self._idle = self._unknown_r_k > 0.0
         self._g_n, self._g_s, self._g_e, self._g_c0 = -1, None, 0.0, 0.0  # the gate's OCV linearisation
         self._tr_k = est.transient_noise * (battery.r_int_ohm + battery.r_d_ohm)
         self._i_slow, self._tr_t = None, 0.0  # block current's mean over R_d C_d, its stamp
@@ -265,8 +274,9 @@ class ResistanceEKF(BatteryEKF):
         self.p02 = self.p12 = 0.0  # (rho keeps its variance; the cross terms go with the widening)
         self._g_s = None
 
-    def _close_block(self, t_s: float) -> None:
-        """Correct on the open block's means (the state is at its last sample, ``t_s``)."""
+    def _close_block(self, t_s: float, i_next: float | None = None) -> None:
+        """Correct on the open block's means (the state is at its last sample, ``t_s``; ``i_next``: the
+        current of the later cell's sample that closes it, None when it closes at once)."""
         n = self._bn
         self.r = self._r0 / n
         ib = self._bi / n
@@ -277,10 +287,20 @@ class ResistanceEKF(BatteryEKF):
             e1 = d * d
         e2 = self._step_k2 * e1
         if self._unknown_r_k:
-            # what the resistance's own uncertainty can do to this block's voltage: the SoC must not take
-            # the part of the sag that rho (still unknown at the take-off) will explain
-            d = self._unknown_r_k * math.sqrt(self.p22) * self.temp_factor * (self.r_int0 + self.r_d0) * ib
+            # what the resistance's own uncertainty can do to this block's voltage, at its current or the
+            # next reading's (a low-rate log's voltage may already show it): the SoC must not take the part
+            # of the sag that rho (still unknown at the take-off) will explain
+            i_at = abs(ib) if i_next is None else max(abs(ib), abs(i_next))
+            d = self._unknown_r_k * math.sqrt(self.p22) * self.temp_factor * (self.r_int0 + self.r_d0) * i_at
             e2 += d * d
+            if self._idle:
+                if abs(ib) <= self._light_a or self.samples == 0:
+                    # the first sample and the ground idle before the first load: the initial SoC was read
+                    # off their voltage, so they share that reading's error (the OCV's, the relaxation's, a
+                    # quantisation step) and are no new information on the SoC (V_d and rho learn from them)
+                    e2 = math.inf
+                if abs(ib) > self._light_a or (i_next is not None and abs(i_next) > self._light_a):
+                    self._idle = False
         self._step_e1, self._step_e2 = e1, e2
         self._ib_prev = ib
         if self._tr_k:
@@ -300,7 +320,7 @@ class ResistanceEKF(BatteryEKF):
         # completes the open block, corrected at its last sample (the state is not propagated yet)
         cell = math.floor((t_s + BLOCK_EDGE_S) / self._block_s) if self._block_s > 0.0 else None
         if self._bn and cell != self._bcell:
-            self._close_block(self.t_last)
+            self._close_block(self.t_last, i)
         if self.t_last is not None and not self._gate(t_s, *self._sample_innovation(v, i),
                                                       self.temp_factor * self.rho * self.r_int0):
             return None

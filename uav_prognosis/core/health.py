@@ -290,6 +290,7 @@ class HealthEKF(ResistanceEKF):
         if self.t_last is not None:
             raise ValueError("load_state: the estimator has already taken samples")
         self._rx = None  # the carried state knows the gap; no unrested start on top of it
+        self._idle = False  # (the SoC is the carried one, or read by _rested_soc: the idle is new information)
         cap, cap_std = float(d["capacity_ah"]), float(d["capacity_std_ah"])
         r, r_std = float(d["r_int_ohm"]), float(d["r_int_std_ohm"])
         if not (cap > 0.0 and r > 0.0 and cap_std >= 0.0 and r_std >= 0.0):

@@ -20,6 +20,8 @@ from .params import ParameterError
 
 #: from this many bins on (the open one included) the mean power leaves out the lowest (LoadTracker.stats)
 TRIM_MIN_BINS = 4
+#: from this many samples on a bin's power leaves out its lowest and its highest sample (LoadTracker._open_mean)
+BIN_TRIM_MIN = 5
 
 
 class LoadTracker:
@@ -41,6 +43,7 @@ class LoadTracker:
         self._k = None
         self._sum = 0.0
         self._n = 0
+        self._lo = self._hi = 0.0  # the open bin's lowest and highest sample
         self._t_last = math.nan
         self.last_power_w = math.nan
         self.last_current_a = math.nan
@@ -52,6 +55,13 @@ class LoadTracker:
         k = int(t_s // self.bin_s)
         if k != self._k:
             self._open_bin(k)
+        if self._n:
+            if p < self._lo:
+                self._lo = p
+            elif p > self._hi:
+                self._hi = p
+        else:
+            self._lo = self._hi = p
         self._sum += p
         self._n += 1
         self._t_last = t_s
@@ -61,10 +71,17 @@ class LoadTracker:
     def _open_bin(self, k: int) -> None:
         """Close the open bin (its mean into the window) and open bin ``k``."""
         if self._n:
-            self.bins.append(((self._k + 1) * self.bin_s, self._sum / self._n))
+            self.bins.append(((self._k + 1) * self.bin_s, self._open_mean()))
         self._k = k
         self._sum = 0.0
         self._n = 0
+
+    def _open_mean(self) -> float:
+        """The open bin's power: the mean of its samples, without the lowest and the highest from
+        BIN_TRIM_MIN samples on (one sample -- a glitch, a current read wrong -- is a tenth of a 10 s
+        bin at 1 Hz: a halved current moved the minute-1 mean power by 1 %)."""
+        n = self._n
+        return (self._sum - self._lo - self._hi) / (n - 2) if n >= BIN_TRIM_MIN else self._sum / n
 
     def add_many(self, t_s, v, i) -> None:
         """:meth:`add` for each sample in order (arrays; times increasing), bit for bit: the same
@@ -84,7 +101,13 @@ class LoadTracker:
             k = int(kb[a])
             if k != self._k:
                 self._open_bin(k)
-            self._sum = float(np.add.accumulate(np.concatenate(([self._sum], p[a:b])))[-1])
+            seg = p[a:b]
+            lo, hi = float(seg.min()), float(seg.max())
+            if self._n:
+                self._lo, self._hi = min(self._lo, lo), max(self._hi, hi)
+            else:
+                self._lo, self._hi = lo, hi
+            self._sum = float(np.add.accumulate(np.concatenate(([self._sum], seg)))[-1])
             self._n += b - a
         self._t_last = float(t_s[-1])
         self.last_power_w = float(p[-1])
@@ -94,7 +117,7 @@ class LoadTracker:
         """Bin means in the window, the open bin included (by its partial mean)."""
         vals = [b[1] for b in self.bins]
         if self._n:
-            vals.append(self._sum / self._n)
+            vals.append(self._open_mean())
         return np.asarray(vals, dtype=float)
 
     def window_mean(self) -> tuple[float, float, float] | None:
@@ -106,7 +129,7 @@ class LoadTracker:
         t_to = self._t_last if self._n else t_open
         e = sum(b[1] for b in self.bins) * self.bin_s
         if self._n:
-            e += self._sum / self._n * (t_to - t_open)
+            e += self._open_mean() * (t_to - t_open)
         t_from = (self.bins[0][0] - self.bin_s) if self.bins else t_open
         span = t_to - t_from
         return (t_from, t_to, e / span) if span > 0 else None
