@@ -31,7 +31,7 @@ _spec.loader.exec_module(B)
 #: (12, 14, 28), phantom3_3 0.014 / +19 s / (-, 15, 29) (worse now), phantom3_4 0.030, phantom3_5 0.026 / -2 s /
 #: (-15, -20, -30), phantom3_6 0.007 / +8 s / (-, 5, 9), phantom3_7 0.021 / +38 s / (20, 22, 42) (worse now)
 PINNED = {
-    "mini2": (0.135, None, (23, 34, 73)),
+    "mini2": (0.134, None, (23, 33, 72)),
     "phantom3_0": (0.098, None, None),
     "phantom3_1": (0.017, 4, (-3, -4, -2)),
     "phantom3_2": (0.010, -12, (10, 6, 10)),
@@ -51,9 +51,9 @@ PINNED = {
     # one 1 s battery record behind): 0.021 / +9 s / -22/-12 %, the same within 0.1 % at every block phase
     # ... and with the fixed block cells and step-aware SoC gain: 0.014 / +28 s / +18/+52 % (worse at 75 %)
     # ... and with the lowest load bin left out and the SoC's gain bounded while rho is unknown: 0.011 / -2 s / -9/-6 %
-    # ... and with the bins' extreme samples left out and the first sample not correcting the SoC read off it:
-    # 0.011 / +9 s / -11/+9 % (the RUL target missed by 1 point at 50 %)
-    "phantom4pro": (0.011, 9, (None, -11, 9)),
+    # ... and with the bins' extreme samples left out, the idle not correcting the measured initial SoC and the
+    # next reading's current in the take-off's term: 0.016 / -11 s / -12/-21 % (worse, the RUL target missed)
+    "phantom4pro": (0.016, -11, (None, -12, -21)),
 }
 SOC_TOL = 0.01  # SoC points of 1
 RUL_TOL = 10.0  # percentage points
@@ -94,8 +94,7 @@ def test_targets_met_where_they_were(results):
     soc_ok = {f for f, v in t.items() if v["soc_within_0.05"]}
     assert soc_ok >= set(PINNED) - {"mini2", "phantom3_0"}
     # phantom3_6 -50/-92 -> +5/-5 with the fixed block cells and step-aware SoC gain; phantom4pro +18/+52 -> -9/-6
-    # with the SoC's gain bounded while rho is unknown, -11/+9 since the first sample no longer corrects the SoC
-    # read off it (missed by 1 point)
+    # with the SoC's gain bounded while rho is unknown, -12/-21 with the idle rule and the next reading's current
     assert {f for f, v in t.items() if v["rul_within_10pct_50_75"]} >= {"phantom3_1", "phantom3_6"}
     early = {f for f, v in t.items() if v["event_not_early_30s"] is False}
     assert not early, early  # (phantom3_6 fired 38 s early before the fixed block cells)
@@ -109,7 +108,8 @@ def test_default_bounds_hold_the_gauge_threshold(results):
     prior (battery.capacity_rel_std_above 0.04: the upper side narrower) the same coverage, width 0.64-1.99,
     median 1.01 (1.26 symmetric); since the lowest load bin is left out and the SoC's gain bounded while rho is
     unknown 0.94 (0.56 mini2 to 1.00), width 0.69-2.06, median 0.97; since the bins' extreme samples are left out
-    and the idle no longer corrects the measured initial SoC the same coverage, width 0.71-2.30, median 1.04."""
+    and the idle no longer corrects the measured initial SoC 0.95 (0.61 mini2 to 1.00), width 0.71-2.30, median
+    1.05."""
     cov = {f: r["estimators"]["ekf"]["coverage_90"] for f, r in results.items()
            if r["estimators"]["ekf"].get("coverage_90") is not None}
     assert len(cov) == 8

@@ -50,9 +50,9 @@ current or the next reading's, the larger (a low-rate log's voltage may already 
 reading's current): what the resistance still unknown can make of the voltage.  The linear update
 credits the SoC with part of a take-off's sag that rho explains a few blocks later; at 1 Hz a DJI
 take-off sample whose current field was held while its voltage showed the next reading's 8 A kicked
-the SoC by 0.024.  The term vanishes as rho is learnt.  And the first sample and the ground idle
-before the first load (block currents at most ``light_load_c``) do not correct the SoC at all: that
-SoC was read off their voltage, so they share its error (the OCV's, the relaxation's, one
+the SoC by 0.024.  The term vanishes as rho is learnt.  And the ground idle before the first load
+(block currents at most ``light_load_c``) does not correct the SoC at all: that SoC was read off its
+voltage, so its readings share its error (the OCV's, the relaxation's, one
 quantisation step of the reading) and are no new information; V_d and rho learn from them.  (Each
 idle reading was its own correction: one of two or three less moved the SoC by 0.004 and, at 1 Hz
 where the flight barely re-teaches the SoC, the FE a minute later by 1.5 %.)  An initial SoC nobody
@@ -294,10 +294,12 @@ class ResistanceEKF(BatteryEKF):
             d = self._unknown_r_k * math.sqrt(self.p22) * self.temp_factor * (self.r_int0 + self.r_d0) * i_at
             e2 += d * d
             if self._idle:
-                if abs(ib) <= self._light_a or self.samples == 0:
-                    # the first sample and the ground idle before the first load: the initial SoC was read
-                    # off their voltage, so they share that reading's error (the OCV's, the relaxation's, a
-                    # quantisation step) and are no new information on the SoC (V_d and rho learn from them)
+                if abs(ib) <= self._light_a:
+                    # the ground idle before the first load: the initial SoC was read off its voltage, so its
+                    # readings share that reading's error (the OCV's, the relaxation's, a quantisation step)
+                    # and are no new information on the SoC (V_d and rho learn from them).  (A first sample
+                    # under load is corrected: left as the prior's, the SoC's wide std let a 20 % low voltage
+                    # at 0.9 s of the Phantom 4 Pro through the innovation gate, 4.7 % FE.)
                     e2 = math.inf
                 if abs(ib) > self._light_a or (i_next is not None and abs(i_next) > self._light_a):
                     self._idle = False

@@ -401,9 +401,9 @@ class EstimatorParams(_Validated):
                                            "were uncertain by this many times what the resistance's own uncertainty "
                                            "can do (rho's std times (R_int + R_d) times the block's or the next "
                                            "reading's current): while rho is unknown (the take-off) the sag teaches rho "
-                                           "and V_d, not the SoC; once it is learnt the term vanishes; and the first "
-                                           "sample and the ground idle before the first load, whose voltage that SoC "
-                                           "was read off, do not correct the SoC (0: both off)")
+                                           "and V_d, not the SoC; once it is learnt the term vanishes; and the ground "
+                                           "idle before the first load, whose voltage that SoC was read off, does not "
+                                           "correct the SoC (0: both off)")
     adapt_block_s: float = _p(1.0, "s", 0, 60,
                               doc="ekf with adapt_resistance: the correction runs on block means of V and I "
                                   "over this long (0: every sample)")
