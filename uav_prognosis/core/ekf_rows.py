@@ -226,8 +226,8 @@ def run_rows(est, tl, vl, il, tc, t0, k, m, nxt, top, ks, ss, vs, ms, held, plai
         for a_, x_ in zip(_MUTABLE, (soc, v_d, ks0, ks1, p00, p01, p11, p12, p22, t_last, i_last, samples, isv,
                                      bn, bv, bi, bt0, bcell, fail_n, max_chi2, dv_last, g_n, g_s, g_e, g_c0)):
             setattr(est, a_, x_)
-        if close:  # ResistanceEKF._step: the open block corrected at its last sample, this sample goes on
-            est._close_block(est.t_last)
+        if close:  # ResistanceEKF._step: the open block corrected at its last sample (with this sample's
+            est._close_block(est.t_last, il[k])  # current, the next reading's), this sample goes on
             continue
         if not slow:  # the end of the rows, or an estimate the prognosis must see
             return k, hit, (ls, lv, lm)
