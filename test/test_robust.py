@@ -260,7 +260,8 @@ def test_a_short_epoch_log_is_read_in_the_unit_its_first_stamp_is_unix_time_in(t
         t = (1.7e9 + k * 0.01) * f
         factor, warn, err = check_time_units(t - t[0], t0=float(t[0]))
         assert factor == pytest.approx(1 / f) and f"looks like {unit}" in warn and err is None, (unit, warn)
-        assert check_time_units((t - t[0]) / f * 1e9, t0=0.0)[0] == pytest.approx(1e-6)  # relative: as before
+        if f > 1e3:  # relative us/ns at 100 Hz, not ms/us at 0.1 Hz (relative ms at 100 Hz still reads as s)
+            assert check_time_units(t - t[0], t0=0.0)[0] == pytest.approx(1 / f), unit
     assert check_time_units(1.7e9 + k * 0.01, t0=0.0) == (1.0, None, None)  # seconds stay seconds
     assert check_time_units(k * 1.0, t0=1.7e9) == (1.0, None, None)  # (1 Hz: plausible in ms as well)
     from uav_prognosis.logs.synthetic import synthetic_flight

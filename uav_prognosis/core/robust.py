@@ -430,7 +430,8 @@ def check_time_units(t, max_duration_s: float = 86400.0, min_dt_s: float = 1e-4,
     the first other unit (ms, us, ns) that is, with a warning; else an error.  A log shorter than
     ``max_duration_s`` in the next unit is plausible in two (epoch ns at 100 Hz for 30 s reads as us at
     0.1 Hz for 8 h, ms as s): then the one in which the first stamp is a UNIX time (2000-2100) wins
-    (an epoch ns column was divided by 1e6: every interval 1000 times too long, the charge counted with it).
+    (an epoch ns column was divided by 1e6: every interval 1000 times too long, the charge counted with it);
+    without one, seconds if plausible, else the unit at 1 Hz-1 kHz (relative ns at 100 Hz: ns, not us).
     """
     import numpy as np
     t = np.asarray(t, dtype=float)
@@ -460,7 +461,9 @@ def check_time_units(t, max_duration_s: float = 86400.0, min_dt_s: float = 1e-4,
     units = [u for u in _UNITS if ok(u[0])]
     if units:
         first, (lo, hi) = t0 + float(t[0]), EPOCH_RANGE_S
-        f, name = next((u for u in units if lo <= first * u[0] <= hi), units[0])
+        # (not seconds: among the others the one at a flight log's 1 Hz-1 kHz, not one sample in 10 s)
+        usual = units[0] if units[0][0] == 1.0 else next((u for u in units if 1e-3 <= med * u[0] <= 1.0), units[0])
+        f, name = next((u for u in units if lo <= first * u[0] <= hi), usual)
         if f == 1.0:
             return 1.0, None, None
         return f, (f"time_s looks like {name}, not seconds (median interval {med:.6g}, span {span:.6g}"
