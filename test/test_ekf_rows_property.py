@@ -181,8 +181,10 @@ def test_rows_path_equals_update_on_any_input_and_parameters(data):
         return upd(*a)
 
     est.update = counted
+    # (run_offline's plain block: every value passes the value checks, run_rows skips them per row)
+    plain = tc is None and ekf_rows.plain_block(est, t - t0, v, i)
     k, hit, _ = ekf_rows.run_rows(est, tl, vl, il, tc, t0, 0, n, math.inf, -math.inf, ks, ss, vs, ms,
-                                  (math.nan,) * 3)
+                                  (math.nan,) * 3, plain)
     del est.update
     assert (k, hit) == (n, False)
     target(float(n - slow[0]), label="rows the rows path took")  # (drawn towards inputs it mostly takes)
