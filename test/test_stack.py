@@ -163,6 +163,9 @@ def test_stack_one_process_per_node(short_yaml, node_test_domain):
     assert r.returncode == 0, r.stderr
     s = json.loads(r.stdout)
     assert s["processes"] and s["namespace"] == "/uav7" and s["complete"]
+    # the simulator started once the prognosis process reported both its inputs matched: every estimate
+    # was predicted with the estimator's model state (under load the first ~1,000 were not, before)
+    assert s["messages"]["prognosis_without_model_state"] == 0, s["messages"]
     assert s["messages"]["flight_endurance_received"] > 5
     assert any(p["accepted"] and p["fe_s"] for p in s["predictions"])
 

@@ -199,6 +199,13 @@ def _parameters(values: dict[str, Any]) -> list[Parameter]:
 SPIN_SLICE_S = 0.05
 
 
+def _int_or_none(v) -> int | None:
+    try:
+        return int(v)
+    except (TypeError, ValueError):
+        return None
+
+
 def _spin_until(ex, collector: StackCollector, timeout_s: float, stall_s: float,
                 alive: Callable[[], None] = lambda: None) -> bool:
     from rclpy.task import Future
@@ -342,9 +349,15 @@ def _start_when_matched(ex, collector: StackCollector, nodes: dict, alive, timeo
 def _unpause_when_connected(ex, collector: StackCollector, alive, timeout_s: float) -> None:
     from rclpy.parameter_client import AsyncParameterClient
     deadline = time.monotonic() + timeout_s
+    from .prognosis import INPUT_PUBLISHERS_KEY, STATE_PUBLISHERS_KEY
     client = AsyncParameterClient(collector, "sim_propulsion")
+
+    def prognosis_inputs_matched() -> bool:  # as the prognosis process reports it in its diagnostics
+        d = collector.rec.diag_values or {}
+        counts = [str(d.get(k, "")) for k in (INPUT_PUBLISHERS_KEY, STATE_PUBLISHERS_KEY)]
+        return all(c.isdigit() and int(c) >= 1 for c in counts)
     while not (collector.connected() and collector.rec.status.get("state") == "waiting"
-               and client.services_are_ready()):
+               and client.services_are_ready() and prognosis_inputs_matched()):
         if time.monotonic() > deadline:
             raise RuntimeError(f"the nodes did not connect within {timeout_s:g} s")
         ex.spin_once(timeout_sec=0.05)
@@ -473,6 +486,7 @@ def summarize(run: StackRun, cfg: Config, truth: Truth, seed: int, noise: bool |
             "battery_estimate_received": received,
             "true_soc_received": len(r.soc_true),
             "prognosis_estimates_received": int(prog_recv) if prog_recv not in (None, "") else None,
+            "prognosis_without_model_state": _int_or_none(r.diag_values.get("estimates_without_model_state")),
             "flight_endurance_received": len(r.fe_topic),
             **acc,
         },

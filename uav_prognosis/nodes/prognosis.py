@@ -59,6 +59,10 @@ from .base import (
 from .params import config_from_values
 from .specs import NODES
 
+#: diagnostics keys: how many publishers each input subscription has matched
+INPUT_PUBLISHERS_KEY = "battery_estimate publishers"
+STATE_PUBLISHERS_KEY = "battery_model_state publishers"
+
 EVENT_HISTORY = 10
 MODEL_STATE_KEEP = 512  # battery_model_state messages kept for pairing
 MODEL_STATE_WAIT = 50  # estimates held at most while their model state is on the way
@@ -113,12 +117,18 @@ class PrognosisLogic:
         self.skipped: Counter = Counter()
         self.received = 0
         self.used = 0
+        self.without_model_state = 0  # estimates predicted from the observed state (no battery_model_state)
         self.lost = 0  # the node's message-lost count (rclpy event), for the diagnostics
         self.cfg = cfg
         self.settings = settings
         self._model_states: OrderedDict = OrderedDict()  # stamp_ns -> battery_model_state values
         self._pending: deque = deque()  # estimates waiting for their model state
         self.model_state_seen = False
+        # the node's: battery_model_state has a publisher matched, so one will come for this estimate too
+        # (the first estimate of a graph across processes can arrive before the first model state)
+        self.model_state_expected: Callable[[], bool] = lambda: False
+        # the node's: (battery_estimate, battery_model_state) publishers matched, for the diagnostics
+        self.input_publishers: Callable[[], tuple[int, int]] | None = None
         self._ms_now = None
         self.stage = self._new_stage(cfg, settings)
         self.timebase = TimeBase("battery_estimate", warn, settings.time_jump_reset_s, settings.clock_switch_s,
@@ -204,7 +214,7 @@ class PrognosisLogic:
         MODEL_STATE_WAIT estimates) for the model state of its stamp, so the prognosis stage gets
         exactly what it gets offline (``replay``); without it, the state observed from
         battery_estimate (ObservedState) stands in."""
-        if not self.model_state_seen and not self._pending:
+        if not self.model_state_seen and not self._pending and not self.model_state_expected():
             return self._process(msg, now_ns)
         self._pending.append(msg)
         return self._drain(now_ns)
@@ -316,6 +326,7 @@ class PrognosisLogic:
         if ms is not None:  # the estimator's own SoC and variance at full precision
             preds, events = self.stage.step(t, ms[2], ms[3], v, i)
         else:
+            self.without_model_state += 1
             preds, events = self.stage.step(t, soc, self.observed.p00, v, i)
         self.last_ns, self.last_soc, self.last_t_s = stamp, soc, t
         self.used += 1
@@ -351,6 +362,7 @@ class PrognosisLogic:
             "actionable": EV_DECISION in fired,
             "estimates_received": self.received,
             "estimates_used": self.used,
+            "estimates_without_model_state": self.without_model_state,
             "estimates_skipped": sum(self.skipped.values()),
             "restarts": sum(self.resets.values()),
             **{f"skipped_{k}": n for k, n in sorted(self.skipped.items()) if n},
@@ -364,6 +376,10 @@ class PrognosisLogic:
         }
         age = None if self.last_rx_s is None else self.clock_s() - self.last_rx_s
         vals["input_age_s"] = age
+        if self.input_publishers is not None:
+            # an estimate taken before battery_model_state has matched is predicted without its model state:
+            # a graph can start its source once both read >= 1 (nodes/graph.py)
+            vals[INPUT_PUBLISHERS_KEY], vals[STATE_PUBLISHERS_KEY] = self.input_publishers()
         if EV_EOD in fired:
             return conv.DIAG_ERROR, "end of discharge reached", vals
         if EV_SVT in fired:
@@ -418,6 +434,8 @@ class PrognosisNode(AdapterNode):
         # the estimator's model state (same stamps): the prognosis stage's exact input (see on_model_state)
         self.sub_state = self.create_subscription(Float64MultiArray, "battery_model_state", self._on_model_state,
                                                   qos[v["input_qos"]](v["input_queue_depth"]))
+        self.logic.model_state_expected = lambda: self.sub_state.get_publisher_count() >= 1
+        self.logic.input_publishers = lambda: (self.sub.get_publisher_count(), self.sub_state.get_publisher_count())
         self._steady = Clock(clock_type=ClockType.STEADY_TIME)
         self._set_diag_timer(v["diagnostics_period_s"])
 
