@@ -46,13 +46,20 @@ def test_an_install_without_the_registry_says_so_and_leaves_nothing(tmp_path):
     assert _leftovers(tmp_path) == []
 
 
+def _sigint_default():
+    """SIGINT at its default in the child, as a terminal's job has it (a CI started in the background
+    inherits it ignored, and the Ctrl-C below would then never reach npm)."""
+    signal.signal(signal.SIGINT, signal.SIG_DFL)
+
+
 def test_ctrl_c_while_npm_installs_leaves_nothing(tmp_path):
     srv = socket.socket()
     srv.bind(("127.0.0.1", 0))
     srv.listen(8)
     srv.settimeout(0.2)
     p = subprocess.Popen([sys.executable, str(SCRIPT), str(tmp_path / "foxglove")], env=_env(tmp_path, srv.getsockname()[1]),
-                         stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, start_new_session=True)
+                         stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, start_new_session=True,
+                         preexec_fn=_sigint_default)
     held = []
     try:
         deadline = time.monotonic() + 120

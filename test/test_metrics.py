@@ -1,6 +1,7 @@
 """Saxena et al. prognostics metrics (core/metrics.py) on series with answers worked out by hand."""
 import math
 
+import numpy as np
 import pytest
 
 from uav_prognosis.core import metrics as M
@@ -56,3 +57,34 @@ def test_convergence_is_the_centroid_distance():
     # an error that shrinks converges sooner (smaller distance) than a constant one
     shrinking = series([(0, 100.0), (500, 10.0)])
     assert M.convergence(shrinking, EOL) < M.convergence(s, EOL)
+
+
+def test_gauge_step_times_is_the_first_time_at_or_below_each_step():
+    """gauge_step_times (a running minimum, one array of the log's length) against the definition: the first
+    sample with both a time and a gauge whose rounded percent is at or below each 5 % step, from the first
+    reading's step down; unknown gauges (NaN) and times never count."""
+    from uav_prognosis.core.metrics import gauge_step_times
+
+    def reference(t, g, step=5):
+        ok = np.isfinite(g) & np.isfinite(t)
+        t, g = t[ok], np.round(100.0 * g[ok], 6)
+        out = {}
+        for p in (range(int(np.floor(g[0] / step)) * step, -1, -step) if g.size else ()):
+            hit = np.nonzero(g <= p)[0]
+            if not hit.size:
+                break
+            out[p] = float(t[hit[0]])
+        return out
+    rng = np.random.default_rng(3)
+    for _ in range(500):
+        n = int(rng.integers(0, 200))
+        t = np.sort(rng.uniform(0, 100, n))
+        g = np.cumsum(-rng.uniform(0, 0.02, n)) + rng.uniform(0.3, 1.05) + rng.normal(0, 0.01, n) * rng.integers(0, 2)
+        if rng.random() < 0.3:
+            g[rng.random(n) < 0.2] = np.nan
+        if rng.random() < 0.1:
+            t[rng.random(n) < 0.1] = np.nan
+        if rng.random() < 0.2:
+            g = np.round(g, 2)
+        assert gauge_step_times(t, g) == reference(t, g)
+    assert gauge_step_times(np.arange(3.0), np.full(3, np.nan)) == {}

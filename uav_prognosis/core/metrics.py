@@ -21,16 +21,25 @@ def gauge_step_times(t_s, gauge, step_pct: int = 5) -> dict[int, float]:
     t = np.asarray(t_s, dtype=float)
     g = np.asarray(gauge, dtype=float)
     ok = np.isfinite(g) & np.isfinite(t)
-    t, g = t[ok], np.round(100.0 * g[ok], 6)
-    if not g.size:
+    first = int(np.argmax(ok)) if ok.size else 0
+    if not ok.size or not ok[first]:
         return {}
+    # one array of the log's length: the percent, rounded, +inf where unknown, as its running minimum;
+    # the first time at or below p is where that minimum first is (a log of 10M rows: 80 MB, not 400)
+    pct = np.multiply(g, 100.0)
+    np.round(pct, 6, out=pct)
+    pct[~ok] = np.inf
+    del ok
+    top = int(np.floor(pct[first] / step_pct)) * step_pct
+    np.minimum.accumulate(pct, out=pct)
+    low = -pct  # non-decreasing: searchsorted finds the first index at or below p
+    del pct
     out = {}
-    top = int(np.floor(g[0] / step_pct)) * step_pct
     for p in range(top, -1, -step_pct):
-        hit = np.nonzero(g <= p)[0]
-        if not hit.size:
+        k = int(np.searchsorted(low, -p, side="left"))
+        if k >= low.size:
             break
-        out[p] = float(t[hit[0]])
+        out[p] = float(t[k])
     return out
 
 
@@ -39,7 +48,9 @@ def soc_vs_gauge_steps(t_s, soc, steps: dict[int, float]) -> dict[int, float | N
     t = np.asarray(t_s, dtype=float)
     s = np.asarray(soc, dtype=float)
     ok = np.isfinite(t) & np.isfinite(s)
-    t, s = t[ok], s[ok]
+    if not ok.all():  # (without unknowns, as a log's usually is, no copies of its length)
+        t, s = t[ok], s[ok]
+    del ok
     out = {}
     for p, ts in steps.items():
         k = int(np.searchsorted(t, ts, side="right")) - 1
