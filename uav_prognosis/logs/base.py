@@ -179,9 +179,9 @@ def finalize(t, v, i, *, fmt: str, source: str, sign: float = 1.0, valid=None,
         cv = np.asarray(cell_voltage, dtype=float)
         if n_keep < n_in:
             cv = cv[keep]
-    g = _optional(gauge, keep, 0.0, 1.0)
-    tc = _optional(temperature_c, keep, -60.0, 150.0)
-    rt = _optional(remaining_time_s, keep, 1e-3, 1e6)
+    g = _optional(gauge, keep, 0.0, 1.0, owned)
+    tc = _optional(temperature_c, keep, -60.0, 150.0, owned)
+    rt = _optional(remaining_time_s, keep, 1e-3, 1e6, owned)
     t0 = float(t[0])
     t = np.subtract(t, t0, out=t) if own_t else t - t0
     return BatteryLog(t, v, i, fmt, source, t0_s=t0, warnings=warns, dropped=dropped,
@@ -209,13 +209,24 @@ def _time_order_error(source: str, t, n_back: int, n_repeat: int, n_in: int) -> 
             f"rounded to {float(steps.min()) if steps.size else 0.0:.6g}?): not a time base to estimate on")
 
 
-def _optional(x, keep, lo: float, hi: float) -> np.ndarray | None:
-    """A per-row optional signal on the kept rows, out-of-range values as NaN; None if all unknown."""
+def _optional(x, keep, lo: float, hi: float, owned: bool = False) -> np.ndarray | None:
+    """A per-row optional signal on the kept rows, out-of-range values as NaN; None if all unknown.
+
+    ``owned`` (the reader's own array): marked in place where every row is kept, so a column of a
+    big log costs no copy (10M rows: 80 MB each, and the column stays in the reader's block anyway)."""
     if x is None:
         return None
-    a = np.asarray(x, dtype=float).ravel()
+    a0 = np.asarray(x, dtype=float)
+    a = a0.ravel()
     if len(a) != len(keep):
         raise LogError(f"an optional column has {len(a)} rows, the log {len(keep)}")
-    a = a[keep].copy()
-    a[~np.isfinite(a) | (a < lo) | (a > hi)] = np.nan
+    if not keep.all():
+        a = a[keep]  # (a copy)
+    elif not (owned and a0 is x):  # (ravel: a view of the reader's own array, written in place)
+        a = a.copy()
+    with np.errstate(invalid="ignore"):
+        bad = a < lo
+        bad |= a > hi
+    bad |= ~np.isfinite(a)
+    a[bad] = np.nan
     return a if np.isfinite(a).any() else None

@@ -298,7 +298,8 @@ def read_csv_log(path, fmt: str, columns: dict | str | None = None) -> BatteryLo
     log = finalize(col["time"], col["voltage"], col["current"], fmt=fmt, source=str(path),
                    sign=1.0 if "current" in columns else sign,
                    warnings=warnings, cell_voltage=cv,
-                   gauge=col["gauge"] / 100.0 if "gauge" in col else None, gauge_source=gauge_src,
+                   gauge=np.divide(col["gauge"], 100.0, out=col["gauge"]) if "gauge" in col else None,
+                   gauge_source=gauge_src,
                    temperature_c=temp, owned=True, **meta)
     if fmt in DJI_FORMATS and log.chemistry is None:
         # DJI's intelligent flight batteries (Phantom 3 and later, Mavic, Mini) are high-voltage
